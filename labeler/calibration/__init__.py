@@ -1,0 +1,1 @@
+"""Hand-eye calibration: the result record (``result.py``); solvers arrive with the calibrate command."""

@@ -1,0 +1,165 @@
+"""Labelled datasets (../shared/contract.md): dataset.json, samples.jsonl, rgb/ depth/ mask/.
+
+Extensions to the contract (all optional for readers): each sample also has ``session``, ``frame``,
+``base_px`` and ``base_visibility``; dataset.json has ``sessions`` (name -> source path, frames, skipped) and
+``label_config``. Image paths are ``rgb/<session>/<frame>.png`` so several sessions share one dataset.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+
+
+@dataclass
+class Sample:
+    """One labelled frame; paths are relative to the dataset folder, positions in the camera frame (m)."""
+
+    id: str
+    robot: str
+    rgb: str
+    depth: str | None
+    mask: str
+    q: list[float]
+    joints_camera_m: list[list[float]]
+    base_camera_m: list[float]
+    joints_px: list[list[float | None]]
+    joint_visibility: list[str]
+    session: str = ""
+    frame: int = -1
+    base_px: list[float | None] = field(default_factory=list)
+    base_visibility: str = "visible"
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> "Sample":
+        known = {k: data[k] for k in cls.__dataclass_fields__ if k in data}
+        return cls(**known)
+
+
+@dataclass
+class Dataset:
+    """A dataset read back: its folder, dataset.json content and samples."""
+
+    path: Path
+    meta: dict
+    samples: list[Sample]
+
+    @property
+    def camera(self) -> dict:
+        return self.meta["camera"]
+
+    def image_path(self, relative: str) -> Path:
+        return self.path / relative
+
+    def load_mask(self, sample: Sample) -> np.ndarray:
+        mask = cv2.imread(str(self.path / sample.mask), cv2.IMREAD_UNCHANGED)
+        if mask is None:
+            raise InputError("cannot read mask", path=self.path / sample.mask)
+        return mask > 127
+
+    def load_rgb(self, sample: Sample) -> np.ndarray:
+        image = cv2.imread(str(self.path / sample.rgb), cv2.IMREAD_COLOR)
+        if image is None:
+            raise InputError("cannot read image", path=self.path / sample.rgb)
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_dataset(path: str | Path) -> Dataset:
+    """Read a labelled dataset folder; InputError naming the file on problems."""
+    path = Path(path)
+    meta_path = path / "dataset.json"
+    if not meta_path.is_file():
+        raise InputError("dataset.json not found (not an armsight dataset)", path=path)
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"malformed JSON: {exc.msg} at line {exc.lineno}", path=meta_path) from None
+    samples = []
+    lines_path = path / "samples.jsonl"
+    if not lines_path.is_file():
+        raise InputError("samples.jsonl not found", path=path)
+    for n, line in enumerate(lines_path.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            samples.append(Sample.from_json(json.loads(line)))
+        except (json.JSONDecodeError, TypeError) as exc:
+            raise InputError(f"line {n} is not a valid sample: {exc}", path=lines_path) from None
+    return Dataset(path, meta, samples)
+
+
+@contextlib.contextmanager
+def atomic_folder(out: str | Path, overwrite: bool = False):
+    """Yield a temporary folder beside ``out``; on success it replaces ``out``, on error it is removed."""
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise InputError("output already exists (use --overwrite to replace it)", path=out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if out.exists():
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, old)
+        os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True) if old.is_dir() else old.unlink()
+    else:
+        os.replace(tmp, out)
+
+
+@contextlib.contextmanager
+def atomic_file(out: str | Path, overwrite: bool = True):
+    """Yield a temporary path beside file ``out``, renamed to ``out`` on success, removed on error."""
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise InputError("output already exists (use --overwrite to replace it)", path=out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.tmp-", suffix=out.suffix, dir=out.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    os.replace(tmp, out)
+
+
+def link_or_copy(src: Path, dst: Path) -> None:
+    """Hard-link ``src`` to ``dst`` (same file system), else copy it."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def write_mask(path: Path, mask: np.ndarray) -> None:
+    """8-bit PNG, 255 robot, 0 not robot."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+        raise InputError("cannot write mask", path=path)
+
+
+def write_dataset_files(folder: Path, meta: dict, samples: list[Sample]) -> None:
+    """Write dataset.json and samples.jsonl into ``folder``."""
+    meta = dict(meta, count=len(samples))
+    (folder / "dataset.json").write_text(json.dumps(meta, indent=2) + "\n")
+    with open(folder / "samples.jsonl", "w") as fh:
+        for s in samples:
+            fh.write(json.dumps(s.to_json(), allow_nan=False) + "\n")

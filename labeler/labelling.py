@@ -1,0 +1,303 @@
+"""The labelling job: sessions + calibration -> one dataset (``armsight label``).
+
+Frames are labelled in worker processes (one renderer each, both cores by default); the dataset is written
+into a temporary folder and renamed into place only when every frame is done.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .camera import CameraIntrinsics
+from .dataset import Sample, atomic_folder, link_or_copy, write_dataset_files, write_mask
+from .errors import InputError
+from .label import DEFAULT_OCCLUSION_MARGIN_M, label_frame, point_visibility
+from .robots import RobotSpec
+from .session import Frame, Session, load_session, read_depth, read_rgb
+
+
+@dataclass
+class LabelConfig:
+    """Options of ``armsight label``."""
+
+    occlusion_margin_m: float = DEFAULT_OCCLUSION_MARGIN_M
+    mesh_set: str = "visual"
+    backend: str | None = None
+    workers: int = 0                  # 0: one per core, at most 2 per session's frames
+    skip_bad_frames: bool = False
+    link_images: bool = True          # hard-link rgb/depth (copy across file systems)
+    overlays: Path | None = None
+    chunk_frames: int = 16
+
+
+@dataclass
+class LabelStats:
+    """What a labelling run did, and where its time went (s, summed over workers)."""
+
+    frames: int = 0
+    skipped: list[str] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=lambda: {"kinematics": 0.0, "render": 0.0,
+                                                               "occlusion": 0.0, "io": 0.0})
+    wall_s: float = 0.0
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.frames / self.wall_s if self.wall_s > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class _Job:
+    """One chunk of frames of one session, as sent to a worker."""
+
+    session_name: str
+    robot: RobotSpec
+    camera: CameraIntrinsics
+    depth_unit_m: float
+    T_camera_base: np.ndarray
+    frames: tuple[Frame, ...]
+    out: Path
+    config: LabelConfig
+
+
+class _Context:
+    """Per-process robot model and renderer, reused across chunks of the same robot and camera."""
+
+    def __init__(self):
+        self._key = None
+        self.model = None
+        self.renderer = None
+
+    def get(self, robot: RobotSpec, camera: CameraIntrinsics, config: LabelConfig):
+        from .kinematics import RobotModel
+        from .render import RobotRenderer
+
+        key = (robot, camera, config.mesh_set, config.backend)
+        if key != self._key:
+            if self.renderer is not None:
+                self.renderer.close()
+            self.model = RobotModel(robot)
+            self.renderer = RobotRenderer(self.model, camera, config.mesh_set, config.backend)
+            self._key = key
+        return self.model, self.renderer
+
+
+_WORKER_CONTEXT: _Context | None = None  # one per worker process, created in _worker_init
+
+
+def _worker_init() -> None:
+    global _WORKER_CONTEXT
+    _WORKER_CONTEXT = _Context()
+
+
+def _label_chunk_in_worker(job: _Job):
+    return label_chunk(job, _WORKER_CONTEXT)
+
+
+def label_chunk(job: _Job, context: _Context) -> tuple[list[dict], list[tuple[int, str]], dict[str, float]]:
+    """Label a chunk; returns sample dicts, bad frames (index, message) and time per stage."""
+    from .overlay import draw_label_overlay
+
+    cfg = job.config
+    model, renderer = context.get(job.robot, job.camera, cfg)
+    times = {"kinematics": 0.0, "render": 0.0, "occlusion": 0.0, "io": 0.0}
+    samples, bad = [], []
+    for frame in job.frames:
+        t0 = time.perf_counter()
+        try:
+            rgb = read_rgb(frame.rgb, job.camera, frame.index) if cfg.overlays else None
+            if rgb is None:
+                _check_rgb_header(frame.rgb, job.camera, frame.index)
+            measured = read_depth(frame.depth, job.camera, job.depth_unit_m, frame.index) if frame.depth else None
+        except InputError as exc:
+            bad.append((frame.index, str(exc)))
+            continue
+        t1 = time.perf_counter()
+        fk = model.fk(frame.q, cfg.mesh_set)
+        t2 = time.perf_counter()
+        depth_r, mask_r = renderer.render(job.T_camera_base, fk.T_base_geometries)
+        t3 = time.perf_counter()
+        label = label_frame(job.camera, job.T_camera_base, fk.joints_base_m, depth_r, mask_r, measured,
+                            cfg.occlusion_margin_m)
+        base_vis = point_visibility(job.camera, label.base_camera_m[None], label.base_px[None], depth_r,
+                                    measured, cfg.occlusion_margin_m)[0]
+        t4 = time.perf_counter()
+        stem = f"{job.session_name}/{frame.index:06d}.png"
+        write_mask(job.out / "mask" / stem, label.mask)
+        if cfg.link_images:
+            link_or_copy(frame.rgb, job.out / "rgb" / stem)
+            if frame.depth is not None:
+                link_or_copy(frame.depth, job.out / "depth" / stem)
+        if cfg.overlays:
+            over = draw_label_overlay(rgb, label.mask, label.joints_px, label.joint_visibility, label.base_px)
+            path = job.out / ".overlays" / stem
+            path.parent.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(path), cv2.cvtColor(over, cv2.COLOR_RGB2BGR))
+        samples.append(Sample(
+            id=f"{job.session_name}/{frame.index:06d}", robot=job.robot.name, rgb=f"rgb/{stem}",
+            depth=f"depth/{stem}" if frame.depth is not None else None, mask=f"mask/{stem}",
+            q=[float(v) for v in frame.q], joints_camera_m=_rows(label.joints_camera_m),
+            base_camera_m=[float(v) for v in label.base_camera_m], joints_px=_rows(label.joints_px),
+            joint_visibility=label.joint_visibility, session=job.session_name, frame=frame.index,
+            base_px=_rows(label.base_px[None])[0], base_visibility=base_vis).to_json())
+        t5 = time.perf_counter()
+        times["io"] += (t1 - t0) + (t5 - t4)
+        times["kinematics"] += t2 - t1
+        times["render"] += t3 - t2
+        times["occlusion"] += t4 - t3
+    return samples, bad, times
+
+
+def _rows(a: np.ndarray) -> list[list[float | None]]:
+    return [[float(v) if np.isfinite(v) else None for v in row] for row in np.asarray(a)]
+
+
+def _check_rgb_header(path: Path, camera: CameraIntrinsics, frame: int) -> None:
+    """Cheap validation of a colour PNG without decoding it fully: signature, size, bit depth, length."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(33)
+            fh.seek(-12, os.SEEK_END)
+            tail = fh.read(12)
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc}", path=path, frame=frame) from None
+    if len(head) < 33 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        raise InputError("not a PNG file", path=path, frame=frame)
+    if tail[4:8] != b"IEND":
+        raise InputError("PNG is truncated (no IEND chunk)", path=path, frame=frame)
+    width, height = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    bit_depth, color_type = head[24], head[25]
+    if (width, height) != (camera.width, camera.height):
+        raise InputError(f"image is {width}x{height}, the camera is {camera.width}x{camera.height}", path=path,
+                         frame=frame)
+    if bit_depth != 8 or color_type not in (0, 2, 4, 6):
+        raise InputError(f"colour image must be 8-bit grey or RGB(A), got bit depth {bit_depth}, colour type "
+                         f"{color_type}", path=path, frame=frame)
+
+
+def unique_session_names(paths: list[Path]) -> list[str]:
+    """Dataset-wide names for sessions: the folder name, made unique with its parent's name or a number."""
+    names: list[str] = []
+    for p in paths:
+        name = p.resolve().name
+        if name in names:
+            name = f"{p.resolve().parent.name}-{name}"
+        base, k = name, 2
+        while name in names:
+            name, k = f"{base}-{k}", k + 1
+        names.append(name)
+    return names
+
+
+def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], out: Path,
+                   config: LabelConfig | None = None, overwrite: bool = False, robot: RobotSpec | None = None,
+                   progress=None) -> LabelStats:
+    """Label every frame of the sessions (each with its ``T_camera_base``) into the dataset folder ``out``.
+
+    ``progress(n_done, n_total)`` is called as frames finish. Raises InputError for bad input (unless
+    ``config.skip_bad_frames``, which skips bad frames and lists them in the stats).
+    """
+    from .kinematics import RobotModel
+
+    config = config or LabelConfig()
+    if len(T_camera_bases) != len(session_paths):
+        raise ValueError("one T_camera_base per session is needed")
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise InputError("output already exists (use --overwrite to replace it)", path=out)
+    stats = LabelStats()
+    sessions: list[Session] = []
+    models: dict[str, RobotModel] = {}
+    for path in session_paths:
+        probe = load_session(path, robot_override=robot, need_depth=False)
+        spec = probe.robot
+        if spec.name not in models:
+            models[spec.name] = RobotModel(spec)
+        m = models[spec.name]
+        session = load_session(path, robot_override=robot, lower_limits=m.lower_limits,
+                               upper_limits=m.upper_limits, need_depth=False)
+        if session.bad_frames and not config.skip_bad_frames:
+            raise next(iter(session.bad_frames.values()))
+        stats.skipped += [str(e) for e in session.bad_frames.values()]
+        sessions.append(session)
+    cameras = {json.dumps(s.camera.to_json()) for s in sessions}
+    names = unique_session_names([s.path for s in sessions])
+    overlays = Path(config.overlays) if config.overlays else None
+    if overlays is not None and overlays.exists() and not overwrite:
+        raise InputError("overlay folder already exists (use --overwrite to replace it)", path=overlays)
+
+    total = sum(len(s.frames) for s in sessions)
+    t_start = time.perf_counter()
+    all_samples: list[dict] = []
+    with atomic_folder(out, overwrite=overwrite) as tmp:
+        jobs = []
+        for s, name, T in zip(sessions, names, T_camera_bases):
+            frames = s.frames
+            for i in range(0, len(frames), config.chunk_frames):
+                jobs.append(_Job(name, s.robot, s.camera, s.depth_unit_m, np.asarray(T, float),
+                                 tuple(frames[i:i + config.chunk_frames]), tmp, config))
+        workers = config.workers or min(os.cpu_count() or 1, 2)
+        workers = max(1, min(workers, len(jobs)))
+        results = _run_jobs(jobs, workers)
+        done = 0
+        for job, (samples, bad, times) in zip(jobs, results):
+            if bad and not config.skip_bad_frames:
+                raise InputError(bad[0][1])
+            stats.skipped += [msg for _, msg in bad]
+            all_samples += samples
+            for k, v in times.items():
+                stats.seconds[k] += v
+            done += len(job.frames)
+            if progress:
+                progress(done, total)
+        if not all_samples:
+            raise InputError("no frame could be labelled", path=session_paths[0])
+        robots_meta = {}
+        for s in sessions:
+            robots_meta[s.robot.name] = {"joints": list(s.robot.joints), "dof": s.robot.dof,
+                                         "base_frame": s.robot.base_frame, "flange_frame": s.robot.flange_frame}
+        meta = {
+            "robots": robots_meta,
+            "camera": sessions[0].camera.to_json(),
+            "cameras": {name: s.camera.to_json() for name, s in zip(names, sessions)} if len(cameras) > 1 else None,
+            "sessions": {name: {"source": str(s.path.resolve()), "frames": len(s.frames),
+                                "T_camera_base": np.asarray(T).tolist()}
+                         for name, s, T in zip(names, sessions, T_camera_bases)},
+            "skipped": stats.skipped,
+            "label_config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(config).items()},
+        }
+        meta = {k: v for k, v in meta.items() if v is not None}
+        write_dataset_files(tmp, meta, [Sample.from_json(d) for d in all_samples])
+        if overlays is not None:
+            _move_overlays(tmp / ".overlays", overlays, overwrite)
+    stats.frames = len(all_samples)
+    stats.wall_s = time.perf_counter() - t_start
+    return stats
+
+
+def _move_overlays(src: Path, dst: Path, overwrite: bool) -> None:
+    with atomic_folder(dst, overwrite=overwrite) as tmp:
+        if src.is_dir():
+            for p in src.iterdir():
+                os.replace(p, tmp / p.name)
+            src.rmdir()
+
+
+def _run_jobs(jobs: list[_Job], workers: int):
+    """Run label_chunk over jobs, in order; in this process when ``workers == 1``."""
+    if workers == 1:
+        context = _Context()
+        for job in jobs:
+            yield label_chunk(job, context)
+        return
+    # spawn: a worker must not inherit an OpenGL context or Pinocchio state from its parent
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_init) as pool:
+        yield from pool.map(_label_chunk_in_worker, jobs)

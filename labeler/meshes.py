@@ -1,0 +1,58 @@
+"""Robot meshes from a Pinocchio geometry model, as trimesh objects in each geometry's own frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .errors import InputError
+
+
+def load_mesh_parts(path: str | Path, scale: np.ndarray) -> list[trimesh.Trimesh]:
+    """The parts of one mesh file (COLLADA scenes keep their per-part materials), scaled, in the file's frame."""
+    try:
+        loaded = trimesh.load(str(path), force="scene")
+    except Exception as exc:  # trimesh raises many types for bad files
+        raise InputError(f"cannot load mesh: {exc}", path=path) from None
+    parts = []
+    for node in loaded.graph.nodes_geometry:
+        T, geom_name = loaded.graph[node]
+        geom = loaded.geometry[geom_name]
+        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+            continue
+        part = geom.copy()
+        part.apply_transform(T)
+        part.apply_scale(1.0) if np.allclose(scale, 1.0) else part.apply_transform(np.diag([*scale, 1.0]))
+        parts.append(part)
+    if not parts:
+        raise InputError("mesh has no triangles", path=path)
+    return parts
+
+
+def geometry_meshes(geom_model) -> list[list[trimesh.Trimesh]]:
+    """For each geometry object of a Pinocchio GeometryModel: its mesh parts in the geometry frame.
+
+    Primitive shapes (boxes, cylinders, spheres) become trimesh primitives of the same size.
+    """
+    import coal
+
+    out = []
+    for g in geom_model.geometryObjects:
+        if g.meshPath and Path(g.meshPath).suffix:
+            out.append(load_mesh_parts(g.meshPath, np.asarray(g.meshScale)))
+            continue
+        shape = g.geometry
+        if isinstance(shape, coal.Box):
+            prim = trimesh.creation.box(extents=2 * np.asarray(shape.halfSide))
+        elif isinstance(shape, coal.Cylinder):
+            prim = trimesh.creation.cylinder(radius=shape.radius, height=2 * shape.halfLength)
+        elif isinstance(shape, coal.Sphere):
+            prim = trimesh.creation.icosphere(radius=shape.radius)
+        elif isinstance(shape, coal.Capsule):
+            prim = trimesh.creation.capsule(radius=shape.radius, height=2 * shape.halfLength)
+        else:
+            raise InputError(f"geometry '{g.name}' has an unsupported shape {type(shape).__name__}")
+        out.append([prim])
+    return out

@@ -1,0 +1,208 @@
+"""Offscreen rendering with pyrender: depth, masks and colour from an OpenCV camera.
+
+Conventions converted here, once:
+- pyrender's camera is OpenGL's (y up, looking down -z): its pose is ``T_camera_gl = diag(1, -1, -1, 1)``
+  inside an OpenCV camera frame, which is this module's world frame.
+- OpenCV puts pixel (u, v)'s centre at integer (u, v); OpenGL at (u + 0.5, v + 0.5), so the principal point
+  is given to pyrender shifted by +0.5 px. Depth and masks are rendered with multisampling off (pyrender's
+  SEG pass), because a multisampled depth buffer resolves to a sample that is not the pixel centre.
+- Lens distortion: the scene is rendered through an undistorted (pinhole) virtual camera that covers every
+  distorted pixel's ray, then resampled (nearest) along each pixel's ray. Depth is z in the camera frame,
+  which resampling along rays preserves.
+
+The OpenGL platform (``egl`` default, or ``osmesa``) is process-wide: it is fixed by ``PYOPENGL_PLATFORM``
+or by the first ``Renderer(backend=...)`` in the process.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .camera import CameraIntrinsics, undistorted_rays
+
+BACKENDS = ("egl", "osmesa")
+_T_CV_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def _import_pyrender(backend: str):
+    if backend not in BACKENDS:
+        raise ValueError(f"render backend must be one of {BACKENDS}, got '{backend}'")
+    current = os.environ.get("PYOPENGL_PLATFORM")
+    if current is None:
+        os.environ["PYOPENGL_PLATFORM"] = backend
+    elif current != backend:
+        import sys
+
+        if "pyrender" in sys.modules:
+            raise RuntimeError(f"this process already renders with '{current}'; start a new process for "
+                               f"'{backend}'")
+        os.environ["PYOPENGL_PLATFORM"] = backend
+    if not hasattr(np, "infty"):
+        np.infty = np.inf  # pyrender 0.1.45 still uses the alias numpy 2 removed
+    import pyrender
+
+    return pyrender
+
+
+def default_backend() -> str:
+    return os.environ.get("ARMSIGHT_RENDER_BACKEND", os.environ.get("PYOPENGL_PLATFORM", "egl"))
+
+
+@dataclass(frozen=True)
+class VirtualCamera:
+    """Pinhole camera the scene is rendered through, and the maps back to the real (distorted) pixels."""
+
+    pinhole: CameraIntrinsics
+    map_x: np.ndarray | None  # (H, W) float32 pinhole-image x for each real pixel, None if no distortion
+    map_y: np.ndarray | None
+
+
+def virtual_camera(camera: CameraIntrinsics, supersample: int = 2, max_scale: float = 2.0) -> VirtualCamera:
+    """The undistorted camera whose image covers all of ``camera``'s pixel rays.
+
+    Its focal length is ``supersample`` times the real one, so nearest resampling along the rays is off by at
+    most 0.5 / supersample px.
+    """
+    if not camera.has_distortion:
+        return VirtualCamera(camera, None, None)
+    rays = undistorted_rays(camera)
+    x, y = rays[..., 0], rays[..., 1]
+    # cap the extent: strong barrel models can send corner rays far out
+    lim_x = max_scale * max(camera.cx, camera.width - camera.cx) / camera.fx
+    lim_y = max_scale * max(camera.cy, camera.height - camera.cy) / camera.fy
+    x0, x1 = max(x.min(), -lim_x), min(x.max(), lim_x)
+    y0, y1 = max(y.min(), -lim_y), min(y.max(), lim_y)
+    fx, fy = camera.fx * supersample, camera.fy * supersample
+    pad = 2.0
+    cx = -x0 * fx + pad
+    cy = -y0 * fy + pad
+    width = int(np.ceil((x1 - x0) * fx + 2 * pad)) + 1
+    height = int(np.ceil((y1 - y0) * fy + 2 * pad)) + 1
+    pinhole = CameraIntrinsics(width, height, fx, fy, cx, cy)
+    map_x = (x * fx + cx).astype(np.float32)
+    map_y = (y * fy + cy).astype(np.float32)
+    return VirtualCamera(pinhole, map_x, map_y)
+
+
+class Renderer:
+    """A pyrender scene of named objects seen by one OpenCV camera.
+
+    Objects are added once (``add_object``) and posed per frame in the camera frame (``T_camera_object``).
+    """
+
+    def __init__(self, camera: CameraIntrinsics, backend: str | None = None, znear_m: float = 0.05,
+                 zfar_m: float = 20.0, ambient: float = 0.3):
+        self.backend = backend or default_backend()
+        self._pr = _import_pyrender(self.backend)
+        pr = self._pr
+        self.camera = camera
+        self.virtual = virtual_camera(camera)
+        pin = self.virtual.pinhole
+        self.scene = pr.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[ambient] * 3)
+        cam = pr.IntrinsicsCamera(pin.fx, pin.fy, pin.cx + 0.5, pin.cy + 0.5, znear=znear_m, zfar=zfar_m)
+        self.scene.add(cam, pose=_T_CV_GL)
+        self._renderer = pr.OffscreenRenderer(pin.width, pin.height)
+        self._nodes: dict[str, list] = {}
+
+    def add_object(self, name: str, meshes_per_part: list[list], smooth: bool = False) -> None:
+        """Add object ``name`` made of parts, each a list of trimesh meshes in the part's own frame."""
+        if name in self._nodes:
+            raise ValueError(f"object '{name}' already in the scene")
+        pr = self._pr
+        nodes = []
+        for meshes in meshes_per_part:
+            mesh = pr.Mesh.from_trimesh(meshes, smooth=smooth)
+            nodes.append(self.scene.add(mesh, pose=np.eye(4)))
+        self._nodes[name] = nodes
+
+    def add_light(self, light, T_camera_light: np.ndarray):
+        """Add a pyrender light posed in the OpenCV camera frame (the light shines along its -z)."""
+        return self.scene.add(light, pose=T_camera_light)
+
+    def set_poses(self, name: str, T_camera_parts: np.ndarray) -> None:
+        """Pose each part of object ``name``: (n_parts, 4, 4) in the camera frame."""
+        nodes = self._nodes[name]
+        if len(T_camera_parts) != len(nodes):
+            raise ValueError(f"object '{name}' has {len(nodes)} parts, got {len(T_camera_parts)} poses")
+        for node, T in zip(nodes, T_camera_parts):
+            self.scene.set_pose(node, T)
+
+    def set_visible(self, name: str, visible: bool) -> None:
+        for node in self._nodes[name]:
+            node.mesh.is_visible = visible
+
+    def _to_real(self, image: np.ndarray, interpolation: int) -> np.ndarray:
+        if self.virtual.map_x is None:
+            return image
+        return cv2.remap(image, self.virtual.map_x, self.virtual.map_y, interpolation,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def render_depth(self, objects: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Depth (z, m, 0 = nothing) and an object-index image (0 = none, i + 1 = ``objects[i]``).
+
+        ``objects`` defaults to all objects in insertion order; objects not listed are hidden.
+        """
+        pr = self._pr
+        objects = list(self._nodes) if objects is None else objects
+        seg_map = {}
+        hidden = []
+        for name, nodes in self._nodes.items():
+            if name in objects:
+                index = objects.index(name) + 1
+                for node in nodes:
+                    seg_map[node] = (index, 0, 0)
+            else:
+                for node in nodes:
+                    if node.mesh.is_visible:
+                        node.mesh.is_visible = False
+                        hidden.append(node)
+        try:
+            seg, depth = self._renderer.render(self.scene, flags=pr.RenderFlags.SEG, seg_node_map=seg_map)
+        finally:
+            for node in hidden:
+                node.mesh.is_visible = True
+        index = np.ascontiguousarray(seg[..., 0])
+        depth = np.ascontiguousarray(depth, dtype=np.float32)
+        return self._to_real(depth, cv2.INTER_NEAREST), self._to_real(index, cv2.INTER_NEAREST)
+
+    def render_color(self, shadows: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Colour (H, W, 3 uint8, RGB) and depth (m) of all visible objects, with lights and anti-aliasing."""
+        pr = self._pr
+        flags = pr.RenderFlags.SHADOWS_DIRECTIONAL if shadows else pr.RenderFlags.NONE
+        color, depth = self._renderer.render(self.scene, flags=flags)
+        return (self._to_real(np.ascontiguousarray(color[..., :3]), cv2.INTER_LINEAR),
+                self._to_real(np.ascontiguousarray(depth, dtype=np.float32), cv2.INTER_NEAREST))
+
+    def close(self) -> None:
+        self._renderer.delete()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class RobotRenderer:
+    """Renders one robot's mask and depth for joint values and ``T_camera_base`` (labelling's renderer)."""
+
+    def __init__(self, robot_model, camera: CameraIntrinsics, mesh_set: str = "visual", backend: str | None = None):
+        from .meshes import geometry_meshes
+
+        self.robot = robot_model
+        self.mesh_set = mesh_set
+        self.renderer = Renderer(camera, backend=backend)
+        self.renderer.add_object("robot", geometry_meshes(robot_model.geometry_model(mesh_set)))
+
+    def render(self, T_camera_base: np.ndarray, T_base_geometries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Robot depth (m, 0 = background) and mask (bool) at the camera's full resolution."""
+        self.renderer.set_poses("robot", T_camera_base @ T_base_geometries)
+        depth, index = self.renderer.render_depth(["robot"])
+        return depth, index > 0
+
+    def close(self) -> None:
+        self.renderer.close()

@@ -1,0 +1,1 @@
+"""Synthetic Kinect-style recordings with known truth (``armsight simulate``)."""

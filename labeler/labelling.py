@@ -6,6 +6,7 @@ into a temporary folder and renamed into place only when every frame is done.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -88,6 +89,12 @@ class _Context:
             self.renderer = RobotRenderer(self.model, camera, config.mesh_set, config.backend)
             self._key = key
         return self.model, self.renderer
+
+    def close(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+            self._key = None
 
 
 _WORKER_CONTEXT: _Context | None = None  # one per worker process, created in _worker_init
@@ -246,18 +253,16 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], 
                                  tuple(frames[i:i + config.chunk_frames]), tmp, config))
         workers = config.workers or min(os.cpu_count() or 1, 2)
         workers = max(1, min(workers, len(jobs)))
-        results = _run_jobs(jobs, workers)
         done = 0
-        for job, (samples, bad, times) in zip(jobs, results):
-            if bad and not config.skip_bad_frames:
-                raise InputError(bad[0][1])
-            stats.skipped += [msg for _, msg in bad]
-            all_samples += samples
-            for k, v in times.items():
-                stats.seconds[k] += v
-            done += len(job.frames)
-            if progress:
-                progress(done, total)
+        with contextlib.closing(_run_jobs(jobs, workers)) as results:
+            for job, (samples, bad, times) in _checked(zip(jobs, results), config):
+                stats.skipped += [msg for _, msg in bad]
+                all_samples += samples
+                for k, v in times.items():
+                    stats.seconds[k] += v
+                done += len(job.frames)
+                if progress:
+                    progress(done, total)
         if not all_samples:
             raise InputError("no frame could be labelled", path=session_paths[0])
         robots_meta = {}
@@ -283,6 +288,14 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], 
     return stats
 
 
+def _checked(pairs, config: LabelConfig):
+    """Stop at the first bad frame unless bad frames are skipped."""
+    for job, result in pairs:
+        if result[1] and not config.skip_bad_frames:
+            raise InputError(result[1][0][1])
+        yield job, result
+
+
 def _move_overlays(src: Path, dst: Path, overwrite: bool) -> None:
     with atomic_folder(dst, overwrite=overwrite) as tmp:
         if src.is_dir():
@@ -295,8 +308,12 @@ def _run_jobs(jobs: list[_Job], workers: int):
     """Run label_chunk over jobs, in order; in this process when ``workers == 1``."""
     if workers == 1:
         context = _Context()
-        for job in jobs:
-            yield label_chunk(job, context)
+        try:
+            for job in jobs:
+                yield label_chunk(job, context)
+        finally:
+            # close now: a renderer left to the garbage collector can release the GL context mid-render
+            context.close()
         return
     # spawn: a worker must not inherit an OpenGL context or Pinocchio state from its parent
     with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_init) as pool:

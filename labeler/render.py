@@ -167,7 +167,30 @@ class Renderer:
                 node.mesh.is_visible = True
         index = np.ascontiguousarray(seg[..., 0])
         depth = np.ascontiguousarray(depth, dtype=np.float32)
-        return self._to_real(depth, cv2.INTER_NEAREST), self._to_real(index, cv2.INTER_NEAREST)
+        if self.virtual.map_x is None:
+            return depth, index
+        return self._resample_depth(depth, index)
+
+    def _resample_depth(self, depth: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pinhole render -> distorted pixels. Bilinear coverage decides the silhouette (sub-pixel edges);
+        depth is bilinear inside surfaces and nearest across depth edges, where blending would invent depth."""
+        near_d = self._to_real(depth, cv2.INTER_NEAREST)
+        near_i = self._to_real(index, cv2.INTER_NEAREST)
+        cover = self._to_real((index > 0).astype(np.float32), cv2.INTER_LINEAR)
+        lin_d = self._to_real(depth, cv2.INTER_LINEAR)
+        inside = cover >= 0.5
+        smooth = (cover > 0.999) & (np.abs(lin_d - near_d) < 0.005)
+        out_d = np.where(smooth, lin_d, near_d)
+        # pixels that coverage adds to the silhouette take the nearest foreground neighbour's values
+        grow = inside & (near_i == 0)
+        if np.any(grow):
+            fg_i = cv2.dilate(near_i, np.ones((3, 3), np.uint8))
+            fg_d = cv2.dilate(np.where(near_i > 0, near_d, 0).astype(np.float32), np.ones((3, 3), np.uint8))
+            near_i = np.where(grow, fg_i, near_i)
+            out_d = np.where(grow, fg_d, out_d)
+        near_i = np.where(inside, near_i, 0).astype(near_i.dtype)
+        out_d = np.where(near_i > 0, out_d, 0).astype(np.float32)
+        return out_d, near_i
 
     def render_color(self, shadows: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Colour (H, W, 3 uint8, RGB) and depth (m) of all visible objects, with lights and anti-aliasing."""
@@ -178,7 +201,9 @@ class Renderer:
                 self._to_real(np.ascontiguousarray(depth, dtype=np.float32), cv2.INTER_NEAREST))
 
     def close(self) -> None:
-        self._renderer.delete()
+        if self._renderer is not None:
+            self._renderer.delete()
+            self._renderer = None
 
     def __enter__(self):
         return self

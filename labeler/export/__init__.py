@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..camera import CameraIntrinsics
 from ..dataset import Dataset, Sample, read_dataset
 from ..errors import InputError
 
@@ -34,6 +35,14 @@ def export_dataset(dataset_path: str | Path, fmt: str, out: str | Path, overwrit
     return export_dream(dataset, Path(out), overwrite=overwrite)
 
 
+def dataset_camera(dataset: Dataset) -> CameraIntrinsics:
+    """The dataset's camera; InputError naming dataset.json if it is missing or malformed."""
+    try:
+        return CameraIntrinsics.from_json(dataset.meta.get("camera"))
+    except ValueError as exc:
+        raise InputError(str(exc), path=Path(dataset.path) / "dataset.json") from None
+
+
 def keypoint_names(dataset: Dataset, robot: str) -> list[str]:
     """Keypoint names of ``robot``: ``"base"`` then its joints in dataset.json order."""
     robots = dataset.meta.get("robots") or {}
@@ -54,7 +63,8 @@ def sample_keypoints(dataset: Dataset, sample: Sample) -> list[dict]:
     convention), ``visibility`` (contract string) and ``camera_m`` ([x, y, z], camera frame, metres)."""
     names = keypoint_names(dataset, sample.robot)
     n = len(names) - 1
-    if not (len(sample.joints_camera_m) == len(sample.joints_px) == len(sample.joint_visibility) == n):
+    sizes = {len(sample.joints_camera_m), len(sample.joints_px), len(sample.joint_visibility), len(sample.q)}
+    if sizes != {n}:
         raise InputError(f"sample '{sample.id}' does not have {n} joints as robot '{sample.robot}' has",
                          path=dataset.path / "samples.jsonl")
     px = [sample.base_px] + list(sample.joints_px)

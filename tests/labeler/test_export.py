@@ -1,0 +1,162 @@
+"""COCO and DREAM export on a small hand-made dataset (known masks and keypoints, no rendering)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from pycocotools.coco import COCO
+
+from labeler.dataset import Sample, read_dataset, write_dataset_files, write_mask
+from labeler.errors import InputError
+from labeler.export import FORMATS, export_dataset
+from labeler.export.coco import export_coco
+from labeler.export.dream import export_dream
+
+W, H = 40, 30
+JOINTS = {"armA": ["j1", "j2", "j3"], "armB": ["k1", "k2"]}
+V_COCO = {"visible": 2, "occluded": 1, "out_of_frame": 0}
+
+
+def _masks() -> dict[str, np.ndarray]:
+    rect = np.zeros((H, W), bool)
+    rect[5:15, 8:30] = True
+    two = np.zeros((H, W), bool)
+    two[2:6, 1:5] = True
+    two[20:28, 25:39] = True
+    ring = np.zeros((H, W), np.uint8)
+    cv2.circle(ring, (20, 15), 10, 1, thickness=3)
+    return {"rect": rect, "two": two, "ring": ring.astype(bool), "empty": np.zeros((H, W), bool)}
+
+
+def _sample(name: str, robot: str, n: int, px, vis, base_px, base_vis) -> Sample:
+    return Sample(id=f"s/{name}", robot=robot, rgb=f"rgb/s/{name}.png", depth=None, mask=f"mask/s/{name}.png",
+                  q=[0.1 * (i + 1) for i in range(n)],
+                  joints_camera_m=[[0.01 * i, -0.02 * i, 1.0 + 0.1 * i] for i in range(n)],
+                  base_camera_m=[0.05, 0.25, 1.5], joints_px=px, joint_visibility=vis, session="s", frame=0,
+                  base_px=base_px, base_visibility=base_vis)
+
+
+@pytest.fixture
+def dataset_dir(tmp_path: Path) -> Path:
+    root = tmp_path / "ds"
+    masks = _masks()
+    samples = [
+        _sample("rect", "armA", 3, [[10.0, 6.5], [20.25, 10.0], [29.0, 14.0]],
+                ["visible", "occluded", "visible"], [12.0, 13.0], "visible"),
+        _sample("two", "armA", 3, [[2.0, 3.0], None, [-5.0, 40.0]],
+                ["visible", "out_of_frame", "out_of_frame"], [30.0, 25.0], "occluded"),
+        _sample("ring", "armB", 2, [[15.5, 7.0], [25.0, 20.0]],
+                ["occluded", "visible"], None, "out_of_frame"),
+        _sample("empty", "armB", 2, [[3.0, 4.0], [13.0, 9.0]],
+                ["occluded", "occluded"], [8.0, 2.0], "occluded"),
+    ]
+    for s in samples:
+        name = s.id.split("/")[1]
+        write_mask(root / s.mask, masks[name])
+        (root / s.rgb).parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(root / s.rgb), np.full((H, W, 3), 40 * len(name), np.uint8))
+    meta = {"robots": {r: {"joints": j} for r, j in JOINTS.items()},
+            "camera": {"width": W, "height": H, "fx": 50.0, "fy": 50.0, "cx": 19.5, "cy": 14.5,
+                       "distortion": [0.0] * 5}}
+    write_dataset_files(root, meta, samples)
+    return root
+
+
+def _expected_keypoints(s: Sample) -> list[float]:
+    flat = []
+    for px, vis in zip([s.base_px] + s.joints_px, [s.base_visibility] + s.joint_visibility):
+        v = V_COCO[vis] if px is not None else 0
+        flat += [px[0], px[1], v] if v else [0.0, 0.0, 0]
+    return flat
+
+
+def test_coco_round_trip(dataset_dir: Path, tmp_path: Path) -> None:
+    out = export_dataset(dataset_dir, "coco", tmp_path / "coco.json")
+    coco = COCO(str(out))
+    ds = read_dataset(dataset_dir)
+    assert len(coco.getImgIds()) == len(ds.samples) == len(coco.getAnnIds())
+    cats = {c["name"]: c for c in coco.loadCats(coco.getCatIds())}
+    assert cats["armA"]["keypoints"] == ["base", "j1", "j2", "j3"]
+    assert cats["armA"]["skeleton"] == [[1, 2], [2, 3], [3, 4]]
+    assert cats["armB"]["supercategory"] == "robot"
+    for img_id, s in zip(sorted(coco.getImgIds()), ds.samples):
+        img = coco.loadImgs(img_id)[0]
+        assert (img["file_name"], img["width"], img["height"]) == (s.rgb, W, H)
+        (ann,) = coco.loadAnns(coco.getAnnIds(imgIds=img_id))
+        assert ann["category_id"] == cats[s.robot]["id"] and ann["iscrowd"] == 0
+        mask = ds.load_mask(s)
+        np.testing.assert_array_equal(coco.annToMask(ann).astype(bool), mask)
+        assert ann["area"] == int(mask.sum())
+        assert ann["keypoints"] == pytest.approx(_expected_keypoints(s))
+        assert ann["num_keypoints"] == sum(1 for v in ann["keypoints"][2::3] if v > 0)
+        np.testing.assert_allclose(ann["keypoints_camera_m"], [s.base_camera_m] + s.joints_camera_m)
+        assert ann["q"] == pytest.approx(s.q)
+        if mask.any():
+            ys, xs = np.nonzero(mask)
+            bbox = [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]
+            assert ann["bbox"] == pytest.approx(bbox)
+    empty = coco.loadAnns(coco.getAnnIds(imgIds=4))[0]
+    assert empty["area"] == 0 and empty["bbox"] == pytest.approx([3.0, 2.0, 10.0, 7.0])
+    info = json.loads(out.read_text())["info"]
+    assert info["camera"]["fx"] == 50.0 and Path(info["source_dataset"]) == dataset_dir.resolve()
+
+
+def test_dream_export(dataset_dir: Path, tmp_path: Path) -> None:
+    out = export_dataset(dataset_dir, "dream", tmp_path / "dream")
+    ds = read_dataset(dataset_dir)
+    cam = json.loads((out / "_camera_settings.json").read_text())["camera_settings"][0]
+    assert cam["intrinsic_settings"]["fx"] == 50.0 and cam["captured_image_size"] == {"width": W, "height": H}
+    assert cam["horizontal_fov"] == pytest.approx(np.degrees(2 * np.arctan(W / 100.0)))
+    objects = json.loads((out / "_object_settings.json").read_text())
+    assert objects["exported_object_classes"] == ["armA", "armB"]
+    for n, s in enumerate(ds.samples):
+        frame = json.loads((out / f"{n:06d}.json").read_text())
+        assert (out / f"{n:06d}.rgb.png").is_file()
+        np.testing.assert_array_equal(cv2.imread(str(out / f"{n:06d}.cs.png"), cv2.IMREAD_UNCHANGED) > 127,
+                                      ds.load_mask(s))
+        (obj,) = frame["objects"]
+        assert obj["class"] == s.robot
+        assert [k["name"] for k in obj["keypoints"]] == ["base"] + JOINTS[s.robot]
+        assert obj["location"] == pytest.approx([100 * c for c in s.base_camera_m])
+        for kp, xyz in zip(obj["keypoints"], [s.base_camera_m] + s.joints_camera_m):
+            assert kp["location"] == pytest.approx([100 * c for c in xyz])
+        for kp, px in zip(obj["keypoints"], [s.base_px] + s.joints_px):
+            assert kp["projected_location"] == (px if px is not None else [-999.99, -999.99])
+        assert obj["visibility"] == int("visible" in [s.base_visibility] + s.joint_visibility)
+        assert [j["position"] for j in frame["sim_state"]["joints"]] == pytest.approx(s.q)
+        assert frame["armsight"]["joint_visibility"] == s.joint_visibility
+    assert frame["objects"][0]["visibility"] == 0  # the all-occluded sample
+
+
+def test_existing_output_refused(dataset_dir: Path, tmp_path: Path) -> None:
+    ds = read_dataset(dataset_dir)
+    coco_out, dream_out = tmp_path / "c.json", tmp_path / "d"
+    coco_out.write_text("keep")
+    dream_out.mkdir()
+    with pytest.raises(InputError):
+        export_coco(ds, coco_out)
+    with pytest.raises(InputError):
+        export_dream(ds, dream_out)
+    assert coco_out.read_text() == "keep" and not any(dream_out.iterdir())
+    export_coco(ds, coco_out, overwrite=True)
+    export_dream(ds, dream_out, overwrite=True)
+    assert json.loads(coco_out.read_text())["annotations"] and (dream_out / "000000.json").is_file()
+
+
+def test_unknown_format(dataset_dir: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="coco, dream"):
+        export_dataset(dataset_dir, "yolo", tmp_path / "x")
+    assert FORMATS == ("coco", "dream") and not (tmp_path / "x").exists()
+
+
+def test_unlisted_robot_is_input_error(dataset_dir: Path, tmp_path: Path) -> None:
+    meta = json.loads((dataset_dir / "dataset.json").read_text())
+    del meta["robots"]["armB"]
+    (dataset_dir / "dataset.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match="armB"):
+        export_dataset(dataset_dir, "coco", tmp_path / "c.json")
+    assert not (tmp_path / "c.json").exists()

@@ -95,12 +95,12 @@ class Renderer:
     """
 
     def __init__(self, camera: CameraIntrinsics, backend: str | None = None, znear_m: float = 0.05,
-                 zfar_m: float = 20.0, ambient: float = 0.3):
+                 zfar_m: float = 20.0, ambient: float = 0.3, supersample: int = 2):
         self.backend = backend or default_backend()
         self._pr = _import_pyrender(self.backend)
         pr = self._pr
         self.camera = camera
-        self.virtual = virtual_camera(camera)
+        self.virtual = virtual_camera(camera, supersample)
         pin = self.virtual.pinhole
         self.scene = pr.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[ambient] * 3)
         cam = pr.IntrinsicsCamera(pin.fx, pin.fy, pin.cx + 0.5, pin.cy + 0.5, znear=znear_m, zfar=zfar_m)

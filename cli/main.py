@@ -45,7 +45,7 @@ def handles_input_errors(fn):
 
 def _progress() -> Progress:
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    console=console, transient=False, disable=not console.is_terminal and False)
+                    console=console)
 
 
 def _robot_override(robot: Optional[str], urdf: Optional[Path], package_dir: Optional[list[Path]],

@@ -73,6 +73,7 @@ BAD = {
                                ["session.json", "malformed JSON"]),
     "unknown robot": (lambda s, c: (s / "session.json").write_text(
         (s / "session.json").read_text().replace('"ur5"', '"ur7"')), ["unknown robot 'ur7'", "valid: ur3"]),
+    "missing calibration": (lambda s, c: c.unlink(), ["calibration.json", "not found"]),
     "malformed calibration": (lambda s, c: c.write_text("[1, 2"), ["calibration.json", "malformed JSON"]),
     "calibration not rigid": (lambda s, c: c.write_text(json.dumps({"T_camera_base": np.ones((4, 4)).tolist()})),
                               ["calibration.json", "not a rigid transform"]),

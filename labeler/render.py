@@ -104,9 +104,14 @@ class Renderer:
         pin = self.virtual.pinhole
         self.scene = pr.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[ambient] * 3)
         cam = pr.IntrinsicsCamera(pin.fx, pin.fy, pin.cx + 0.5, pin.cy + 0.5, znear=znear_m, zfar=zfar_m)
+        self._cam = cam
         self.scene.add(cam, pose=_T_CV_GL)
         self._renderer = pr.OffscreenRenderer(pin.width, pin.height)
         self._nodes: dict[str, list] = {}
+        self._corners: dict = {}  # node -> (8, 3) bounding-box corners in the part's frame
+        self._znear = znear_m
+        # depth passes render only the window the objects project into; resizing needs framebuffer objects
+        self._crop = self._renderer._platform.supports_framebuffers()
 
     def add_object(self, name: str, meshes_per_part: list[list], smooth: bool = False) -> None:
         """Add object ``name`` made of parts, each a list of trimesh meshes in the part's own frame."""
@@ -116,7 +121,12 @@ class Renderer:
         nodes = []
         for meshes in meshes_per_part:
             mesh = pr.Mesh.from_trimesh(meshes, smooth=smooth)
-            nodes.append(self.scene.add(mesh, pose=np.eye(4)))
+            node = self.scene.add(mesh, pose=np.eye(4))
+            nodes.append(node)
+            lo = np.min([m.bounds[0] for m in meshes], axis=0)
+            hi = np.max([m.bounds[1] for m in meshes], axis=0)
+            self._corners[node] = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                                            for z in (lo[2], hi[2])])
         self._nodes[name] = nodes
 
     def add_light(self, light, T_camera_light: np.ndarray):
@@ -160,16 +170,64 @@ class Renderer:
                     if node.mesh.is_visible:
                         node.mesh.is_visible = False
                         hidden.append(node)
+        window = self._window(list(seg_map)) if self._crop else None
+        pin = self.virtual.pinhole
         try:
+            if window is not None:
+                x0, y0, w, h = window
+                if w == 0:
+                    return (np.zeros((self.camera.height, self.camera.width), np.float32),
+                            np.zeros((self.camera.height, self.camera.width), np.uint8))
+                self._set_viewport(x0, y0, w, h)
             seg, depth = self._renderer.render(self.scene, flags=pr.RenderFlags.SEG, seg_node_map=seg_map)
         finally:
             for node in hidden:
                 node.mesh.is_visible = True
         index = np.ascontiguousarray(seg[..., 0])
         depth = np.ascontiguousarray(depth, dtype=np.float32)
+        if window is not None and window[2] > 0:
+            x0, y0, w, h = window
+            full_d = np.zeros((pin.height, pin.width), np.float32)
+            full_i = np.zeros((pin.height, pin.width), np.uint8)
+            full_d[y0:y0 + h, x0:x0 + w] = depth
+            full_i[y0:y0 + h, x0:x0 + w] = index
+            depth, index = full_d, full_i
         if self.virtual.map_x is None:
             return depth, index
         return self._resample_depth(depth, index)
+
+    def _window(self, nodes: list) -> tuple[int, int, int, int] | None:
+        """Pinhole-image window (x0, y0, w, h) holding the nodes' projected bounding boxes, in steps of 64 px;
+        None for the whole image (a box reaches behind the near plane); w = 0 when nothing is in view."""
+        pin = self.virtual.pinhole
+        pts = []
+        for node in nodes:
+            if not node.mesh.is_visible:
+                continue
+            T = self.scene.get_pose(node)
+            pts.append(self._corners[node] @ T[:3, :3].T + T[:3, 3])
+        if not pts:
+            return 0, 0, 0, 0
+        p = np.concatenate(pts)
+        if np.any(p[:, 2] <= self._znear):
+            return None
+        u = pin.fx * p[:, 0] / p[:, 2] + pin.cx
+        v = pin.fy * p[:, 1] / p[:, 2] + pin.cy
+        x0, x1 = max(int(np.floor(u.min())) - 2, 0), min(int(np.ceil(u.max())) + 3, pin.width)
+        y0, y1 = max(int(np.floor(v.min())) - 2, 0), min(int(np.ceil(v.max())) + 3, pin.height)
+        if x1 <= x0 or y1 <= y0:
+            return 0, 0, 0, 0
+        w = min(-(-(x1 - x0) // 64) * 64, pin.width)
+        h = min(-(-(y1 - y0) // 64) * 64, pin.height)
+        return min(x0, pin.width - w), min(y0, pin.height - h), w, h
+
+    def _set_viewport(self, x0: int, y0: int, w: int, h: int) -> None:
+        """Render only pinhole pixels [x0, x0 + w) x [y0, y0 + h): shift the principal point, resize."""
+        pin = self.virtual.pinhole
+        self._cam.cx = pin.cx + 0.5 - x0
+        self._cam.cy = pin.cy + 0.5 - y0
+        self._renderer.viewport_width = w
+        self._renderer.viewport_height = h
 
     def _resample_depth(self, depth: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pinhole render -> distorted pixels. Bilinear coverage decides the silhouette (sub-pixel edges);
@@ -196,6 +254,8 @@ class Renderer:
         """Colour (H, W, 3 uint8, RGB) and depth (m) of all visible objects, with lights and anti-aliasing."""
         pr = self._pr
         flags = pr.RenderFlags.SHADOWS_DIRECTIONAL if shadows else pr.RenderFlags.NONE
+        if self._crop:
+            self._set_viewport(0, 0, self.virtual.pinhole.width, self.virtual.pinhole.height)
         color, depth = self._renderer.render(self.scene, flags=flags)
         return (self._to_real(np.ascontiguousarray(color[..., :3]), cv2.INTER_LINEAR),
                 self._to_real(np.ascontiguousarray(depth, dtype=np.float32), cv2.INTER_NEAREST))

@@ -63,6 +63,21 @@ def test_robot_render_matches_raycast(ur5_model, camera, mesh_set):
         assert np.median(err) < 1e-3 and np.mean(err_in < 1e-3) > 0.9
 
 
+def test_robot_partly_out_of_frame_and_behind_camera(ur5_model):
+    """The cropped depth pass falls back to the whole image when the robot reaches behind the camera."""
+    cam = preset("kinect_v2")
+    q = np.array([0.0, -0.3, 0.2, -0.5, 1.2, 0.2])
+    for eye, target in [([0.5, 0.35, 0.35], [0.0, 0.0, 0.3]), ([0.35, 0.0, 0.12], [-0.5, 0.0, 0.1])]:
+        T_camera_base = invert(look_at(eye, target))
+        fk, parts = robot_in_camera(ur5_model, T_camera_base, q, "collision")
+        rr = RobotRenderer(ur5_model, cam, "collision")
+        depth, mask = rr.render(T_camera_base, fk.T_base_geometries)
+        rr.close()
+        _, mask_ref = raycast(cam, parts)
+        assert mask_ref.sum() > 1000
+        assert (mask & mask_ref).sum() / (mask | mask_ref).sum() >= 0.99
+
+
 def test_box_at_known_pose_gives_geometric_depth():
     """A 0.4 m cube whose front face is 1.5 m ahead: depth 1.5 m on exactly the pixels whose centres project
     inside the face (pixel centres at integer coordinates, OpenCV's convention)."""

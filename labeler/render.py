@@ -129,9 +129,11 @@ class Renderer:
                                             for z in (lo[2], hi[2])])
         self._nodes[name] = nodes
 
-    def add_light(self, light, T_camera_light: np.ndarray):
-        """Add a pyrender light posed in the OpenCV camera frame (the light shines along its -z)."""
-        return self.scene.add(light, pose=T_camera_light)
+    def add_directional_light(self, T_camera_light: np.ndarray, color_rgb=(1.0, 1.0, 1.0),
+                              intensity: float = 3.0):
+        """A directional light shining along the z axis of ``T_camera_light`` (an OpenCV-style frame)."""
+        light = self._pr.DirectionalLight(color=np.asarray(color_rgb, float), intensity=float(intensity))
+        return self.scene.add(light, pose=T_camera_light @ _T_CV_GL)
 
     def set_poses(self, name: str, T_camera_parts: np.ndarray) -> None:
         """Pose each part of object ``name``: (n_parts, 4, 4) in the camera frame."""

@@ -109,7 +109,6 @@ def simulate_session(config: SimulateConfig, out: Path, overwrite: bool = False,
     qs = joint_trajectory(rng, model, config.frames)
 
     renderer = Renderer(camera)
-    pr = renderer._pr
     renderer.add_object("robot", geometry_meshes(model.visual))
     floor_color = rng.integers(60, 200, 3)
     wall_color = rng.integers(60, 230, 3)
@@ -123,8 +122,8 @@ def simulate_session(config: SimulateConfig, out: Path, overwrite: bool = False,
     T_base_wall = make_transform(wall_R, [*(away * 2.5), 2.0])
     renderer.set_poses("wall", [T_camera_base @ T_base_wall])
     light_dir = look_at(T_base_camera[:3, 3] + rng.normal(0, 0.5, 3) + [0, 0, 1.5], [0, 0, 0])
-    light = pr.DirectionalLight(color=np.clip(rng.normal(1, 0.08, 3), 0.7, 1), intensity=rng.uniform(2.5, 5))
-    renderer.add_light(light, T_camera_base @ light_dir @ np.diag([1.0, -1.0, -1.0, 1.0]))
+    renderer.add_directional_light(T_camera_base @ light_dir, np.clip(rng.normal(1, 0.08, 3), 0.7, 1),
+                                   rng.uniform(2.5, 5))
     # person path: a line crossing between camera and robot
     cam_xy = T_base_camera[:2, 3]
     mid = cam_xy * rng.uniform(0.35, 0.6)

@@ -24,7 +24,8 @@ def load_mesh_parts(path: str | Path, scale: np.ndarray) -> list[trimesh.Trimesh
             continue
         part = geom.copy()
         part.apply_transform(T)
-        part.apply_scale(1.0) if np.allclose(scale, 1.0) else part.apply_transform(np.diag([*scale, 1.0]))
+        if not np.allclose(scale, 1.0):
+            part.apply_transform(np.diag([*scale, 1.0]))
         parts.append(part)
     if not parts:
         raise InputError("mesh has no triangles", path=path)

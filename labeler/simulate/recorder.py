@@ -97,7 +97,6 @@ def _person(rng: np.random.Generator) -> list[trimesh.Trimesh]:
 
 def simulate_session(config: SimulateConfig, out: Path, overwrite: bool = False, progress=None) -> Path:
     """Write ``out/session`` and ``out/truth.json``; returns ``out``."""
-    import pyrender  # noqa: F401  (imported through Renderer)
 
     rng = np.random.default_rng(config.seed)
     spec: RobotSpec = robot_spec(config.robot)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import json
 import sys
 import time
@@ -10,42 +9,11 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from labeler.errors import InputError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="armsight: see a robot arm in a colour image (label, calibrate, train, predict).")
-console = Console(stderr=True)
-out_console = Console()
-
-
-def _fail(message: str, code: int = 2) -> None:
-    """One line on stderr, non-zero exit, no traceback."""
-    typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(code)
-
-
-def handles_input_errors(fn):
-    """Turn InputError/ValueError/FileNotFoundError into a one-line message and exit code 2."""
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except (InputError, ValueError, FileNotFoundError) as exc:
-            _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
-        except KeyboardInterrupt:
-            _fail("interrupted; nothing was written", 130)
-
-    return wrapper
-
-
-def _progress() -> Progress:
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    console=console)
+from .app import _fail, _progress, app, console, handles_input_errors, out_console  # noqa: F401
 
 
 def _robot_override(robot: Optional[str], urdf: Optional[Path], package_dir: Optional[list[Path]],
@@ -179,6 +147,10 @@ def robots_cmd() -> None:
 
 def main() -> None:
     app()
+
+
+# Commands registered by their own modules (one per capability).
+from . import bag_cmd, calibrate_cmd, estimator_cmd  # noqa: E402,F401
 
 
 if __name__ == "__main__":

@@ -1,5 +1,224 @@
-"""`armsight` commands for estimator (registered on cli.app.app)."""
+"""`armsight` commands for the estimator: train (and transfer), evaluate, predict, export-model."""
 
 from __future__ import annotations
 
-from .app import app, handles_input_errors  # noqa: F401
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+from labeler.errors import InputError
+
+from .app import _fail, _progress, app, console, handles_input_errors, out_console
+
+
+def _warn(message: str) -> None:
+    typer.echo(f"warning: {message}", err=True)
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--input-size must be WIDTHxHEIGHT (e.g. 128x106 or 256x212), got '{text}'") from None
+    return w, h
+
+
+class _TrainProgress:
+    """A rich progress bar per epoch showing the four running losses."""
+
+    def __init__(self, bar):
+        self.bar, self.tasks = bar, {}
+
+    def __call__(self, event: dict) -> None:
+        phase = event["phase"]
+        key = (phase, event.get("epoch"))
+        if key not in self.tasks:
+            label = "feature cache" if phase == "cache" else \
+                f"epoch {event['epoch'] + 1}/{event['epochs']}" + (" validating" if phase == "validate" else "")
+            self.tasks[key] = self.bar.add_task(label, total=event.get("steps"))
+        task = self.tasks[key]
+        desc = None
+        if "losses" in event:
+            losses = event["losses"]
+            desc = (f"epoch {event['epoch'] + 1}/{event['epochs']}  total {losses['total']:.3f}  mask "
+                    f"{losses['mask']:.3f}  joints {losses['joints']:.3f}  base {losses['base']:.3f}  type "
+                    f"{losses['type']:.3f}")
+        self.bar.update(task, completed=event["step"], total=event.get("steps"),
+                        **({"description": desc} if desc else {}))
+
+
+@app.command("train")
+@handles_input_errors
+def train_cmd(
+    datasets: Optional[list[Path]] = typer.Argument(None, help="labelled dataset folders (one model for all "
+                                                               "their robots); not needed with --resume"),
+    out: Path = typer.Option(..., "--out", "-o", help="run folder: checkpoint.pt, config.json, log.csv, "
+                                                      "loss_curves.png"),
+    base_run: Optional[Path] = typer.Option(None, "--from", help="start from this run's model"),
+    transfer: bool = typer.Option(False, help="with --from: freeze the convolutional layers but the last two "
+                                              "of the mask branch, resize the joints and type outputs"),
+    resume: bool = typer.Option(False, help="continue the run in --out from its checkpoint"),
+    overwrite: bool = typer.Option(False, help="replace an existing run folder"),
+    epochs: Optional[int] = typer.Option(None, help="epochs to train [default: 30] (with --resume: a new total)"),
+    batch_size: int = typer.Option(16, help="global mini-batch (shared by data-parallel processes)"),
+    lr: float = typer.Option(1e-3, help="initial learning rate"),
+    lr_final: float = typer.Option(1e-6, help="learning rate the cosine decay ends at"),
+    input_size: str = typer.Option("128x106", help="network input WIDTHxHEIGHT (paper: 256x212)"),
+    width: int = typer.Option(16, help="channels of the first convolution (later layers are multiples)"),
+    val_fraction: float = typer.Option(0.2, help="validation share of the seeded random split"),
+    seed: int = typer.Option(0, help="seed of split, order, augmentation and initialisation"),
+    augment: bool = typer.Option(True, help="colour jitter, noise and blur (no geometric changes)"),
+    w_mask: float = typer.Option(1.0, help="loss weight W_mask"),
+    w_joints: float = typer.Option(1.5, help="loss weight W_Jcoords"),
+    w_base: float = typer.Option(1.5, help="loss weight W_Bcoords"),
+    w_type: float = typer.Option(0.3, help="loss weight W_type"),
+    device: str = typer.Option("auto", help="auto (CUDA when present), cpu, cuda or cuda:N"),
+    workers: int = typer.Option(0, help="DataLoader worker processes"),
+    feature_cache: bool = typer.Option(True, help="transfer: train on cached frozen-layer outputs"),
+    cache_mb: float = typer.Option(1024.0, help="feature cache memory budget (MB); beyond it, on disk"),
+    nproc: int = typer.Option(1, help="data-parallel CPU processes on this machine (gloo); for GPUs or "
+                                      "several machines use torchrun (README)"),
+) -> None:
+    """Train the multi-objective CNN on labelled datasets, transfer it to a new robot, or resume a run."""
+    from estimator.distributed import dist_from_env, spawn_train, train_from_env
+    from estimator.losses import LossWeights
+    from estimator.train import TrainConfig, TrainingInterrupted, resume_config
+
+    if resume:
+        config = resume_config(out, epochs=epochs, device=device if device != "auto" else None,
+                               workers=workers or None)
+        if datasets:
+            config.datasets = [str(d) for d in datasets]
+    else:
+        if not datasets:
+            raise InputError("give at least one DATASET (or --resume a run)")
+        if transfer and base_run is None:
+            raise InputError("--transfer needs --from BASE_RUN")
+        w, h = _parse_size(input_size)
+        config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), input_width=w, input_height=h,
+                             width=width, epochs=30 if epochs is None else epochs, batch_size=batch_size, lr=lr,
+                             lr_final=lr_final, val_fraction=val_fraction, seed=seed, augment=augment,
+                             weights=LossWeights(w_mask, w_joints, w_base, w_type), device=device, workers=workers,
+                             base_run=str(base_run) if base_run else None, transfer=transfer,
+                             feature_cache=feature_cache, cache_mb=cache_mb)
+    if nproc < 1:
+        raise InputError(f"--nproc must be >= 1, got {nproc}")
+    if nproc > 1:
+        console.print(f"training with {nproc} gloo processes (rank 0 writes {out})")
+        spawn_train(config, nproc, resume=resume, overwrite=overwrite)
+        typer.echo(f"trained {config.epochs} epochs into {out}")
+        return
+    info = dist_from_env()
+    is_main = info is None or info.is_main
+    try:
+        with _progress() as bar:
+            result = train_from_env(config, resume=resume, overwrite=overwrite,
+                                    progress=_TrainProgress(bar) if is_main else None, warn=_warn)
+    except TrainingInterrupted as exc:
+        _fail(f"interrupted at epoch {exc.epoch + 1}, step {exc.step}: saved {exc.checkpoint}; continue with "
+              f"`armsight train --out {out} --resume`", 130)
+    if not is_main:
+        return
+    for note in result.notes:
+        console.print(note)
+    if result.log:
+        last = result.log[-1]
+        table = Table(title=f"armsight train: epoch {last['epoch']}")
+        table.add_column("loss")
+        table.add_column("train", justify="right")
+        table.add_column("validation", justify="right")
+        for term in ("total", "mask", "joints", "base", "type"):
+            table.add_row(term, f"{last[f'train_{term}']:.4f}", f"{last.get(f'val_{term}', float('nan')):.4f}")
+        out_console.print(table)
+        if "val_joint_error_median_cm" in last:
+            out_console.print(f"validation: joint error median {last['val_joint_error_median_cm']:.2f} cm, base "
+                              f"{last['val_base_error_median_cm']:.2f} cm, mask accuracy "
+                              f"{100 * last['val_mask_accuracy']:.1f} %; {last['images_per_s']:.1f} images/s")
+    typer.echo(f"wrote {out}/checkpoint.pt, log.csv, loss_curves.png ({result.epochs_done} epochs)")
+
+
+@app.command("evaluate")
+@handles_input_errors
+def evaluate_cmd(
+    run: Path = typer.Argument(..., help="run folder (or checkpoint.pt)"),
+    datasets: list[Path] = typer.Argument(..., help="labelled dataset folders to evaluate on"),
+    report: Path = typer.Option(..., "--report", "-r", help="folder for metrics.json, report.md, plots, overlays"),
+    overwrite: bool = typer.Option(False, help="replace an existing report folder"),
+    overlays: int = typer.Option(12, help="overlay images to write"),
+    batch_size: int = typer.Option(16, help="images per forward pass"),
+    device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:N"),
+) -> None:
+    """Mask accuracy/IoU, type accuracy, joint and base errors, ADD/AUC, forward time; report and overlays."""
+    from estimator.evaluate import EvaluateConfig, evaluate_run
+
+    config = EvaluateConfig(str(run), [str(d) for d in datasets], str(report), batch_size=batch_size,
+                            overlays=overlays, device=device)
+    with _progress() as bar:
+        task = bar.add_task("evaluating", total=None)
+        m = evaluate_run(config, overwrite=overwrite, warn=_warn,
+                         progress=lambda d, t: bar.update(task, completed=d, total=t))
+    table = Table(title=f"armsight evaluate: {m['images']} images")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    for label, value in (("mask pixel accuracy", f"{100 * m['mask_pixel_accuracy']:.2f} %"),
+                         ("mask IoU", f"{m['mask_iou']:.3f}"),
+                         ("type accuracy", f"{100 * m['type_accuracy']:.1f} %"),
+                         ("joint error median / mean", f"{m['joint_error_median_cm']:.2f} / "
+                                                       f"{m['joint_error_mean_cm']:.2f} cm"),
+                         ("ADD mean", f"{m['add_mean_mm']:.1f} mm"), ("ADD AUC 0-100 mm", f"{m['add_auc_0_100mm']:.3f}"),
+                         ("base error median", f"{m['base_error_median_cm']:.2f} cm"),
+                         ("forward batch 1 / 32", f"{m['forward_ms_per_image']['batch_1']:.2f} / "
+                                                  f"{m['forward_ms_per_image']['batch_32']:.2f} ms/image")):
+        table.add_row(label, value)
+    out_console.print(table)
+    typer.echo(f"wrote {report}/metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/")
+
+
+@app.command("predict")
+@handles_input_errors
+def predict_cmd(
+    run: Path = typer.Argument(..., help="run folder (or checkpoint.pt)"),
+    images: list[Path] = typer.Argument(..., help="image files or folders of images"),
+    out: Path = typer.Option(..., "--out", "-o", help="folder for NAME.json, NAME_mask.png, NAME_overlay.png"),
+    camera: Optional[Path] = typer.Option(None, help="camera JSON (or a session.json) for projecting joints; "
+                                                     "default: the training dataset's camera"),
+    overwrite: bool = typer.Option(False, help="replace an existing output folder"),
+    device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:N"),
+) -> None:
+    """Mask, robot type, base and joint positions (camera frame) for each image, with an overlay."""
+    from labeler.camera import load_camera
+    from estimator.predict import predict_images
+
+    cam = None
+    if camera is not None:
+        if not camera.is_file():
+            raise InputError("camera file not found", path=camera)
+        try:
+            cam = load_camera(camera)
+        except (ValueError, KeyError) as exc:
+            raise InputError(f"not a camera: {exc}", path=camera) from None
+    with _progress() as bar:
+        task = bar.add_task("predicting", total=None)
+        records = predict_images(run, images, out, cam, overwrite=overwrite, device=device, warn=_warn,
+                                 progress=lambda d, t: bar.update(task, completed=d, total=t))
+    for r in records:
+        out_console.print(f"{Path(r['image']).name}: {r['robot']} ({r['type_probabilities'][r['robot']]:.2f}), "
+                          f"base {', '.join(f'{v:.3f}' for v in r['base_camera_m'])} m, mask "
+                          f"{100 * r['mask_fraction']:.1f} %")
+    typer.echo(f"wrote {len(records)} predictions to {out}")
+
+
+@app.command("export-model")
+@handles_input_errors
+def export_model_cmd(
+    run: Path = typer.Argument(..., help="run folder (or checkpoint.pt)"),
+    onnx: Path = typer.Option(..., "--onnx", help="ONNX file to write"),
+    overwrite: bool = typer.Option(False, help="replace an existing file"),
+) -> None:
+    """Export the model to ONNX and check onnxruntime reproduces PyTorch's outputs."""
+    from estimator.onnx import export_run
+
+    diffs = export_run(run, onnx, overwrite=overwrite)
+    typer.echo(f"wrote {onnx}; onnxruntime vs PyTorch max abs difference {max(diffs.values()):.2e}")

@@ -89,26 +89,63 @@ def export(
 @app.command()
 @handles_input_errors
 def simulate(
-    out: Path = typer.Option(..., "--out", "-o", help="folder to write (session/, truth.json)"),
+    out: Path = typer.Option(..., "--out", "-o", help="folder to write (session/, calibration_capture/, truth.json)"),
     robot: str = typer.Option("ur5", help="registry robot"),
-    frames: int = typer.Option(40, help="frames to record"),
+    frames: int = typer.Option(200, help="frames per recording"),
     seed: int = typer.Option(0, help="random seed (same seed, same files)"),
+    recordings: int = typer.Option(1, help="independent recordings (own camera, room, lights), in recording_NNN/"),
+    marker: str = typer.Option("aruco", help="calibration target on the flange: aruco or charuco"),
+    capture_frames: Optional[int] = typer.Option(None, help="calibration capture poses (default: 15-40, drawn)"),
+    capture: bool = typer.Option(True, help="write the calibration capture"),
+    occluder_probability: float = typer.Option(0.5, help="chance of each of two people walking through"),
+    second_robot_probability: float = typer.Option(0.35, help="chance of a second, unlabelled robot"),
+    workers: int = typer.Option(0, help="worker processes (0: one per core, up to 2)"),
+    backend: Optional[str] = typer.Option(None, help="OpenGL platform: egl (default) or osmesa"),
     overwrite: bool = typer.Option(False, help="replace an existing output"),
 ) -> None:
-    """Write a synthetic RGB-D session of a robot with its truth (a first version: see README)."""
+    """Write synthetic Kinect v2 recordings of a robot with their truth (and a calibration capture)."""
+    import os
+
     from labeler.robots import robot_spec
-    from labeler.simulate.recorder import SimulateConfig, simulate_session
+    from labeler.simulate.recorder import MARKERS, SimulateConfig, simulate as run_simulation
 
     if frames <= 0:
         raise InputError(f"--frames must be a positive integer, got {frames}")
     if seed < 0:
         raise InputError(f"--seed must be a non-negative integer, got {seed}")
+    if recordings <= 0:
+        raise InputError(f"--recordings must be a positive integer, got {recordings}")
+    if capture_frames is not None and not 3 <= capture_frames <= 500:
+        raise InputError(f"--capture-frames must be between 3 and 500, got {capture_frames}")
+    if marker not in MARKERS:
+        raise InputError(f"--marker must be one of {', '.join(MARKERS)}, got '{marker}'")
+    for name, p in (("--occluder-probability", occluder_probability),
+                    ("--second-robot-probability", second_robot_probability)):
+        if not 0.0 <= p <= 1.0:
+            raise InputError(f"{name} must be within 0..1, got {p}")
+    if out.exists() and not overwrite:
+        raise InputError(f"{out}: output exists; pass --overwrite to replace it")
     robot_spec(robot)
+    workers = workers or min(os.cpu_count() or 1, 2)
+    config = SimulateConfig(robot=robot, frames=frames, seed=seed, recordings=recordings, marker=marker,
+                            capture_frames=capture_frames, capture=capture,
+                            occluder_probability=occluder_probability,
+                            second_robot_probability=second_robot_probability, workers=workers, backend=backend)
+    t0 = time.perf_counter()
     with _progress() as bar:
-        task = bar.add_task(f"simulating {robot}", total=frames)
-        simulate_session(SimulateConfig(robot, frames, seed), out, overwrite=overwrite,
-                         progress=lambda d, t: bar.update(task, completed=d))
-    typer.echo(f"wrote {out}/session and {out}/truth.json")
+        task = bar.add_task(f"simulating {robot}", total=None)
+        summaries = run_simulation(config, out, overwrite=overwrite,
+                                   progress=lambda d, t: bar.update(task, completed=d, total=t))
+    seconds = time.perf_counter() - t0
+    table = Table(title=f"armsight simulate: {out}")
+    for col in ("recording", "camera m", "coverage %", "people", "2nd robot", "occluded frames", "capture"):
+        table.add_column(col, justify="right")
+    for k, s in enumerate(summaries):
+        table.add_row(str(k), f"{s['distance_m']:.2f}", f"{100 * s['coverage_mean']:.1f}", str(s["people"]),
+                      str(s["second_robot"] or "-"), str(s["frames_occluded"]), str(s["capture_frames"]))
+    out_console.print(table)
+    n = frames * recordings + sum(s["capture_frames"] for s in summaries)
+    typer.echo(f"wrote {out} ({n} frames in {seconds:.1f} s)")
 
 
 @app.command()
@@ -146,7 +183,24 @@ def robots_cmd() -> None:
 
 
 def main() -> None:
-    app()
+    """Entry point: usage errors (a bad option value) come as one line like every other error."""
+    # typer 0.29 vendors click; its exceptions live in typer._click (UsageError is BadParameter's base)
+    UsageError = typer.BadParameter.__mro__[1]
+    NoArgsIsHelp = getattr(sys.modules[UsageError.__module__], "NoArgsIsHelpError", ())
+
+    command = typer.main.get_command(app)
+    try:
+        code = command.main(standalone_mode=False, prog_name="armsight")
+    except NoArgsIsHelp as exc:
+        typer.echo(exc.ctx.get_help() if exc.ctx else str(exc))
+        sys.exit(0)
+    except UsageError as exc:
+        typer.echo("error: " + " ".join(exc.format_message().split()), err=True)
+        sys.exit(2)
+    except typer.Abort:
+        typer.echo("error: interrupted", err=True)
+        sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 # Commands registered by their own modules (one per capability).

@@ -32,17 +32,30 @@ def load_mesh_parts(path: str | Path, scale: np.ndarray) -> list[trimesh.Trimesh
     return parts
 
 
-def geometry_meshes(geom_model) -> list[list[trimesh.Trimesh]]:
+def _recolored(parts: list[trimesh.Trimesh], rgb) -> list[trimesh.Trimesh]:
+    color = np.array([*(np.asarray(rgb) * 255).round(), 255], dtype=np.uint8)
+    out = []
+    for p in parts:
+        p = trimesh.Trimesh(p.vertices, p.faces, process=False)
+        p.visual = trimesh.visual.ColorVisuals(p, face_colors=np.tile(color, (len(p.faces), 1)))
+        out.append(p)
+    return out
+
+
+def geometry_meshes(geom_model, colors: tuple[tuple[str, tuple], ...] = ()) -> list[list[trimesh.Trimesh]]:
     """For each geometry object of a Pinocchio GeometryModel: its mesh parts in the geometry frame.
 
-    Primitive shapes (boxes, cylinders, spheres) become trimesh primitives of the same size.
+    Primitive shapes (boxes, cylinders, spheres) become trimesh primitives of the same size. ``colors``
+    ((geometry-name prefix, RGB 0..1), ...) paints matching geometries (a RobotSpec's ``mesh_colors``).
     """
     import coal
 
     out = []
     for g in geom_model.geometryObjects:
+        paint = next((rgb for prefix, rgb in colors if g.name.startswith(prefix + "_") or g.name == prefix), None)
         if g.meshPath and Path(g.meshPath).suffix:
-            out.append(load_mesh_parts(g.meshPath, np.asarray(g.meshScale)))
+            parts = load_mesh_parts(g.meshPath, np.asarray(g.meshScale))
+            out.append(_recolored(parts, paint) if paint is not None else parts)
             continue
         shape = g.geometry
         if isinstance(shape, coal.Box):

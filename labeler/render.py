@@ -52,6 +52,21 @@ def default_backend() -> str:
     return os.environ.get("ARMSIGHT_RENDER_BACKEND", os.environ.get("PYOPENGL_PLATFORM", "egl"))
 
 
+class _InsertionOrderedSet(dict):
+    """A set that iterates in insertion order. pyrender keeps its mesh nodes in a plain set and breaks
+    draw-order ties (equal distance to the camera) by its iteration order, which follows memory addresses:
+    with it, a pixel where two surfaces meet could differ from run to run."""
+
+    def add(self, item) -> None:
+        self[item] = None
+
+    def remove(self, item) -> None:
+        del self[item]
+
+    def discard(self, item) -> None:
+        self.pop(item, None)
+
+
 @dataclass(frozen=True)
 class VirtualCamera:
     """Pinhole camera the scene is rendered through, and the maps back to the real (distorted) pixels."""
@@ -103,6 +118,7 @@ class Renderer:
         self.virtual = virtual_camera(camera, supersample)
         pin = self.virtual.pinhole
         self.scene = pr.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[ambient] * 3)
+        self.scene._mesh_nodes = _InsertionOrderedSet()
         cam = pr.IntrinsicsCamera(pin.fx, pin.fy, pin.cx + 0.5, pin.cy + 0.5, znear=znear_m, zfar=zfar_m)
         self._cam = cam
         self.scene.add(cam, pose=_T_CV_GL)
@@ -252,15 +268,44 @@ class Renderer:
         out_d = np.where(near_i > 0, out_d, 0).astype(np.float32)
         return out_d, near_i
 
-    def render_color(self, shadows: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """Colour (H, W, 3 uint8, RGB) and depth (m) of all visible objects, with lights and anti-aliasing."""
+    def render_color(self, shadows: bool = False, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Colour (H, W, 3 uint8, RGB) and depth (m) of all visible objects, with lights and anti-aliasing.
+
+        ``scale`` < 1 renders the virtual pinhole image at that fraction of its size before resampling (a
+        fraction of the cost; 1 / supersample gives about the real image's resolution). Needs framebuffer
+        resizing (EGL); without it the full size is rendered.
+        """
         pr = self._pr
         flags = pr.RenderFlags.SHADOWS_DIRECTIONAL if shadows else pr.RenderFlags.NONE
+        pin = self.virtual.pinhole
+        if not self._crop:
+            scale = 1.0
         if self._crop:
-            self._set_viewport(0, 0, self.virtual.pinhole.width, self.virtual.pinhole.height)
-        color, depth = self._renderer.render(self.scene, flags=flags)
-        return (self._to_real(np.ascontiguousarray(color[..., :3]), cv2.INTER_LINEAR),
-                self._to_real(np.ascontiguousarray(depth, dtype=np.float32), cv2.INTER_NEAREST))
+            self._set_viewport(0, 0, pin.width, pin.height)
+        if scale != 1.0:
+            w, h = int(np.ceil(pin.width * scale)), int(np.ceil(pin.height * scale))
+            cam = self._cam
+            cam.fx, cam.fy = pin.fx * scale, pin.fy * scale
+            # OpenGL pixel centres sit at +0.5: pinhole pixel x maps to (x + 0.5) * scale - 0.5
+            cam.cx, cam.cy = (pin.cx + 0.5) * scale, (pin.cy + 0.5) * scale
+            self._renderer.viewport_width, self._renderer.viewport_height = w, h
+        try:
+            color, depth = self._renderer.render(self.scene, flags=flags)
+        finally:
+            if scale != 1.0:
+                self._cam.fx, self._cam.fy = pin.fx, pin.fy
+                self._set_viewport(0, 0, pin.width, pin.height)
+        color = np.ascontiguousarray(color[..., :3])
+        depth = np.ascontiguousarray(depth, dtype=np.float32)
+        if scale == 1.0:
+            return self._to_real(color, cv2.INTER_LINEAR), self._to_real(depth, cv2.INTER_NEAREST)
+        if self.virtual.map_x is None:
+            map_x, map_y = np.meshgrid(np.arange(pin.width, dtype=np.float32), np.arange(pin.height, dtype=np.float32))
+        else:
+            map_x, map_y = self.virtual.map_x, self.virtual.map_y
+        map_x, map_y = (map_x + 0.5) * scale - 0.5, (map_y + 0.5) * scale - 0.5
+        return (cv2.remap(color, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0),
+                cv2.remap(depth, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0))
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -35,6 +35,8 @@ class RobotSpec:
     link_color: RGB = (0.7, 0.7, 0.7)
     accent_color: RGB = (0.3, 0.4, 0.6)
     description: str = ""
+    # (link-name prefix, RGB 0..1) for visual meshes whose files carry no colour of their own
+    mesh_colors: tuple[tuple[str, RGB], ...] = ()
 
     @property
     def dof(self) -> int:
@@ -79,7 +81,9 @@ def _iiwa() -> RobotSpec:
     urdf = folder / "model.urdf"
     return RobotSpec("iiwa", urdf, (folder,), tuple(f"lbr_iiwa_joint_{i}" for i in range(1, 8)),
                      urdf_root_link(urdf), "lbr_iiwa_link_7", link_color=(0.92, 0.92, 0.9),
-                     accent_color=(1.0, 0.45, 0.0), description="KUKA LBR iiwa 14 R820 (7 joints)")
+                     accent_color=(1.0, 0.45, 0.0), description="KUKA LBR iiwa 14 R820 (7 joints)",
+                     mesh_colors=tuple((f"lbr_iiwa_link_{i}", (0.93, 0.93, 0.91)) for i in range(1, 7))
+                     + (("lbr_iiwa_link_0", (0.25, 0.25, 0.27)), ("lbr_iiwa_link_7", (0.95, 0.45, 0.05))))
 
 
 _REGISTRY = {"ur3": lambda: _ur("ur3"), "ur5": lambda: _ur("ur5"), "ur10": lambda: _ur("ur10"),

@@ -14,11 +14,13 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 @pytest.fixture(scope="session")
 def sim_ur5(tmp_path_factory) -> Path:
-    """A 6-frame UR5 recording (session/, truth.json, calibration_true.json) with a person walking by."""
+    """A 6-frame UR5 recording (session/, calibration_capture/ of 16 ArUco poses, truth/, truth.json,
+    calibration_true.json) with people walking by and a second robot."""
     from labeler.simulate.recorder import SimulateConfig, simulate_session
 
     out = tmp_path_factory.mktemp("sim") / "ur5"
-    simulate_session(SimulateConfig("ur5", frames=6, seed=3, occluder_probability=1.0), out)
+    simulate_session(SimulateConfig("ur5", frames=6, seed=3, occluder_probability=1.0,
+                                    second_robot_probability=1.0, capture_frames=16), out)
     return out
 
 
@@ -32,3 +34,17 @@ def ur5_model():
 
 def truth_T_camera_base(sim: Path) -> np.ndarray:
     return np.array(json.loads((sim / "truth.json").read_text())["T_camera_base"])
+
+
+def assert_clean_failure(result, out: Path, *words: str) -> str:
+    """A CLI run failed as bad input should: exit 2, one ``error:`` line holding ``words``, no traceback,
+    no output and no temporary folder left behind. Returns the error line."""
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.output.strip().splitlines() if line.startswith("error:")]
+    assert len(lines) == 1, result.output
+    assert "Traceback" not in result.output
+    for w in words:
+        assert w in lines[0], lines[0]
+    assert not out.exists()
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.tmp")]
+    return lines[0]

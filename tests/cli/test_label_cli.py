@@ -12,6 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
+from tests.conftest import assert_clean_failure
 
 runner = CliRunner()
 
@@ -29,17 +30,6 @@ def case(sim_ur5, tmp_path):
 def run_label(session, calib, out, *extra):
     return runner.invoke(app, ["label", str(session), "--calibration", str(calib), "--out", str(out),
                                "--workers", "1", *extra])
-
-
-def assert_clean_failure(result, out: Path, *words: str):
-    assert result.exit_code == 2, result.output
-    lines = [line for line in result.output.strip().splitlines() if line.startswith("error:")]
-    assert len(lines) == 1, result.output
-    assert "Traceback" not in result.output
-    for w in words:
-        assert w in lines[0], lines[0]
-    assert not out.exists()
-    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.tmp")]
 
 
 def test_label_writes_dataset_and_overlays(case, tmp_path):
@@ -61,8 +51,9 @@ def _rewrite_csv(session: Path, fn):
 
 
 def _set_value(lines, row, col, value):
+    """Set joint column ``col`` (1 = q0) of ``row``, whether or not the file has a stamp column."""
     parts = lines[row].split(",")
-    parts[col] = value
+    parts[lines[0].split(",").index("q0") + col - 1] = value
     lines[row] = ",".join(parts)
     return lines
 

@@ -1,0 +1,65 @@
+"""Run folders and checkpoints: one file holds model, optimizer, scheduler, epoch, config and robot metadata.
+
+RUN_DIR/checkpoint.pt is rewritten (atomically) after every epoch and on Ctrl-C. It holds only plain
+types and tensors, so ``torch.load(weights_only=True)`` reads it.
+"""
+
+from __future__ import annotations
+
+import pickle
+import zipfile
+from pathlib import Path
+
+import torch
+
+from labeler.dataset import atomic_file
+from labeler.errors import InputError
+
+from .model import ModelConfig, MultiObjectiveNet
+
+FORMAT = "armsight-estimator/1"
+CHECKPOINT = "checkpoint.pt"
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    with atomic_file(path) as tmp:
+        torch.save(dict(state, format=FORMAT), tmp)
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
+    """Read a checkpoint; InputError naming the file if it is missing, corrupt or not ours."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT
+    if not path.is_file():
+        raise InputError("no checkpoint (not an armsight run folder)", path=path)
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError, OSError) as exc:
+        raise InputError(f"corrupt checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0][:120]})",
+                         path=path) from None
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise InputError(f"not an armsight checkpoint (expected format {FORMAT})", path=path)
+    for key in ("model", "model_config", "meta", "config"):
+        if key not in state:
+            raise InputError(f"checkpoint has no '{key}'", path=path)
+    return state
+
+
+def model_from_checkpoint(state: dict, path: object = None) -> MultiObjectiveNet:
+    """Rebuild the network of a checkpoint (in eval mode, on the CPU)."""
+    model = MultiObjectiveNet(ModelConfig.from_json(state["model_config"]))
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as exc:
+        raise InputError(f"checkpoint weights do not fit its model config: {str(exc).splitlines()[0][:160]}",
+                         path=path) from None
+    return model.eval()
+
+
+def load_run(run_dir: str | Path, device: str | torch.device = "cpu") -> tuple[MultiObjectiveNet, dict]:
+    """(model on ``device`` in eval mode, run metadata) of a run folder or checkpoint file."""
+    path = Path(run_dir)
+    state = load_checkpoint(path)
+    model = model_from_checkpoint(state, path).to(device)
+    return model, state["meta"]

@@ -1,0 +1,233 @@
+"""Labelled datasets (../shared/contract.md) as torch tensors: loading, validation, resizing, augmentation.
+
+Images are resized to the model's input size (cv2 INTER_AREA) and scaled to 0..1; masks are resized the
+same way and thresholded at 0.5. Joint and base positions are 3D in the camera frame (m), so resizing
+leaves them unchanged. Robots with fewer joints than the model are padded with zeros and ``joint_valid``
+0, which the joints loss leaves out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from labeler.dataset import Dataset, Sample, read_dataset
+from labeler.errors import InputError
+
+
+@dataclass(frozen=True)
+class Item:
+    """One sample of one dataset, with the camera size (px) its images have."""
+
+    dataset: Dataset
+    sample: Sample
+    image_size: tuple[int, int]
+
+    def camera(self) -> dict:
+        cams = self.dataset.meta.get("cameras") or {}
+        return cams.get(self.sample.session) or self.dataset.meta["camera"]
+
+
+@dataclass
+class LoadedData:
+    """Every sample of the datasets read, and the robots they hold (name -> joint names)."""
+
+    items: list[Item]
+    robots: dict[str, list[str]]
+    paths: list[Path] = field(default_factory=list)
+
+    @property
+    def image_sizes(self) -> set[tuple[int, int]]:
+        return {it.image_size for it in self.items}
+
+
+def load_datasets(paths: list[str | Path], check_files: bool = True) -> LoadedData:
+    """Read and validate dataset folders; InputError naming the file and problem on bad input."""
+    items: list[Item] = []
+    robots: dict[str, list[str]] = {}
+    if not paths:
+        raise InputError("no dataset given")
+    for path in map(Path, paths):
+        ds = read_dataset(path)
+        if not ds.samples:
+            raise InputError("samples.jsonl has no samples", path=path / "samples.jsonl")
+        meta_robots = ds.meta.get("robots")
+        if not isinstance(meta_robots, dict) or not meta_robots:
+            raise InputError("dataset.json has no 'robots'", path=path / "dataset.json")
+        if not isinstance(ds.meta.get("camera"), dict):
+            raise InputError("dataset.json has no 'camera'", path=path / "dataset.json")
+        for name, info in meta_robots.items():
+            joints = list(info.get("joints") or [])
+            if not joints:
+                raise InputError(f"robot '{name}' lists no joints", path=path / "dataset.json")
+            if name in robots and robots[name] != joints:
+                raise InputError(f"robot '{name}' has joints {joints}, another dataset has {robots[name]}",
+                                 path=path / "dataset.json")
+            robots[name] = joints
+        for line, s in enumerate(ds.samples, start=1):
+            where = f"{path / 'samples.jsonl'} line {line}"
+            if s.robot not in meta_robots:
+                raise InputError(f"{where}: robot '{s.robot}' is not in dataset.json's robots")
+            n = len(robots[s.robot])
+            if np.shape(s.joints_camera_m) != (n, 3):
+                raise InputError(f"{where}: joints_camera_m has shape {np.shape(s.joints_camera_m)}, "
+                                 f"{s.robot} has {n} joints")
+            if np.shape(s.base_camera_m) != (3,):
+                raise InputError(f"{where}: base_camera_m must have 3 values")
+            if check_files:
+                for rel in (s.rgb, s.mask):
+                    if not (path / rel).is_file():
+                        raise InputError(f"file listed on line {line} of samples.jsonl is missing", path=path / rel)
+            item = Item(ds, s, (0, 0))
+            cam = item.camera()
+            items.append(Item(ds, s, (int(cam["width"]), int(cam["height"]))))
+    return LoadedData(items, robots, [Path(p) for p in paths])
+
+
+@dataclass
+class Augment:
+    """Photometric augmentation only (geometry untouched, so every label stays valid)."""
+
+    brightness: float = 0.25      # multiply by 1 +- this
+    contrast: float = 0.25        # blend towards the image mean by 1 +- this
+    saturation: float = 0.25      # blend towards grey by 1 +- this
+    noise_std_max: float = 0.03   # Gaussian pixel noise, std drawn from 0..this (0..1 pixel units)
+    blur_probability: float = 0.3  # Gaussian blur, sigma 0.5..1.2 px
+
+    def __call__(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """(H, W, 3) float32 0..1 -> augmented copy, clipped to 0..1."""
+        x = image * rng.uniform(1 - self.brightness, 1 + self.brightness)
+        mean = x.mean()
+        x = (x - mean) * rng.uniform(1 - self.contrast, 1 + self.contrast) + mean
+        grey = x @ np.array([0.299, 0.587, 0.114], np.float32)
+        x = (x - grey[..., None]) * rng.uniform(1 - self.saturation, 1 + self.saturation) + grey[..., None]
+        if rng.random() < self.blur_probability:
+            x = cv2.GaussianBlur(x, (0, 0), float(rng.uniform(0.5, 1.2)))
+        x = x + rng.normal(0.0, rng.uniform(0.0, self.noise_std_max), x.shape).astype(np.float32)
+        return np.clip(x, 0.0, 1.0).astype(np.float32)
+
+
+def resize_rgb(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) uint8 RGB -> (height, width, 3) uint8 at ``size`` = (width, height)."""
+    if image.shape[1] == size[0] and image.shape[0] == size[1]:
+        return image
+    return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+
+
+def resize_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Boolean mask -> boolean mask at ``size`` = (width, height) (area-averaged, then >= 0.5)."""
+    if mask.shape[1] == size[0] and mask.shape[0] == size[1]:
+        return mask.astype(bool)
+    return cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
+
+
+def image_tensor(image_rgb: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
+    """uint8 RGB image of any size -> (3, height, width) float tensor in 0..1 at the model's input size."""
+    return torch.from_numpy(resize_rgb(image_rgb, size).astype(np.float32) / 255.0).permute(2, 0, 1).contiguous()
+
+
+class ArmDataset(torch.utils.data.Dataset):
+    """Items as model inputs and targets.
+
+    Yields dicts: ``image`` (3, H, W) 0..1, ``mask`` (H, W) 0/1, ``joints`` (J, 3) m, ``joint_valid`` (J,),
+    ``base`` (3,) m, ``type`` (robot class index), ``index``. Decoded, resized images are kept in memory
+    up to ``cache_mb``. Augmentation is seeded by (seed, epoch, index): the same sample gets the same
+    augmentation in any process, worker or resumed run.
+    """
+
+    def __init__(self, items: list[Item], robots: list[str], n_joints: int, size: tuple[int, int],
+                 augment: Augment | None = None, seed: int = 0, cache_mb: float = 512.0):
+        self.items = items
+        self.robots = list(robots)
+        self.n_joints = n_joints
+        self.size = size
+        self.augment = augment
+        self.seed = seed
+        self.epoch = 0
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._cache_budget = int(cache_mb * 2**20)
+        self._cache_bytes = 0
+        for it in items:
+            if it.sample.robot not in self.robots:
+                raise InputError(f"robot '{it.sample.robot}' is not one of the model's robots {self.robots}")
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def load(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """(H, W, 3) uint8 RGB and (H, W) bool mask at the input size."""
+        if index in self._cache:
+            return self._cache[index]
+        it = self.items[index]
+        rgb = resize_rgb(it.dataset.load_rgb(it.sample), self.size)
+        mask = resize_mask(it.dataset.load_mask(it.sample), self.size)
+        if self._cache_bytes + rgb.nbytes + mask.nbytes <= self._cache_budget:
+            self._cache[index] = (rgb, mask)
+            self._cache_bytes += rgb.nbytes + mask.nbytes
+        return rgb, mask
+
+    def targets(self, index: int) -> dict[str, torch.Tensor]:
+        s = self.items[index].sample
+        joints = np.zeros((self.n_joints, 3), np.float32)
+        valid = np.zeros(self.n_joints, np.float32)
+        j = np.asarray(s.joints_camera_m, np.float32)
+        joints[: len(j)] = j
+        valid[: len(j)] = 1.0
+        return {"joints": torch.from_numpy(joints), "joint_valid": torch.from_numpy(valid),
+                "base": torch.tensor(s.base_camera_m, dtype=torch.float32),
+                "type": torch.tensor(self.robots.index(s.robot), dtype=torch.long),
+                "index": torch.tensor(index, dtype=torch.long)}
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        rgb, mask = self.load(index)
+        image = rgb.astype(np.float32) / 255.0
+        if self.augment is not None:
+            image = self.augment(image, np.random.default_rng([self.seed, self.epoch, index]))
+        out = {"image": torch.from_numpy(image).permute(2, 0, 1).contiguous(),
+               "mask": torch.from_numpy(mask.astype(np.float32))}
+        out.update(self.targets(index))
+        return out
+
+
+def split_indices(n: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """Seeded random split into (train, validation) index lists (the paper's 80/20)."""
+    if n < 2 or val_fraction <= 0:
+        return list(range(n)), []
+    perm = np.random.default_rng(seed).permutation(n)
+    n_val = min(n - 1, max(1, int(round(n * val_fraction))))
+    return sorted(perm[n_val:].tolist()), sorted(perm[:n_val].tolist())
+
+
+def collate(rows: list[dict]) -> dict[str, torch.Tensor]:
+    return {k: torch.stack([r[k] for r in rows]) for k in rows[0]}
+
+
+class WarnOnce:
+    """Calls ``warn(message)`` the first time each message key comes."""
+
+    def __init__(self, warn=None):
+        self.warn = warn or (lambda message: None)
+        self.seen: set[str] = set()
+
+    def __call__(self, key: str, message: str) -> None:
+        if key not in self.seen:
+            self.seen.add(key)
+            self.warn(message)
+
+
+def warn_sizes(meta: dict, sizes: set, warn_once: WarnOnce) -> None:
+    """Warn (once per size) about images of another size than the run's training images."""
+    trained = {tuple(s) for s in meta.get("source_sizes", [])}
+    w, h = meta["input_size"]
+    for size in sorted(sizes):
+        if trained and size not in trained:
+            warn_once(f"size{size}", f"images are {size[0]}x{size[1]}, the model was trained on "
+                                     f"{' / '.join(f'{a}x{b}' for a, b in sorted(trained))} images: resizing to "
+                                     f"{w}x{h} (3D outputs assume the training camera's view)")

@@ -1,0 +1,179 @@
+"""Pictures and text people look at: loss curves, per-joint errors, the ADD CDF, overlays, the markdown report.
+
+Overlays follow the paper's figure: true joints as green crosses, predicted joints as red circles, the base
+in magenta (true: cross, predicted: circle), the predicted mask tinted blue.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from labeler.camera import CameraIntrinsics, project_points  # noqa: E402
+from labeler.dataset import atomic_file  # noqa: E402
+
+from .losses import TERMS  # noqa: E402
+
+TRUE_JOINT_BGR = (0, 200, 0)
+PRED_JOINT_BGR = (0, 0, 255)
+BASE_BGR = (255, 0, 255)
+MASK_RGB = np.array([40, 120, 255], np.float32)
+
+
+def _save(fig, path: Path) -> None:
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def plot_loss_curves(log: list[dict], path: Path) -> None:
+    """Total and the four named losses per epoch, training and validation (log rows of train.py)."""
+    epochs = [r["epoch"] for r in log]
+    fig, axes = plt.subplots(1, 5, figsize=(17, 3.2))
+    for ax, term in zip(axes, ("total", *TERMS)):
+        for split, style in (("train", "-o"), ("val", "--s")):
+            key = f"{split}_{term}"
+            if any(key in r for r in log):
+                ax.plot(epochs, [r.get(key, np.nan) for r in log], style, ms=3, label=split)
+        ax.set_title(term)
+        ax.set_xlabel("epoch")
+        values = [r.get(f"{split}_{term}", np.nan) for r in log for split in ("train", "val")]
+        if np.nanmin(values) > 0:
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_per_joint_errors(per_joint: dict, path: Path) -> None:
+    """Median and mean error (cm) of every joint, one group of bars per robot."""
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    offset = 0
+    ticks, labels = [], []
+    for robot, e in per_joint.items():
+        n = len(e["median_cm"])
+        x = np.arange(n) + offset
+        ax.bar(x - 0.2, e["median_cm"], 0.4, color="tab:blue", label="median" if offset == 0 else None)
+        ax.bar(x + 0.2, e["mean_cm"], 0.4, color="tab:orange", label="mean" if offset == 0 else None)
+        ticks += list(x)
+        labels += [f"{robot}\nJ{i}" if i == 0 else f"J{i}" for i in range(n)]
+        offset += n + 1
+    ax.set_xticks(ticks, labels, fontsize=8)
+    ax.set_ylabel("joint position error (cm)")
+    ax.legend()
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_error_cdf(add_mm: np.ndarray, joint_errors_cm: np.ndarray, base_errors_cm: np.ndarray, path: Path) -> None:
+    """Cumulative distributions: ADD per image (the curve whose 0-100 mm area is the AUC), joints, base."""
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    for values, label in ((np.asarray(add_mm) / 10.0, "ADD (mean joint error per image)"),
+                          (joint_errors_cm, "every joint"), (base_errors_cm, "base")):
+        v = np.sort(np.asarray(values))
+        ax.step(v, np.arange(1, len(v) + 1) / len(v), where="post", label=label)
+    ax.axvline(10.0, color="grey", lw=0.8, ls=":")
+    ax.set_xlabel("error (cm); AUC is over 0-10 cm")
+    ax.set_ylabel("fraction of images / points")
+    ax.set_xlim(left=0)
+    ax.set_ylim(0, 1.01)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def _cross(img, uv, color, size=6, thickness=2):
+    u, v = int(round(uv[0])), int(round(uv[1]))
+    cv2.line(img, (u - size, v - size), (u + size, v + size), color, thickness, cv2.LINE_AA)
+    cv2.line(img, (u - size, v + size), (u + size, v - size), color, thickness, cv2.LINE_AA)
+
+
+def _finite(uv) -> bool:
+    return uv is not None and bool(np.all(np.isfinite(uv))) and abs(uv[0]) < 1e5 and abs(uv[1]) < 1e5
+
+
+def project_to_image(camera: CameraIntrinsics, points_camera_m: np.ndarray, image_wh: tuple[int, int]) -> np.ndarray:
+    """Pixels of camera-frame points in an image of ``image_wh`` (scaled if the camera's size differs)."""
+    uv = project_points(camera, np.asarray(points_camera_m, float).reshape(-1, 3))
+    sx, sy = image_wh[0] / camera.width, image_wh[1] / camera.height
+    if (sx, sy) != (1.0, 1.0):
+        uv = (uv + 0.5) * [sx, sy] - 0.5
+    return uv
+
+
+def draw_overlay(image_rgb: np.ndarray, camera: CameraIntrinsics, mask_prob: np.ndarray | None,
+                 joints_pred_m: np.ndarray, base_pred_m: np.ndarray, joints_true_m: np.ndarray | None = None,
+                 base_true_m: np.ndarray | None = None, caption: str = "") -> np.ndarray:
+    """BGR overlay: predicted mask tinted, joints/base projected (true crosses, predicted circles)."""
+    h, w = image_rgb.shape[:2]
+    img = image_rgb.astype(np.float32)
+    if mask_prob is not None:
+        m = cv2.resize(mask_prob.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)[..., None] >= 0.5
+        img = np.where(m, 0.55 * img + 0.45 * MASK_RGB, img)
+    out = cv2.cvtColor(img.clip(0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
+    if joints_true_m is not None:
+        for uv in project_to_image(camera, joints_true_m, (w, h)):
+            if _finite(uv):
+                _cross(out, uv, TRUE_JOINT_BGR)
+    if base_true_m is not None:
+        uv = project_to_image(camera, base_true_m, (w, h))[0]
+        if _finite(uv):
+            _cross(out, uv, BASE_BGR)
+    pred_uv = project_to_image(camera, joints_pred_m, (w, h))
+    for a, b in zip(pred_uv[:-1], pred_uv[1:]):
+        if _finite(a) and _finite(b):
+            cv2.line(out, tuple(int(round(x)) for x in a), tuple(int(round(x)) for x in b), PRED_JOINT_BGR, 1,
+                     cv2.LINE_AA)
+    for uv in pred_uv:
+        if _finite(uv):
+            cv2.circle(out, (int(round(uv[0])), int(round(uv[1]))), 6, PRED_JOINT_BGR, 2, cv2.LINE_AA)
+    uv = project_to_image(camera, base_pred_m, (w, h))[0]
+    if _finite(uv):
+        cv2.circle(out, (int(round(uv[0])), int(round(uv[1]))), 7, BASE_BGR, 2, cv2.LINE_AA)
+    if caption:
+        cv2.putText(out, caption, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
+def write_png(path: Path, image_bgr: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), image_bgr):
+        raise OSError(f"{path}: cannot write image")
+
+
+def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
+    """A short markdown summary of ``metrics`` (evaluate's metrics.json)."""
+    lines = [f"# {title}", "", f"run `{metrics['run']}`, dataset(s) {', '.join(f'`{d}`' for d in metrics['datasets'])}, "
+             f"{metrics['images']} images at input {metrics['input_size'][0]}x{metrics['input_size'][1]} "
+             f"on {metrics['device']}", "",
+             "| figure | value |", "|---|---|",
+             f"| mask pixel accuracy | {100 * metrics['mask_pixel_accuracy']:.2f} % |",
+             f"| mask IoU | {metrics['mask_iou']:.3f} |",
+             f"| robot type accuracy | {100 * metrics['type_accuracy']:.1f} % |",
+             f"| joint error median / mean | {metrics['joint_error_median_cm']:.2f} / "
+             f"{metrics['joint_error_mean_cm']:.2f} cm |",
+             f"| ADD mean / median | {metrics['add_mean_mm']:.1f} / {metrics['add_median_mm']:.1f} mm |",
+             f"| ADD AUC (0-100 mm) | {metrics['add_auc_0_100mm']:.3f} |",
+             f"| base error median / mean | {metrics['base_error_median_cm']:.2f} / "
+             f"{metrics['base_error_mean_cm']:.2f} cm |",
+             f"| forward time, batch 1 | {metrics['forward_ms_per_image']['batch_1']:.2f} ms/image |",
+             f"| forward time, batch 32 | {metrics['forward_ms_per_image']['batch_32']:.2f} ms/image |",
+             "", "Per joint (cm, median / mean):", "", "| robot | " + " | ".join(
+                 f"J{i}" for i in range(max(len(v["median_cm"]) for v in metrics["joint_error_per_joint"].values())))
+             + " |", "|---|" + "---|" * max(len(v["median_cm"]) for v in metrics["joint_error_per_joint"].values())]
+    for robot, e in metrics["joint_error_per_joint"].items():
+        lines.append(f"| {robot} | " + " | ".join(f"{a:.2f} / {b:.2f}" for a, b in zip(e["median_cm"], e["mean_cm"]))
+                     + " |")
+    lines += ["", "![per-joint error](per_joint_error.png)", "", "![error CDF](error_cdf.png)", "",
+              f"Overlays in `overlays/` ({metrics['overlays']} images): true joints green crosses, predicted red "
+              "circles, base magenta (true cross, predicted circle), predicted mask tinted blue.", ""]
+    return "\n".join(lines)

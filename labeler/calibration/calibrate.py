@@ -1,0 +1,294 @@
+"""The calibrate job: capture folder -> detections -> closed-form starts -> refinement -> verdict -> Calibration.
+
+A capture is a session (../shared/contract.md) with a ``marker`` in session.json and no depth needed.
+Frames are ordered by their joint values (not their file names) before anything order-sensitive, so the
+result does not depend on the order the frames were recorded or named in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import CameraIntrinsics
+from ..errors import InputError
+from ..kinematics import RobotModel
+from ..session import Session, load_session, read_rgb
+from ..transforms import invert, rotvec_from_matrix
+from .handeye import HandEye, closed_form_starts, pnp_pose
+from .refine import FrameObservation, RefineError, RefineOptions, RefineResult, information_matrix, refine
+from .report import Targets, Verdict, judge
+from .result import Calibration
+from .targets import Detection, MarkerDetector, MarkerSpec
+
+
+@dataclass
+class CalibrateConfig:
+    """Options of ``armsight calibrate`` (written into calibration.json as ``calibrate_config``)."""
+
+    refine_intrinsics: bool = False
+    joint_noise_deg: float = 0.0
+    target_translation_mm: float = 1.0
+    target_rotation_deg: float = 0.1
+    max_rms_px: float = 2.0
+    min_frames: int = 3
+    sigma_px: float = 0.5
+    max_iterations: int = 100
+    reject_outliers: bool = True
+
+    def targets(self) -> Targets:
+        return Targets(self.target_translation_mm, self.target_rotation_deg)
+
+
+@dataclass
+class CalibrationRun:
+    """Everything one calibration produced (the Calibration record plus what overlays and tests need)."""
+
+    calibration: Calibration
+    refined: RefineResult
+    verdict: Verdict
+    spec: MarkerSpec
+    camera: CameraIntrinsics
+    observations: list[FrameObservation]
+    detections: dict[int, Detection] = field(default_factory=dict)
+    rejected: list[tuple[int, str]] = field(default_factory=list)
+    session: Session | None = None
+    model: RobotModel | None = None
+
+
+def flange_jacobian(model: RobotModel, q: np.ndarray, step: float = 1e-6) -> np.ndarray:
+    """(6, dof) body-frame [rot, trans] derivative of ``T_base_flange`` w.r.t. the joints (finite differences)."""
+    T0 = model.fk(q).T_base_flange
+    J = np.zeros((6, model.dof))
+    for j in range(model.dof):
+        dq = np.zeros(model.dof)
+        dq[j] = step
+        T1 = model.fk(q + dq).T_base_flange
+        dT = invert(T0) @ T1
+        J[:3, j] = rotvec_from_matrix(dT[:3, :3]) / step
+        J[3:, j] = dT[:3, 3] / step
+    return J
+
+
+def marker_spec_of(session: Session) -> MarkerSpec:
+    if session.marker is None:
+        raise InputError("session.json has no 'marker': a calibration capture needs the target's spec "
+                         "(see calibration_data/markers/ or `armsight make-target`)", path=session.path / "session.json")
+    try:
+        return MarkerSpec.from_json(session.marker)
+    except ValueError as exc:
+        raise InputError(str(exc), path=session.path / "session.json") from None
+
+
+def detect_frames(session: Session, spec: MarkerSpec, model: RobotModel, progress=None
+                  ) -> tuple[list[FrameObservation], list[tuple[int, str]], dict[int, Detection]]:
+    """Detect the marker in every frame; observations for usable frames and (frame, reason) for the rest."""
+    detector = MarkerDetector(spec)
+    rejected = [(i, err.problem) for i, err in session.bad_frames.items()]
+    obs, detections = [], {}
+    for n, frame in enumerate(session.frames):
+        try:
+            image = read_rgb(frame.rgb, session.camera, frame.index)
+        except InputError as exc:
+            rejected.append((frame.index, exc.problem))
+            continue
+        det = detector.detect(image)
+        detections[frame.index] = det
+        if det.reason is not None:
+            rejected.append((frame.index, det.reason))
+        else:
+            T_cm = pnp_pose(spec, det.ids, det.uv_px, session.camera)
+            if T_cm is None:
+                rejected.append((frame.index, "PnP failed on the detected corners"))
+            else:
+                T_bf = model.fk(frame.q).T_base_flange
+                obs.append(FrameObservation(frame.index, T_bf, det.ids, det.uv_px, T_cm))
+        if progress:
+            progress(n + 1, len(session.frames))
+    return obs, sorted(rejected), detections
+
+
+def _too_few_message(n_used: int, rejected: list[tuple[int, str]], spec: MarkerSpec, min_frames: int) -> str:
+    reasons: dict[str, int] = {}
+    for _, why in rejected:
+        key = why.split(" (saw")[0] if "not found" in why else why
+        reasons[key] = reasons.get(key, 0) + 1
+    summary = "; ".join(f"{k}: {v}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])[:3])
+    hint = ("check session.json's marker (dictionary, id) against the printed target"
+            if any("not detected" in r or "not found" in r for r in reasons) else
+            "record more poses with the whole marker in view")
+    return (f"only {n_used} usable frames, need at least {min_frames} ({spec.describe()}; {summary}); {hint}")
+
+
+def calibrate_observations(obs: list[FrameObservation], spec: MarkerSpec, camera: CameraIntrinsics,
+                           config: CalibrateConfig = CalibrateConfig(), model: RobotModel | None = None,
+                           qs: dict[int, np.ndarray] | None = None, rejected: list[tuple[int, str]] | None = None
+                           ) -> CalibrationRun:
+    """Closed-form starts, refinement, verdict and the Calibration record from detected frames.
+
+    ``model`` and ``qs`` (frame -> joint values) are needed only for ``joint_noise_deg``."""
+    rejected = list(rejected or [])
+    if len(obs) < max(config.min_frames, 3):
+        raise InputError(_too_few_message(len(obs), rejected, spec, max(config.min_frames, 3)))
+    # canonical order: by joint readings (flange pose), not by frame name
+    obs = sorted(obs, key=lambda o: tuple(np.round(o.T_base_flange[:3, :].ravel(), 9)))
+    points = spec.object_points()
+    starts, failed = closed_form_starts(np.array([o.T_base_flange for o in obs]),
+                                        np.array([o.T_camera_marker for o in obs]))
+    opts = RefineOptions(sigma_px=config.sigma_px, max_iterations=config.max_iterations,
+                         reject_outliers=config.reject_outliers)
+    if config.joint_noise_deg > 0:
+        opts = _joint_noise_options(obs, spec, config, model, qs, opts)
+    try:
+        result = refine(obs, points, camera, starts, opts)
+        if config.refine_intrinsics:
+            _check_intrinsics_constrained(result, obs, points, camera)
+            first = result
+            result = refine([o for o in obs if o.frame in set(first.used)], points, camera,
+                            {first.start: _as_start(first)}, replace(opts, refine_intrinsics=True))
+            result.rejected = first.rejected + result.rejected
+            result.start_costs = first.start_costs
+    except RefineError as exc:
+        raise InputError(f"{exc}; check that joints.csv matches the images and the marker spec is right") from None
+    if result.rms_px > config.max_rms_px:
+        raise InputError(f"the calibration does not fit the data: reprojection RMS {result.rms_px:.2f} px after "
+                         f"refinement (limit {config.max_rms_px:g} px); check the marker size in session.json "
+                         f"({spec.describe()}) and that joints.csv rows match the images")
+    used = [o for o in obs if o.frame in set(result.used)]
+    verdict = judge(result.covariance, result.T_camera_base, result.T_flange_marker,
+                    np.array([o.T_base_flange for o in used]), points, result.camera, result.sigma_px,
+                    config.targets(), result.covariance_error)
+    rejected = sorted(rejected + result.rejected)
+    extra = {
+        "reprojection_rms_px": round(result.rms_px, 4),
+        "frames_used": len(result.used),
+        "frames_rejected": [{"frame": f, "reason": r} for f, r in rejected],
+        "std_translation_mm": [round(v, 4) for v in verdict.std_translation_mm],
+        "std_rotation_deg": [round(v, 5) for v in verdict.std_rotation_deg],
+        "verdict": verdict.verdict,
+        "advice": verdict.advice,
+        "more_poses": verdict.more_poses,
+        "weakest_direction": verdict.weakest,
+        "std_flange_marker_translation_mm": [round(v, 4) for v in verdict.std_flange_marker_translation_mm],
+        "std_flange_marker_rotation_deg": [round(v, 5) for v in verdict.std_flange_marker_rotation_deg],
+        "std_frames": "T_camera_base: camera axes (base origin in the camera frame); T_flange_marker: flange axes",
+        "frame_rms_px": {str(f): round(v, 4) for f, v in sorted(result.frame_rms_px.items())},
+        "corner_sigma_px": round(result.sigma_px, 4),
+        "start_method": result.start,
+        "start_costs": {k: float(f"{v:.6g}") for k, v in result.start_costs.items()},
+        "closed_form_failed": failed,
+        "covariance": None if result.covariance is None else result.covariance.tolist(),
+        "covariance_tangent": "[rot, trans] body frame of T_camera_base (base axes) then T_flange_marker "
+                              "(marker axes), T' = T @ Exp(xi)",
+        "marker": spec.to_json(),
+        "calibrate_config": asdict(config),
+    }
+    if config.refine_intrinsics:
+        extra["camera"] = result.camera.to_json()
+    if result.joint_errors_rad:
+        extra["joint_errors_deg"] = {str(f): np.degrees(v).round(4).tolist()
+                                     for f, v in sorted(result.joint_errors_rad.items())}
+    calib = Calibration(result.T_camera_base, result.T_flange_marker, extra)
+    return CalibrationRun(calib, result, verdict, spec, result.camera, obs, {}, rejected)
+
+
+def _as_start(result: RefineResult) -> HandEye:
+    return HandEye(result.T_camera_base, result.T_flange_marker)
+
+
+def _check_intrinsics_constrained(result: RefineResult, obs, points, camera: CameraIntrinsics) -> None:
+    """Refuse --refine-intrinsics unless the poses pin fx, fy, cx, cy down (std < 1 % of f / of the size)."""
+    used = [o for o in obs if o.frame in set(result.used)]
+    need = 8
+    if len(used) < need:
+        raise InputError(f"--refine-intrinsics needs at least {need} usable poses with the marker at varied "
+                         f"distances and tilts, got {len(used)}; record more or calibrate the intrinsics "
+                         "separately (OpenCV calibrateCamera)")
+    info = information_matrix(result.T_camera_base, result.T_flange_marker, [o.T_base_flange for o in used],
+                              [points[o.ids] for o in used], camera, max(result.sigma_px, 0.1), intrinsics=True)
+    try:
+        cov = np.linalg.inv(info)
+        std = np.sqrt(np.clip(np.diag(cov)[12:], 0, None))
+    except np.linalg.LinAlgError:
+        std = np.full(4, np.inf)
+    # what a dedicated intrinsic calibration reaches: a fraction of a percent
+    limits = np.array([0.0025 * camera.fx, 0.0025 * camera.fy, 0.005 * camera.width, 0.005 * camera.height])
+    if not np.all(std <= limits):
+        raise InputError(f"--refine-intrinsics: these {len(used)} poses cannot constrain the intrinsics "
+                         f"(predicted std fx {std[0]:.1f} px, fy {std[1]:.1f} px, cx {std[2]:.1f} px, "
+                         f"cy {std[3]:.1f} px; need < 0.25 % of f, 0.5 % of the image size); add poses nearer and farther and tilted more, "
+                         "or calibrate the intrinsics separately")
+
+
+def _joint_noise_options(obs, spec: MarkerSpec, config: CalibrateConfig, model, qs, opts: RefineOptions):
+    if model is None or qs is None:
+        raise InputError("--joint-noise-deg needs the robot model and joint readings")
+    if not 0 < config.joint_noise_deg <= 5:
+        raise InputError(f"--joint-noise-deg must be in (0, 5] deg, got {config.joint_noise_deg:g}")
+    min_corners = min(len(o.ids) for o in obs)
+    if 2 * min_corners <= model.dof or len(obs) < 6:
+        raise InputError(f"--joint-noise-deg: the data cannot separate joint errors from the calibration "
+                         f"({len(obs)} poses, {min_corners} corners in the sparsest frame = {2 * min_corners} "
+                         f"measurements for {model.dof} joint errors); use a ChArUco board and at least 6 poses")
+    for o in obs:
+        o.flange_jacobian = flange_jacobian(model, qs[o.frame])
+    return replace(opts, joint_noise_rad=float(np.radians(config.joint_noise_deg)))
+
+
+def calibrate_capture(capture: str | Path, config: CalibrateConfig = CalibrateConfig(), progress=None
+                      ) -> CalibrationRun:
+    """Calibrate from a capture folder; InputError (one line) on bad input or a calibration that fails."""
+    capture = Path(capture)
+    probe = load_session(capture, need_depth=False)
+    model = RobotModel(probe.robot)
+    session = load_session(capture, robot_override=probe.robot, lower_limits=model.lower_limits,
+                           upper_limits=model.upper_limits, need_depth=False)
+    spec = marker_spec_of(session)
+    obs, rejected, detections = detect_frames(session, spec, model, progress)
+    if len(obs) < max(config.min_frames, 3):
+        raise InputError(_too_few_message(len(obs), rejected, spec, max(config.min_frames, 3)), path=capture)
+    qs = {f.index: f.q for f in session.frames}
+    run = calibrate_observations(obs, spec, session.camera, config, model, qs, rejected)
+    run.detections = detections
+    run.session = session
+    run.model = model
+    run.calibration.extra["capture"] = str(capture)
+    run.calibration.extra["robot"] = session.robot.name
+    return run
+
+
+def write_overlays(run: CalibrationRun, out: str | Path, overwrite: bool = True) -> int:
+    """Each frame with its detected corners and the final estimate's reprojection; returns images written."""
+    import cv2
+
+    from ..dataset import atomic_folder
+    from .refine import corner_model
+    from .report import draw_overlay
+
+    if run.session is None or run.model is None:
+        raise ValueError("overlays need the capture's images and robot")
+    X, Y, cam = run.refined.T_camera_base, run.refined.T_flange_marker, run.camera
+    points = run.spec.object_points()
+    reasons = dict(run.rejected)
+    axis_m = 0.5 * min(run.spec.extent_m())
+    n = 0
+    with atomic_folder(out, overwrite=overwrite) as tmp:
+        for frame in run.session.frames:
+            try:
+                rgb = read_rgb(frame.rgb, run.session.camera, frame.index)
+            except InputError:
+                continue
+            T_bf = run.model.fk(frame.q).T_base_flange
+            T_cm = X @ T_bf @ Y
+            pred = corner_model(X, T_bf, Y, points, cam, jacobians=False)["uv"]
+            det = run.detections.get(frame.index)
+            rms = run.refined.frame_rms_px.get(frame.index)
+            text = f"frame {frame.index}: " + (f"RMS {rms:.2f} px" if rms is not None else
+                                               reasons.get(frame.index, "not used"))
+            img = draw_overlay(rgb, None if det is None or det.reason else det.uv_px, pred, cam, T_cm, axis_m,
+                               text, rejected=frame.index in reasons)
+            cv2.imwrite(str(tmp / f"{frame.index:06d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+            n += 1
+    return n

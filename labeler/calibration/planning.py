@@ -1,0 +1,170 @@
+"""Pose planning for a calibration capture: joint configurations that keep the marker in view, stay within
+limits and free of self-collision, and most reduce the predicted uncertainty of ``T_camera_base``.
+
+Greedy A-optimal design on the same Fisher information the verdict uses (report.py): from random
+candidates in view, repeatedly add the one that most lowers the trace of T_camera_base's covariance
+(normalised by the targets). Self-collision: labeler.collision (the URDF's collision meshes).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import CameraIntrinsics, load_camera
+from ..collision import SelfCollision
+from ..errors import InputError
+from ..kinematics import RobotModel
+from ..robots import robot_spec
+from ..transforms import invert, look_at, make_transform
+from .refine import information_matrix
+from .report import Targets, normalized_camera_base_covariance, readable_covariance
+from .synthetic import Scene, marker_view_ok
+from .targets import MarkerSpec, load_marker_spec, shipped_spec
+
+
+@dataclass
+class PlanConfig:
+    """Options of ``armsight plan-poses``."""
+
+    robot: str
+    camera: Path
+    calibration: Path | None = None
+    marker: str = "aruco"
+    count: int = 20
+    candidates: int = 3000
+    seed: int = 0
+    sigma_px: float = 0.5
+    max_angle_deg: float = 55.0
+    target_translation_mm: float = 1.0
+    target_rotation_deg: float = 0.1
+
+
+@dataclass
+class PlanResult:
+    qs: np.ndarray                      # (count, dof) rad, in the order to visit them
+    std_translation_mm: list[float]     # predicted, T_camera_base, camera axes
+    std_rotation_deg: list[float]
+    verdict: str
+    sigma_px: float
+
+
+def default_T_camera_base() -> np.ndarray:
+    """A camera 1.5 m in front of the robot (base x axis), 1 m high, looking at its working volume."""
+    return invert(look_at([1.5, 0.35, 1.0], [0.3, 0.0, 0.35]))
+
+
+def default_T_flange_marker(spec: MarkerSpec) -> np.ndarray:
+    """The marker centred on the flange face, 1 cm out, facing along the flange's z axis."""
+    if spec.kind == "aruco":
+        return make_transform(np.eye(3), [0.0, 0.0, 0.01])
+    w, h = spec.extent_m()
+    R = np.diag([1.0, -1.0, -1.0])          # OpenCV's board z points into the board
+    return make_transform(R, -R @ np.array([w / 2, h / 2, 0.0]) + [0, 0, 0.01])
+
+
+def _marker(value: str) -> MarkerSpec:
+    if value in ("aruco", "charuco"):
+        return shipped_spec(value)
+    if Path(value).is_file():
+        try:
+            return load_marker_spec(value)
+        except ValueError as exc:
+            raise InputError(str(exc), path=value) from None
+    raise InputError(f"--marker must be aruco, charuco or a spec JSON file, got '{value}'")
+
+
+def select_poses(scene: Scene, Ts: np.ndarray, count: int, sigma_px: float, targets: Targets,
+                 acceptable=lambda k: True) -> tuple[list[int], np.ndarray]:
+    """Greedy A-optimal choice of ``count`` candidate poses; ``acceptable(k)`` is asked (once) for each pick.
+
+    Returns the chosen indices and their summed information (12, 12)."""
+    points = scene.spec.object_points()
+    gains = np.array([information_matrix(scene.T_camera_base, scene.T_flange_marker, [T], [points], scene.camera,
+                                         sigma_px) for T in Ts])
+    prior = np.diag(1.0 / (100 * np.concatenate([targets.scale(), targets.scale()])) ** 2)
+    D = np.zeros((12, 12))
+    D[:3, :3] = D[3:6, 3:6] = scene.T_camera_base[:3, :3]
+    S = np.diag(1.0 / targets.scale())
+    W = (S @ D[:6, :6])                      # normalised camera-axes X block
+    info, chosen, refused = prior.copy(), [], set()
+    while len(chosen) < count:
+        covs = np.linalg.inv(info[None] + gains)
+        score = np.einsum("ij,njk,ik->n", W, covs[:, :6, :6], W)
+        score[list(chosen) + list(refused)] = np.inf
+        k = int(np.argmin(score))
+        if not np.isfinite(score[k]):
+            break
+        if acceptable(k):
+            chosen.append(k)
+            info = info + gains[k]
+        else:
+            refused.add(k)
+    return chosen, info - prior
+
+
+def visiting_order(qs: np.ndarray) -> list[int]:
+    """Nearest-neighbour tour in joint space from the first pose (short robot motions)."""
+    left, order = list(range(1, len(qs))), [0]
+    while left:
+        d = [np.abs(qs[i] - qs[order[-1]]).max() for i in left]
+        order.append(left.pop(int(np.argmin(d))))
+    return order
+
+
+def plan_poses(config: PlanConfig, out: str | Path | None = None, progress=None) -> PlanResult:
+    """Plan a capture's poses; with ``out``, write them as joints.csv-format CSV (atomically)."""
+    model = RobotModel(robot_spec(config.robot))
+    try:
+        camera: CameraIntrinsics = load_camera(config.camera)
+    except (ValueError, json.JSONDecodeError) as exc:
+        raise InputError(f"not a camera JSON: {exc}", path=config.camera) from None
+    spec = _marker(config.marker)
+    T_cb, T_fm = default_T_camera_base(), default_T_flange_marker(spec)
+    if config.calibration is not None:
+        from .result import load_calibration
+
+        calib = load_calibration(config.calibration)
+        T_cb = calib.T_camera_base
+        T_fm = calib.T_flange_marker if calib.T_flange_marker is not None else T_fm
+    scene = Scene(model, camera, spec, T_cb, T_fm)
+    rng = np.random.default_rng(config.seed)
+    lo, hi = np.maximum(model.lower_limits, -np.pi), np.minimum(model.upper_limits, np.pi)
+    qs, Ts = [], []
+    for n in range(50 * config.candidates):
+        q = rng.uniform(lo, hi)
+        fk = model.fk(q)
+        if fk.joints_base_m[1:, 2].min() > 0.02 and marker_view_ok(scene, fk.T_base_flange, config.max_angle_deg):
+            qs.append(q)
+            Ts.append(fk.T_base_flange)
+            if progress:
+                progress(len(qs), config.candidates)
+            if len(qs) == config.candidates:
+                break
+    if len(qs) < config.count:
+        raise InputError(f"only {len(qs)} random configurations keep the marker in view of this camera (need "
+                         f"{config.count}); check the camera and --calibration (is the robot in view?)",
+                         path=config.calibration or config.camera)
+    collision = SelfCollision(model)
+    targets = Targets(config.target_translation_mm, config.target_rotation_deg)
+    chosen, info = select_poses(scene, np.array(Ts), config.count, config.sigma_px, targets,
+                                acceptable=lambda k: not collision.collides(qs[k]))
+    if len(chosen) < config.count:
+        raise InputError(f"only {len(chosen)} collision-free configurations found; raise --candidates")
+    picked = np.array([qs[k] for k in chosen])
+    picked = picked[visiting_order(picked)]
+    cov = readable_covariance(np.linalg.inv(info), T_cb, T_fm)
+    std = np.sqrt(np.diag(cov))
+    worst = np.linalg.eigvalsh(normalized_camera_base_covariance(info, T_cb, targets)).max()
+    result = PlanResult(picked, (std[3:6] * 1000).tolist(), np.degrees(std[0:3]).tolist(),
+                        "good" if worst <= 1 else "needs more poses", config.sigma_px)
+    if out is not None:
+        from ..dataset import atomic_file
+
+        with atomic_file(out) as tmp:
+            tmp.write_text("frame," + ",".join(f"q{j}" for j in range(model.dof)) + "\n" + "".join(
+                f"{i}," + ",".join(f"{v:.6f}" for v in q) + "\n" for i, q in enumerate(picked)))
+    return result

@@ -1,0 +1,222 @@
+"""Judging a calibration: standard deviations in readable frames, the verdict, pose advice, overlays.
+
+The covariance from refine.py is over the body tangents [rot, trans] of ``X = T_camera_base`` (body = base
+axes) and ``Y = T_flange_marker`` (body = marker axes). Here it is rotated into camera axes for ``X`` (rotation
+as a left perturbation, translation of the base origin in the camera frame) and flange axes for ``Y``.
+The verdict compares ``T_camera_base``'s standard deviations with targets (mm, deg); "needs more poses"
+comes with the number and kind of poses that would meet them, predicted from the information matrix
+(the same Fisher information the refinement's covariance is the inverse of).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..camera import CameraIntrinsics
+from ..transforms import invert, make_transform, matrix_from_rotvec, rotvec_from_matrix, transform_points
+from .refine import information_matrix
+
+DIRECTIONS = ([f"rotation of T_camera_base about the camera's {a} axis" for a in "xyz"]
+              + [f"translation of T_camera_base along the camera's {a} axis" for a in "xyz"])
+
+# virtual poses of each kind, made from every current pose (about the marker's centre, camera axes)
+POSE_KINDS = {
+    "more rotation of the marker about the camera's x axis (tilt it up/down)": ("rot", 0),
+    "more rotation of the marker about the camera's y axis (turn it left/right)": ("rot", 1),
+    "more rotation of the marker about the camera's z axis (roll it in the image)": ("rot", 2),
+    "the marker spread more across the image (camera x)": ("trans", 0),
+    "the marker spread more across the image (camera y)": ("trans", 1),
+    "the marker nearer to and farther from the camera": ("trans", 2),
+}
+
+
+@dataclass(frozen=True)
+class Targets:
+    """What 'good' means for T_camera_base: a standard deviation per axis at most these."""
+
+    translation_mm: float = 1.0
+    rotation_deg: float = 0.1
+
+    def scale(self) -> np.ndarray:
+        """Tangent units (rad, m) per target: [rot x3, trans x3]."""
+        return np.array([np.radians(self.rotation_deg)] * 3 + [self.translation_mm / 1000] * 3)
+
+
+@dataclass
+class Verdict:
+    verdict: str                          # "good", "needs more poses", "degenerate"
+    advice: str
+    more_poses: int = 0
+    weakest: str = ""
+    std_translation_mm: list[float] = field(default_factory=list)     # T_camera_base, camera axes
+    std_rotation_deg: list[float] = field(default_factory=list)
+    std_flange_marker_translation_mm: list[float] = field(default_factory=list)   # flange axes
+    std_flange_marker_rotation_deg: list[float] = field(default_factory=list)
+
+
+def readable_covariance(cov: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """(12, 12) covariance in [X rot, X trans] camera axes and [Y rot, Y trans] flange axes."""
+    D = np.zeros((12, 12))
+    for i, R in enumerate((X[:3, :3], X[:3, :3], Y[:3, :3], Y[:3, :3])):
+        D[3 * i:3 * i + 3, 3 * i:3 * i + 3] = R
+    return D @ cov[:12, :12] @ D.T
+
+
+def standard_deviations(cov: np.ndarray, X: np.ndarray, Y: np.ndarray) -> dict[str, list[float]]:
+    s = np.sqrt(np.clip(np.diag(readable_covariance(cov, X, Y)), 0, None))
+    return {"std_translation_mm": (s[3:6] * 1000).tolist(), "std_rotation_deg": np.degrees(s[0:3]).tolist(),
+            "std_flange_marker_translation_mm": (s[9:12] * 1000).tolist(),
+            "std_flange_marker_rotation_deg": np.degrees(s[6:9]).tolist()}
+
+
+def normalized_camera_base_covariance(info: np.ndarray, X: np.ndarray, targets: Targets) -> np.ndarray:
+    """(6, 6) covariance of T_camera_base (camera axes) divided by the targets; eigenvalue 1 = on target.
+
+    ``info`` is over [X, Y] (12) or [X, Y, intrinsics] (16); X comes first."""
+    cov = np.linalg.inv(info)[:6, :6]
+    D = np.zeros((6, 6))
+    D[:3, :3] = D[3:, 3:] = X[:3, :3]
+    c = D @ cov @ D.T
+    s = 1.0 / targets.scale()
+    return c * np.outer(s, s)
+
+
+def rotation_spread_deg(T_base_flanges: np.ndarray) -> np.ndarray:
+    """Singular values (RMS over frames, deg) of the flange rotations relative to their mean: how much
+    and about how many independent axes the flange turns."""
+    Rs = np.asarray(T_base_flanges)[:, :3, :3]
+    U, _, Vt = np.linalg.svd(Rs.sum(axis=0))
+    R_mean = U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    rv = np.array([rotvec_from_matrix(R_mean.T @ R) for R in Rs])
+    return np.degrees(np.linalg.svd(rv, compute_uv=False) / np.sqrt(len(rv)))
+
+
+def virtual_pose_information(X: np.ndarray, Y: np.ndarray, T_base_flanges: np.ndarray, points_m: np.ndarray,
+                             camera: CameraIntrinsics, sigma_px: float, kind: tuple[str, int],
+                             angle_deg: float = 30.0, shift_m: float = 0.15, intrinsics: bool = False
+                             ) -> np.ndarray | None:
+    """Mean information one more pose of ``kind`` would add, made from each current pose by rotating the
+    marker about its centre (camera axes) by +-angle or shifting it by +-shift; None if none stays usable."""
+    centre_m = points_m.mean(axis=0)
+    infos = []
+    for A in T_base_flanges:
+        T_cm = X @ A @ Y
+        c = transform_points(T_cm, centre_m)[0]
+        for sign in (-1.0, 1.0):
+            if kind[0] == "rot":
+                R = matrix_from_rotvec(np.eye(3)[kind[1]] * np.radians(angle_deg) * sign)
+                M = make_transform(R, c - R @ c)
+            else:
+                M = make_transform(np.eye(3), np.eye(3)[kind[1]] * shift_m * sign)
+            T_new = M @ T_cm
+            pc = transform_points(T_new, points_m)
+            if np.any(pc[:, 2] < 0.2):
+                continue
+            A_new = invert(X) @ T_new @ invert(Y)
+            infos.append(information_matrix(X, Y, [A_new], [points_m], camera, sigma_px, intrinsics))
+    return np.mean(infos, axis=0) if infos else None
+
+
+def poses_needed(info: np.ndarray, gain: np.ndarray, X: np.ndarray, targets: Targets, limit: int = 1000) -> int:
+    """Fewest extra poses, each adding ``gain``, for every T_camera_base std to meet the targets
+    (``limit + 1`` if even ``limit`` would not)."""
+    def ok(m):
+        return np.linalg.eigvalsh(normalized_camera_base_covariance(info + m * gain, X, targets)).max() <= 1.0
+
+    if not ok(limit):
+        return limit + 1
+    lo, hi = 0, 1
+    while not ok(hi):
+        lo, hi = hi, hi * 2
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
+    return hi
+
+
+def judge(cov: np.ndarray | None, X: np.ndarray, Y: np.ndarray, T_base_flanges: np.ndarray, points_m: np.ndarray,
+          camera: CameraIntrinsics, sigma_px: float, targets: Targets = Targets(),
+          covariance_error: str = "") -> Verdict:
+    """The verdict for an estimate, its covariance (None: singular) and the poses it came from.
+
+    ``points_m``: the marker's corners (marker frame) used for the virtual poses of the advice."""
+    n = len(T_base_flanges)
+    spread = rotation_spread_deg(T_base_flanges)
+    positions = np.asarray(T_base_flanges)[:, :3, 3]
+    moved_m = float(np.sqrt(np.mean(np.sum((positions - positions.mean(0)) ** 2, axis=1))))
+    if cov is None:
+        return Verdict("degenerate", "the poses do not determine the calibration (singular information"
+                       + (f": {covariance_error}" if covariance_error else "") + "); "
+                       + _variety_advice(spread, moved_m))
+    stds = standard_deviations(cov, X, Y)
+    with_k = cov.shape[0] == 16          # intrinsics refined too: their uncertainty stays in the prediction
+    info = np.linalg.inv(cov)
+    info = 0.5 * (info + info.T)
+    C = normalized_camera_base_covariance(info, X, targets)
+    w, V = np.linalg.eigh(C)
+    weakest = DIRECTIONS[int(np.argmax(np.abs(V[:, -1])))]
+    worst = float(np.sqrt(max(w[-1], 0.0)))
+    info_n = np.linalg.eigvalsh(np.linalg.inv(C))
+    if spread[0] < 3.0 or moved_m < 0.01:
+        return Verdict("degenerate", f"the marker barely moves (flange rotation spread {spread[0]:.1f} deg RMS, "
+                       f"position spread {moved_m * 1000:.0f} mm RMS); " + _variety_advice(spread, moved_m),
+                       0, weakest, **stds)
+    if spread[1] < 1.0 or worst > 100.0 or info_n.min() / info_n.max() < 1e-10:
+        return Verdict("degenerate", f"the poses barely constrain the {weakest} (std {worst:.0f}x the target); "
+                       + _variety_advice(spread, moved_m), 0, weakest, **stds)
+    if worst <= 1.0:
+        return Verdict("good", f"all T_camera_base standard deviations within {targets.translation_mm:g} mm and "
+                       f"{targets.rotation_deg:g} deg", 0, weakest, **stds)
+    best_kind, best_m = "", 10 ** 9
+    gains = {}
+    for name, kind in POSE_KINDS.items():
+        gain = virtual_pose_information(X, Y, T_base_flanges, points_m, camera, sigma_px, kind, intrinsics=with_k)
+        if gain is not None:
+            gains[name] = gain
+            m = poses_needed(info, gain, X, targets)
+            if m < best_m:
+                best_kind, best_m = name, m
+    if gains:  # a mix of every kind is often better than any one
+        m_mix = poses_needed(info, np.mean(list(gains.values()), axis=0), X, targets)
+        if m_mix < best_m:
+            best_kind, best_m = "a mix of marker tilts about the camera's x and y axes, rolls and positions", m_mix
+    if best_m > 1000:
+        return Verdict("degenerate", f"even 1000 more poses of any kind would not reach the targets for the "
+                       f"{weakest} (std {worst:.1f}x the target); " + _variety_advice(spread, moved_m),
+                       0, weakest, **stds)
+    return Verdict("needs more poses", f"about {best_m} more pose{'s' if best_m != 1 else ''} with {best_kind} (now {n} poses; the weakest "
+                   f"direction is the {weakest}, std {worst:.1f}x the target)", best_m, weakest, **stds)
+
+
+def _variety_advice(spread_deg: np.ndarray, moved_m: float) -> str:
+    if spread_deg[1] < 1.0:
+        return ("the flange rotates about one axis only: rotate it about at least two non-parallel axes "
+                "(e.g. tilt the marker +-30 deg about the camera's x and y axes) and move it across the view")
+    return "move the marker across the view and tilt it +-30 deg about two or more axes between poses"
+
+
+def draw_overlay(rgb: np.ndarray, detected_px: np.ndarray | None, predicted_px: np.ndarray | None,
+                 camera: CameraIntrinsics, T_camera_marker: np.ndarray | None, axis_m: float, text: str,
+                 rejected: bool = False) -> np.ndarray:
+    """One frame: detected corners (green circles), the final estimate's reprojection (red crosses), the
+    marker axes at the estimate, and a line of text. Returns an RGB image."""
+    img = np.ascontiguousarray(rgb.copy())
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    if T_camera_marker is not None and T_camera_marker[2, 3] > 0:
+        rvec, _ = cv2.Rodrigues(T_camera_marker[:3, :3])
+        cv2.drawFrameAxes(img, camera.K, camera.dist, rvec, T_camera_marker[:3, 3], axis_m, 1)
+    if detected_px is not None:
+        for u, v in detected_px:
+            cv2.circle(img, (int(round(u)), int(round(v))), 4, (0, 220, 0), 1, cv2.LINE_AA)
+    if predicted_px is not None:
+        for u, v in predicted_px:
+            if np.all(np.isfinite([u, v])):
+                cv2.drawMarker(img, (int(round(u)), int(round(v))), (255, 40, 40), cv2.MARKER_CROSS, 7, 1)
+    colour = (255, 60, 60) if rejected else (255, 255, 255)
+    cv2.putText(img, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(img, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.42, colour, 1, cv2.LINE_AA)
+    return img

@@ -1,0 +1,196 @@
+"""`armsight train / evaluate / predict / export-model` through the CLI: a good run, resume, Ctrl-C, and every
+bad input of the issue giving one line, a non-zero exit, and nothing overwritten."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from cli.main import app
+from tests.estimator.synthetic import write_synthetic_dataset
+
+runner = CliRunner()
+SMALL = ["--input-size", "64x53", "--batch-size", "4", "--width", "8"]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("est_cli")
+    return {"ur5": write_synthetic_dataset(root / "ur5", {"ur5": 6}, 10, (64, 53), seed=0),
+            "iiwa": write_synthetic_dataset(root / "iiwa", {"iiwa": 7}, 6, (64, 53), seed=1),
+            "ur5_big": write_synthetic_dataset(root / "ur5_big", {"ur5": 6}, 5, (80, 60), seed=2),
+            "root": root}
+
+
+@pytest.fixture(scope="module")
+def run(data) -> Path:
+    out = data["root"] / "run"
+    result = runner.invoke(app, ["train", str(data["ur5"]), "--out", str(out), "--epochs", "2", *SMALL])
+    assert result.exit_code == 0, result.output
+    assert "wrote" in result.output and "joint error median" in result.output
+    return out
+
+
+def assert_clean_failure(result, *words: str, code: int = 2):
+    assert result.exit_code == code, result.output
+    lines = [line for line in result.output.strip().splitlines() if line.startswith("error:")]
+    assert len(lines) == 1, result.output
+    assert "Traceback" not in result.output
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+def test_train_writes_the_run_folder(run):
+    for name in ("checkpoint.pt", "config.json", "log.csv", "loss_curves.png"):
+        assert (run / name).stat().st_size > 0
+    header = (run / "log.csv").read_text().splitlines()[0].split(",")
+    for column in ("train_mask", "train_joints", "train_base", "train_type", "val_total", "lr", "images_per_s"):
+        assert column in header
+
+
+def test_evaluate_predict_and_export_through_the_cli(run, data, tmp_path):
+    result = runner.invoke(app, ["evaluate", str(run), str(data["ur5"]), "--report", str(tmp_path / "rep"),
+                                 "--overlays", "2", "--device", "cpu"])
+    assert result.exit_code == 0, result.output
+    assert json.loads((tmp_path / "rep" / "metrics.json").read_text())["images"] == 10
+    result = runner.invoke(app, ["predict", str(run), str(data["ur5"] / "rgb"), "--out", str(tmp_path / "pred")])
+    assert result.exit_code == 0, result.output
+    assert len(list((tmp_path / "pred").glob("*.json"))) == 10
+    assert len(list((tmp_path / "pred").glob("*_overlay.png"))) == 10
+    result = runner.invoke(app, ["export-model", str(run), "--onnx", str(tmp_path / "m.onnx")])
+    assert result.exit_code == 0, result.output
+    assert "max abs difference" in result.output and (tmp_path / "m.onnx").stat().st_size > 0
+
+
+def test_resume_extends_a_finished_run(run, tmp_path):
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    result = runner.invoke(app, ["train", "--out", str(copy), "--resume", "--epochs", "3"])
+    assert result.exit_code == 0, result.output
+    assert len((copy / "log.csv").read_text().splitlines()) == 4
+
+
+def test_ctrl_c_saves_a_checkpoint_first(data, tmp_path, monkeypatch):
+    import estimator.train as train_module
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_module, "train_one_epoch", interrupted)
+    out = tmp_path / "cut"
+    result = runner.invoke(app, ["train", str(data["ur5"]), "--out", str(out), "--epochs", "2", *SMALL])
+    assert_clean_failure(result, "interrupted", "--resume", code=130)
+    assert (out / "checkpoint.pt").is_file()
+
+
+def test_missing_image_file_is_named(data, tmp_path):
+    ds = tmp_path / "ds"
+    shutil.copytree(data["ur5"], ds)
+    victim = sorted((ds / "rgb").iterdir())[3]
+    victim.unlink()
+    result = runner.invoke(app, ["train", str(ds), "--out", str(tmp_path / "r"), *SMALL])
+    assert_clean_failure(result, victim.name, "missing")
+    assert not (tmp_path / "r").exists()
+
+
+def test_missing_and_empty_samples_jsonl(data, tmp_path):
+    ds = tmp_path / "ds"
+    shutil.copytree(data["ur5"], ds)
+    (ds / "samples.jsonl").write_text("")
+    result = runner.invoke(app, ["train", str(ds), "--out", str(tmp_path / "r"), *SMALL])
+    assert_clean_failure(result, "samples.jsonl", "no samples")
+    (ds / "samples.jsonl").unlink()
+    result = runner.invoke(app, ["evaluate", str(tmp_path / "nowhere"), str(ds), "--report", str(tmp_path / "rep")])
+    assert_clean_failure(result, "checkpoint")
+    assert not (tmp_path / "r").exists() and not (tmp_path / "rep").exists()
+
+
+def test_joint_count_mismatch_needs_transfer(run, data, tmp_path):
+    out = tmp_path / "t"
+    result = runner.invoke(app, ["train", str(data["iiwa"]), "--from", str(run), "--out", str(out), *SMALL])
+    assert_clean_failure(result, "iiwa", "7 joints", "--transfer")
+    assert not out.exists()
+    result = runner.invoke(app, ["evaluate", str(run), str(data["iiwa"]), "--report", str(tmp_path / "rep")])
+    assert_clean_failure(result, "iiwa")
+    result = runner.invoke(app, ["train", str(data["iiwa"]), "--transfer", "--out", str(out), *SMALL])
+    assert_clean_failure(result, "--from")
+    # with --transfer it works: 7 joints, one more robot class
+    result = runner.invoke(app, ["train", str(data["iiwa"]), "--from", str(run), "--transfer", "--out", str(out),
+                                 "--epochs", "1", *SMALL])
+    assert result.exit_code == 0, result.output
+    assert "feature cache" in result.output
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert state["meta"]["robots"] == ["ur5", "iiwa"] and state["meta"]["n_joints"] == 7
+
+
+def test_images_of_another_size_are_resized_with_one_warning(run, data, tmp_path):
+    result = runner.invoke(app, ["evaluate", str(run), str(data["ur5_big"]), "--report", str(tmp_path / "rep"),
+                                 "--overlays", "0"])
+    assert result.exit_code == 0, result.output
+    warnings = [line for line in result.output.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1 and "80x60" in warnings[0] and "64x53" in warnings[0], result.output
+    result = runner.invoke(app, ["predict", str(run), str(data["ur5_big"] / "rgb"), "--out", str(tmp_path / "p")])
+    assert result.exit_code == 0, result.output
+    assert sum("80x60, the model" in line for line in result.output.splitlines()) == 1
+
+
+def test_corrupt_checkpoint_is_refused(run, data, tmp_path):
+    bad = tmp_path / "bad_run"
+    shutil.copytree(run, bad)
+    (bad / "checkpoint.pt").write_bytes(b"not a checkpoint at all")
+    for args in (["evaluate", str(bad), str(data["ur5"]), "--report", str(tmp_path / "rep")],
+                 ["predict", str(bad), str(data["ur5"] / "rgb"), "--out", str(tmp_path / "p")],
+                 ["export-model", str(bad), "--onnx", str(tmp_path / "m.onnx")],
+                 ["train", str(data["ur5"]), "--from", str(bad), "--out", str(tmp_path / "r"), *SMALL],
+                 ["train", "--out", str(bad), "--resume"]):
+        assert_clean_failure(runner.invoke(app, args), "corrupt checkpoint")
+    for name in ("rep", "p", "m.onnx", "r"):
+        assert not (tmp_path / name).exists()
+
+
+def test_existing_run_folder_is_not_overwritten(run, data):
+    before = (run / "checkpoint.pt").read_bytes()
+    result = runner.invoke(app, ["train", str(data["ur5"]), "--out", str(run), *SMALL])
+    assert_clean_failure(result, "already exists", "--resume", "--overwrite")
+    assert (run / "checkpoint.pt").read_bytes() == before
+
+
+def test_other_bad_options(run, data, tmp_path):
+    assert_clean_failure(runner.invoke(app, ["train", "--out", str(tmp_path / "none"), "--resume"]), "checkpoint")
+    assert_clean_failure(runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "r"),
+                                             "--input-size", "64by53"]), "WIDTHxHEIGHT")
+    (tmp_path / "junk.png").write_bytes(b"no image")
+    assert_clean_failure(runner.invoke(app, ["predict", str(run), str(tmp_path / "junk.png"), "--out",
+                                             str(tmp_path / "p")]), "cannot read image")
+    assert not (tmp_path / "p").exists() and not (tmp_path / "r").exists()
+
+
+def test_overwrite_keeps_the_old_run_until_the_new_one_has_a_checkpoint(run, data, tmp_path):
+    old = tmp_path / "run"
+    shutil.copytree(run, old)
+    before = (old / "checkpoint.pt").read_bytes()
+    ds = tmp_path / "ds"
+    shutil.copytree(data["ur5"], ds)
+    broken = sorted((ds / "rgb").iterdir())[0]
+    broken.write_bytes(b"not a png")
+    result = runner.invoke(app, ["train", str(ds), "--out", str(old), "--overwrite", "--epochs", "1", *SMALL])
+    assert_clean_failure(result, broken.name, "cannot read image")
+    assert (old / "checkpoint.pt").read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+    result = runner.invoke(app, ["train", str(data["ur5"]), "--out", str(old), "--overwrite", "--epochs", "1", *SMALL])
+    assert result.exit_code == 0, result.output
+    assert len((old / "log.csv").read_text().splitlines()) == 2

@@ -1,0 +1,63 @@
+"""`armsight simulate` through the CLI: a small run, and each bad input as one clean error line."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from tests.conftest import assert_clean_failure
+
+runner = CliRunner()
+
+
+def run_sim(out: Path, *extra: str):
+    return runner.invoke(app, ["simulate", "--out", str(out), "--workers", "1", *extra])
+
+
+def test_simulate_writes_recordings_and_refuses_to_overwrite(tmp_path):
+    out = tmp_path / "sim"
+    result = run_sim(out, "--robot", "iiwa", "--frames", "2", "--recordings", "2", "--no-capture", "--seed", "4")
+    assert result.exit_code == 0, result.output
+    index = json.loads((out / "recordings.json").read_text())
+    assert [r["path"] for r in index["recordings"]] == ["recording_000", "recording_001"]
+    for r in index["recordings"]:
+        truth = json.loads((out / r["path"] / "truth.json").read_text())
+        assert truth["robot"] == "iiwa" and len(truth["frames"]) == 2 and len(truth["frames"][0]["q"]) == 7
+        assert not (out / r["path"] / "calibration_capture").exists()
+    assert_clean_failure(run_sim(out, "--frames", "2"), tmp_path / "absent")  # exists: refused
+    assert (out / "recordings.json").is_file()  # and left alone
+
+
+BAD = {
+    "unknown robot": (["--robot", "ur7"], ["unknown robot 'ur7'", "valid: ur3"]),
+    "zero frames": (["--frames", "0"], ["--frames must be a positive integer"]),
+    "negative frames": (["--frames", "-3"], ["--frames must be a positive integer"]),
+    "negative seed": (["--seed", "-1"], ["--seed must be a non-negative integer"]),
+    "zero recordings": (["--recordings", "0"], ["--recordings must be a positive integer"]),
+    "unknown marker": (["--marker", "qr"], ["--marker must be one of aruco, charuco"]),
+    "too few capture frames": (["--capture-frames", "2"], ["--capture-frames must be between 3 and 500"]),
+    "probability": (["--occluder-probability", "1.5"], ["--occluder-probability must be within 0..1"]),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD))
+def test_bad_input_fails_cleanly(name, tmp_path):
+    args, words = BAD[name]
+    assert_clean_failure(run_sim(tmp_path / "sim", *args), tmp_path / "sim", *words)
+
+
+def test_non_integer_option_is_one_line_through_the_entry_point(tmp_path):
+    """Option types are checked by the CLI framework; the entry point still answers in one line."""
+    out = tmp_path / "sim"
+    proc = subprocess.run([sys.executable, "-m", "cli", "simulate", "--out", str(out), "--frames", "abc"],
+                          capture_output=True, text=True, cwd=Path(__file__).parents[2], timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and "--frames" in lines[0], proc.stderr
+    assert not out.exists()

@@ -1,0 +1,147 @@
+"""Training: it learns (beats predicting the mean on held-out frames), resumes exactly, trains several
+robots at once, and two gloo processes reach the single-process weights."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from estimator.checkpoint import load_checkpoint, load_run
+from estimator.model import MultiObjectiveNet
+from estimator.data import ArmDataset, Augment, load_datasets, split_indices
+from estimator.train import TrainingInterrupted, resolve_device, resume_config, train
+from labeler.errors import InputError
+
+from .conftest import SIZE, small_config
+
+
+def test_short_training_lowers_the_loss_and_beats_the_mean_on_held_out_frames(ur5_run, sim_ur5_dataset):
+    log = ur5_run.log
+    assert log[-1]["train_total"] < 0.5 * log[0]["train_total"]
+    assert log[-1]["val_total"] < 0.7 * log[0]["val_total"]
+
+    model, meta = load_run(ur5_run.run_dir)
+    assert not set(meta["train_ids"]) & set(meta["val_ids"]) and len(meta["val_ids"]) == 6   # 20 % of 30
+    data = load_datasets([sim_ur5_dataset])
+    by_id = {it.sample.id: it for it in data.items}
+    train_joints = np.array([by_id[i].sample.joints_camera_m for i in meta["train_ids"]])
+    val_items = [by_id[i] for i in meta["val_ids"]]
+    val_joints = np.array([it.sample.joints_camera_m for it in val_items])
+    baseline_m = np.linalg.norm(val_joints - train_joints.mean(0), axis=-1).mean()
+
+    ds = ArmDataset(val_items, model.config.robots, model.config.n_joints, SIZE)
+    with torch.no_grad():
+        _, joints, _, _ = model(torch.stack([ds[i]["image"] for i in range(len(ds))]))
+    error_m = np.linalg.norm(joints.numpy() - val_joints, axis=-1).mean()
+    assert error_m < 0.7 * baseline_m, (error_m, baseline_m)
+
+
+def test_learning_rate_decays_from_1e_3_towards_1e_6(ur5_run):
+    lrs = [row["lr"] for row in ur5_run.log]
+    assert lrs[0] < 1e-3 and lrs[0] > 5e-4
+    assert all(a > b for a, b in zip(lrs, lrs[1:]))
+    assert lrs[-1] == pytest.approx(1e-6, rel=1e-3)
+
+
+def test_checkpoint_holds_model_optimizer_scheduler_epoch_config_and_robots(ur5_run):
+    run = ur5_run.run_dir
+    state = load_checkpoint(run)
+    assert {"model", "optimizer", "scheduler", "epoch", "config", "model_config", "meta"} <= set(state)
+    assert state["epoch"] == 40 and state["finished"]
+    assert state["meta"]["joint_names"]["ur5"][0] == "shoulder_pan_joint"
+    assert state["config"]["input_width"] == SIZE[0]
+    for name in ("log.csv", "loss_curves.png", "config.json"):
+        assert (run / name).stat().st_size > 0
+    assert len((run / "log.csv").read_text().splitlines()) == 41
+
+
+def test_resume_after_interruption_gives_the_same_weights(synthetic_ur5, tmp_path):
+    straight = train(small_config(synthetic_ur5, tmp_path / "straight", epochs=3))
+
+    def interrupt(epoch, step):
+        if (epoch, step) == (1, 2):
+            raise KeyboardInterrupt
+
+    with pytest.raises(TrainingInterrupted) as info:
+        train(small_config(synthetic_ur5, tmp_path / "cut", epochs=3), on_step=interrupt)
+    saved = load_checkpoint(info.value.checkpoint)
+    assert (saved["epoch"], saved["step"]) == (1, 2)
+
+    resumed = train(resume_config(tmp_path / "cut"), resume=True)
+    a, b = straight.model.state_dict(), resumed.model.state_dict()
+    for k in a:
+        assert torch.allclose(a[k], b[k], atol=1e-6), k
+    assert [r["train_total"] for r in straight.log] == pytest.approx([r["train_total"] for r in resumed.log],
+                                                                     rel=1e-6)
+
+
+def test_one_model_trains_on_several_robots_with_padded_joints(synthetic_multi, tmp_path):
+    result = train(small_config(synthetic_multi, tmp_path / "multi", epochs=1, augment=False))
+    cfg = result.model.config
+    assert cfg.robots == ["iiwa", "ur3", "ur5"] and cfg.n_joints == 7
+    assert cfg.dof("ur3") == 6 and cfg.dof("iiwa") == 7
+    # the 7th joint output gets no gradient from UR images: their padding row is masked out of the loss
+    data = load_datasets([synthetic_multi])
+    ds = ArmDataset(data.items, cfg.robots, 7, SIZE)
+    ur = [i for i, it in enumerate(data.items) if it.sample.robot != "iiwa"][:4]
+    batch = {k: torch.stack([ds[i][k] for i in ur]) for k in ds[0]}
+    assert batch["joint_valid"][:, 6].sum() == 0
+    from estimator.losses import multi_objective_loss
+
+    model = result.model.train()
+    model.zero_grad()
+    multi_objective_loss(model(batch["image"]), batch)["total"].backward()
+    bias_grad = model.joints_fc[2].bias.grad.view(7, 3)
+    assert torch.all(bias_grad[6] == 0) and torch.any(bias_grad[:6] != 0)
+
+
+def test_split_is_seeded_80_20_and_disjoint():
+    train_idx, val_idx = split_indices(40, 0.2, seed=0)
+    assert len(val_idx) == 8 and len(train_idx) == 32 and not set(train_idx) & set(val_idx)
+    assert split_indices(40, 0.2, seed=0) == (train_idx, val_idx)
+    assert split_indices(40, 0.2, seed=1)[1] != val_idx
+
+
+def test_augmentation_changes_pixels_only_and_is_seeded(synthetic_ur5):
+    data = load_datasets([synthetic_ur5])
+    plain = ArmDataset(data.items, ["ur5"], 6, SIZE)
+    aug = ArmDataset(data.items, ["ur5"], 6, SIZE, Augment(), seed=3)
+    a, p = aug[5], plain[5]
+    for k in ("mask", "joints", "joint_valid", "base", "type"):
+        assert torch.equal(a[k], p[k]), k
+    assert not torch.equal(a["image"], p["image"])
+    assert float((a["image"] - p["image"]).abs().mean()) < 0.15      # light: the robot is still there
+    assert torch.equal(aug[5]["image"], a["image"])                  # same seed, epoch, index: same draw
+    aug.set_epoch(1)
+    assert not torch.equal(aug[5]["image"], a["image"])
+
+
+def test_device_auto_picks_cuda_when_present(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert resolve_device("auto") == torch.device("cuda:0")
+    assert resolve_device("auto", local_rank=1) == torch.device("cuda:1")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert resolve_device("auto") == torch.device("cpu")
+    with pytest.raises(InputError, match="no CUDA"):
+        resolve_device("cuda")
+
+
+def test_two_gloo_processes_match_one_process(synthetic_ur5, tmp_path):
+    from estimator.distributed import spawn_train
+
+    # 16 training images, global batch 8: two steps; each process takes 4 images of every batch
+    one = train(small_config(synthetic_ur5, tmp_path / "one", epochs=1, batch_size=8))
+    spawn_train(small_config(synthetic_ur5, tmp_path / "two", epochs=1, batch_size=8), nproc=2, threads=1)
+    model, _ = load_run(tmp_path / "two")
+    a, b = one.model.state_dict(), model.state_dict()
+    torch.manual_seed(0)
+    initial = MultiObjectiveNet(model.config).state_dict()
+    assert float((a["conv1.0.weight"] - initial["conv1.0.weight"]).abs().max()) > 1e-4   # training moved it
+    # float sums differ in order; Adam's first steps (about lr * sign(gradient)) amplify that only for
+    # the odd weight whose gradient is ~0, so: every weight within a tenth of a step, nearly all within 1e-6
+    diffs = torch.cat([(a[k] - b[k]).abs().flatten() for k in a])
+    assert float(diffs.max()) < 1e-4
+    assert float((diffs > 1e-6).float().mean()) < 1e-3
+    log_two = load_checkpoint(tmp_path / "two")["log"]
+    assert log_two[0]["train_total"] == pytest.approx(one.log[0]["train_total"], rel=1e-4)

@@ -2,7 +2,8 @@
 default 128x106, in PyTorch and onnxruntime, peak memory, and training throughput (images/s) of full
 training and of transfer with and without the feature cache.
 
-    .venv/bin/python benchmarks/inference_speed.py [--repeats 30] [--frames 40] [--epochs 3] [--skip-train]
+    .venv/bin/python benchmarks/inference_speed.py [--threads 2] [--repeats 30] [--frames 40] [--epochs 4]
+                                                   [--skip-train] [--json FILE]
     .venv/bin/python benchmarks/inference_speed.py --device cuda       # the same on a GPU (PyTorch only)
 
 Inference: each (size, runtime) runs in a fresh process; "peak MB" is that process's peak resident memory
@@ -35,7 +36,8 @@ CHILD = """
 import json, resource, sys, tempfile, time
 import numpy as np
 import torch
-size, runtime, repeats, device = {size!r}, {runtime!r}, {repeats!r}, {device!r}
+size, runtime, repeats, device, threads = {size!r}, {runtime!r}, {repeats!r}, {device!r}, {threads!r}
+torch.set_num_threads(threads)
 if runtime == "onnxruntime":
     import onnxruntime
 base_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -54,7 +56,7 @@ else:
     with tempfile.TemporaryDirectory() as d:
         path = d + "/m.onnx"
         export_onnx(model, path)
-        sess = onnx_session(path)
+        sess = onnx_session(path, threads)
         for b in (1, 32):
             x = np.random.rand(b, 3, size[1], size[0]).astype(np.float32)
             for _ in range(5):
@@ -74,8 +76,8 @@ print(json.dumps(result))
 """
 
 
-def run_child(size, runtime: str, repeats: int, device: str) -> dict:
-    code = CHILD.format(size=tuple(size), runtime=runtime, repeats=repeats, device=device)
+def run_child(size, runtime: str, repeats: int, device: str, threads: int) -> dict:
+    code = CHILD.format(size=tuple(size), runtime=runtime, repeats=repeats, device=device, threads=threads)
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT)})
     if res.returncode != 0:
@@ -83,43 +85,65 @@ def run_child(size, runtime: str, repeats: int, device: str) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def steady_images_per_s(log: list[dict]) -> float:
+SIM_CHILD = """
+import json, numpy as np
+from pathlib import Path
+from labeler.labelling import LabelConfig, label_sessions
+from labeler.simulate.recorder import SimulateConfig, simulate_session
+tmp = Path({tmp!r})
+simulate_session(SimulateConfig(robot="ur5", frames={frames!r}, seed=1), tmp / "sim")
+T = np.array(json.loads((tmp / "sim" / "truth.json").read_text())["T_camera_base"])
+label_sessions([tmp / "sim" / "session"], [T], tmp / "ds", LabelConfig(workers=1))
+"""
+
+TRAIN_CHILD = """
+import json, torch
+from pathlib import Path
+from estimator.train import TrainConfig, train
+tmp, (w, h), epochs, device = Path({tmp!r}), {size!r}, {epochs!r}, {device!r}
+torch.set_num_threads({threads!r})
+def steady(log):
     rows = log[1:] or log
     return sum(r["images_per_s"] for r in rows) / len(rows)
+common = dict(input_width=w, input_height=h, epochs=epochs, batch_size=16, val_fraction=0.0, device=device)
+full = train(TrainConfig([str(tmp / "ds")], str(tmp / f"full{{w}}"), **common))
+rows = [{{"size": f"{{w}}x{{h}}", "mode": "full training", "images_per_s": steady(full.log)}}]
+for cache in (False, True):
+    out = tmp / f"transfer{{w}}{{cache}}"
+    r = train(TrainConfig([str(tmp / "ds")], str(out), base_run=str(tmp / f"full{{w}}"), transfer=True,
+                          feature_cache=cache, augment=False, **common))
+    row = {{"size": f"{{w}}x{{h}}", "mode": "transfer, " + ("cached" if cache else "uncached"),
+           "images_per_s": steady(r.log)}}
+    meta = torch.load(out / "checkpoint.pt", weights_only=True)["meta"]
+    if "feature_cache" in meta:
+        fc = meta["feature_cache"]
+        row["cache_build_ms_per_image"] = 1000 * fc["build_s"] / fc["images"]
+        row["cache_mb_per_image"] = fc["mb"] / fc["images"]
+    rows.append(row)
+print(json.dumps(rows))
+"""
 
 
-def training_throughput(frames: int, epochs: int, device: str) -> list[dict]:
-    sys.path.insert(0, str(ROOT))
-    import numpy as np
+def _python(code: str, what: str) -> str:
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), "PYOPENGL_PLATFORM": "egl"}
+    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env=env)
+    if res.returncode != 0:
+        raise SystemExit(f"{what} failed:\n{res.stderr[-2000:]}")
+    return res.stdout
 
-    from estimator.train import TrainConfig, train
-    from labeler.labelling import LabelConfig, label_sessions
-    from labeler.simulate.recorder import SimulateConfig, simulate_session
 
+def training_throughput(frames: int, epochs: int, device: str, threads: int) -> list[dict]:
+    """Each size trains in a fresh process (after the simulator's own process has gone)."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
         t = time.perf_counter()
-        simulate_session(SimulateConfig(robot="ur5", frames=frames, seed=1), tmp / "sim")
-        T = np.array(json.loads((tmp / "sim" / "truth.json").read_text())["T_camera_base"])
-        label_sessions([tmp / "sim" / "session"], [T], tmp / "ds", LabelConfig(workers=1))
+        _python(SIM_CHILD.format(tmp=tmp, frames=frames), "simulate + label")
         print(f"simulated and labelled {frames} frames in {time.perf_counter() - t:.0f} s", flush=True)
-        for w, h in SIZES:
-            common = dict(input_width=w, input_height=h, epochs=epochs, batch_size=16, val_fraction=0.0,
-                          device=device)
-            full = train(TrainConfig([str(tmp / "ds")], str(tmp / f"full{w}"), **common))
-            rows.append({"size": f"{w}x{h}", "mode": "full training", "images_per_s": steady_images_per_s(full.log)})
-            for cache in (False, True):
-                r = train(TrainConfig([str(tmp / "ds")], str(tmp / f"tr{w}{cache}"), base_run=str(tmp / f"full{w}"),
-                                      transfer=True, feature_cache=cache, augment=False, **common))
-                row = {"size": f"{w}x{h}", "mode": f"transfer, {'cached' if cache else 'uncached'}",
-                       "images_per_s": steady_images_per_s(r.log)}
-                state = __import__("torch").load(tmp / f"tr{w}{cache}" / "checkpoint.pt", weights_only=True)
-                if "feature_cache" in state["meta"]:
-                    fc = state["meta"]["feature_cache"]
-                    row["cache_build_ms_per_image"] = 1000 * fc["build_s"] / fc["images"]
-                    row["cache_mb_per_image"] = fc["mb"] / fc["images"]
-                rows.append(row)
+        for size in SIZES:
+            out = _python(TRAIN_CHILD.format(tmp=tmp, size=tuple(size), epochs=epochs, device=device,
+                                             threads=threads),
+                          f"training at {size}")
+            rows += json.loads(out.strip().splitlines()[-1])
             print(json.dumps(rows[-3:]), flush=True)
     return rows
 
@@ -128,8 +152,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--frames", type=int, default=40, help="simulated frames for the training figures")
-    ap.add_argument("--epochs", type=int, default=3)
+    ap.add_argument("--epochs", type=int, default=4)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=2, help="torch / onnxruntime threads (2: both cores)")
     ap.add_argument("--skip-train", action="store_true")
     ap.add_argument("--json", type=Path, help="also write the figures here")
     args = ap.parse_args()
@@ -138,23 +163,26 @@ def main() -> None:
     inference = []
     for size in SIZES:
         for runtime in runtimes:
-            r = run_child(size, runtime, args.repeats, args.device)
+            r = run_child(size, runtime, args.repeats, args.device, args.threads)
             inference.append({"size": f"{size[0]}x{size[1]}", "runtime": runtime, **r})
             print(json.dumps(inference[-1]), flush=True)
-    print(f"\n## Inference ({args.device}; goal <= {GOAL_MS} ms/image at 256x212, batch 1)\n")
+    print(f"\n## Inference ({args.device}, {args.threads} threads; goal <= {GOAL_MS} ms/image at 256x212, "
+          "batch 1)\n")
     print("| input | runtime | batch 1 ms/image | batch 32 ms/image | peak MB | +model MB |")
     print("|---|---|---|---|---|---|")
     for r in inference:
         print(f"| {r['size']} | {r['runtime']} | {r['batch_1']:.2f} | {r['batch_32']:.2f} | {r['peak_mb']:.0f} "
               f"| {r['model_mb']:.0f} |")
-    training = [] if args.skip_train else training_throughput(args.frames, args.epochs, args.device)
+    training = [] if args.skip_train else training_throughput(args.frames, args.epochs, args.device,
+                                                              args.threads)
     if training:
-        print(f"\n## Training throughput ({args.device}, batch 16)\n")
+        print(f"\n## Training throughput ({args.device}, {args.threads} threads, batch 16)\n")
         print("| input | mode | images/s | cache build ms/image | cache MB/image |")
         print("|---|---|---|---|---|")
         for r in training:
-            print(f"| {r['size']} | {r['mode']} | {r['images_per_s']:.1f} | "
-                  f"{r.get('cache_build_ms_per_image', float('nan')):.1f} | {r.get('cache_mb_per_image', float('nan')):.2f} |")
+            build = f"{r['cache_build_ms_per_image']:.1f}" if "cache_build_ms_per_image" in r else "-"
+            per_image = f"{r['cache_mb_per_image']:.2f}" if "cache_mb_per_image" in r else "-"
+            print(f"| {r['size']} | {r['mode']} | {r['images_per_s']:.1f} | {build} | {per_image} |")
     if args.json:
         args.json.write_text(json.dumps({"inference": inference, "training": training}, indent=2) + "\n")
 

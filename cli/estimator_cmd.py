@@ -61,7 +61,7 @@ def train_cmd(
                                               "of the mask branch, resize the joints and type outputs"),
     resume: bool = typer.Option(False, help="continue the run in --out from its checkpoint"),
     overwrite: bool = typer.Option(False, help="replace an existing run folder"),
-    epochs: Optional[int] = typer.Option(None, help="epochs to train [default: 30] (with --resume: a new total)"),
+    epochs: Optional[int] = typer.Option(None, help="epochs to train, default 30 (with --resume: a new total)"),
     batch_size: int = typer.Option(16, help="global mini-batch (shared by data-parallel processes)"),
     lr: float = typer.Option(1e-3, help="initial learning rate"),
     lr_final: float = typer.Option(1e-6, help="learning rate the cosine decay ends at"),
@@ -167,7 +167,8 @@ def evaluate_cmd(
                          ("type accuracy", f"{100 * m['type_accuracy']:.1f} %"),
                          ("joint error median / mean", f"{m['joint_error_median_cm']:.2f} / "
                                                        f"{m['joint_error_mean_cm']:.2f} cm"),
-                         ("ADD mean", f"{m['add_mean_mm']:.1f} mm"), ("ADD AUC 0-100 mm", f"{m['add_auc_0_100mm']:.3f}"),
+                         ("ADD mean", f"{m['add_mean_mm']:.1f} mm"),
+                         ("ADD AUC 0-100 mm", f"{m['add_auc_0_100mm']:.3f}"),
                          ("base error median", f"{m['base_error_median_cm']:.2f} cm"),
                          ("forward batch 1 / 32", f"{m['forward_ms_per_image']['batch_1']:.2f} / "
                                                   f"{m['forward_ms_per_image']['batch_32']:.2f} ms/image")):

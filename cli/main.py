@@ -152,20 +152,34 @@ def simulate(
 @handles_input_errors
 def demo(
     out: Path = typer.Option(Path("out/demo"), "--out", "-o", help="folder for everything the demo writes"),
-    robot: str = typer.Option("ur5", help="registry robot"),
-    frames: int = typer.Option(40, help="frames to simulate"),
+    robot: str = typer.Option("iiwa", help="the unseen robot to transfer to (iiwa, panda, or a UR)"),
+    frames: int = typer.Option(300, help="frames of the training recording (the paper used ~312 samples)"),
+    test_frames: int = typer.Option(60, help="frames of the held-out recording"),
     seed: int = typer.Option(0, help="random seed"),
+    epochs: Optional[int] = typer.Option(None, help="transfer epochs (default: from the sample count)"),
+    capture_frames: Optional[int] = typer.Option(None, help="calibration capture poses (default: 15-40)"),
+    base_model: Optional[Path] = typer.Option(None, help="base run/checkpoint (default: the shipped UR model)"),
 ) -> None:
-    """The main job on the built-in synthetic default: simulate -> label -> export -> check against truth."""
-    from labeler.demo import run_demo
+    """The main job on the built-in synthetic default: simulate -> calibrate -> label -> transfer -> evaluate."""
+    from labeler.robots import robot_spec
 
+    from .demo import run_demo
+
+    robot_spec(robot)
+    if frames < 10 or test_frames < 2:
+        raise InputError("--frames must be >= 10 and --test-frames >= 2")
     with _progress() as bar:
-        report = run_demo(out, robot=robot, frames=frames, seed=seed, progress_bar=bar)
-    table = Table(title="armsight demo: labels vs simulation truth")
+        report = run_demo(out, robot=robot, frames=frames, test_frames=test_frames, seed=seed, epochs=epochs,
+                          capture_frames=capture_frames, base_model=base_model, progress_bar=bar)
+    m = report["metrics"]
+    table = Table(title=f"armsight demo: {robot}, held-out recording")
     table.add_column("figure")
-    table.add_column("value", justify="right")
-    for k, v in report["figures"].items():
-        table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+    table.add_column("paper (transfer)", justify="right")
+    table.add_column("armsight", justify="right")
+    table.add_row("mask accuracy", "97.3 %", f"{100 * m['mask_pixel_accuracy']:.1f} %")
+    table.add_row("joint error median (cm)", "2.87", f"{m['joint_error_median_cm']:.2f}")
+    table.add_row("base error median (cm)", "2.02", f"{m['base_error_median_cm']:.2f}")
+    table.add_row("robot type accuracy", "-", f"{100 * m['type_accuracy']:.1f} %")
     out_console.print(table)
     for stage, seconds in report["stage_seconds"].items():
         out_console.print(f"  {stage}: {seconds:.1f} s")
@@ -204,7 +218,7 @@ def main() -> None:
 
 
 # Commands registered by their own modules (one per capability).
-from . import bag_cmd, calibrate_cmd, estimator_cmd  # noqa: E402,F401
+from . import bag_cmd, calibrate_cmd, estimator_cmd, experiment_cmd  # noqa: E402,F401
 
 
 if __name__ == "__main__":

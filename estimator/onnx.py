@@ -44,11 +44,13 @@ def export_onnx(model: MultiObjectiveNet, path: Path, opset: int = 18) -> None:
     onnx.save(proto, str(path))
 
 
-def onnx_session(path: Path):
+def onnx_session(path: Path, threads: int = 0):
+    """A CPU onnxruntime session (``threads`` 0: onnxruntime's default, one per core)."""
     import onnxruntime as ort
 
     options = ort.SessionOptions()
     options.log_severity_level = 3
+    options.intra_op_num_threads = threads
     return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
 

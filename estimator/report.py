@@ -152,28 +152,28 @@ def write_png(path: Path, image_bgr: np.ndarray) -> None:
 
 def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
     """A short markdown summary of ``metrics`` (evaluate's metrics.json)."""
-    lines = [f"# {title}", "", f"run `{metrics['run']}`, dataset(s) {', '.join(f'`{d}`' for d in metrics['datasets'])}, "
-             f"{metrics['images']} images at input {metrics['input_size'][0]}x{metrics['input_size'][1]} "
-             f"on {metrics['device']}", "",
-             "| figure | value |", "|---|---|",
-             f"| mask pixel accuracy | {100 * metrics['mask_pixel_accuracy']:.2f} % |",
-             f"| mask IoU | {metrics['mask_iou']:.3f} |",
-             f"| robot type accuracy | {100 * metrics['type_accuracy']:.1f} % |",
-             f"| joint error median / mean | {metrics['joint_error_median_cm']:.2f} / "
-             f"{metrics['joint_error_mean_cm']:.2f} cm |",
-             f"| ADD mean / median | {metrics['add_mean_mm']:.1f} / {metrics['add_median_mm']:.1f} mm |",
-             f"| ADD AUC (0-100 mm) | {metrics['add_auc_0_100mm']:.3f} |",
-             f"| base error median / mean | {metrics['base_error_median_cm']:.2f} / "
-             f"{metrics['base_error_mean_cm']:.2f} cm |",
-             f"| forward time, batch 1 | {metrics['forward_ms_per_image']['batch_1']:.2f} ms/image |",
-             f"| forward time, batch 32 | {metrics['forward_ms_per_image']['batch_32']:.2f} ms/image |",
-             "", "Per joint (cm, median / mean):", "", "| robot | " + " | ".join(
-                 f"J{i}" for i in range(max(len(v["median_cm"]) for v in metrics["joint_error_per_joint"].values())))
-             + " |", "|---|" + "---|" * max(len(v["median_cm"]) for v in metrics["joint_error_per_joint"].values())]
-    for robot, e in metrics["joint_error_per_joint"].items():
-        lines.append(f"| {robot} | " + " | ".join(f"{a:.2f} / {b:.2f}" for a, b in zip(e["median_cm"], e["mean_cm"]))
-                     + " |")
+    m = metrics
+    datasets = ", ".join(f"`{d}`" for d in m["datasets"])
+    w, h = m["input_size"]
+    rows = [("mask pixel accuracy", f"{100 * m['mask_pixel_accuracy']:.2f} %"),
+            ("mask IoU", f"{m['mask_iou']:.3f}"),
+            ("robot type accuracy", f"{100 * m['type_accuracy']:.1f} %"),
+            ("joint error median / mean", f"{m['joint_error_median_cm']:.2f} / {m['joint_error_mean_cm']:.2f} cm"),
+            ("ADD mean / median", f"{m['add_mean_mm']:.1f} / {m['add_median_mm']:.1f} mm"),
+            ("ADD AUC (0-100 mm)", f"{m['add_auc_0_100mm']:.3f}"),
+            ("base error median / mean", f"{m['base_error_median_cm']:.2f} / {m['base_error_mean_cm']:.2f} cm"),
+            ("forward time, batch 1", f"{m['forward_ms_per_image']['batch_1']:.2f} ms/image"),
+            ("forward time, batch 32", f"{m['forward_ms_per_image']['batch_32']:.2f} ms/image")]
+    lines = [f"# {title}", "", f"run `{m['run']}`, dataset(s) {datasets}, {m['images']} images at input {w}x{h} "
+             f"on {m['device']}", "", "| figure | value |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in rows]
+    n = max(len(e["median_cm"]) for e in m["joint_error_per_joint"].values())
+    lines += ["", "Joint error per joint (cm, median / mean):", "",
+              "| robot | " + " | ".join(f"J{i}" for i in range(n)) + " |", "|---|" + "---|" * n]
+    for robot, e in m["joint_error_per_joint"].items():
+        cells = [f"{a:.2f} / {b:.2f}" for a, b in zip(e["median_cm"], e["mean_cm"])]
+        lines.append(f"| {robot} | " + " | ".join(cells + [""] * (n - len(cells))) + " |")
     lines += ["", "![per-joint error](per_joint_error.png)", "", "![error CDF](error_cdf.png)", "",
-              f"Overlays in `overlays/` ({metrics['overlays']} images): true joints green crosses, predicted red "
+              f"Overlays in `overlays/` ({m['overlays']} images): true joints green crosses, predicted red "
               "circles, base magenta (true cross, predicted circle), predicted mask tinted blue.", ""]
     return "\n".join(lines)

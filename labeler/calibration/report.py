@@ -208,7 +208,12 @@ def draw_overlay(rgb: np.ndarray, detected_px: np.ndarray | None, predicted_px: 
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
     if T_camera_marker is not None and T_camera_marker[2, 3] > 0:
         rvec, _ = cv2.Rodrigues(T_camera_marker[:3, :3])
-        cv2.drawFrameAxes(img, camera.K, camera.dist, rvec, T_camera_marker[:3, 3], axis_m, 1)
+        level = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # axes leaving the frame are fine here
+        try:
+            cv2.drawFrameAxes(img, camera.K, camera.dist, rvec, T_camera_marker[:3, 3], axis_m, 1)
+        finally:
+            cv2.utils.logging.setLogLevel(level)
     if detected_px is not None:
         for u, v in detected_px:
             cv2.circle(img, (int(round(u)), int(round(v))), 4, (0, 220, 0), 1, cv2.LINE_AA)

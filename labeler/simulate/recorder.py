@@ -87,11 +87,32 @@ def _rng(*key: int) -> np.random.Generator:
     return np.random.default_rng([int(k) for k in key])
 
 
-def flange_marker_transform(rng: np.random.Generator, marker: dict) -> np.ndarray:
-    """``T_flange_marker``: the target's printed face looking out along the flange's z, shifted and turned
-    by a few centimetres and degrees (deliberately asymmetric, as a real mount is)."""
+def flange_clearance_m(model: RobotModel, radius_m: float = 0.08) -> float:
+    """How far the links fixed to the flange reach out along its z axis near the axis (m): a target
+    mounted on the flange must sit beyond it (the iiwa's last link and the panda's hand stick out)."""
+    from ..meshes import geometry_meshes
+
+    fk = model.fk(np.clip(np.zeros(model.dof), model.lower_limits, model.upper_limits), "collision")
+    joint = model.model.frames[model.model.getFrameId(model.spec.flange_frame)].parentJoint
+    T_flange_base = invert(fk.T_base_flange)
+    reach = 0.0
+    for g, T, parts in zip(model.collision.geometryObjects, fk.T_base_geometries, geometry_meshes(model.collision)):
+        if g.parentJoint != joint:
+            continue
+        for part in parts:
+            v = transform_points(T_flange_base @ T, part.vertices)
+            near = np.linalg.norm(v[:, :2], axis=1) < radius_m
+            if near.any():
+                reach = max(reach, float(v[near, 2].max()))
+    return reach
+
+
+def flange_marker_transform(rng: np.random.Generator, marker: dict, clearance_m: float = 0.0) -> np.ndarray:
+    """``T_flange_marker``: the target's printed face looking out along the flange's z, ``clearance_m`` plus
+    1.5-3.5 cm out, shifted and turned by a few centimetres and degrees (deliberately asymmetric, as a real
+    mount is)."""
     R = matrix_from_rpy(np.deg2rad([rng.uniform(-6, 6), rng.uniform(-6, 6), rng.uniform(-45, 45)]))
-    t = np.array([rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), rng.uniform(0.015, 0.035)])
+    t = np.array([rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), clearance_m + rng.uniform(0.015, 0.035)])
     if marker["kind"] == "charuco":
         centre = np.array([marker["squares_x"] * marker["square_m"] / 2,
                            marker["squares_y"] * marker["square_m"] / 2, 0.0])
@@ -226,7 +247,7 @@ def _plan_scene(rng, config, model, checker, camera, q, T_base_camera, cam_summa
     planes = sc.random_room(rng, T_base_camera, clearance)
     people = sc.random_people(rng, T_base_camera, config.frames, config.occluder_probability, reach)
 
-    T_flange_marker = flange_marker_transform(rng, marker)
+    T_flange_marker = flange_marker_transform(rng, marker, flange_clearance_m(model))
     capture_q, kinds = np.zeros((0, model.dof)), []
     if config.capture:
         T_camera_base = invert(T_base_camera)

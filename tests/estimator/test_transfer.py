@@ -51,7 +51,8 @@ def test_transfer_training_leaves_frozen_parameters_unchanged(ur5_run, synthetic
     new, old = model.state_dict(), base.state_dict()
     changed = set()
     for k, v in old.items():
-        same = torch.equal(new[k][: len(v)], v) if k.startswith(("joints_fc.2.", "type_fc.2.")) else torch.equal(new[k], v)
+        grown = k.startswith(("joints_fc.2.", "type_fc.2."))   # compare the base model's rows
+        same = torch.equal(new[k][: len(v)], v) if grown else torch.equal(new[k], v)
         if not is_trainable_in_transfer(k):
             assert same, f"frozen {k} changed"
         elif not same:

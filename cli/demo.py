@@ -1,0 +1,105 @@
+"""The main job on the built-in synthetic default (``armsight demo``): the paper's transfer on one unseen robot.
+
+Simulate a recording of the robot (iiwa by default) and a held-out recording from another camera and room,
+each with its calibration capture; calibrate each from its capture (hand-eye, no truth used); label with
+those calibrations; export COCO and DREAM; transfer-train the shipped UR base model on ~300 samples;
+evaluate on the held-out recording; write a report folder with the metrics beside the paper's Table II,
+overlays and plots.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+from .experiment import PAPER_TABLE_II, RecordingSpec, _evaluate, _fmt, _train, build_recording, transfer_epochs
+
+BASE_MODEL = Path(__file__).resolve().parent.parent / "calibration_data" / "models" / "base_ur.pt"
+
+
+def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int = 60, seed: int = 0,
+             base_model: Path | None = None, epochs: int | None = None, capture_frames: int | None = None,
+             workers: int = 2, progress_bar=None) -> dict:
+    """Run every stage into ``out`` (replacing an earlier demo there); returns the report dict."""
+    from labeler.export import export_dataset
+
+    out = Path(out)
+    base_model = Path(base_model) if base_model else BASE_MODEL
+    if not (base_model.is_file() or (base_model / "checkpoint.pt").is_file()):
+        from labeler.errors import InputError
+
+        raise InputError("base model not found (train one with `armsight experiment base`)", path=base_model)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in ("recordings", "datasets", "runs", "reports"):
+        shutil.rmtree(out / stale, ignore_errors=True)
+    stages: dict[str, float] = {}
+
+    def task(name, total=None):
+        if progress_bar is None:
+            return None
+        tid = progress_bar.add_task(name, total=total)
+        return lambda d, t=None, *_: progress_bar.update(tid, completed=d, total=t or total)
+
+    t = time.perf_counter()
+    specs = [RecordingSpec(f"{robot}_train", robot, frames, 100 + seed, "train"),
+             RecordingSpec(f"{robot}_test", robot, test_frames, 900 + seed, "test")]
+    records = [build_recording(s, out, workers, capture_frames, progress=task(f"simulate + calibrate + label {s.name}"))
+               for s in specs]
+    for r in records:
+        for k, v in r["seconds"].items():
+            stages[k] = stages.get(k, 0.0) + v
+    t = time.perf_counter()
+    export_dataset(out / "datasets" / specs[0].name, "coco", out / "coco.json", overwrite=True)
+    export_dataset(out / "datasets" / specs[0].name, "dream", out / "dream", overwrite=True)
+    stages["export"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    ep = epochs or transfer_epochs(int(0.8 * frames))
+    bar = task("transfer-train", None)
+
+    def on_progress(event: dict):
+        if bar and event.get("steps"):
+            bar(event.get("epoch", 0) * event["steps"] + event.get("step", 0), event.get("epochs", ep) * event["steps"])
+
+    row = _train([out / "datasets" / specs[0].name], out / "runs" / "transfer", ep, base=base_model, transfer=True,
+                 progress=on_progress)
+    stages["transfer"] = time.perf_counter() - t
+    t = time.perf_counter()
+    metrics = _evaluate(out / "runs" / "transfer", [out / "datasets" / specs[1].name], out / "reports" / "held_out")
+    stages["evaluate"] = time.perf_counter() - t
+
+    calib = {r["name"]: {"error_mm": r["calibration_error_mm"], "error_deg": r["calibration_error_deg"],
+                         "verdict": r["calibration_verdict"], "labels_vs_truth": r["labels_vs_truth"]}
+             for r in records}
+    report = {"robot": robot, "frames": frames, "test_frames": test_frames, "epochs": ep, "base_model": str(base_model),
+              "metrics": metrics, "train": row, "calibration": calib, "stage_seconds": stages,
+              "report_path": str(out / "report.md")}
+    P = PAPER_TABLE_II["transfer"]
+    lines = [f"# armsight demo: transfer to the {robot}", "",
+             f"The shipped UR3/UR5/UR10 model transferred to the {robot} from {frames} labelled frames ({ep} epochs, "
+             f"{row['wall_s']:.0f} s), evaluated on a held-out recording ({test_frames} frames, another camera "
+             "and room). Labels come from calibrations estimated from each recording's simulated capture.", "",
+             "| | paper (iiwa, transfer) | armsight |", "|---|---|---|",
+             f"| mask accuracy | {_fmt(P['mask_pixel_accuracy'], True)} | {_fmt(metrics['mask_pixel_accuracy'], True)} |",
+             f"| mask IoU | - | {_fmt(metrics['mask_iou'], True)} |",
+             f"| robot type | - | {_fmt(metrics['type_accuracy'], True)} |",
+             f"| joint error median (cm) | {P['joint_error_median_cm']} | {metrics['joint_error_median_cm']:.2f} |",
+             f"| base error median (cm) | {P['base_error_median_cm']} | {metrics['base_error_median_cm']:.2f} |",
+             f"| ADD AUC 0-100 mm | - | {metrics['add_auc_0_100mm']:.3f} |",
+             f"| forward (ms, batch 1) | 13.5 (GPU) | {metrics['forward_ms_per_image']['batch_1']:.1f} (CPU) |",
+             f"| transfer training time | 2 h (GPU) | {row['wall_s'] / 60:.1f} min (2-core CPU) |", "",
+             "| recording | calibration error (mm / deg) | verdict | label mask IoU vs truth | joint label error max (mm) |",
+             "|---|---|---|---|---|"]
+    for name, c in calib.items():
+        lt = c["labels_vs_truth"]
+        lines.append(f"| {name} | {c['error_mm']:.2f} / {c['error_deg']:.3f} | {c['verdict']} | "
+                     f"{lt['mask_iou_mean']:.4f} | {lt['joint_error_max_mm']:.2f} |")
+    lines += ["", "| stage | seconds |", "|---|---|"] + [f"| {k} | {v:.1f} |" for k, v in stages.items()]
+    lines += ["", "Files: `reports/held_out/` (metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/), "
+              "`runs/transfer/` (checkpoint, log.csv, loss_curves.png), `recordings/` (simulation, truth, calibration),"
+              " `datasets/`, `coco.json`, `dream/`."]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
+    return report

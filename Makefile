@@ -15,3 +15,6 @@ test: setup
 
 bench: setup
 	$(PY) benchmarks/label_speed.py
+	$(PY) benchmarks/simulate_speed.py
+	$(PY) benchmarks/handeye.py --quick
+	$(PY) benchmarks/inference_speed.py

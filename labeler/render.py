@@ -53,9 +53,9 @@ def default_backend() -> str:
 
 
 class _InsertionOrderedSet(dict):
-    """A set that iterates in insertion order. pyrender keeps its mesh nodes in a plain set and breaks
-    draw-order ties (equal distance to the camera) by its iteration order, which follows memory addresses:
-    with it, a pixel where two surfaces meet could differ from run to run."""
+    """A set that iterates in insertion order (``a | b`` keeps it). pyrender keeps mesh and light nodes in
+    plain sets, whose order follows memory addresses: it breaks draw-order ties by it, and sums the lights
+    in the shader in that order, so a pixel's last bit could differ from run to run."""
 
     def add(self, item) -> None:
         self[item] = None
@@ -118,7 +118,8 @@ class Renderer:
         self.virtual = virtual_camera(camera, supersample)
         pin = self.virtual.pinhole
         self.scene = pr.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[ambient] * 3)
-        self.scene._mesh_nodes = _InsertionOrderedSet()
+        for attr in ("_mesh_nodes", "_point_light_nodes", "_spot_light_nodes", "_directional_light_nodes"):
+            setattr(self.scene, attr, _InsertionOrderedSet())
         cam = pr.IntrinsicsCamera(pin.fx, pin.fy, pin.cx + 0.5, pin.cy + 0.5, znear=znear_m, zfar=zfar_m)
         self._cam = cam
         self.scene.add(cam, pose=_T_CV_GL)
@@ -197,6 +198,8 @@ class Renderer:
                     return (np.zeros((self.camera.height, self.camera.width), np.float32),
                             np.zeros((self.camera.height, self.camera.width), np.uint8))
                 self._set_viewport(x0, y0, w, h)
+            elif self._crop:  # the whole image: undo an earlier pass's window
+                self._set_viewport(0, 0, pin.width, pin.height)
             seg, depth = self._renderer.render(self.scene, flags=pr.RenderFlags.SEG, seg_node_map=seg_map)
         finally:
             for node in hidden:

@@ -11,7 +11,8 @@ One recording, in ``OUT/`` (or ``OUT/recording_NNN/`` for each of several)::
     calibration_true.json  the true calibration in calibration.json's format
 
 Everything is drawn from ``seed`` (and the recording's index): the same seed gives the same files, whatever
-the number of worker processes, because each frame's noise comes from its own generator.
+the number of worker processes, because each frame's noise comes from its own generator and the renderer
+draws and lights in a fixed order (labeler/render.py).
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ class SimulateConfig:
     second_robot_probability: float = 0.35
     off_centre_probability: float = 0.25
     kinect: KinectModel | None = field(default_factory=KinectModel)  # None: perfect depth and colour
-    workers: int = 1          # rendering processes; 0 renders in this process (quicker start, not bit-exact)
+    workers: int = 1          # rendering processes; 0 renders in this process
     backend: str | None = None
 
 
@@ -286,12 +287,6 @@ class _FrameRenderer:
         self.objects = self.scene.objects
         self.T_camera_base = invert(plan.scene.T_base_camera)
         self.color_scale = 1.0 / r_supersample(self.scene.renderer)
-        # one throw-away render: pyrender uploads textures and shaders on first use, and the first colour
-        # frame of a context can differ in a pixel's last bit from later ones
-        self.scene.pose(0, self.model.fk(plan.q[0]).T_base_geometries)
-        self.scene.pose_marker(None)
-        self.scene.renderer.render_depth(self.objects)
-        self.scene.renderer.render_color(scale=self.color_scale)
 
     def _sensor(self, color: np.ndarray, depth: np.ndarray, rng: np.random.Generator):
         k = self.plan.kinect
@@ -307,9 +302,6 @@ class _FrameRenderer:
         fk = self.model.fk(plan.q[i])
         self.scene.pose(i, fk.T_base_geometries)
         self.scene.pose_marker(None)
-        # depth passes first, then colour, in every frame: pyrender's colour pass after a segmentation
-        # pass differs in a pixel's last bit from one after a colour pass, and files must not depend on
-        # which frames a process rendered before
         depth, index = r.render_depth([o for o in self.objects if o != "marker"])
         _, full_index = r.render_depth(["robot"])
         color, _ = r.render_color(scale=self.color_scale)
@@ -342,7 +334,7 @@ class _FrameRenderer:
         marker_idx = self.objects.index("marker") + 1
         _, index = r.render_depth(self.objects)
         _, alone = r.render_depth(["marker"])
-        color, _ = r.render_color(scale=self.color_scale)  # after the depth passes, as in frame()
+        color, _ = r.render_color(scale=self.color_scale)
         rgb, _ = self._sensor(color, np.zeros(color.shape[:2], np.float32), rng)
         name = f"{j:06d}.png"
         cv2.imwrite(str(self.root / "calibration_capture" / "rgb" / name), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
@@ -365,8 +357,7 @@ _worker: _FrameRenderer | None = None
 
 
 def _single_threaded_gl() -> None:
-    """Worker initialiser: llvmpipe's multi-threaded rasteriser can flip a pixel's last bit from run to
-    run; one thread per process makes renders depend on the scene alone (parallelism comes from processes)."""
+    """Worker initialiser: one llvmpipe thread per process (the processes already use every core)."""
     import os
 
     os.environ["LP_NUM_THREADS"] = "1"
@@ -392,7 +383,7 @@ def render_recording(plan: RecordingPlan, root: Path, pool=None, progress=None) 
     """Render all frames of ``plan`` into ``root`` (folders must exist); returns (frame truths, capture truths).
 
     With ``pool`` (a ProcessPoolExecutor made by ``simulation_pool``) frames render in its processes;
-    without, in this process (faster to start, but not guaranteed bit-exact between runs).
+    without, in this process. Either way the files are the same.
     """
     jobs = _jobs(plan)
     total = len(plan.q) + len(plan.capture_q)
@@ -422,10 +413,11 @@ def render_recording(plan: RecordingPlan, root: Path, pool=None, progress=None) 
 
 
 def simulation_pool(workers: int) -> ProcessPoolExecutor:
-    """Spawned processes with single-threaded llvmpipe: the simulator's renders are then seed-exact."""
+    """Spawned rendering processes (single-threaded llvmpipe each when there are several)."""
     import multiprocessing as mp
 
-    return ProcessPoolExecutor(max(workers, 1), mp_context=mp.get_context("spawn"), initializer=_single_threaded_gl)
+    return ProcessPoolExecutor(max(workers, 1), mp_context=mp.get_context("spawn"),
+                               initializer=_single_threaded_gl if workers > 1 else None)
 
 
 def _joints_csv(q: np.ndarray, stamps: np.ndarray | None = None) -> str:
@@ -489,8 +481,8 @@ def simulate(config: SimulateConfig, out: Path, overwrite: bool = False, progres
         for k in range(config.recordings):
             root = tmp if config.recordings == 1 else tmp / f"recording_{k:03d}"
             root.mkdir(exist_ok=True)
-            # fresh processes for each recording: a second colour-rendering GL context in a process can
-            # differ from a first one in a pixel's last bit, and the files must depend on the seed alone
+            # fresh processes per recording: closing a pyrender EGL context terminates the process's EGL
+            # display, so a process must not plan one recording while it still renders another
             pool = simulation_pool(config.workers) if config.workers > 0 else None
             try:
                 plan = plan_recording(config, k) if pool is None else pool.submit(plan_recording, config, k).result()

@@ -64,18 +64,22 @@ def test_robot_render_matches_raycast(ur5_model, camera, mesh_set):
 
 
 def test_robot_partly_out_of_frame_and_behind_camera(ur5_model):
-    """The cropped depth pass falls back to the whole image when the robot reaches behind the camera."""
+    """The cropped depth pass falls back to the whole image when the robot reaches behind the camera, also
+    right after a cropped pass (one renderer for the whole sequence, as the labeller uses it)."""
     cam = preset("kinect_v2")
     q = np.array([0.0, -0.3, 0.2, -0.5, 1.2, 0.2])
+    rr = RobotRenderer(ur5_model, cam, "collision")
+    far = invert(look_at([2.0, 0.6, 0.8], [0.0, 0.0, 0.3]))
     for eye, target in [([0.5, 0.35, 0.35], [0.0, 0.0, 0.3]), ([0.35, 0.0, 0.12], [-0.5, 0.0, 0.1])]:
+        rr.render(far, robot_in_camera(ur5_model, far, q, "collision")[0].T_base_geometries)  # a cropped pass
         T_camera_base = invert(look_at(eye, target))
         fk, parts = robot_in_camera(ur5_model, T_camera_base, q, "collision")
-        rr = RobotRenderer(ur5_model, cam, "collision")
         depth, mask = rr.render(T_camera_base, fk.T_base_geometries)
-        rr.close()
+        assert rr.renderer._window(rr.renderer._nodes["robot"]) is None  # the whole-image case
         _, mask_ref = raycast(cam, parts)
         assert mask_ref.sum() > 1000
         assert (mask & mask_ref).sum() / (mask | mask_ref).sum() >= 0.99
+    rr.close()
 
 
 def test_box_at_known_pose_gives_geometric_depth():

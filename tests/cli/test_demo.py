@@ -1,0 +1,46 @@
+"""A reduced `armsight demo` end to end: every stage writes its outputs, the metrics are finite, and the
+transferred model beats predicting the training recording's mean joint positions on the held-out one."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+from typer.testing import CliRunner
+
+from cli.demo import BASE_MODEL
+from cli.main import app
+
+runner = CliRunner()
+
+
+def test_reduced_demo_end_to_end(tmp_path):
+    assert BASE_MODEL.is_file(), "the shipped base model is missing"
+    out = tmp_path / "demo"
+    result = runner.invoke(app, ["demo", "--out", str(out), "--frames", "24", "--test-frames", "8",
+                                 "--capture-frames", "10", "--epochs", "4"])
+    assert result.exit_code == 0, result.output
+    assert f"report: {out / 'report.md'}" in result.output
+    for path in ("report.md", "report.json", "coco.json", "dream", "runs/transfer/checkpoint.pt",
+                 "runs/transfer/loss_curves.png", "reports/held_out/metrics.json",
+                 "reports/held_out/per_joint_error.png", "reports/held_out/error_cdf.png",
+                 "recordings/iiwa_train/calibration.json", "recordings/iiwa_test/calibration.json",
+                 "datasets/iiwa_train/samples.jsonl", "datasets/iiwa_test/samples.jsonl"):
+        assert (out / path).exists(), path
+    assert list((out / "reports/held_out/overlays").glob("*.png"))
+    report = json.loads((out / "report.json").read_text())
+    m = report["metrics"]
+    for key in ("mask_pixel_accuracy", "joint_error_median_cm", "joint_error_mean_cm", "base_error_median_cm"):
+        assert math.isfinite(m[key]), key
+    assert m["type_accuracy"] == 1.0  # the transferred model knows the iiwa is an iiwa
+    for rec in report["calibration"].values():  # labels came through a calibration, close to the truth
+        assert rec["error_mm"] < 10 and rec["labels_vs_truth"]["mask_iou_mean"] > 0.97
+
+    def joints(name):
+        rows = [json.loads(line) for line in (out / "datasets" / name / "samples.jsonl").read_text().splitlines()]
+        return np.array([r["joints_camera_m"] for r in rows])
+
+    mean = joints("iiwa_train").mean(axis=0)
+    baseline_cm = 100 * np.linalg.norm(joints("iiwa_test") - mean, axis=-1).mean()
+    assert m["joint_error_mean_cm"] < baseline_cm, (m["joint_error_mean_cm"], baseline_cm)

@@ -235,38 +235,50 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     bt, tt = base["test"], tr["test"]
     lines = ["# The paper's experiment on armsight's data", "",
              "UR3/UR5/UR10 and KUKA LBR iiwa recordings simulated by `armsight simulate`, each calibrated from its "
-             "own calibration capture by `armsight calibrate` (not the truth) and labelled with that calibration; "
-             "test recordings have camera placements and rooms that no training recording has.", "",
-             f"## Table II (ours: base model on held-out UR recordings; transfer with {t312} iiwa samples on held-out "
-             "iiwa recordings)", "",
-             "| | paper full | ours full | paper transfer | ours transfer |", "|---|---|---|---|---|"]
+             "own calibration capture by `armsight calibrate` (not the truth) and labelled with that calibration. "
+             "Two test sets: a random 20 % of the training recordings' frames (the paper's 80/20 split, frames "
+             "from scenes the model saw) and held-out recordings whose camera placements and rooms no training "
+             "recording has.", "",
+             f"## Table II (full: the UR base model; transfer: {t312} iiwa samples)", "",
+             "| | paper full | ours full, 80/20 split | ours full, held-out | paper transfer | ours transfer, "
+             "80/20 split | ours transfer, held-out |", "|---|---|---|---|---|---|---|"]
     P = PAPER_TABLE_II
+    bv, tv = base["train"], tr["train"]
+    val_key = {"mask_pixel_accuracy": "val_mask_accuracy", "type_accuracy": "val_type_accuracy",
+               "joint_error_median_cm": "val_joint_error_median_cm", "base_error_median_cm": "val_base_error_median_cm"}
     for key, name, pct in (("mask_pixel_accuracy", "mask accuracy", True), ("type_accuracy", "robot type", True),
                            ("joint_error_median_cm", "joint error median (cm)", False),
                            ("base_error_median_cm", "base error median (cm)", False)):
-        lines.append(f"| {name} | {_fmt(P['full'][key], pct)} | {_fmt(bt[key], pct)} | "
-                     f"{_fmt(P['transfer'][key], pct)} | {_fmt(tt[key], pct)} |")
-    lines.append(f"| forward pass (ms, batch 1) | 13.5 (GTX 1080 Ti) | {bt['forward_ms_per_image']['batch_1']:.1f} "
-                 f"(2-core CPU) | 13.5 | {tt['forward_ms_per_image']['batch_1']:.1f} |")
-    lines.append(f"| training time | 60 h | {base['train']['wall_s'] / 60:.1f} min | 2 h | "
+        lines.append(f"| {name} | {_fmt(P['full'][key], pct)} | {_fmt(bv.get(val_key[key]), pct)} | "
+                     f"{_fmt(bt[key], pct)} | {_fmt(P['transfer'][key], pct)} | {_fmt(tv.get(val_key[key]), pct)} | "
+                     f"{_fmt(tt[key], pct)} |")
+    lines.append(f"| forward pass (ms, batch 1) | 13.5 (GTX 1080 Ti) | | {bt['forward_ms_per_image']['batch_1']:.1f} "
+                 f"(2-core CPU, 128x106) | 13.5 | | {tt['forward_ms_per_image']['batch_1']:.1f} |")
+    lines.append(f"| training time | 60 h | | {base['train']['wall_s'] / 60:.1f} min | 2 h | | "
                  f"{tr['train']['wall_s'] / 60:.2f} min |")
     goal_j, goal_m = tt["joint_error_median_cm"] <= 2.87, tt["mask_pixel_accuracy"] >= 0.973
+    lines += ["", "Goals below are judged on the held-out recordings (the harder test); the 80/20 columns are "
+              "the paper's protocol."]
     speedup = base["train"]["wall_s"] / max(tr["train"]["wall_s"], 1e-9)
     lines += ["", "Goals (<= 312 samples): joint median <= 2.87 cm: "
               + ("met" if goal_j else f"**not met** ({tt['joint_error_median_cm']:.2f} cm, "
                                       f"{tt['joint_error_median_cm'] / 2.87:.1f}x)")
               + "; mask accuracy >= 97.3 %: " + ("met" if goal_m else f"**not met** ({100 * tt['mask_pixel_accuracy']:.1f} %)")
               + f"; transfer {speedup:.0f}x faster than full training (goal >= 30x: "
-              + ("met" if speedup >= 30 else "**not met**") + ").", "",
+              + ("met" if speedup >= 30 else "**not met**") + "). On the paper's 80/20 protocol the transfer's "
+              f"joint median is {tv.get('val_joint_error_median_cm', float('nan')):.2f} cm and its mask accuracy "
+              f"{100 * tv.get('val_mask_accuracy', float('nan')):.1f} % (goals 2.87 cm, 97.3 %).", "",
               "## Sample-count sweep (held-out iiwa recordings)", "",
-              "| samples | mode | epochs | final train loss | val loss | time (s) | joint median (cm) | base median (cm) | mask acc. |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "| samples | mode | epochs | final train loss | val loss | time (s) | val joint median (cm) | "
+              "held-out joint median (cm) | held-out base median (cm) | held-out mask acc. |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for n in counts:
         for mode in ("transfer", "scratch"):
             r = by.get((mode, n))
             if r:
                 lines.append(f"| {n} | {mode} | {r['train']['epochs']} | {r['train']['train_total']:.3f} | "
                              f"{r['train'].get('val_total', float('nan')):.3f} | {r['train']['wall_s']:.0f} | "
+                             f"{r['train'].get('val_joint_error_median_cm', float('nan')):.2f} | "
                              f"{r['test']['joint_error_median_cm']:.2f} | {r['test']['base_error_median_cm']:.2f} | "
                              f"{100 * r['test']['mask_pixel_accuracy']:.1f} % |")
     recs = data["recordings"]

@@ -328,5 +328,5 @@ def ship_base_model(run: Path, dest: Path | None = None) -> Path:
     keep = {k: state[k] for k in ("model", "model_config", "meta", "config") if k in state}
     keep["model"] = {k: v.clone() for k, v in keep["model"].items()}
     save_checkpoint(dest, {**keep, "epoch": state.get("epoch"), "shipped_from": str(run),
-                           "torch": torch.__version__})
+                           "torch": str(torch.__version__)})
     return dest

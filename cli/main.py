@@ -182,7 +182,7 @@ def demo(
     out_console.print(table)
     for stage, seconds in report["stage_seconds"].items():
         out_console.print(f"  {stage}: {seconds:.1f} s")
-    out_console.print(f"report: {report['report_path']}")
+    typer.echo(f"report: {report['report_path']}")
 
 
 @app.command("robots")

@@ -12,18 +12,11 @@ import torch
 from typer.testing import CliRunner
 
 from cli.main import app
+from tests.estimator.conftest import _one_thread  # noqa: F401  (the autouse fixture: one torch thread)
 from tests.estimator.synthetic import write_synthetic_dataset
 
 runner = CliRunner()
 SMALL = ["--input-size", "64x53", "--batch-size", "4", "--width", "8"]
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,8 @@ import shutil
 import time
 from pathlib import Path
 
-from .experiment import PAPER_TABLE_II, RecordingSpec, _evaluate, _fmt, _train, build_recording, transfer_epochs
+from .experiment import (PAPER_TABLE_II, RecordingSpec, build_recording, evaluate_summary, fmt_figure, train_run,
+                         transfer_epochs)
 
 BASE_MODEL = Path(__file__).resolve().parent.parent / "calibration_data" / "models" / "base_ur.pt"
 
@@ -63,11 +64,11 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
         if bar and event.get("steps"):
             bar(event.get("epoch", 0) * event["steps"] + event.get("step", 0), event.get("epochs", ep) * event["steps"])
 
-    row = _train([out / "datasets" / specs[0].name], out / "runs" / "transfer", ep, base=base_model, transfer=True,
+    row = train_run([out / "datasets" / specs[0].name], out / "runs" / "transfer", ep, base=base_model, transfer=True,
                  progress=on_progress)
     stages["transfer"] = time.perf_counter() - t
     t = time.perf_counter()
-    metrics = _evaluate(out / "runs" / "transfer", [out / "datasets" / specs[1].name], out / "reports" / "held_out")
+    metrics = evaluate_summary(out / "runs" / "transfer", [out / "datasets" / specs[1].name], out / "reports" / "held_out")
     stages["evaluate"] = time.perf_counter() - t
 
     calib = {r["name"]: {"error_mm": r["calibration_error_mm"], "error_deg": r["calibration_error_deg"],
@@ -82,9 +83,9 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
              f"{row['wall_s']:.0f} s), evaluated on a held-out recording ({test_frames} frames, another camera "
              "and room). Labels come from calibrations estimated from each recording's simulated capture.", "",
              "| | paper (iiwa, transfer) | armsight |", "|---|---|---|",
-             f"| mask accuracy | {_fmt(P['mask_pixel_accuracy'], True)} | {_fmt(metrics['mask_pixel_accuracy'], True)} |",
-             f"| mask IoU | - | {_fmt(metrics['mask_iou'], True)} |",
-             f"| robot type | - | {_fmt(metrics['type_accuracy'], True)} |",
+             f"| mask accuracy | {fmt_figure(P['mask_pixel_accuracy'], True)} | {fmt_figure(metrics['mask_pixel_accuracy'], True)} |",
+             f"| mask IoU | - | {fmt_figure(metrics['mask_iou'], True)} |",
+             f"| robot type | - | {fmt_figure(metrics['type_accuracy'], True)} |",
              f"| joint error median (cm) | {P['joint_error_median_cm']} | {metrics['joint_error_median_cm']:.2f} |",
              f"| base error median (cm) | {P['base_error_median_cm']} | {metrics['base_error_median_cm']:.2f} |",
              f"| ADD AUC 0-100 mm | - | {metrics['add_auc_0_100mm']:.3f} |",

@@ -146,7 +146,7 @@ def subset_datasets(sources: list[Path], count: int | None, out: Path, seed: int
     return folders
 
 
-def _train(datasets: list[Path], out: Path, epochs: int, base: Path | None = None, transfer: bool = False,
+def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = None, transfer: bool = False,
            feature_cache: bool = True, input_size=(128, 106), seed: int = 0, progress=None) -> dict:
     """One training run; returns its final log row plus wall time."""
     from estimator.train import TrainConfig, train
@@ -159,7 +159,7 @@ def _train(datasets: list[Path], out: Path, epochs: int, base: Path | None = Non
     return {**result.log[-1], "wall_s": time.perf_counter() - t, "epochs": epochs}
 
 
-def _evaluate(run: Path, datasets: list[Path], report: Path, overlays: int = 12) -> dict:
+def evaluate_summary(run: Path, datasets: list[Path], report: Path, overlays: int = 12) -> dict:
     from estimator.evaluate import EvaluateConfig, evaluate_run
 
     m = evaluate_run(EvaluateConfig(run=str(run), datasets=[str(d) for d in datasets], report=str(report),
@@ -173,8 +173,8 @@ def train_base(root: Path, epochs: int = 40, scale: str = "paper", progress=None
     """Full training on the UR train recordings; evaluated on the held-out UR test recordings."""
     root = Path(root)
     run = root / "runs" / "base_ur"
-    row = _train(datasets_of(root, UR_ROBOTS, "train", scale), run, epochs, progress=progress)
-    metrics = _evaluate(run, datasets_of(root, UR_ROBOTS, "test", scale), root / "reports" / "base_ur")
+    row = train_run(datasets_of(root, UR_ROBOTS, "train", scale), run, epochs, progress=progress)
+    metrics = evaluate_summary(run, datasets_of(root, UR_ROBOTS, "test", scale), root / "reports" / "base_ur")
     out = {"train": row, "test": metrics}
     (root / "base_ur.json").write_text(json.dumps(out, indent=1) + "\n")
     return out
@@ -200,15 +200,15 @@ def transfer_sweep(root: Path, base_run: Path, counts=TRANSFER_COUNTS, scale: st
         epochs = transfer_epochs(int(0.8 * n))
         for mode in ("transfer", "scratch") if scratch else ("transfer",):
             run = root / "runs" / f"iiwa_{mode}_{n}"
-            row = _train(subset, run, epochs, base=base_run if mode == "transfer" else None,
+            row = train_run(subset, run, epochs, base=base_run if mode == "transfer" else None,
                          transfer=mode == "transfer", progress=progress)
-            metrics = _evaluate(run, tests, root / "reports" / f"iiwa_{mode}_{n}", overlays=6)
+            metrics = evaluate_summary(run, tests, root / "reports" / f"iiwa_{mode}_{n}", overlays=6)
             rows.append({"mode": mode, "samples": n, "train": row, "test": metrics})
             (root / "transfer.json").write_text(json.dumps(rows, indent=1) + "\n")
     return rows
 
 
-def _fmt(v, pct: bool = False) -> str:
+def fmt_figure(v, pct: bool = False) -> str:
     if v is None or (isinstance(v, float) and not np.isfinite(v)):
         return "-"
     return f"{100 * v:.1f} %" if pct else f"{v:.2f}"
@@ -249,9 +249,9 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     for key, name, pct in (("mask_pixel_accuracy", "mask accuracy", True), ("type_accuracy", "robot type", True),
                            ("joint_error_median_cm", "joint error median (cm)", False),
                            ("base_error_median_cm", "base error median (cm)", False)):
-        lines.append(f"| {name} | {_fmt(P['full'][key], pct)} | {_fmt(bv.get(val_key[key]), pct)} | "
-                     f"{_fmt(bt[key], pct)} | {_fmt(P['transfer'][key], pct)} | {_fmt(tv.get(val_key[key]), pct)} | "
-                     f"{_fmt(tt[key], pct)} |")
+        lines.append(f"| {name} | {fmt_figure(P['full'][key], pct)} | {fmt_figure(bv.get(val_key[key]), pct)} | "
+                     f"{fmt_figure(bt[key], pct)} | {fmt_figure(P['transfer'][key], pct)} | {fmt_figure(tv.get(val_key[key]), pct)} | "
+                     f"{fmt_figure(tt[key], pct)} |")
     lines.append(f"| forward pass (ms, batch 1) | 13.5 (GTX 1080 Ti) | | {bt['forward_ms_per_image']['batch_1']:.1f} "
                  f"(2-core CPU, 128x106) | 13.5 | | {tt['forward_ms_per_image']['batch_1']:.1f} |")
     lines.append(f"| training time | 60 h | | {base['train']['wall_s'] / 60:.1f} min | 2 h | | "

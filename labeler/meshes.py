@@ -70,3 +70,32 @@ def geometry_meshes(geom_model, colors: tuple[tuple[str, tuple], ...] = ()) -> l
             raise InputError(f"geometry '{g.name}' has an unsupported shape {type(shape).__name__}")
         out.append([prim])
     return out
+
+
+def simplified_parts(parts: list[trimesh.Trimesh], keep_fraction: float = 0.2,
+                     min_triangles: int = 300) -> list[trimesh.Trimesh]:
+    """A geometry's parts as one mesh with face colours (its materials baked in), decimated by quadric error
+    to about ``keep_fraction`` of the triangles (open3d): the corpus renderer's cheap robot meshes, whose
+    silhouette stays within a fraction of a pixel of the full mesh at corpus resolutions."""
+    import open3d as o3d
+
+    out = []
+    for part in parts:
+        try:
+            colours = part.visual.to_color().face_colors
+        except (AttributeError, ValueError):
+            colours = getattr(part.visual, "face_colors", None)
+        if colours is None or len(colours) != len(part.faces):
+            colours = np.tile([180, 180, 180, 255], (len(part.faces), 1))
+        colour = np.median(np.asarray(colours), axis=0).astype(np.uint8)  # parts carry one material each
+        target = max(min_triangles, int(len(part.faces) * keep_fraction))
+        if target < len(part.faces):
+            o3m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(part.vertices),
+                                            o3d.utility.Vector3iVector(part.faces))
+            o3m = o3m.simplify_quadric_decimation(target)
+            part = trimesh.Trimesh(np.asarray(o3m.vertices), np.asarray(o3m.triangles), process=False)
+        else:
+            part = trimesh.Trimesh(part.vertices, part.faces, process=False)
+        part.visual.face_colors = np.tile(colour, (len(part.faces), 1))
+        out.append(part)
+    return [trimesh.util.concatenate(out)]

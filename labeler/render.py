@@ -10,6 +10,10 @@ Conventions converted here, once:
   distorted pixel's ray, then resampled (nearest) along each pixel's ray. Depth is z in the camera frame,
   which resampling along rays preserves.
 
+Shading: pyrender's own metallic-roughness shader, or (``fast_shading=True``) armsight's
+``labeler/shaders/fast_mesh.frag`` (Lambert plus normalised Blinn-Phong, one bilinear shadow lookup), which
+costs about a third as much per fragment on llvmpipe; the corpus simulator uses it.
+
 The OpenGL platform (``egl`` default, or ``osmesa``) is process-wide: it is fixed by ``PYOPENGL_PLATFORM``
 or by the first ``Renderer(backend=...)`` in the process.
 """
@@ -25,6 +29,7 @@ import numpy as np
 from .camera import CameraIntrinsics, undistorted_rays
 
 BACKENDS = ("egl", "osmesa")
+FAST_FRAGMENT_SHADER = os.path.join(os.path.dirname(__file__), "shaders", "fast_mesh.frag")
 _T_CV_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
@@ -65,6 +70,49 @@ class _InsertionOrderedSet(dict):
 
     def discard(self, item) -> None:
         self.pop(item, None)
+
+
+def _cache_uniform_locations(program) -> None:
+    """pyrender looks every uniform's location up again on every draw (a GL call each, ~30 per primitive
+    from Python); a linked program's locations never change, so remember them."""
+    from OpenGL.GL import glGetUniformLocation
+
+    locations: dict[str, int] = {}
+    program._armsight_locations = locations
+    set_uniform = program.set_uniform
+    lookup = glGetUniformLocation
+
+    def cached_lookup(program_id, name):
+        loc = locations.get(name)
+        if loc is None:
+            loc = locations[name] = lookup(program_id, name)
+        return loc
+
+    import pyrender.shader_program as psp
+
+    def set_uniform_cached(name, value, unsigned=False):
+        psp.glGetUniformLocation = cached_lookup
+        try:
+            set_uniform(name, value, unsigned)
+        finally:
+            psp.glGetUniformLocation = lookup
+
+    program.set_uniform = set_uniform_cached
+
+
+def _fast_shader_cache(pyrender):
+    """A pyrender shader cache that compiles armsight's fast fragment shader in place of ``mesh.frag``."""
+
+    class FastShaderCache(pyrender.shader_program.ShaderProgramCache):
+        def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
+            if fragment_shader == "mesh.frag":
+                fragment_shader = FAST_FRAGMENT_SHADER  # os.path.join keeps an absolute path as it is
+            program = super().get_program(vertex_shader, fragment_shader, geometry_shader, defines)
+            if not hasattr(program, "_armsight_locations"):
+                _cache_uniform_locations(program)
+            return program
+
+    return FastShaderCache()
 
 
 @dataclass(frozen=True)
@@ -110,7 +158,7 @@ class Renderer:
     """
 
     def __init__(self, camera: CameraIntrinsics, backend: str | None = None, znear_m: float = 0.05,
-                 zfar_m: float = 20.0, ambient: float = 0.3, supersample: int = 2):
+                 zfar_m: float = 20.0, ambient: float = 0.3, supersample: int = 2, fast_shading: bool = False):
         self.backend = backend or default_backend()
         self._pr = _import_pyrender(self.backend)
         pr = self._pr
@@ -124,6 +172,10 @@ class Renderer:
         self._cam = cam
         self.scene.add(cam, pose=_T_CV_GL)
         self._renderer = pr.OffscreenRenderer(pin.width, pin.height)
+        if fast_shading:
+            self._renderer._renderer._program_cache = _fast_shader_cache(pr)
+        self._supersample = supersample
+        self._lights: list = []
         self._nodes: dict[str, list] = {}
         self._corners: dict = {}  # node -> (8, 3) bounding-box corners in the part's frame
         self._znear = znear_m
@@ -146,11 +198,46 @@ class Renderer:
                                             for z in (lo[2], hi[2])])
         self._nodes[name] = nodes
 
+    def remove_object(self, name: str) -> None:
+        """Take object ``name`` out of the scene (its GPU buffers go with pyrender's next render)."""
+        for node in self._nodes.pop(name):
+            self.scene.remove_node(node)
+            self._corners.pop(node, None)
+
+    def set_camera(self, camera: CameraIntrinsics) -> None:
+        """Look through another camera (intrinsics, size, distortion) from the same pose."""
+        self.camera = camera
+        self.virtual = virtual_camera(camera, self._supersample)
+        pin = self.virtual.pinhole
+        self._cam.fx, self._cam.fy = pin.fx, pin.fy
+        self._cam.cx, self._cam.cy = pin.cx + 0.5, pin.cy + 0.5
+        self._renderer.viewport_width, self._renderer.viewport_height = pin.width, pin.height
+
     def add_directional_light(self, T_camera_light: np.ndarray, color_rgb=(1.0, 1.0, 1.0),
                               intensity: float = 3.0):
         """A directional light shining along the z axis of ``T_camera_light`` (an OpenCV-style frame)."""
         light = self._pr.DirectionalLight(color=np.asarray(color_rgb, float), intensity=float(intensity))
-        return self.scene.add(light, pose=T_camera_light @ _T_CV_GL)
+        node = self.scene.add(light, pose=T_camera_light @ _T_CV_GL)
+        self._lights.append(node)
+        return node
+
+    def add_point_light(self, position_camera_m: np.ndarray, color_rgb=(1.0, 1.0, 1.0), intensity: float = 10.0):
+        """A point light (intensity in candela: radiance falls with the squared distance), no shadows."""
+        light = self._pr.PointLight(color=np.asarray(color_rgb, float), intensity=float(intensity))
+        T = np.eye(4)
+        T[:3, 3] = position_camera_m
+        node = self.scene.add(light, pose=T)
+        self._lights.append(node)
+        return node
+
+    def set_ambient(self, ambient: float) -> None:
+        self.scene.ambient_light = np.array([ambient] * 3, float)
+
+    def clear_lights(self) -> None:
+        """Remove every light added so far."""
+        for node in self._lights:
+            self.scene.remove_node(node)
+        self._lights = []
 
     def set_poses(self, name: str, T_camera_parts: np.ndarray) -> None:
         """Pose each part of object ``name``: (n_parts, 4, 4) in the camera frame."""
@@ -170,10 +257,13 @@ class Renderer:
         return cv2.remap(image, self.virtual.map_x, self.virtual.map_y, interpolation,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
-    def render_depth(self, objects: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def render_depth(self, objects: list[str] | None = None,
+                     window_objects: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Depth (z, m, 0 = nothing) and an object-index image (0 = none, i + 1 = ``objects[i]``).
 
         ``objects`` defaults to all objects in insertion order; objects not listed are hidden.
+        ``window_objects`` (EGL): render only the window these objects project into (default: all listed);
+        outside it the result is 0, so the other objects count only where they are in front of these.
         """
         pr = self._pr
         objects = list(self._nodes) if objects is None else objects
@@ -189,7 +279,9 @@ class Renderer:
                     if node.mesh.is_visible:
                         node.mesh.is_visible = False
                         hidden.append(node)
-        window = self._window(list(seg_map)) if self._crop else None
+        window_nodes = list(seg_map) if window_objects is None else \
+            [n for name in window_objects for n in self._nodes[name]]
+        window = self._window(window_nodes) if self._crop else None
         pin = self.virtual.pinhole
         try:
             if window is not None:

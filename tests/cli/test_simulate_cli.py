@@ -61,3 +61,36 @@ def test_non_integer_option_is_one_line_through_the_entry_point(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and "--frames" in lines[0], proc.stderr
     assert not out.exists()
+
+
+def run_corpus(out: Path, *extra: str):
+    return runner.invoke(app, ["simulate-corpus", "--out", str(out), "--workers", "0", *extra])
+
+
+def test_simulate_corpus_writes_a_dataset_and_a_contact_sheet(tmp_path):
+    import cv2
+
+    out, sheet = tmp_path / "corpus", tmp_path / "sheet.png"
+    result = run_corpus(out, "--family", "iiwa", "--placements", "2", "--frames", "2", "--camera", "realsense_d435",
+                        "--contact-sheet", str(sheet))
+    assert result.exit_code == 0, result.output
+    meta = json.loads((out / "dataset.json").read_text())
+    assert list(meta["robots"]) == ["iiwa"] and meta["count"] == 4
+    assert {s["camera_model"] for s in meta["sessions"].values()} == {"realsense_d435"}
+    img = cv2.imread(str(sheet))
+    assert img is not None and img.shape[0] > 100
+    assert_clean_failure(run_corpus(out, "--placements", "1"), tmp_path / "absent")  # exists: refused
+
+
+CORPUS_BAD = {
+    "unknown camera": (["--camera", "gopro"], ["unknown --camera 'gopro'", "realsense_d435"]),
+    "family and robot": (["--family", "ur", "--robot", "ur5"], ["--family or --robot"]),
+    "unknown robot": (["--robot", "ur7"], ["unknown robot 'ur7'"]),
+    "zero placements": (["--placements", "0"], ["--placements and --frames must be positive"]),
+}
+
+
+@pytest.mark.parametrize("name", list(CORPUS_BAD))
+def test_simulate_corpus_bad_input_fails_cleanly(name, tmp_path):
+    args, words = CORPUS_BAD[name]
+    assert_clean_failure(run_corpus(tmp_path / "c", *args), tmp_path / "c", *words)

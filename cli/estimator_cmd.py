@@ -67,7 +67,12 @@ def train_cmd(
     lr_final: float = typer.Option(1e-6, help="learning rate the cosine decay ends at"),
     input_size: str = typer.Option("128x106", help="network input WIDTHxHEIGHT (paper: 256x212)"),
     width: int = typer.Option(16, help="channels of the first convolution (later layers are multiples)"),
-    val_fraction: float = typer.Option(0.2, help="validation share of the seeded random split"),
+    val_fraction: float = typer.Option(0.2, help="validation share of the seeded split (of the recordings, or of "
+                                                 "the frames with --val-split frame)"),
+    val_split: str = typer.Option("recording", help="recording: validate on whole held-out recordings; frame: "
+                                                    "the paper's random 80/20 of frames (frames of the training "
+                                                    "recordings, not held-out). One recording: frame split, "
+                                                    "with a warning", show_default=True),
     seed: int = typer.Option(0, help="seed of split, order, augmentation and initialisation"),
     augment: bool = typer.Option(True, help="colour jitter, noise and blur (no geometric changes)"),
     w_mask: float = typer.Option(1.0, help="loss weight W_mask"),
@@ -82,8 +87,10 @@ def train_cmd(
                                       "several machines use torchrun (README)"),
 ) -> None:
     """Train the multi-objective CNN on labelled datasets, transfer it to a new robot, or resume a run."""
+    from estimator.data import VAL_SPLITS
     from estimator.distributed import dist_from_env, spawn_train, train_from_env
     from estimator.losses import LossWeights
+    from estimator.report import fmt_value
     from estimator.train import TrainConfig, TrainingInterrupted, resume_config
 
     if resume:
@@ -96,10 +103,13 @@ def train_cmd(
             raise InputError("give at least one DATASET (or --resume a run)")
         if transfer and base_run is None:
             raise InputError("--transfer needs --from BASE_RUN")
+        if val_split not in VAL_SPLITS:
+            raise InputError(f"--val-split must be one of {', '.join(VAL_SPLITS)}, got '{val_split}'")
         w, h = _parse_size(input_size)
         config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), input_width=w, input_height=h,
                              width=width, epochs=30 if epochs is None else epochs, batch_size=batch_size, lr=lr,
-                             lr_final=lr_final, val_fraction=val_fraction, seed=seed, augment=augment,
+                             lr_final=lr_final, val_fraction=val_fraction, val_split=val_split, seed=seed,
+                             augment=augment,
                              weights=LossWeights(w_mask, w_joints, w_base, w_type), device=device, workers=workers,
                              base_run=str(base_run) if base_run else None, transfer=transfer,
                              feature_cache=feature_cache, cache_mb=cache_mb)
@@ -133,9 +143,20 @@ def train_cmd(
             table.add_row(term, f"{last[f'train_{term}']:.4f}", f"{last.get(f'val_{term}', float('nan')):.4f}")
         out_console.print(table)
         if "val_joint_error_median_cm" in last:
-            out_console.print(f"validation: joint error median {last['val_joint_error_median_cm']:.2f} cm, base "
-                              f"{last['val_base_error_median_cm']:.2f} cm, mask accuracy "
-                              f"{100 * last['val_mask_accuracy']:.1f} %; {last['images_per_s']:.1f} images/s")
+            meta = result.meta
+            base = meta.get("val_baseline") or {}
+
+            def beside(key: str, value: float, unit: str = "") -> str:
+                text = fmt_value(key, value) + unit
+                return f"{text} (training mean {fmt_value(key, base[key])}{unit})" if key in base else text
+
+            out_console.print(f"validation on {meta.get('val_protocol', 'unknown')} "
+                              f"({len(meta.get('val_sessions', []))} recording(s)): mask IoU "
+                              f"{beside('mask_iou', last.get('val_mask_iou', float('nan')))}, joint error median "
+                              f"{beside('joint_error_median_cm', last['val_joint_error_median_cm'], ' cm')}, base "
+                              f"{beside('base_error_median_cm', last['val_base_error_median_cm'], ' cm')}, mask "
+                              f"accuracy {beside('mask_pixel_accuracy', last['val_mask_accuracy'])}; "
+                              f"{last['images_per_s']:.1f} images/s")
     typer.echo(f"wrote {out}/checkpoint.pt, log.csv, loss_curves.png ({result.epochs_done} epochs)")
 
 
@@ -150,7 +171,8 @@ def evaluate_cmd(
     batch_size: int = typer.Option(16, help="images per forward pass"),
     device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:N"),
 ) -> None:
-    """Mask accuracy/IoU, type accuracy, joint and base errors, ADD/AUC, forward time; report and overlays."""
+    """Mask IoU/accuracy, type accuracy, 3D joint and base errors (depth, lateral), ADD/AUC, 2D px error/PCK,
+    per recording and across recordings beside the predict-the-training-mean baseline; report and overlays."""
     from estimator.evaluate import EvaluateConfig, evaluate_run
 
     config = EvaluateConfig(str(run), [str(d) for d in datasets], str(report), batch_size=batch_size,
@@ -159,20 +181,21 @@ def evaluate_cmd(
         task = bar.add_task("evaluating", total=None)
         m = evaluate_run(config, overwrite=overwrite, warn=_warn,
                          progress=lambda d, t: bar.update(task, completed=d, total=t))
-    table = Table(title=f"armsight evaluate: {m['images']} images")
-    table.add_column("figure")
-    table.add_column("value", justify="right")
-    for label, value in (("mask pixel accuracy", f"{100 * m['mask_pixel_accuracy']:.2f} %"),
-                         ("mask IoU", f"{m['mask_iou']:.3f}"),
-                         ("type accuracy", f"{100 * m['type_accuracy']:.1f} %"),
-                         ("joint error median / mean", f"{m['joint_error_median_cm']:.2f} / "
-                                                       f"{m['joint_error_mean_cm']:.2f} cm"),
-                         ("ADD mean", f"{m['add_mean_mm']:.1f} mm"),
-                         ("ADD AUC 0-100 mm", f"{m['add_auc_0_100mm']:.3f}"),
-                         ("base error median", f"{m['base_error_median_cm']:.2f} cm"),
-                         ("forward batch 1 / 32", f"{m['forward_ms_per_image']['batch_1']:.2f} / "
-                                                  f"{m['forward_ms_per_image']['batch_32']:.2f} ms/image")):
-        table.add_row(label, value)
+    from estimator.metrics import FIGURES
+    from estimator.report import fmt_value
+
+    across = m["across_recordings"]
+    table = Table(title=f"armsight evaluate: {m['images']} images, {across['recordings']} recording(s); "
+                        f"protocol: {m['protocol']}")
+    table.add_column("figure (median over recordings)")
+    table.add_column("model", justify="right")
+    table.add_column(f"baseline: {m['baseline']['source']}", justify="right")
+    for key, label in FIGURES.items():
+        if key in across["model"]:
+            table.add_row(label, fmt_value(key, across["model"][key]["median"]),
+                          fmt_value(key, across["baseline"].get(key, {}).get("median")))
+    table.add_row("forward batch 1 / 32 (ms/image)", f"{m['forward_ms_per_image']['batch_1']:.2f} / "
+                                                     f"{m['forward_ms_per_image']['batch_32']:.2f}", "")
     out_console.print(table)
     typer.echo(f"wrote {report}/metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/")
 

@@ -147,33 +147,46 @@ def subset_datasets(sources: list[Path], count: int | None, out: Path, seed: int
 
 
 def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = None, transfer: bool = False,
-           feature_cache: bool = True, input_size=(128, 106), seed: int = 0, progress=None) -> dict:
-    """One training run; returns its final log row plus wall time."""
+              feature_cache: bool = True, input_size=(128, 106), seed: int = 0, val_split: str = "recording",
+              progress=None) -> dict:
+    """One training run; returns its final log row plus wall time, the split and its protocol."""
     from estimator.train import TrainConfig, train
 
     config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), epochs=epochs,
-                         input_width=input_size[0], input_height=input_size[1], seed=seed,
+                         input_width=input_size[0], input_height=input_size[1], seed=seed, val_split=val_split,
                          base_run=str(base) if base else None, transfer=transfer, feature_cache=feature_cache)
     t = time.perf_counter()
     result = train(config, overwrite=True, progress=progress)
-    return {**result.log[-1], "wall_s": time.perf_counter() - t, "epochs": epochs}
+    return {**result.log[-1], "wall_s": time.perf_counter() - t, "epochs": epochs,
+            "val_split": result.meta.get("val_split"), "val_protocol": result.meta.get("val_protocol"),
+            "val_baseline": result.meta.get("val_baseline")}
+
+
+SUMMARY_KEYS = ("images", "mask_iou", "mask_pixel_accuracy", "empty_mask_pixel_accuracy", "type_accuracy",
+                "joint_error_median_cm", "joint_error_mean_cm", "joint_error_per_joint", "add_auc_0_10cm",
+                "add_auc_0_100mm", "base_error_median_cm", "keypoint_error_median_px", "pck_10px",
+                "forward_ms_per_image", "protocol", "across_recordings")
 
 
 def evaluate_summary(run: Path, datasets: list[Path], report: Path, overlays: int = 12) -> dict:
+    """The evaluation's main figures, its protocol, the figures across recordings and the baseline's."""
     from estimator.evaluate import EvaluateConfig, evaluate_run
+    from estimator.metrics import FIGURES
 
     m = evaluate_run(EvaluateConfig(run=str(run), datasets=[str(d) for d in datasets], report=str(report),
                                     overlays=overlays, timing_repeats=10), overwrite=True)
-    return {k: m[k] for k in ("images", "mask_pixel_accuracy", "mask_iou", "type_accuracy", "joint_error_median_cm",
-                              "joint_error_mean_cm", "joint_error_per_joint", "add_auc_0_100mm",
-                              "base_error_median_cm", "forward_ms_per_image")}
+    out = {k: m[k] for k in SUMMARY_KEYS if k in m}
+    out["baseline"] = {k: m["baseline"][k] for k in ("source", *FIGURES) if k in m["baseline"]}
+    return out
 
 
 def train_base(root: Path, epochs: int = 40, scale: str = "paper", progress=None) -> dict:
     """Full training on the UR train recordings; evaluated on the held-out UR test recordings."""
     root = Path(root)
     run = root / "runs" / "base_ur"
-    row = train_run(datasets_of(root, UR_ROBOTS, "train", scale), run, epochs, progress=progress)
+    # validation: the paper's protocol (a random 80/20 of frames: frames of the training recordings, not
+    # held-out); the held-out figures are the evaluation on the test recordings
+    row = train_run(datasets_of(root, UR_ROBOTS, "train", scale), run, epochs, val_split="frame", progress=progress)
     metrics = evaluate_summary(run, datasets_of(root, UR_ROBOTS, "test", scale), root / "reports" / "base_ur")
     out = {"train": row, "test": metrics}
     (root / "base_ur.json").write_text(json.dumps(out, indent=1) + "\n")
@@ -201,7 +214,7 @@ def transfer_sweep(root: Path, base_run: Path, counts=TRANSFER_COUNTS, scale: st
         for mode in ("transfer", "scratch") if scratch else ("transfer",):
             run = root / "runs" / f"iiwa_{mode}_{n}"
             row = train_run(subset, run, epochs, base=base_run if mode == "transfer" else None,
-                         transfer=mode == "transfer", progress=progress)
+                            transfer=mode == "transfer", val_split="frame", progress=progress)
             metrics = evaluate_summary(run, tests, root / "reports" / f"iiwa_{mode}_{n}", overlays=6)
             rows.append({"mode": mode, "samples": n, "train": row, "test": metrics})
             (root / "transfer.json").write_text(json.dumps(rows, indent=1) + "\n")
@@ -212,6 +225,62 @@ def fmt_figure(v, pct: bool = False) -> str:
     if v is None or (isinstance(v, float) and not np.isfinite(v)):
         return "-"
     return f"{100 * v:.1f} %" if pct else f"{v:.2f}"
+
+
+PAPER_PROTOCOL = "paper's protocol: frames of the training recordings (not held-out)"
+VAL_KEYS = {"mask_iou": "val_mask_iou", "mask_pixel_accuracy": "val_mask_accuracy",
+            "type_accuracy": "val_type_accuracy", "joint_error_median_cm": "val_joint_error_median_cm",
+            "base_error_median_cm": "val_base_error_median_cm"}
+
+
+def held_out_label(test: dict) -> str:
+    """'held-out recordings' where the evaluation says its recordings are disjoint from the training ones
+    (results written before evaluate checked it: the test recordings are separate simulations)."""
+    from estimator.metrics import HELD_OUT
+
+    protocol = test.get("protocol", HELD_OUT)
+    return HELD_OUT if protocol == HELD_OUT else f"test recordings: {protocol}"
+
+
+def _with_baseline(value, baseline, pct: bool) -> str:
+    text = fmt_figure(value, pct)
+    return f"{text} (mean {fmt_figure(baseline, pct)})" if baseline is not None and text != "-" else text
+
+
+def frame_split_cell(train_row: dict, key: str, pct: bool) -> str:
+    """A figure of the run's validation on the paper's frame split, with the training-mean baseline's."""
+    return _with_baseline(train_row.get(VAL_KEYS[key]), (train_row.get("val_baseline") or {}).get(key), pct)
+
+
+def held_out_cell(test: dict, key: str, pct: bool) -> str:
+    """A figure of the evaluation on the test recordings (pooled), with the training-mean baseline's."""
+    return _with_baseline(test.get(key), (test.get("baseline") or {}).get(key), pct)
+
+
+def across_recordings_section(runs: list[tuple[str, dict]]) -> list[str]:
+    """Median over the test recordings with 95 % bootstrap intervals, model and baseline (runs that have it)."""
+    from estimator.metrics import FIGURES, PERCENT_FIGURES
+
+    runs = [(name, t) for name, t in runs if t.get("across_recordings")]
+    if not runs:
+        return []
+    lines = ["", "## Across the test recordings (median over recordings, 95 % bootstrap interval)", "",
+             "| figure | " + " | ".join(f"{name}: model | {name}: {t['baseline'].get('source', 'baseline')}"
+                                       for name, t in runs) + " |", "|---|" + "---|---|" * len(runs)]
+
+    def cell(entry, key):
+        if not entry:
+            return "-"
+        pct = key in PERCENT_FIGURES
+        lo, hi = entry["ci95"]
+        return f"{fmt_figure(entry['median'], pct)} [{fmt_figure(lo, pct)}, {fmt_figure(hi, pct)}]"
+
+    for key, label in FIGURES.items():
+        if any(key in t["across_recordings"]["model"] for _, t in runs):
+            lines.append(f"| {label} | " + " | ".join(
+                f"{cell(t['across_recordings']['model'].get(key), key)} | "
+                f"{cell(t['across_recordings']['baseline'].get(key), key)}" for _, t in runs) + " |")
+    return lines
 
 
 def write_report(root: Path, out: Path | None = None) -> Path:
@@ -236,41 +305,45 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     lines = ["# The paper's experiment on armsight's data", "",
              "UR3/UR5/UR10 and KUKA LBR iiwa recordings simulated by `armsight simulate`, each calibrated from its "
              "own calibration capture by `armsight calibrate` (not the truth) and labelled with that calibration. "
-             "Two test sets: a random 20 % of the training recordings' frames (the paper's 80/20 split, frames "
-             "from scenes the model saw) and held-out recordings whose camera placements and rooms no training "
-             "recording has.", "",
+             "Two test sets: a random 20 % of the training recordings' frames (the paper's 80/20 split, scenes the "
+             f"model saw; labelled \"{PAPER_PROTOCOL}\") and held-out recordings whose camera placements and rooms "
+             "no training recording has. In parentheses: the predict-the-training-mean baseline (mean joints and "
+             "base of the training samples, their mean mask, the majority robot type) on the same images.", "",
              f"## Table II (full: the UR base model; transfer: {t312} iiwa samples)", "",
-             "| | paper full | ours full, 80/20 split | ours full, held-out | paper transfer | ours transfer, "
-             "80/20 split | ours transfer, held-out |", "|---|---|---|---|---|---|---|"]
+             f"| | paper full | ours full, {PAPER_PROTOCOL} | ours full, {held_out_label(bt)} | paper transfer | "
+             f"ours transfer, {PAPER_PROTOCOL} | ours transfer, {held_out_label(tt)} |",
+             "|---|---|---|---|---|---|---|"]
     P = PAPER_TABLE_II
     bv, tv = base["train"], tr["train"]
-    val_key = {"mask_pixel_accuracy": "val_mask_accuracy", "type_accuracy": "val_type_accuracy",
-               "joint_error_median_cm": "val_joint_error_median_cm", "base_error_median_cm": "val_base_error_median_cm"}
-    for key, name, pct in (("mask_pixel_accuracy", "mask accuracy", True), ("type_accuracy", "robot type", True),
+    for key, name, pct in (("mask_iou", "mask IoU", False), ("mask_pixel_accuracy", "mask accuracy", True),
+                           ("type_accuracy", "robot type", True),
                            ("joint_error_median_cm", "joint error median (cm)", False),
                            ("base_error_median_cm", "base error median (cm)", False)):
-        lines.append(f"| {name} | {fmt_figure(P['full'][key], pct)} | {fmt_figure(bv.get(val_key[key]), pct)} | "
-                     f"{fmt_figure(bt[key], pct)} | {fmt_figure(P['transfer'][key], pct)} | {fmt_figure(tv.get(val_key[key]), pct)} | "
-                     f"{fmt_figure(tt[key], pct)} |")
+        lines.append(f"| {name} | {fmt_figure(P['full'].get(key), pct)} | {frame_split_cell(bv, key, pct)} | "
+                     f"{held_out_cell(bt, key, pct)} | {fmt_figure(P['transfer'].get(key), pct)} | "
+                     f"{frame_split_cell(tv, key, pct)} | {held_out_cell(tt, key, pct)} |")
     lines.append(f"| forward pass (ms, batch 1) | 13.5 (GTX 1080 Ti) | | {bt['forward_ms_per_image']['batch_1']:.1f} "
                  f"(2-core CPU, 128x106) | 13.5 | | {tt['forward_ms_per_image']['batch_1']:.1f} |")
     lines.append(f"| training time | 60 h | | {base['train']['wall_s'] / 60:.1f} min | 2 h | | "
                  f"{tr['train']['wall_s'] / 60:.2f} min |")
     goal_j, goal_m = tt["joint_error_median_cm"] <= 2.87, tt["mask_pixel_accuracy"] >= 0.973
-    lines += ["", "Goals below are judged on the held-out recordings (the harder test); the 80/20 columns are "
-              "the paper's protocol."]
+    lines += ["", f"Goals below are judged on the {held_out_label(tt)} (the harder test); the other \"ours\" "
+              f"columns are the {PAPER_PROTOCOL}."]
     speedup = base["train"]["wall_s"] / max(tr["train"]["wall_s"], 1e-9)
     lines += ["", "Goals (<= 312 samples): joint median <= 2.87 cm: "
               + ("met" if goal_j else f"**not met** ({tt['joint_error_median_cm']:.2f} cm, "
                                       f"{tt['joint_error_median_cm'] / 2.87:.1f}x)")
               + "; mask accuracy >= 97.3 %: " + ("met" if goal_m else f"**not met** ({100 * tt['mask_pixel_accuracy']:.1f} %)")
               + f"; transfer {speedup:.0f}x faster than full training (goal >= 30x: "
-              + ("met" if speedup >= 30 else "**not met**") + "). On the paper's 80/20 protocol the transfer's "
+              + ("met" if speedup >= 30 else "**not met**") + f"). On the {PAPER_PROTOCOL}, the transfer's "
               f"joint median is {tv.get('val_joint_error_median_cm', float('nan')):.2f} cm and its mask accuracy "
-              f"{100 * tv.get('val_mask_accuracy', float('nan')):.1f} % (goals 2.87 cm, 97.3 %).", "",
+              f"{100 * tv.get('val_mask_accuracy', float('nan')):.1f} % (goals 2.87 cm, 97.3 %).",
+              *across_recordings_section([("full", bt), (f"transfer {t312}", tt)]), "",
               "## Sample-count sweep (held-out iiwa recordings)", "",
-              "| samples | mode | epochs | final train loss | val loss | time (s) | val joint median (cm) | "
-              "held-out joint median (cm) | held-out base median (cm) | held-out mask acc. |",
+              "Validation loss and joint median: the paper's protocol (frames of the training recordings, not "
+              "held-out); the last three columns: the held-out iiwa recordings.", "",
+              "| samples | mode | epochs | final train loss | val loss (not held-out) | time (s) | val joint median, "
+              "not held-out (cm) | held-out joint median (cm) | held-out base median (cm) | held-out mask acc. |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for n in counts:
         for mode in ("transfer", "scratch"):

@@ -1,9 +1,17 @@
-"""Labelled datasets (../shared/contract.md) as torch tensors: loading, validation, resizing, augmentation.
+"""Labelled datasets (../shared/contract.md) as torch tensors: loading, validation, resizing, augmentation,
+the training/validation split and the predict-the-mean baseline.
 
 Images are resized to the model's input size (cv2 INTER_AREA) and scaled to 0..1; masks are resized the
 same way and thresholded at 0.5. Joint and base positions are 3D in the camera frame (m), so resizing
 leaves them unchanged. Robots with fewer joints than the model are padded with zeros and ``joint_valid``
 0, which the joints loss leaves out.
+
+Recordings: a sample's recording is its ``session`` (else its id's prefix before '/'). Two recordings are
+one when dataset.json's ``sessions`` gives both the same ``source`` path. Without a source, within one load
+the dataset folder and session name tell recordings apart; against a run's saved training recordings the
+session name alone decides (which errs towards "not held-out"). A recording's display name is its session
+name, prefixed with the dataset folder's name where two recordings share one (one-recording datasets from
+``armsight label`` all call it 'session').
 """
 
 from __future__ import annotations
@@ -15,8 +23,13 @@ import cv2
 import numpy as np
 import torch
 
+from labeler.camera import CameraIntrinsics
 from labeler.dataset import Dataset, Sample, read_dataset
 from labeler.errors import InputError
+
+from .metrics import FRAME_SPLIT, HELD_OUT, Baseline, ImageContext, mean_baseline
+
+VAL_SPLITS = ("recording", "frame")
 
 
 @dataclass(frozen=True)
@@ -31,6 +44,33 @@ class Item:
         cams = self.dataset.meta.get("cameras") or {}
         return cams.get(self.sample.session) or self.dataset.meta["camera"]
 
+    @property
+    def session(self) -> str:
+        """The recording's session name (the id's prefix before '/' for samples without one)."""
+        return self.sample.session or self.sample.id.split("/")[0]
+
+    def session_meta(self) -> dict:
+        sessions = self.dataset.meta.get("sessions")
+        return (sessions.get(self.session) or {}) if isinstance(sessions, dict) else {}
+
+    @property
+    def source(self) -> str | None:
+        """The recorded session's path as dataset.json's ``sessions`` gives it (None if not given)."""
+        src = self.session_meta().get("source")
+        return str(src) if src else None
+
+    def camera_model(self) -> str:
+        """The session's ``camera_model`` from dataset.json, else the intrinsics as e.g. '512x424 fx365'."""
+        name = self.session_meta().get("camera_model")
+        if name:
+            return str(name)
+        cam = self.camera()
+        return f"{int(cam['width'])}x{int(cam['height'])} fx{float(cam['fx']):.0f}"
+
+    def recording_key(self) -> str:
+        """Identity of the recording within one load: its source path, else dataset folder + session."""
+        return self.source or f"{self.dataset.path.resolve()}::{self.session}"
+
 
 @dataclass
 class LoadedData:
@@ -39,10 +79,55 @@ class LoadedData:
     items: list[Item]
     robots: dict[str, list[str]]
     paths: list[Path] = field(default_factory=list)
+    recordings: list[str] = field(default_factory=list)   # per item: its recording's display name
+
+    def __post_init__(self):
+        if not self.recordings:
+            self.recordings = recording_names(self.items)
 
     @property
     def image_sizes(self) -> set[tuple[int, int]]:
         return {it.image_size for it in self.items}
+
+    def recording_refs(self, indices: list[int] | None = None) -> list[dict]:
+        """One record per recording of the items (or of ``indices``): name, session, source, dataset."""
+        refs: dict[str, dict] = {}
+        for i in range(len(self.items)) if indices is None else indices:
+            it = self.items[i]
+            refs.setdefault(self.recordings[i], {"name": self.recordings[i], "session": it.session,
+                                                 "source": it.source, "dataset": str(it.dataset.path)})
+        return sorted(refs.values(), key=lambda r: r["name"])
+
+
+def recording_names(items: list[Item]) -> list[str]:
+    """Per item the display name of its recording: the session name, made unique across the recordings
+    of ``items`` by the dataset folder's name (and a number if that is not enough)."""
+    keys = [it.recording_key() for it in items]
+    first: dict[str, Item] = {}
+    for k, it in zip(keys, items):
+        first.setdefault(k, it)
+    by_session: dict[str, list[str]] = {}
+    for k, it in first.items():
+        by_session.setdefault(it.session, []).append(k)
+    names: dict[str, str] = {}
+    used: set[str] = set()
+    for session, ks in by_session.items():
+        for k in ks:
+            name = session if len(ks) == 1 else f"{first[k].dataset.path.name}/{session}"
+            base, n = name, 2
+            while name in used:
+                name, n = f"{base}#{n}", n + 1
+            used.add(name)
+            names[k] = name
+    return [names[k] for k in keys]
+
+
+def same_recording(a: dict, b: dict) -> bool:
+    """Whether two recording records (``recording_refs``) are one recording: same source path where both
+    have one, else the same session name."""
+    if a.get("source") and b.get("source"):
+        return a["source"] == b["source"]
+    return a.get("session", a.get("name")) == b.get("session", b.get("name"))
 
 
 def load_datasets(paths: list[str | Path], check_files: bool = True) -> LoadedData:
@@ -197,12 +282,99 @@ class ArmDataset(torch.utils.data.Dataset):
 
 
 def split_indices(n: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
-    """Seeded random split into (train, validation) index lists (the paper's 80/20)."""
+    """Seeded random split of frames into (train, validation) index lists (the paper's 80/20)."""
     if n < 2 or val_fraction <= 0:
         return list(range(n)), []
     perm = np.random.default_rng(seed).permutation(n)
     n_val = min(n - 1, max(1, int(round(n * val_fraction))))
     return sorted(perm[n_val:].tolist()), sorted(perm[:n_val].tolist())
+
+
+def split_by_recording(recordings: list[str], val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """Seeded split of whole recordings: round(val_fraction * n_recordings) of them (at least 1, at most all
+    but one, when there are >= 2) go to validation; (train, validation) index lists of the items."""
+    names = sorted(set(recordings))
+    if len(names) < 2 or val_fraction <= 0:
+        return list(range(len(recordings))), []
+    n_val = min(len(names) - 1, max(1, int(round(len(names) * val_fraction))))
+    val = {names[i] for i in np.random.default_rng(seed).permutation(len(names))[:n_val]}
+    return ([i for i, r in enumerate(recordings) if r not in val],
+            [i for i, r in enumerate(recordings) if r in val])
+
+
+@dataclass
+class Split:
+    """Training and validation item indices and how they were drawn."""
+
+    train: list[int]
+    val: list[int]
+    val_split: str                # what was done: "recording" or "frame"
+    requested: str                # what the config asked for
+    warning: str | None = None
+
+    @property
+    def protocol(self) -> str:
+        """What the validation figures are: held-out recordings or frames of the training recordings."""
+        if not self.val:
+            return "none"
+        return HELD_OUT if self.val_split == "recording" else FRAME_SPLIT
+
+
+def make_split(data: LoadedData, val_split: str, val_fraction: float, seed: int) -> Split:
+    """The run's split: by recording (default) or by frame. With one recording a recording split cannot
+    hold any out, so it falls back to a frame split, with a warning that says so."""
+    if val_split not in VAL_SPLITS:
+        raise InputError(f"--val-split must be one of {', '.join(VAL_SPLITS)}, got '{val_split}'")
+    n_rec = len(set(data.recordings))
+    if val_split == "frame" or val_fraction <= 0:
+        return Split(*split_indices(len(data.items), val_fraction, seed), "frame", val_split)
+    if n_rec >= 2:
+        return Split(*split_by_recording(data.recordings, val_fraction, seed), "recording", val_split)
+    train, val = split_indices(len(data.items), val_fraction, seed)
+    warning = (f"only one recording ({data.recordings[0]}): validating on a random {100 * val_fraction:.0f} % "
+               "of its frames (frames of the training recording, not held-out); give two or more recordings "
+               "for a held-out validation") if val else None
+    return Split(train, val, "frame", val_split, warning)
+
+
+def keypoints_px_of(sample: Sample) -> np.ndarray:
+    """(1 + J, 2) labelled pixels, base then joints; NaN where out of frame or not labelled."""
+    n = len(sample.joints_camera_m)
+    out = np.full((1 + n, 2), np.nan)
+    vis = list(sample.joint_visibility or [])
+    rows = [(sample.base_px, sample.base_visibility)] + [
+        (sample.joints_px[j] if j < len(sample.joints_px or []) else None, vis[j] if j < len(vis) else "visible")
+        for j in range(n)]
+    for k, (px, visibility) in enumerate(rows):
+        if visibility != "out_of_frame" and px is not None and len(px) == 2 and all(v is not None for v in px):
+            out[k] = px
+    return out
+
+
+def image_contexts(data: LoadedData) -> list[ImageContext]:
+    """Per item what the 2D and grouped figures need (recording, camera model, camera, labelled pixels)."""
+    cameras: dict[int, CameraIntrinsics] = {}
+    out = []
+    for it, name in zip(data.items, data.recordings):
+        cam_json = it.camera()
+        cam = cameras.setdefault(id(cam_json), CameraIntrinsics.from_json(cam_json))
+        out.append(ImageContext(name, it.camera_model(), cam, keypoints_px_of(it.sample)))
+    return out
+
+
+def baseline_from_items(items: list[Item], robots: list[str], n_joints: int, size: tuple[int, int],
+                        source: str) -> Baseline:
+    """The predict-the-mean baseline of ``items``: per robot mean joints and base (camera frame, m) and the
+    mean mask at the model's input ``size`` = (width, height), the majority robot type."""
+    if not items:
+        raise InputError("no samples to compute the predict-the-mean baseline from")
+
+    def rows():
+        for it in items:
+            mask = resize_mask(it.dataset.load_mask(it.sample), size)
+            yield it.sample.robot, it.sample.joints_camera_m, it.sample.base_camera_m, mask
+
+    return mean_baseline(rows(), n_joints, source, robots)
 
 
 def collate(rows: list[dict]) -> dict[str, torch.Tensor]:

@@ -1,6 +1,11 @@
 """``armsight evaluate RUN_DIR DATASET --report DIR``: the figures of metrics.py, plots, overlays, report.md.
 
-It runs the same ``validate`` the training loop uses, over every sample of the given datasets.
+It runs the same ``validate`` the training loop uses, over every sample of the given datasets, and scores
+the predict-the-mean baseline on the same images with the same functions: the run's training mean where
+the checkpoint holds one, else the evaluation set's own mean, labelled as the optimistic baseline it is.
+Figures come pooled over all images, per recording, as the median over recordings with a 95 % bootstrap
+interval, per camera model and per distance bin. ``protocol`` says whether the evaluated recordings are
+disjoint from the run's training recordings.
 """
 
 from __future__ import annotations
@@ -18,8 +23,11 @@ from labeler.dataset import atomic_folder
 from labeler.errors import InputError
 
 from .checkpoint import load_run
-from .data import ArmDataset, LoadedData, WarnOnce, load_datasets, warn_sizes
+from .data import (ArmDataset, LoadedData, WarnOnce, baseline_from_items, image_contexts, load_datasets,
+                   same_recording, warn_sizes)
 from .losses import LossWeights
+from .metrics import (DISTANCE_BINS, HELD_OUT, NOT_HELD_OUT, TEST_SET_MEAN, UNKNOWN, Baseline, across_recordings,
+                      figures_of, grouped)
 from .model import MultiObjectiveNet
 from .report import draw_overlay, markdown_report, plot_error_cdf, plot_per_joint_errors, write_png
 from .train import _Batches, resolve_device, validate
@@ -71,6 +79,29 @@ def check_robots(model: MultiObjectiveNet, data: LoadedData, run: object) -> Non
                              path=run)
 
 
+def evaluation_protocol(meta: dict, evaluated: list[dict]) -> tuple[str, list[str]]:
+    """(protocol, evaluated recordings the run trained on): held-out only when disjoint from the
+    checkpoint's training recordings; unknown when it lists none (e.g. older or weights-only checkpoints)."""
+    train = meta.get("train_recordings")
+    if train is None and meta.get("train_sessions") is not None:
+        train = [{"name": n, "session": n} for n in meta["train_sessions"]]
+    if train is None:
+        return UNKNOWN, []
+    overlap = [r["name"] for r in evaluated if any(same_recording(r, t) for t in train)]
+    return (NOT_HELD_OUT if overlap else HELD_OUT), overlap
+
+
+def json_safe(value):
+    """NaN and infinities as null (metrics.json stays standard JSON)."""
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
 def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, progress=None) -> dict:
     """Evaluate a run on datasets; writes the report folder atomically and returns metrics.json's content."""
     warn_once = WarnOnce(warn)
@@ -94,11 +125,23 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
                 progress(min(n, (k + 1) * config.batch_size), n)
             yield b
 
-    acc = validate(model, counted(), cfg.robots, LossWeights())
+    if meta.get("baseline"):
+        baseline = Baseline.from_state(meta["baseline"])
+    else:
+        baseline = baseline_from_items(data.items, cfg.robots, cfg.n_joints, size, TEST_SET_MEAN)
+    acc = validate(model, counted(), cfg.robots, LossWeights(), contexts=image_contexts(data), baseline=baseline)
     metrics = acc.summary()
-    metrics["per_image"] = [{"id": dataset.items[i].sample.id, "add_mm": float(a), "base_error_cm": 100.0 * float(b),
-                             "mask_iou": float(u)}
-                            for i, a, b, u in zip(acc.indices, acc.add_mm(), acc.base_errors_m, acc.mask_iou)]
+    metrics.update(recording_figures(acc, baseline))
+    metrics["protocol"], overlap = evaluation_protocol(meta, data.recording_refs())
+    metrics["protocol_detail"] = {"evaluated_recordings": [r["name"] for r in data.recording_refs()],
+                                  "training_recordings_evaluated": overlap,
+                                  "run_val_split": meta.get("val_split", UNKNOWN),
+                                  "run_train_recordings": meta.get("train_sessions")}
+    metrics["per_image"] = [{"id": dataset.items[s.index].sample.id, "recording": s.recording,
+                             "add_mm": s.add_m * 1000.0, "base_error_cm": 100.0 * s.base_error_m,
+                             "mask_iou": s.mask_iou, "baseline_add_mm": b.add_m * 1000.0,
+                             "baseline_mask_iou": b.mask_iou}
+                            for s, b in zip(acc.scores, acc.baseline_scores)]
     metrics["forward_ms_per_image"] = {f"batch_{b}": forward_ms_per_image(model, b, device, config.timing_repeats)
                                        for b in (1, 32)}
     metrics.update({"run": str(config.run), "datasets": [str(d) for d in config.datasets], "device": str(device),
@@ -106,6 +149,7 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
     overlay_idx = sorted(set(np.linspace(0, n - 1, min(config.overlays, n)).round().astype(int).tolist())) \
         if config.overlays > 0 else []
     metrics["overlays"] = len(overlay_idx)
+    metrics = json_safe(metrics)
     with atomic_folder(report, overwrite=overwrite) as tmp:
         (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         (tmp / "report.md").write_text(markdown_report(metrics))
@@ -114,6 +158,30 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
                        np.array(acc.base_errors_m) * 100.0, tmp / "error_cdf.png")
         _write_overlays(model, dataset, overlay_idx, device, tmp / "overlays")
     return metrics
+
+
+def recording_figures(acc, baseline: Baseline) -> dict:
+    """metrics.json's baseline, per_recording, across_recordings, by_camera_model and by_distance_bin."""
+    model, base = acc.scores, acc.baseline_scores
+    per_recording = [{"recording": g["group"], "camera_model": next(s.camera_model for s in model
+                                                                    if s.recording == g["group"]),
+                      "images": g["images"], "model": g["model"], "baseline": g["baseline"]}
+                     for g in grouped(model, base, lambda s: s.recording)]
+    by_camera = []
+    for g in grouped(model, base, lambda s: s.camera_model):
+        recs = [r for r in per_recording if r["camera_model"] == g["group"]]
+        by_camera.append({"camera_model": g["group"], "recordings": len(recs), "images": g["images"],
+                          "model": g["model"], "baseline": g["baseline"],
+                          "across_recordings": across_recordings(recs)})
+    by_distance = sorted(grouped(model, base, lambda s: s.distance_bin), key=lambda g: DISTANCE_BINS.index(g["group"]))
+    base_summary = acc.baseline_summary()
+    return {"baseline": {**baseline.describe(), **figures_of(base_summary),
+                         "joint_error_per_joint": base_summary.get("joint_error_per_joint", {})},
+            "per_recording": per_recording,
+            "across_recordings": across_recordings(per_recording),
+            "by_camera_model": by_camera,
+            "by_distance_bin": [{"distance_bin": g["group"], "images": g["images"], "model": g["model"],
+                                 "baseline": g["baseline"]} for g in by_distance]}
 
 
 @torch.no_grad()

@@ -19,6 +19,7 @@ from labeler.camera import CameraIntrinsics, project_points  # noqa: E402
 from labeler.dataset import atomic_file  # noqa: E402
 
 from .losses import TERMS  # noqa: E402
+from .metrics import FIGURES, PERCENT_FIGURES  # noqa: E402
 
 TRUE_JOINT_BGR = (0, 200, 0)
 PRED_JOINT_BGR = (0, 0, 255)
@@ -150,29 +151,103 @@ def write_png(path: Path, image_bgr: np.ndarray) -> None:
         raise OSError(f"{path}: cannot write image")
 
 
+GROUP_FIGURES = ("mask_iou", "mask_pixel_accuracy", "type_accuracy", "joint_error_median_cm",
+                 "joint_depth_error_median_cm", "joint_lateral_error_median_cm", "base_error_median_cm",
+                 "add_auc_0_10cm", "keypoint_error_median_px", "pck_10px")
+
+
+def fmt_value(key: str, value) -> str:
+    """One figure as the report writes it: percent, 3 decimals for IoU and AUC, else by unit; '-' if none."""
+    if value is None or (isinstance(value, float) and not np.isfinite(value)):
+        return "-"
+    if key in PERCENT_FIGURES:
+        return f"{100 * value:.1f} %"
+    if key.endswith("_mm") or key.endswith("_px"):
+        return f"{value:.1f}"
+    if key.endswith("_cm"):
+        return f"{value:.2f}"
+    return f"{value:.3f}"
+
+
+def _with_ci(key: str, entry: dict | None) -> str:
+    if not entry:
+        return "-"
+    lo, hi = entry["ci95"]
+    return f"{fmt_value(key, entry['median'])} [{fmt_value(key, lo)}, {fmt_value(key, hi)}]"
+
+
+def _group_table(rows: list[dict], first: list[tuple[str, str]]) -> list[str]:
+    """Rows of groups: the ``first`` columns (header, key), then 'model / baseline' per GROUP_FIGURES."""
+    head = [h for h, _ in first] + [FIGURES[k] for k in GROUP_FIGURES]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [str(r.get(k, "")) for _, k in first]
+        cells += [f"{fmt_value(k, r['model'].get(k))} / {fmt_value(k, r.get('baseline', {}).get(k))}"
+                  for k in GROUP_FIGURES]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
-    """A short markdown summary of ``metrics`` (evaluate's metrics.json)."""
+    """The markdown summary of ``metrics`` (evaluate's metrics.json): protocol, the across-recordings table
+    (model vs baseline, mask IoU first), per camera model, per distance bin, per recording, all images."""
     m = metrics
     datasets = ", ".join(f"`{d}`" for d in m["datasets"])
     w, h = m["input_size"]
-    rows = [("mask pixel accuracy", f"{100 * m['mask_pixel_accuracy']:.2f} %"),
-            ("mask IoU", f"{m['mask_iou']:.3f}"),
-            ("robot type accuracy", f"{100 * m['type_accuracy']:.1f} %"),
-            ("joint error median / mean", f"{m['joint_error_median_cm']:.2f} / {m['joint_error_mean_cm']:.2f} cm"),
-            ("ADD mean / median", f"{m['add_mean_mm']:.1f} / {m['add_median_mm']:.1f} mm"),
-            ("ADD AUC (0-100 mm)", f"{m['add_auc_0_100mm']:.3f}"),
-            ("base error median / mean", f"{m['base_error_median_cm']:.2f} / {m['base_error_mean_cm']:.2f} cm"),
-            ("forward time, batch 1", f"{m['forward_ms_per_image']['batch_1']:.2f} ms/image"),
-            ("forward time, batch 32", f"{m['forward_ms_per_image']['batch_32']:.2f} ms/image")]
+    base = m.get("baseline") or {}
+    source = base.get("source", "-")
+    detail = m.get("protocol_detail") or {}
     lines = [f"# {title}", "", f"run `{m['run']}`, dataset(s) {datasets}, {m['images']} images at input {w}x{h} "
-             f"on {m['device']}", "", "| figure | value |", "|---|---|"]
-    lines += [f"| {k} | {v} |" for k, v in rows]
+             f"on {m['device']}", "",
+             f"**Protocol: {m.get('protocol', 'unknown')}"
+             + (" (the checkpoint lists no training recordings)" if m.get("protocol", "unknown") == "unknown" else "")
+             + ".** Evaluated recordings: "
+             f"{', '.join(detail.get('evaluated_recordings', [])) or '-'}"
+             + (f"; of them the run trained on: {', '.join(detail['training_recordings_evaluated'])}"
+                if detail.get("training_recordings_evaluated") else "") + ".", "",
+             f"**Baseline: {source}.** For every image it predicts its robot's mean joint and base positions, the "
+             f"per-pixel mean mask thresholded at 0.5 and the majority robot type ({base.get('majority_robot', '-')}),"
+             " scored with the same functions as the model.", ""]
+    across = m.get("across_recordings")
+    if across:
+        lines += [f"## Across recordings ({across['recordings']} recordings)", "",
+                  "Median over recordings of each recording's figure, with a 95 % bootstrap interval (recordings "
+                  f"resampled with replacement, {across['resamples']} resamples).", "",
+                  f"| figure | model | baseline: {source} |", "|---|---|---|"]
+        for k, label in FIGURES.items():
+            if k in across["model"] or k in across["baseline"]:
+                lines.append(f"| {label} | {_with_ci(k, across['model'].get(k))} | "
+                             f"{_with_ci(k, across['baseline'].get(k))} |")
+    if m.get("by_camera_model"):
+        lines += ["", "## Per camera model (images pooled; cells: model / baseline)", ""]
+        lines += _group_table(m["by_camera_model"], [("camera model", "camera_model"), ("recordings", "recordings"),
+                                                     ("images", "images")])
+    if m.get("by_distance_bin"):
+        lines += ["", "## Per distance bin (true base distance from the camera; images pooled; cells: model / "
+                  "baseline)", ""]
+        lines += _group_table(m["by_distance_bin"], [("base distance", "distance_bin"), ("images", "images")])
+    if m.get("per_recording"):
+        lines += ["", "## Per recording (cells: model / baseline)", ""]
+        lines += _group_table(m["per_recording"], [("recording", "recording"), ("camera model", "camera_model"),
+                                                   ("images", "images")])
+    lines += ["", "## All images pooled", "", f"| figure | model | baseline: {source} |", "|---|---|---|"]
+    for k, label in FIGURES.items():
+        if k in m:
+            lines.append(f"| {label} | {fmt_value(k, m[k])} | {fmt_value(k, base.get(k))} |")
+    lines += [f"| joint error mean | {fmt_value('x_cm', m['joint_error_mean_cm'])} | - |",
+              f"| ADD mean | {fmt_value('x_mm', m['add_mean_mm'])} mm | - |",
+              f"| base error mean | {fmt_value('x_cm', m['base_error_mean_cm'])} cm | - |",
+              f"| forward time, batch 1 | {m['forward_ms_per_image']['batch_1']:.2f} ms/image | |",
+              f"| forward time, batch 32 | {m['forward_ms_per_image']['batch_32']:.2f} ms/image | |"]
     n = max(len(e["median_cm"]) for e in m["joint_error_per_joint"].values())
-    lines += ["", "Joint error per joint (cm, median / mean):", "",
+    lines += ["", "Joint error per joint (cm, median / mean; depth / lateral median):", "",
               "| robot | " + " | ".join(f"J{i}" for i in range(n)) + " |", "|---|" + "---|" * n]
     for robot, e in m["joint_error_per_joint"].items():
         cells = [f"{a:.2f} / {b:.2f}" for a, b in zip(e["median_cm"], e["mean_cm"])]
         lines.append(f"| {robot} | " + " | ".join(cells + [""] * (n - len(cells))) + " |")
+        if "depth_median_cm" in e:
+            cells = [f"{a:.2f} / {b:.2f}" for a, b in zip(e["depth_median_cm"], e["lateral_median_cm"])]
+            lines.append(f"| {robot} depth / lateral | " + " | ".join(cells + [""] * (n - len(cells))) + " |")
     lines += ["", "![per-joint error](per_joint_error.png)", "", "![error CDF](error_cdf.png)", "",
               f"Overlays in `overlays/` ({m['overlays']} images): true joints green crosses, predicted red "
               "circles, base magenta (true cross, predicted circle), predicted mask tinted blue.", ""]

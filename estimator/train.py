@@ -1,7 +1,12 @@
 """Training: a plain loop (``train_one_epoch``, ``validate``, ``train``) in the manner of torchvision's
 reference scripts, with checkpoints every epoch, resume, data parallelism and transfer learning.
 
-- Data: the datasets' samples split 80/20 at random (seeded) into training and validation, as in the paper.
+- Data: validation holds out whole recordings (``val_split="recording"``, the default): round(0.2 x the
+  recordings), seeded, so no validation figure comes from a recording the model trains on. ``"frame"`` is
+  the paper's protocol, a random 80/20 split of frames: its validation frames come from the training
+  recordings and are reported as such (not held-out). One recording falls back to the frame split, with a
+  warning. The split, its recordings and the predict-the-training-mean baseline (metrics.Baseline,
+  computed from the training samples only) are saved in the checkpoint's meta and config.json.
 - Optimisation: Adam, learning rate from ``lr`` (1e-3) decaying along a cosine towards ``lr_final`` (1e-6)
   over all steps, mini-batches of ``batch_size`` images shuffled each epoch (seeded by seed and epoch).
 - Determinism: the epoch's order, the augmentation (seeded per sample and epoch) and the initialisation
@@ -32,10 +37,10 @@ from labeler.dataset import atomic_file
 from labeler.errors import InputError
 
 from .checkpoint import CHECKPOINT, load_checkpoint, model_from_checkpoint, save_checkpoint
-from .data import (ArmDataset, Augment, LoadedData, WarnOnce, collate, load_datasets, split_indices,
-                   warn_sizes)
+from .data import (ArmDataset, Augment, LoadedData, Split, WarnOnce, baseline_from_items, collate, load_datasets,
+                   make_split, same_recording, warn_sizes)
 from .losses import TERMS, LossWeights, multi_objective_loss
-from .metrics import Accumulator, loss_row
+from .metrics import NOT_HELD_OUT, TRAINING_MEAN, Accumulator, Baseline, figures_of, loss_row
 from .model import ModelConfig, MultiObjectiveNet, count_parameters
 from .transfer import FeatureCache, HeadsOnly, freeze_for_transfer, new_joint_rows, transfer_model
 
@@ -57,6 +62,7 @@ class TrainConfig:
     lr: float = 1e-3
     lr_final: float = 1e-6
     val_fraction: float = 0.2
+    val_split: str = "recording"      # hold out whole recordings; "frame": the paper's random 80/20 of frames
     seed: int = 0
     augment: bool = True
     weights: LossWeights = field(default_factory=LossWeights)
@@ -75,6 +81,7 @@ class TrainConfig:
     def from_json(cls, data: dict) -> "TrainConfig":
         data = {k: data[k] for k in cls.__dataclass_fields__ if k in data}
         data["weights"] = LossWeights(**data.get("weights", {}))
+        data.setdefault("val_split", "frame")   # configs written before val_split existed split by frame
         return cls(**data)
 
 
@@ -98,6 +105,7 @@ class TrainResult:
     log: list[dict]
     model: MultiObjectiveNet
     notes: list[str] = field(default_factory=list)
+    meta: dict = field(default_factory=dict)      # as saved in the checkpoint (split, recordings, baseline)
 
 
 class TrainingInterrupted(Exception):
@@ -172,11 +180,12 @@ def train_one_epoch(module: nn.Module, batches, optimizer, scheduler, weights: L
 
 
 @torch.no_grad()
-def validate(model: MultiObjectiveNet, batches, robots: list[str], weights: LossWeights) -> Accumulator:
+def validate(model: MultiObjectiveNet, batches, robots: list[str], weights: LossWeights, contexts=None,
+             baseline: Baseline | None = None) -> Accumulator:
     """Losses and errors of ``model`` over ``batches`` of (inputs, targets); the module calls the full model
-    or, for cached features, the heads."""
+    or, for cached features, the heads. ``contexts`` and ``baseline`` as in metrics.Accumulator."""
     model.eval()
-    acc = Accumulator(robots, weights)
+    acc = Accumulator(robots, weights, contexts=contexts, baseline=baseline)
     for inputs, targets in batches:
         outputs = model(*inputs) if len(inputs) == 1 else model.heads(*inputs)
         acc.add(outputs, targets)
@@ -312,8 +321,11 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
         warn_once("sizes", f"datasets have images of sizes {sorted(data.image_sizes)}; all are resized to "
                            f"{size[0]}x{size[1]}")
 
-    # ---- data: seeded 80/20 split
-    train_idx, val_idx = split_indices(len(data.items), config.val_fraction, config.seed)
+    # ---- data: the seeded split (by recording unless asked for the paper's frame split)
+    split = make_split(data, config.val_split, config.val_fraction, config.seed)
+    if split.warning:
+        warn_once("split", split.warning)
+    train_idx, val_idx = split.train, split.val
     augment = Augment() if config.augment else None
     use_cache = config.transfer and config.feature_cache
     if use_cache and augment is not None:
@@ -346,14 +358,20 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
         start_epoch, start_step = int(state["epoch"]), int(state["step"])
         sums, log = dict(state.get("partial") or {}), list(state.get("log") or [])
 
+    if state is not None and state["meta"].get("baseline"):
+        baseline = Baseline.from_state(state["meta"]["baseline"])
+    else:
+        baseline = baseline_from_items([data.items[i] for i in train_idx], mcfg.robots, mcfg.n_joints, size,
+                                       TRAINING_MEAN)
     meta = {"robots": mcfg.robots, "joint_names": mcfg.joint_names, "n_joints": mcfg.n_joints,
             "input_size": list(size), "source_sizes": sorted(map(list, data.image_sizes)),
             "camera": data.items[0].camera(), "datasets": [str(p) for p in data.paths],
-            "train_ids": [data.items[i].sample.id for i in train_idx],
-            "val_ids": [data.items[i].sample.id for i in val_idx],
+            **split_meta(data, split, state["meta"] if state is not None else None, warn_once),
             "transfer": config.transfer, "base_run": config.base_run,
             "trainable_parameters": count_parameters(model, trainable_only=True),
-            "parameters": count_parameters(model)}
+            "parameters": count_parameters(model), "baseline": baseline.to_state()}
+    if state is not None and "val_baseline" in state["meta"]:
+        meta["val_baseline"] = state["meta"]["val_baseline"]
 
     # ---- data parallel
     module: nn.Module = HeadsOnly(model) if use_cache else model
@@ -370,8 +388,7 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
                 os.replace(run, replaced)
             run.mkdir(parents=True)
             created_now = True
-        with atomic_file(run / "config.json") as tmp:
-            tmp.write_text(json.dumps({"train": config.to_json(), "model": mcfg.to_json(), "meta": meta}, indent=2))
+        write_config_json(run, config, mcfg, meta, baseline)
 
     def checkpoint(epoch: int, step: int, partial: dict, finished: bool = False) -> Path:
         path = run / CHECKPOINT
@@ -400,12 +417,20 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
         emit(phase="validate", epoch=epoch, epochs=config.epochs, step=0, steps=1)
         if val_idx:
             val_batches = [val_idx[i:i + config.batch_size] for i in range(0, len(val_idx), config.batch_size)]
-            summary = validate(model, val_batches_of(val_batches), mcfg.robots, config.weights).summary()
+            first = "val_baseline" not in meta   # the baseline's figures are the same every epoch: once
+            acc = validate(model, val_batches_of(val_batches), mcfg.robots, config.weights,
+                           baseline=baseline if first else None)
+            summary = acc.summary()
             row.update(loss_row("val", summary["losses"]))
             row.update({"val_joint_error_median_cm": summary["joint_error_median_cm"],
                         "val_base_error_median_cm": summary["base_error_median_cm"],
+                        "val_mask_iou": summary["mask_iou"],
                         "val_mask_accuracy": summary["mask_pixel_accuracy"],
                         "val_type_accuracy": summary["type_accuracy"]})
+            if first:
+                meta["val_baseline"] = {"source": TRAINING_MEAN, "protocol": meta["val_protocol"],
+                                        **figures_of(acc.baseline_summary())}
+                write_config_json(run, config, mcfg, meta, baseline)
         emit(phase="validate", epoch=epoch, epochs=config.epochs, step=1, steps=1)
         row["seconds"] = time.perf_counter() - t_epoch
         log.append(row)
@@ -479,7 +504,40 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
             cache_train.close()
         if replaced is not None:
             shutil.rmtree(replaced, ignore_errors=True)
-    return TrainResult(run, epoch, log, result_model, notes)
+    return TrainResult(run, epoch, log, result_model, notes, meta)
+
+
+def split_meta(data: LoadedData, split: Split, previous: dict | None, warn_once=None) -> dict:
+    """The split as saved in the checkpoint: ids, how it was drawn, and its recordings (names, and records
+    with the sessions' sources for telling whether a later evaluation is held-out).
+
+    On resume, recordings the saved run trained on stay training recordings (the weights have seen them),
+    and a validation recording among them is warned about.
+    """
+    train_refs, val_refs = data.recording_refs(split.train), data.recording_refs(split.val)
+    protocol = split.protocol
+    if previous is not None:
+        old = previous.get("train_recordings") or []
+        train_refs += [r for r in old if not any(same_recording(r, t) for t in train_refs)]
+        seen = [v["name"] for v in val_refs if any(same_recording(v, t) for t in old)]
+        if seen and split.val_split == "recording":
+            protocol = NOT_HELD_OUT
+            if warn_once is not None:
+                warn_once("resume-split", f"validation recordings {', '.join(seen)} were training recordings of "
+                                          "the resumed run: its validation figures are not held-out")
+    return {"train_ids": [data.items[i].sample.id for i in split.train],
+            "val_ids": [data.items[i].sample.id for i in split.val],
+            "val_split": split.val_split, "val_split_requested": split.requested, "val_protocol": protocol,
+            "train_sessions": sorted({r["name"] for r in train_refs}),
+            "val_sessions": [r["name"] for r in val_refs],
+            "train_recordings": train_refs, "val_recordings": val_refs}
+
+
+def write_config_json(run: Path, config: TrainConfig, mcfg: ModelConfig, meta: dict, baseline: Baseline) -> None:
+    """RUN_DIR/config.json: the options, the model config and the meta (the baseline without its masks)."""
+    meta_json = {**meta, "baseline": baseline.describe()}
+    with atomic_file(run / "config.json") as tmp:
+        tmp.write_text(json.dumps({"train": config.to_json(), "model": mcfg.to_json(), "meta": meta_json}, indent=2))
 
 
 def _reduce_losses(sums: dict, dist: DistInfo, device: torch.device) -> dict:

@@ -59,7 +59,16 @@ def test_evaluate_predict_and_export_through_the_cli(run, data, tmp_path):
     result = runner.invoke(app, ["evaluate", str(run), str(data["ur5"]), "--report", str(tmp_path / "rep"),
                                  "--overlays", "2", "--device", "cpu"])
     assert result.exit_code == 0, result.output
-    assert json.loads((tmp_path / "rep" / "metrics.json").read_text())["images"] == 10
+    metrics = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert metrics["images"] == 10
+    for key in ("per_recording", "across_recordings", "by_camera_model", "by_distance_bin", "baseline", "protocol",
+                "mask_iou", "keypoint_error_median_px", "pck_5px", "pck_10px", "pck_20px", "keypoint_auc_0_20px",
+                "joint_depth_error_median_cm", "joint_lateral_error_median_cm", "base_depth_error_median_cm",
+                "base_lateral_error_median_cm", "add_auc_0_10cm", "empty_mask_pixel_accuracy"):
+        assert key in metrics, key
+    assert metrics["baseline"]["source"] == "training mean"
+    assert metrics["protocol"] == "includes training recordings (NOT held-out)"   # its one training recording
+    assert "NOT held-out" in result.output and "training mean" in result.output
     result = runner.invoke(app, ["predict", str(run), str(data["ur5"] / "rgb"), "--out", str(tmp_path / "pred")])
     assert result.exit_code == 0, result.output
     assert len(list((tmp_path / "pred").glob("*.json"))) == 10
@@ -67,6 +76,58 @@ def test_evaluate_predict_and_export_through_the_cli(run, data, tmp_path):
     result = runner.invoke(app, ["export-model", str(run), "--onnx", str(tmp_path / "m.onnx")])
     assert result.exit_code == 0, result.output
     assert "max abs difference" in result.output and (tmp_path / "m.onnx").stat().st_size > 0
+
+
+def test_val_split_option(data, tmp_path):
+    result = runner.invoke(app, ["train", "--help"], terminal_width=200)
+    assert "--val-split" in result.output and "recording" in result.output
+    assert_clean_failure(runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "r"),
+                                             "--val-split", "session", *SMALL]), "--val-split", "recording, frame")
+    assert not (tmp_path / "r").exists()
+    ds = write_synthetic_dataset(tmp_path / "ds", {"ur5": 6}, 10, (64, 53), seed=3, recordings=5)
+    result = runner.invoke(app, ["train", str(ds), "--out", str(tmp_path / "f"), "--epochs", "1",
+                                 "--val-split", "frame", *SMALL])
+    assert result.exit_code == 0, result.output
+    assert "frames of the training recordings (not held-out)" in result.output
+    assert json.loads((tmp_path / "f" / "config.json").read_text())["meta"]["val_split"] == "frame"
+    result = runner.invoke(app, ["train", str(ds), "--out", str(tmp_path / "h"), "--epochs", "1", *SMALL])
+    assert result.exit_code == 0, result.output
+    assert "validation on held-out recordings (1 recording(s))" in result.output
+
+
+def test_one_recording_warns_that_validation_is_not_held_out(data, tmp_path):
+    result = runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "r"), "--epochs", "1", *SMALL])
+    assert result.exit_code == 0, result.output
+    warnings = [line for line in result.output.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1 and "only one recording" in warnings[0] and "not held-out" in warnings[0]
+
+
+def test_experiment_report_names_each_protocol(tmp_path):
+    from cli.experiment import write_report
+
+    per_recording = {"recordings": 2, "resamples": 2000, "seed": 0,
+                     "model": {"mask_iou": {"median": 0.5, "ci95": [0.4, 0.6]}},
+                     "baseline": {"mask_iou": {"median": 0.1, "ci95": [0.05, 0.2]}}}
+    test = {"images": 10, "mask_iou": 0.5, "mask_pixel_accuracy": 0.9, "type_accuracy": 1.0,
+            "joint_error_median_cm": 20.0, "joint_error_mean_cm": 22.0, "base_error_median_cm": 9.0,
+            "joint_error_per_joint": {}, "forward_ms_per_image": {"batch_1": 3.0, "batch_32": 1.0},
+            "protocol": "held-out recordings", "across_recordings": per_recording,
+            "baseline": {"source": "training mean", "mask_iou": 0.1, "joint_error_median_cm": 31.0}}
+    train_row = {"val_mask_accuracy": 0.99, "val_joint_error_median_cm": 3.1, "val_type_accuracy": 1.0,
+                 "val_base_error_median_cm": 0.2, "wall_s": 600.0, "epochs": 2, "train_total": 0.1,
+                 "val_baseline": {"joint_error_median_cm": 25.0}}
+    (tmp_path / "base_ur.json").write_text(json.dumps({"train": train_row, "test": test}))
+    sweep = [{"mode": "transfer", "samples": 300, "train": {**train_row, "wall_s": 10.0},
+              "test": {**test, "protocol": "includes training recordings (NOT held-out)"}}]
+    (tmp_path / "transfer.json").write_text(json.dumps(sweep))
+    text = write_report(tmp_path).read_text()
+    table = text.split("## Table II")[1].split("\n\n")[1]
+    header = table.splitlines()[0]
+    assert "ours full, paper's protocol: frames of the training recordings (not held-out)" in header
+    assert "ours full, held-out recordings" in header
+    assert "ours transfer, held-out" not in header and "NOT held-out" in header   # its evaluation said so
+    assert "| joint error median (cm) | 2.46 | 3.10 (mean 25.00) | 20.00 (mean 31.00) |" in table
+    assert "## Across the test recordings" in text and "0.50 [0.40, 0.60]" in text
 
 
 def test_resume_extends_a_finished_run(run, tmp_path):

@@ -20,8 +20,13 @@ def camera_json(width: int, height: int) -> dict:
 
 
 def write_synthetic_dataset(out: Path, robots: dict[str, int] | None = None, frames_per_robot: int = 12,
-                            size: tuple[int, int] = (64, 53), seed: int = 0) -> Path:
-    """``robots``: name -> joint count. Joints: a random chain from a base ~1.6 m in front of the camera."""
+                            size: tuple[int, int] = (64, 53), seed: int = 0, recordings: int = 1,
+                            camera_model: str | None = None, source: str | None = None) -> Path:
+    """``robots``: name -> joint count. Joints: a random chain from a base ~1.6 m in front of the camera.
+
+    ``recordings`` > 1 deals each robot's frames round-robin into sessions ``<robot>_rec<k>``; with
+    ``camera_model`` or ``source`` dataset.json gets ``sessions`` with that camera model and source path
+    (``source/<session>``), as the labeller and the corpus simulator write them."""
     robots = robots or {"ur5": 6}
     rng = np.random.default_rng(seed)
     w, h = size
@@ -44,14 +49,19 @@ def write_synthetic_dataset(out: Path, robots: dict[str, int] | None = None, fra
                 pa, pb = tuple(int(round(x)) for x in a), tuple(int(round(x)) for x in b)
                 cv2.line(image, pa, pb, COLOURS.get(robot, (200, 200, 200)), 3)
                 cv2.line(mask, pa, pb, 1, 3)
+            session = robot if recordings == 1 else f"{robot}_rec{k % recordings}"
             name = f"{robot}_{k:06d}.png"
             cv2.imwrite(str(out / "rgb" / name), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
             write_mask(out / "mask" / name, mask > 0)
-            samples.append(Sample(id=f"{robot}/{k:06d}", robot=robot, rgb=f"rgb/{name}", depth=None,
+            samples.append(Sample(id=f"{session}/{k:06d}", robot=robot, rgb=f"rgb/{name}", depth=None,
                                   mask=f"mask/{name}", q=[0.0] * n, joints_camera_m=joints.tolist(),
                                   base_camera_m=base.tolist(), joints_px=uv[1:].tolist(),
-                                  joint_visibility=["visible"] * n, session=robot, frame=k, base_px=uv[0].tolist()))
+                                  joint_visibility=["visible"] * n, session=session, frame=k, base_px=uv[0].tolist()))
     meta = {"robots": {r: {"joints": [f"{r}_joint_{i}" for i in range(n)], "dof": n} for r, n in robots.items()},
             "camera": cam}
+    if camera_model or source:
+        meta["sessions"] = {s.session: {k: v for k, v in (("camera_model", camera_model),
+                                                          ("source", source and f"{source}/{s.session}")) if v}
+                            for s in samples}
     write_dataset_files(out, meta, samples)
     return out

@@ -10,15 +10,20 @@ import numpy as np
 import pytest
 import torch
 
-from estimator.checkpoint import load_run
-from estimator.data import image_tensor
-from estimator.evaluate import EvaluateConfig, evaluate_run
-from estimator.metrics import add_auc
+from estimator.checkpoint import load_checkpoint, load_run, save_checkpoint
+from estimator.data import image_contexts, image_tensor, load_datasets
+from estimator.evaluate import EvaluateConfig, evaluate_run, evaluation_protocol
+from estimator.metrics import add_auc, keypoint_errors_px
 from estimator.onnx import INPUT_NAME, OUTPUT_NAMES, export_run, onnx_session
 from estimator.predict import predict_images
 from estimator.report import BASE_BGR, PRED_JOINT_BGR, TRUE_JOINT_BGR, draw_overlay
 from labeler.camera import CameraIntrinsics, project_points
 from labeler.dataset import read_dataset
+
+from estimator.train import train
+
+from .conftest import SIZE, small_config
+from .synthetic import write_synthetic_dataset
 
 
 @pytest.fixture(scope="module")
@@ -46,6 +51,8 @@ def test_evaluate_writes_every_figure(evaluation):
         assert (report / name).stat().st_size > 0
     assert "mask pixel accuracy" in (report / "report.md").read_text()
     assert len(list((report / "overlays").glob("*.png"))) == 4
+    # evaluated on the recording it trained on: said plainly
+    assert saved["protocol"] == "includes training recordings (NOT held-out)"
 
 
 def test_evaluate_refuses_an_existing_report(evaluation, ur5_run, sim_ur5_dataset):
@@ -110,3 +117,102 @@ def test_onnx_export_matches_pytorch(ur5_run, sim_ur5_dataset, tmp_path):
         assert np.allclose(a.numpy(), b, atol=1e-4), name
     with pytest.raises(ValueError, match="already exists"):
         export_run(ur5_run.run_dir, path, overwrite=False)
+
+
+# ---------------------------------------------------------------- honest evaluation: protocol and baseline
+
+@pytest.fixture(scope="module")
+def two_sites(tmp_path_factory):
+    """A run trained on site A's 4 recordings; site B's recordings share A's session names, not its sources."""
+    root = tmp_path_factory.mktemp("sites")
+    a = write_synthetic_dataset(root / "a", {"ur5": 6}, 16, SIZE, seed=5, recordings=4, camera_model="kinect_v2",
+                                source="/recordings/site_a")
+    b = write_synthetic_dataset(root / "b", {"ur5": 6}, 8, SIZE, seed=6, recordings=2, camera_model="realsense_d435",
+                                source="/recordings/site_b")
+    run = train(small_config(a, root / "run", epochs=1, augment=False)).run_dir
+    return {"a": a, "b": b, "run": run, "root": root}
+
+
+def _evaluate(run, dataset, report):
+    return evaluate_run(EvaluateConfig(str(run), [str(dataset)], str(report), overlays=0, timing_repeats=1,
+                                       device="cpu"))
+
+
+def test_protocol_is_held_out_only_for_recordings_the_run_did_not_train_on(two_sites, tmp_path):
+    on_b = _evaluate(two_sites["run"], two_sites["b"], tmp_path / "b")
+    assert on_b["protocol"] == "held-out recordings"
+    assert on_b["protocol_detail"]["training_recordings_evaluated"] == []
+    on_a = _evaluate(two_sites["run"], two_sites["a"], tmp_path / "a")
+    assert on_a["protocol"] == "includes training recordings (NOT held-out)"
+    state = load_checkpoint(two_sites["run"])
+    assert sorted(on_a["protocol_detail"]["training_recordings_evaluated"]) == state["meta"]["train_sessions"]
+    assert "NOT held-out" in (tmp_path / "a" / "report.md").read_text().split("##")[0]
+
+
+def test_evaluation_protocol_rules():
+    train_refs = [{"name": "rec0", "session": "rec0", "source": "/x/rec0"},
+                  {"name": "s", "session": "s", "source": None}]
+    assert evaluation_protocol({"train_recordings": train_refs},
+                               [{"name": "rec0", "session": "rec0", "source": "/y/rec0"}])[0] == "held-out recordings"
+    assert evaluation_protocol({"train_recordings": train_refs},
+                               [{"name": "rec0", "session": "rec0", "source": "/x/rec0"}]) == \
+        ("includes training recordings (NOT held-out)", ["rec0"])
+    # without a source on either side the session names decide
+    assert evaluation_protocol({"train_recordings": train_refs},
+                               [{"name": "s", "session": "s", "source": "/z/s"}])[0].startswith("includes")
+    assert evaluation_protocol({}, [{"name": "s", "session": "s", "source": None}]) == ("unknown", [])
+
+
+def test_evaluate_writes_recording_groups_and_the_training_mean_baseline(two_sites, tmp_path):
+    m = _evaluate(two_sites["run"], two_sites["b"], tmp_path / "rep")
+    saved = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert saved["baseline"]["source"] == "training mean" and saved["baseline"]["samples"]["ur5"] == 12
+    assert [r["recording"] for r in saved["per_recording"]] == ["ur5_rec0", "ur5_rec1"]
+    assert all(r["images"] == 4 and r["camera_model"] == "realsense_d435" for r in saved["per_recording"])
+    assert [g["camera_model"] for g in saved["by_camera_model"]] == ["realsense_d435"]
+    assert sum(g["images"] for g in saved["by_distance_bin"]) == 8
+    for side in ("model", "baseline"):
+        med = saved["across_recordings"][side]["mask_iou"]
+        assert med["ci95"][0] <= med["median"] <= med["ci95"][1]
+        per = sorted(r[side]["joint_error_median_cm"] for r in saved["per_recording"])
+        assert saved["across_recordings"][side]["joint_error_median_cm"]["median"] == pytest.approx(np.mean(per))
+    # the baseline beside the model is the stored training mean, scored on these images
+    state = load_checkpoint(two_sites["run"])
+    mean = np.array(state["meta"]["baseline"]["joints_camera_m"]["ur5"])
+    joints = np.array([s.joints_camera_m for s in read_dataset(two_sites["b"]).samples])
+    assert saved["baseline"]["joint_error_median_cm"] == pytest.approx(
+        100 * np.median(np.linalg.norm(joints - mean, axis=-1)), rel=1e-6)
+    for key in ("mask_iou", "pck_10px", "keypoint_error_median_px", "joint_depth_error_median_cm",
+                "add_auc_0_10cm", "empty_mask_pixel_accuracy"):
+        assert key in saved and key in saved["baseline"], key
+    report = (tmp_path / "rep" / "report.md").read_text()
+    assert report.index("## Across recordings") < report.index("## Per camera model") \
+        < report.index("## Per distance bin") < report.index("## Per recording")
+    table = report.split("## Across recordings")[1]
+    assert table.index("| mask IoU |") < table.index("| mask pixel accuracy |")
+    assert m["protocol"] == saved["protocol"]
+
+
+def test_a_checkpoint_without_a_baseline_uses_the_test_set_mean_and_says_so(two_sites, tmp_path):
+    state = load_checkpoint(two_sites["run"])
+    for key in ("baseline", "train_recordings", "train_sessions"):
+        del state["meta"][key]
+    save_checkpoint(tmp_path / "old.pt", state)
+    m = _evaluate(tmp_path / "old.pt", two_sites["b"], tmp_path / "rep")
+    assert m["baseline"]["source"] == "test-set mean (optimistic baseline: it knows the test set)"
+    assert m["protocol"] == "unknown"
+    joints = np.array([s.joints_camera_m for s in read_dataset(two_sites["b"]).samples])
+    assert m["baseline"]["joint_error_median_cm"] == pytest.approx(
+        100 * np.median(np.linalg.norm(joints - joints.mean(0), axis=-1)), rel=1e-6)
+    assert "test-set mean (optimistic baseline" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_labelled_pixels_match_the_true_joints_projected_through_the_distorted_camera(sim_ur5_dataset):
+    data = load_datasets([sim_ur5_dataset])
+    contexts = image_contexts(data)
+    assert contexts[0].camera.has_distortion
+    errors = np.concatenate([keypoint_errors_px(c.camera, np.vstack([it.sample.base_camera_m,
+                                                                      it.sample.joints_camera_m]), c.keypoints_px)
+                             for it, c in zip(data.items, contexts)])
+    kept = errors[~np.isnan(errors)]
+    assert kept.size > 100 and float(kept.max()) < 1e-3

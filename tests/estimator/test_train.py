@@ -1,7 +1,10 @@
-"""Training: it learns (beats predicting the mean on held-out frames), resumes exactly, trains several
-robots at once, and two gloo processes reach the single-process weights."""
+"""Training: it learns (beats predicting the mean on its validation frames), resumes exactly, trains several
+robots at once, two gloo processes reach the single-process weights; validation holds out whole
+recordings, and the checkpoint keeps the split and the predict-the-training-mean baseline."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
@@ -9,14 +12,19 @@ import torch
 
 from estimator.checkpoint import load_checkpoint, load_run
 from estimator.model import MultiObjectiveNet
-from estimator.data import ArmDataset, Augment, load_datasets, split_indices
+from estimator.data import ArmDataset, Augment, load_datasets, make_split, split_by_recording, split_indices
+from estimator.metrics import FRAME_SPLIT, HELD_OUT, Baseline
 from estimator.train import TrainingInterrupted, resolve_device, resume_config, train
 from labeler.errors import InputError
 
 from .conftest import SIZE, small_config
+from .synthetic import write_synthetic_dataset
 
 
-def test_short_training_lowers_the_loss_and_beats_the_mean_on_held_out_frames(ur5_run, sim_ur5_dataset):
+def test_short_training_lowers_the_loss_and_beats_the_mean_on_validation_frames(ur5_run, sim_ur5_dataset):
+    # one recording: the split falls back to frames of that recording (not held-out), and says so
+    assert ur5_run.meta["val_split"] == "frame" and ur5_run.meta["val_split_requested"] == "recording"
+    assert ur5_run.meta["val_protocol"] == FRAME_SPLIT
     log = ur5_run.log
     assert log[-1]["train_total"] < 0.5 * log[0]["train_total"]
     assert log[-1]["val_total"] < 0.7 * log[0]["val_total"]
@@ -69,6 +77,9 @@ def test_resume_after_interruption_gives_the_same_weights(synthetic_ur5, tmp_pat
     assert (saved["epoch"], saved["step"]) == (1, 2)
 
     resumed = train(resume_config(tmp_path / "cut"), resume=True)
+    for key in ("train_ids", "val_ids", "val_split", "train_sessions", "val_sessions"):
+        assert resumed.meta[key] == straight.meta[key], key
+    assert resumed.meta["baseline"]["joints_camera_m"] == straight.meta["baseline"]["joints_camera_m"]
     a, b = straight.model.state_dict(), resumed.model.state_dict()
     for k in a:
         assert torch.allclose(a[k], b[k], atol=1e-6), k
@@ -101,6 +112,68 @@ def test_split_is_seeded_80_20_and_disjoint():
     assert len(val_idx) == 8 and len(train_idx) == 32 and not set(train_idx) & set(val_idx)
     assert split_indices(40, 0.2, seed=0) == (train_idx, val_idx)
     assert split_indices(40, 0.2, seed=1)[1] != val_idx
+
+
+def test_split_by_recording_keeps_every_recording_on_one_side_and_is_seeded():
+    rng = np.random.default_rng(0)
+    recordings = [f"rec{k}" for k in rng.integers(0, 10, 300)]          # 10 recordings, uneven frame counts
+    train_idx, val_idx = split_by_recording(recordings, 0.2, seed=0)
+    train_recs, val_recs = {recordings[i] for i in train_idx}, {recordings[i] for i in val_idx}
+    assert len(val_recs) == 2 and len(train_recs) == 8 and not train_recs & val_recs
+    assert sorted(train_idx + val_idx) == list(range(300))
+    assert split_by_recording(recordings, 0.2, seed=0) == (train_idx, val_idx)
+    assert any({recordings[i] for i in split_by_recording(recordings, 0.2, seed=s)[1]} != val_recs
+               for s in range(1, 6))
+    assert len({recordings[i] for i in split_by_recording(recordings[:20] + ["other"], 0.01, 0)[1]}) == 1  # >= 1
+    assert split_by_recording(["a"] * 5, 0.2, 0) == (list(range(5)), [])
+
+
+def test_split_falls_back_to_frames_with_one_recording_and_names_it(synthetic_ur5, tmp_path):
+    data = load_datasets([synthetic_ur5])                 # one recording
+    split = make_split(data, "recording", 0.2, 0)
+    assert split.val_split == "frame" and len(split.val) == 4 and "not held-out" in split.warning
+    assert split.protocol == FRAME_SPLIT
+    frame = make_split(data, "frame", 0.2, 0)
+    assert frame.warning is None and (frame.train, frame.val) == split_indices(20, 0.2, 0)
+    with pytest.raises(InputError, match="recording, frame"):
+        make_split(data, "session", 0.2, 0)
+    multi = load_datasets([write_synthetic_dataset(tmp_path / "m", {"ur5": 6}, 12, SIZE, recordings=4)])
+    split = make_split(multi, "recording", 0.25, 0)
+    assert split.protocol == HELD_OUT and split.warning is None
+    assert len({multi.recordings[i] for i in split.val}) == 1
+
+
+def test_run_saves_its_recordings_and_the_training_mean_baseline(tmp_path):
+    ds = write_synthetic_dataset(tmp_path / "ds", {"ur5": 6, "ur3": 6}, 10, SIZE, seed=4, recordings=5)
+    warnings = []
+    result = train(small_config(ds, tmp_path / "run", epochs=1, augment=False), warn=warnings.append)
+    assert warnings == []
+    state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    meta = state["meta"]
+    assert meta["val_split"] == "recording" and meta["val_protocol"] == HELD_OUT
+    assert len(meta["val_sessions"]) == 2 and len(meta["train_sessions"]) == 8      # round(0.2 x 10)
+    assert not set(meta["val_sessions"]) & set(meta["train_sessions"])
+    data = load_datasets([ds])
+    by_id = {it.sample.id: it for it in data.items}
+    assert {by_id[i].session for i in meta["val_ids"]} == set(meta["val_sessions"])
+    # the baseline: means of the training samples only, per robot; the mean mask at the input size
+    baseline = Baseline.from_state(meta["baseline"])
+    assert baseline.source == "training mean"
+    for robot in ("ur3", "ur5"):
+        rows = [by_id[i].sample for i in meta["train_ids"] if by_id[i].sample.robot == robot]
+        assert baseline.joints_camera_m[robot] == pytest.approx(np.mean([s.joints_camera_m for s in rows], 0))
+        assert baseline.samples[robot] == len(rows)
+    assert meta["baseline"]["mask_mean"]["ur5"].dtype == torch.float16
+    assert tuple(meta["baseline"]["mask_mean"]["ur5"].shape) == (SIZE[1], SIZE[0])
+    assert "joint_error_median_cm" in meta["val_baseline"] and "val_mask_iou" in result.log[-1]
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["train"]["val_split"] == "recording"
+    assert saved["meta"]["val_sessions"] == meta["val_sessions"]
+    assert saved["meta"]["baseline"]["source"] == "training mean"
+    # the paper's protocol on request: frames of the same recordings on both sides
+    frame = train(small_config(ds, tmp_path / "frame", epochs=1, augment=False, val_split="frame"))
+    assert frame.meta["val_split"] == "frame" and frame.meta["val_protocol"] == FRAME_SPLIT
+    assert set(frame.meta["val_sessions"]) <= set(frame.meta["train_sessions"])
 
 
 def test_augmentation_changes_pixels_only_and_is_seeded(synthetic_ur5):

@@ -107,6 +107,25 @@ class PlacementPlan:
     summary: dict
 
 
+@dataclass
+class PlacementRecord:
+    """What the dataset keeps of a rendered placement (small: the plan's textures and meshes stay in the
+    worker)."""
+
+    session: str
+    robot: str
+    camera_model: str
+    camera: CameraIntrinsics
+    T_camera_base: np.ndarray
+    sensor: dict
+    summary: dict
+
+    @classmethod
+    def of(cls, plan: "PlacementPlan") -> "PlacementRecord":
+        return cls(plan.session, plan.robot, plan.camera_model, plan.camera, invert(plan.T_base_camera),
+                   plan.sensor, plan.summary)
+
+
 def _rng(*key: int) -> np.random.Generator:
     return np.random.default_rng([int(k) for k in key])
 
@@ -352,7 +371,7 @@ def _init_worker(single_thread: bool) -> None:
 
 
 def render_placement(config: CorpusConfig, index: int, root: str,
-                     renderer: CorpusRenderer | None = None) -> tuple[PlacementPlan, list[dict], float]:
+                     renderer: CorpusRenderer | None = None) -> tuple[PlacementRecord, list[dict], float]:
     """Plan and render placement ``index`` with ``renderer``, or with this worker process's own renderer
     (made once and kept for the process's life: closing an EGL context ends the process's EGL display)."""
     global _worker
@@ -363,18 +382,18 @@ def render_placement(config: CorpusConfig, index: int, root: str,
     t = time.perf_counter()
     plan = plan_placement(config, index, renderer.models)
     samples = renderer.render(plan, Path(root), config.seed, config.occlusion_margin_m)
-    return plan, samples, time.perf_counter() - t
+    return PlacementRecord.of(plan), samples, time.perf_counter() - t
 
 
-def _session_meta(plan: PlacementPlan, samples: list[dict]) -> dict:
+def _session_meta(plan: PlacementRecord, samples: list[dict]) -> dict:
     cover = [s["coverage"] for s in samples]
     return {"camera_model": plan.camera_model, "frames": len(samples), "robot": plan.robot,
-            "T_camera_base": invert(plan.T_base_camera).tolist(), "sensor": plan.sensor,
+            "T_camera_base": plan.T_camera_base.tolist(), "sensor": plan.sensor,
             "coverage_mean": float(np.mean(cover)), **plan.summary}
 
 
 def _placements(config: CorpusConfig, tmp: Path):
-    """Yield (plan, samples, seconds) per placement in order: from worker processes, or in this process."""
+    """Yield (record, samples, seconds) per placement in order: from worker processes, or in this process."""
     import multiprocessing as mp
 
     if config.workers > 0:

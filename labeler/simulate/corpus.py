@@ -56,14 +56,14 @@ class CorpusConfig:
     seed: int = 0
     cameras: tuple[str, ...] = CAMERA_MODELS
     max_side_px: int = 640                            # longer image side (cameras scaled down to it)
-    robot_span: tuple[float, float] = (0.3, 1.0)      # the robot's reach over the shorter image side
+    robot_span: tuple[float, float] = (0.4, 1.2)      # the robot's reach over the shorter image side
     distance_m: tuple[float, float] = (0.6, 5.0)      # camera to working volume, hard limits
     elevation_deg: tuple[float, float] = (-5.0, 65.0)
     roll_std_deg: float = 4.0
     off_centre_probability: float = 0.25
     pedestal_probability: float = 0.6
     clutter: tuple[int, int] = (8, 16)
-    people_probability: float = 0.4
+    people_probability: float = 0.5
     second_robot_probability: float = 0.25
     occlusion_margin_m: float = 0.03
     shadows: bool = True

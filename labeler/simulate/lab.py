@@ -78,10 +78,11 @@ def _placed(prop: props.Prop, T: np.ndarray) -> list[trimesh.Trimesh]:
 
 def random_lab(rng: np.random.Generator, reach_m: float, T_base_camera: np.ndarray, floor_z_m: float,
                frames: int, clutter: tuple[int, int] = (8, 16), people_probability: float = 0.4,
-               keep_out: list[tuple[np.ndarray, float]] = ()) -> LabSpec:
+               keep_out: list[tuple[np.ndarray, float]] = (), front_probability: float = 0.5) -> LabSpec:
     """A room enclosing the robot (base at the origin, standing ``-floor_z_m`` above the floor) and the
-    camera, with clutter outside the arm's reach and away from the lens; ``keep_out`` adds discs (base
-    frame xy, radius) to leave free (e.g. a second robot)."""
+    camera, with clutter outside the arm's reach and away from the lens (with ``front_probability`` one or
+    two props stand between the camera and the robot, and half the people walk there); ``keep_out`` adds
+    discs (base frame xy, radius) to leave free (e.g. a second robot)."""
     yaw = rng.uniform(-np.pi, np.pi)
     R_room = matrix_from_rpy([0.0, 0.0, yaw])          # room frame -> base frame (rotation about z)
     cam_room = R_room.T @ T_base_camera[:3, 3]
@@ -143,6 +144,9 @@ def random_lab(rng: np.random.Generator, reach_m: float, T_base_camera: np.ndarr
                                               [*off, floor_z_m]))
         kinds.append(ped.kind)
     n = int(rng.integers(clutter[0], clutter[1] + 1))
+    cam_dist = float(np.linalg.norm(cam_room[:2]))
+    to_cam = cam_room[:2] / max(cam_dist, 1e-6)
+    front_left = int(rng.random() < front_probability) + int(rng.random() < front_probability / 2)
     for _ in range(n):
         kind = rng.choice(["table", "box", "shelf", "box", "table"])
         prop = {"table": props.table, "box": props.box, "shelf": props.shelf}[kind](rng)
@@ -156,6 +160,13 @@ def random_lab(rng: np.random.Generator, reach_m: float, T_base_camera: np.ndarr
                 xy[1 - axis] += rng.uniform(-0.5, 0.5) * max(length - 2 * prop.half_extents_m[0], 0)
                 prop_yaw = float(np.arctan2(inward[1], inward[0]) - np.pi / 2)
                 fit = radius * 0.6
+            elif _try < 8 and front_left > 0:   # between the camera and the robot: hides part of it
+                t = rng.uniform(0.0, 1.0)
+                along = reach_m + 0.15 + radius + t * max(cam_dist - reach_m - 0.75 - 2 * radius, 0.0)
+                side = np.array([-to_cam[1], to_cam[0]]) * rng.normal(0, 0.3)
+                xy = to_cam * along + side
+                prop_yaw = rng.uniform(-np.pi, np.pi)
+                fit = radius
             elif rng.random() < 0.65:   # most clutter near the robot, where the camera looks
                 angle = rng.uniform(-np.pi, np.pi)
                 xy = np.array([np.cos(angle), np.sin(angle)]) * (reach_m + 0.15 + radius + rng.uniform(0, 1.5))
@@ -170,9 +181,11 @@ def random_lab(rng: np.random.Generator, reach_m: float, T_base_camera: np.ndarr
         else:
             continue
         plan.take(xy, fit)
+        in_front = _try < 8 and front_left > 0 and kind != "shelf"
+        front_left -= int(in_front)
         T = make_transform(matrix_from_rpy([0, 0, prop_yaw]), [*xy, floor_z_m])
         meshes += _placed(prop, T)
-        kinds.append(kind)
+        kinds.append(f"{kind} (in front)" if in_front else kind)
         if kind == "table":   # things on the table
             for _k in range(int(rng.integers(1, 5))):
                 item = props.tool(rng) if rng.random() < 0.7 else props.box(rng)
@@ -210,10 +223,15 @@ def random_lab(rng: np.random.Generator, reach_m: float, T_base_camera: np.ndarr
         if rng.random() >= people_probability:
             continue
         track = []
+        in_front = rng.random() < 0.6 and cam_dist > reach_m + 0.35 + 0.55
         for _f in range(frames):
             for _try in range(30):
-                xy = rng.uniform(lo + 0.25, hi - 0.25)
-                if np.linalg.norm(xy) > reach_m + 0.35 and np.linalg.norm(xy - cam_room[:2]) > 0.7:
+                if in_front:   # somewhere on the way between the camera and the robot
+                    along = rng.uniform(reach_m + 0.35, cam_dist - 0.55)
+                    xy = to_cam * along + np.array([-to_cam[1], to_cam[0]]) * rng.normal(0, 0.25)
+                else:
+                    xy = rng.uniform(lo + 0.25, hi - 0.25)
+                if np.linalg.norm(xy) > reach_m + 0.35 and np.linalg.norm(xy - cam_room[:2]) > 0.55:
                     break
             track.append(R_room[:2, :2] @ xy)
         people_xy.append(np.array(track))

@@ -27,7 +27,6 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
-import pinocchio as pin
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
@@ -99,21 +98,9 @@ def keypoints_base_m(model: RobotModel, q: np.ndarray) -> np.ndarray:
 
 
 def _keypoint_jacobians_base(model: RobotModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Keypoints (1 + dof, 3) in the base frame and their Jacobians d p / d q, (1 + dof, 3, dof).
-
-    Pinocchio's joint Jacobian in LOCAL_WORLD_ALIGNED is [v; omega] of the joint frame with the world's
-    axes, so its first three rows are the derivative of the joint origin in the base frame. (This belongs in
-    ``labeler/kinematics.py`` beside ``fk``, where Pinocchio lives; it is here until that module offers it.)
-    """
-    m, d = model.model, model.data
-    pin.computeJointJacobians(m, d, model.q_full(q))
-    ids = [m.getJointId(name) for name in model.spec.joints]
-    idx_v = [m.joints[jid].idx_v for jid in ids]
-    points = np.vstack([np.zeros((1, 3))] + [d.oMi[jid].translation[None] for jid in ids])
-    J = np.zeros((len(ids) + 1, 3, len(ids)))
-    for k, jid in enumerate(ids, start=1):
-        J[k] = pin.getJointJacobian(m, d, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3, idx_v]
-    return points, J
+    """Keypoints (1 + dof, 3) in the base frame (the base origin first) and d p / d q, (1 + dof, 3, dof)."""
+    joints, J = model.joint_position_jacobians(q)
+    return np.vstack([np.zeros((1, 3)), joints]), np.concatenate([np.zeros((1, 3, model.dof)), J])
 
 
 def points_from_depths(camera: CameraIntrinsics, keypoints_px: np.ndarray, depths_m: np.ndarray) -> np.ndarray:

@@ -98,6 +98,18 @@ class RobotModel:
         T_geoms = np.array([g.homogeneous for g in gdata.oMg])
         return FkResult(joints, self.data.oMf[self._flange_id].homogeneous.copy(), T_geoms)
 
+    def joint_position_jacobians(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Joint origins (dof, 3) in the base frame and their derivatives d p / d q, (dof, 3, dof).
+
+        Pinocchio's joint Jacobian in LOCAL_WORLD_ALIGNED is [v; omega] of the joint frame with the world's
+        axes, so its first three rows are the derivative of the joint origin in the base frame."""
+        pin.computeJointJacobians(self.model, self.data, self.q_full(q))
+        idx_v = [self.model.joints[jid].idx_v for jid in self._joint_ids]
+        points = np.array([self.data.oMi[jid].translation for jid in self._joint_ids])
+        J = np.array([pin.getJointJacobian(self.model, self.data, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3, idx_v]
+                      for jid in self._joint_ids])
+        return points, J
+
     def within_limits(self, q: np.ndarray, tol: float = 1e-6) -> np.ndarray:
         """Per joint: whether ``q`` lies within the URDF's position limits."""
         q = np.asarray(q, dtype=float)

@@ -326,10 +326,12 @@ def across_recordings(per_recording: list[dict], seed: int = 0) -> dict:
 
 @dataclass
 class Baseline:
-    """Predict-the-mean: per robot the mean joint and base positions (camera frame, m) and the per-pixel mean
-    mask (0..1 at the model's input size) of the samples it was computed from, and their majority robot
-    type. The key ``"*"`` holds the means over every robot (joints padded to the model's joint count), used
-    for a robot the samples lack."""
+    """Predict-the-mean: the mean joint and base positions (camera frame, m) and the per-pixel mean mask (0..1
+    at the model's input size) of the samples it was computed from, and their majority robot type. It
+    predicts the same for every image: the means over all its samples (key ``"*"``: joint k averaged over the
+    samples whose robot has a joint k), without knowing which robot an image shows (per-robot means would
+    let it read the label, and with one test recording per robot a test-set mean would know each
+    recording's answer). Per-robot means are kept for reference."""
 
     source: str
     majority_robot: str
@@ -340,7 +342,7 @@ class Baseline:
 
     def predict(self, robot: str, dof: int, mask_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
         """(joints (dof, 3), base (3,), boolean mask at ``mask_hw``, robot type) it predicts for any image."""
-        key = robot if robot in self.joints_camera_m else "*"
+        key = "*"
         joints = np.asarray(self.joints_camera_m[key], float)[:dof]
         mean = np.asarray(self.mask_mean[key], np.float32)
         if mean.shape != tuple(mask_hw):

@@ -152,20 +152,23 @@ def test_baseline_is_scored_from_stored_training_means(tmp_path):
     baseline = Baseline.from_state(torch.load(tmp_path / "b.pt", weights_only=True)["baseline"])
     assert baseline.joints_camera_m["ur5"] == pytest.approx(np.array([[0.1, 0.0, 1.1], [0.3, 0.0, 1.1]]))
 
-    # a UR3 test image: the baseline predicts the UR3 training mean and the majority type (ur5: wrong)
+    # a UR3 test image: the baseline does not know the robot; it predicts the mean over all training samples
+    # (not the UR3 mean) and the majority type (ur5: wrong)
+    joints_all = np.mean([joints for _, joints, _, _ in train], axis=0)
+    base_all = np.mean([b for _, _, b, _ in train], axis=0)
     acc = Accumulator(["ur3", "ur5"], contexts=[ImageContext("rec", "cam", CAMERA, np.full((3, 2), np.nan))],
                       baseline=baseline)
-    true_joints = [[9.0, 9.0, 9.3], [9.0, 9.4, 9.0]]
-    outputs = (torch.full((1, 4, 5), -5.0), torch.tensor(true_joints)[None], torch.tensor([[9.0, 9.0, 9.0]]),
+    true_joints = (joints_all + [[0.0, 0.0, 0.3], [0.0, 0.4, 0.0]]).tolist()
+    outputs = (torch.full((1, 4, 5), -5.0), torch.tensor(true_joints)[None], torch.tensor([base_all.tolist()]),
                torch.tensor([[3.0, 0.0]]))
-    acc.add(outputs, _one_image_batch(true_joints, [9.0, 9.0, 9.0], mask_a, robot_index=0))
+    acc.add(outputs, _one_image_batch(true_joints, base_all, mask_a, robot_index=0))
     b = acc.baseline_summary()
     assert b["joint_error_median_cm"] == pytest.approx(35.0, abs=1e-4)      # errors 30 and 40 cm
     assert b["joint_depth_error_median_cm"] == pytest.approx(15.0, abs=1e-4)  # depth 30 and 0 cm
     assert b["type_accuracy"] == 0.0 and acc.summary()["type_accuracy"] == 1.0
     assert b["base_error_median_cm"] == pytest.approx(0.0, abs=1e-4)
-    assert b["mask_iou"] == pytest.approx(1.0)                                 # the UR3 mean mask is mask_a
-    # a robot the training set lacks falls back to the means over all robots
+    assert b["mask_iou"] == pytest.approx(1.0)                                 # the mean mask is mask_a
+    # the same for any robot, one the training set lacks included
     j, base, m, t = baseline.predict("iiwa", 2, (4, 5))
     assert j == pytest.approx(np.mean([joints for _, joints, _, _ in train], axis=0))
     assert base == pytest.approx(np.mean([b for _, _, b, _ in train], axis=0))

@@ -64,8 +64,10 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
         if bar and event.get("steps"):
             bar(event.get("epoch", 0) * event["steps"] + event.get("step", 0), event.get("epochs", ep) * event["steps"])
 
+    # one training recording: its validation can only be frames of it (the held-out figures come from the
+    # test recording)
     row = train_run([out / "datasets" / specs[0].name], out / "runs" / "transfer", ep, base=base_model, transfer=True,
-                 progress=on_progress)
+                    val_split="frame", progress=on_progress)
     stages["transfer"] = time.perf_counter() - t
     t = time.perf_counter()
     metrics = evaluate_summary(out / "runs" / "transfer", [out / "datasets" / specs[1].name], out / "reports" / "held_out")
@@ -81,18 +83,25 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
     lines = [f"# armsight demo: transfer to the {robot}", "",
              f"The shipped UR3/UR5/UR10 model transferred to the {robot} from {frames} labelled frames ({ep} epochs, "
              f"{row['wall_s']:.0f} s), evaluated on a held-out recording ({test_frames} frames, another camera "
-             "and room). Labels come from calibrations estimated from each recording's simulated capture.", "",
-             "| | paper (iiwa, transfer) | armsight |", "|---|---|---|",
-             f"| mask accuracy | {fmt_figure(P['mask_pixel_accuracy'], True)} | {fmt_figure(metrics['mask_pixel_accuracy'], True)} |",
-             f"| mask IoU | - | {fmt_figure(metrics['mask_iou'], True)} |",
-             f"| robot type | - | {fmt_figure(metrics['type_accuracy'], True)} |",
-             f"| joint error median (cm) | {P['joint_error_median_cm']} | {metrics['joint_error_median_cm']:.2f} |",
-             f"| base error median (cm) | {P['base_error_median_cm']} | {metrics['base_error_median_cm']:.2f} |",
-             f"| ADD AUC 0-100 mm | - | {metrics['add_auc_0_100mm']:.3f} |",
-             f"| forward (ms, batch 1) | 13.5 (GPU) | {metrics['forward_ms_per_image']['batch_1']:.1f} (CPU) |",
-             f"| transfer training time | 2 h (GPU) | {row['wall_s'] / 60:.1f} min (2-core CPU) |", "",
-             "| recording | calibration error (mm / deg) | verdict | label mask IoU vs truth | joint label error max (mm) |",
-             "|---|---|---|---|---|"]
+             "and room). Labels come from calibrations estimated from each recording's simulated capture. "
+             f"Protocol of the figures below: {metrics.get('protocol', 'unknown')}; the baseline predicts the "
+             f"{metrics['baseline'].get('source', 'training mean')} for every image.", "",
+             "| | paper (iiwa, transfer) | armsight | predict-the-training-mean |", "|---|---|---|---|"]
+    B = metrics["baseline"]
+    for key, label, pct, paper in (("mask_iou", "mask IoU", True, None),
+                                   ("mask_pixel_accuracy", "mask accuracy", True, P["mask_pixel_accuracy"]),
+                                   ("type_accuracy", "robot type", True, None),
+                                   ("joint_error_median_cm", "joint error median (cm)", False,
+                                    P["joint_error_median_cm"]),
+                                   ("base_error_median_cm", "base error median (cm)", False, P["base_error_median_cm"]),
+                                   ("add_auc_0_10cm", "ADD AUC 0-10 cm", True, None),
+                                   ("keypoint_error_median_px", "2D keypoint error median (px)", False, None)):
+        lines.append(f"| {label} | {fmt_figure(paper, pct)} | {fmt_figure(metrics.get(key), pct)} | "
+                     f"{fmt_figure(B.get(key), pct)} |")
+    lines += [f"| forward (ms, batch 1) | 13.5 (GPU) | {metrics['forward_ms_per_image']['batch_1']:.1f} (CPU) | - |",
+              f"| transfer training time | 2 h (GPU) | {row['wall_s'] / 60:.1f} min (2-core CPU) | - |", "",
+              "| recording | calibration error (mm / deg) | verdict | label mask IoU vs truth | joint label error max (mm) |",
+              "|---|---|---|---|---|"]
     for name, c in calib.items():
         lt = c["labels_vs_truth"]
         lines.append(f"| {name} | {c['error_mm']:.2f} / {c['error_deg']:.3f} | {c['verdict']} | "

@@ -12,7 +12,8 @@ Conventions converted here, once:
 
 Shading: pyrender's own metallic-roughness shader, or (``fast_shading=True``) armsight's
 ``labeler/shaders/fast_mesh.frag`` (Lambert plus normalised Blinn-Phong, one bilinear shadow lookup), which
-costs about a third as much per fragment on llvmpipe; the corpus simulator uses it.
+costs about a third as much per fragment on llvmpipe; ``multisample=False`` drops pyrender's 4x MSAA colour
+buffer. The corpus simulator uses both.
 
 The OpenGL platform (``egl`` default, or ``osmesa``) is process-wide: it is fixed by ``PYOPENGL_PLATFORM``
 or by the first ``Renderer(backend=...)`` in the process.
@@ -100,6 +101,25 @@ def _cache_uniform_locations(program) -> None:
     program.set_uniform = set_uniform_cached
 
 
+def _single_sample_framebuffers(renderer) -> None:
+    """Make a pyrender Renderer allocate its colour and depth buffers with one sample instead of 4x MSAA
+    (it asks for 4 wherever it allocates): on llvmpipe that costs about 40 % of a colour pass, for edges
+    that differ by a fraction of a grey level once a sensor blur is applied."""
+    import pyrender.renderer as prr
+
+    configure = renderer._configure_main_framebuffer
+
+    def configure_single_sample():
+        allocate = prr.glRenderbufferStorageMultisample
+        prr.glRenderbufferStorageMultisample = lambda target, samples, fmt, w, h: allocate(target, 0, fmt, w, h)
+        try:
+            configure()
+        finally:
+            prr.glRenderbufferStorageMultisample = allocate
+
+    renderer._configure_main_framebuffer = configure_single_sample
+
+
 def _fast_shader_cache(pyrender):
     """A pyrender shader cache that compiles armsight's fast fragment shader in place of ``mesh.frag``."""
 
@@ -158,7 +178,8 @@ class Renderer:
     """
 
     def __init__(self, camera: CameraIntrinsics, backend: str | None = None, znear_m: float = 0.05,
-                 zfar_m: float = 20.0, ambient: float = 0.3, supersample: int = 2, fast_shading: bool = False):
+                 zfar_m: float = 20.0, ambient: float = 0.3, supersample: int = 2, fast_shading: bool = False,
+                 multisample: bool = True):
         self.backend = backend or default_backend()
         self._pr = _import_pyrender(self.backend)
         pr = self._pr
@@ -174,6 +195,8 @@ class Renderer:
         self._renderer = pr.OffscreenRenderer(pin.width, pin.height)
         if fast_shading:
             self._renderer._renderer._program_cache = _fast_shader_cache(pr)
+        if not multisample:
+            _single_sample_framebuffers(self._renderer._renderer)
         self._supersample = supersample
         self._lights: list = []
         self._nodes: dict[str, list] = {}

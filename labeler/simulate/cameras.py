@@ -38,8 +38,10 @@ def fit_to_side(camera: CameraIntrinsics, max_side_px: int) -> CameraIntrinsics:
 
 
 def corpus_camera(name: str, rng: np.random.Generator, max_side_px: int) -> CameraIntrinsics:
-    """The camera of model ``name`` (a preset or ``random``), at most ``max_side_px`` on its longer side."""
+    """The camera of model ``name`` (a preset or ``random``), at most ``max_side_px`` on its longer side (a
+    random camera at a drawn 60-100 % of it, so resolutions vary too)."""
     if name not in CAMERA_MODELS:
         raise ValueError(f"unknown camera model '{name}'; valid: {', '.join(CAMERA_MODELS)}")
-    camera = random_camera(rng) if name == "random" else preset(name)
-    return fit_to_side(camera, max_side_px)
+    if name != "random":
+        return fit_to_side(preset(name), max_side_px)
+    return fit_to_side(random_camera(rng), int(round(max_side_px * rng.uniform(0.6, 1.0))))

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import trimesh
 
 from ..camera import CameraIntrinsics, in_image, project_points
 from ..collision import SelfCollision
@@ -273,7 +274,7 @@ class CorpusRenderer:
         self.models = _Models()
         self.shadows = shadows
         self.renderer = Renderer(CameraIntrinsics(640, 480, 500.0, 500.0, 319.5, 239.5), backend=backend,
-                                 supersample=1, fast_shading=True, zfar_m=40.0)
+                                 supersample=1, fast_shading=True, multisample=False, zfar_m=40.0)
         self.robots = registry_names()
         for name in self.robots:
             model = self.models.model(name)
@@ -293,13 +294,11 @@ class CorpusRenderer:
         r.set_poses("room", [T_camera_base @ p.T_base_plane for p in lab.planes])
         names = ["room"]
         if lab.clutter:
-            import trimesh
-
             r.add_object("clutter", [[trimesh.util.concatenate(lab.clutter)]])
             r.set_poses("clutter", [T_camera_base])
             names.append("clutter")
         for k, (height, colour) in enumerate(lab.people_look):
-            r.add_object(f"person{k}", [sc.person_meshes(height, colour)])
+            r.add_object(f"person{k}", [[trimesh.util.concatenate(sc.person_meshes(height, colour))]])  # one draw
             names.append(f"person{k}")
         self._placement_objects = names
         r.add_directional_light(T_camera_base @ lab.key_light.T_base_light, lab.key_light.color_rgb,

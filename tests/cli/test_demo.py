@@ -34,6 +34,9 @@ def test_reduced_demo_end_to_end(tmp_path):
     for key in ("mask_pixel_accuracy", "joint_error_median_cm", "joint_error_mean_cm", "base_error_median_cm"):
         assert math.isfinite(m[key]), key
     assert 0.0 <= m["type_accuracy"] <= 1.0
+    assert m["protocol"] == "held-out recordings" and m["baseline"]["source"] == "training mean"
+    text = (out / "report.md").read_text()
+    assert "Protocol of the figures below: held-out recordings" in text and "predict-the-training-mean" in text
     run_config = json.loads((out / "runs/transfer/config.json").read_text())
     assert run_config["train"]["transfer"] and run_config["train"]["base_run"] == str(BASE_MODEL)
     for rec in report["calibration"].values():  # labels came through a calibration, close to the truth

@@ -122,6 +122,8 @@ def test_camera_models():
         fovs.append(np.degrees(2 * np.arctan(c.width / 2 / c.fx)))
         assert abs(c.cx - c.width / 2) < 0.03 * c.width
     assert 45 <= min(fovs) and max(fovs) <= 95 and np.ptp(fovs) > 35
+    sides = {max(c.width, c.height) for c in (corpus_camera("random", rng, 640) for _ in range(50))}
+    assert len(sides) > 10 and 384 <= min(sides) and max(sides) <= 640      # resolutions vary too
     with pytest.raises(ValueError, match="unknown camera model"):
         corpus_camera("gopro", rng, 640)
 

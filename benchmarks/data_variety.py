@@ -5,7 +5,8 @@ predict-the-training-mean baseline beside every figure).
 
     .venv/bin/python benchmarks/data_variety.py [--root out/data_variety] [--corpus out/corpus/ur_train]
 
-Stages (each skipped when its output exists and was made with the same settings, kept in ``stage.json``):
+Stages (each skipped when its output exists and was made with the same settings and, for simulated data,
+the same simulator code, kept in ``stage.json``):
 1. the training corpus: ``simulate-corpus --family ur --placements 360 --frames 10 --seed 0`` (unless given);
 2. held-out corpus recordings: the same generator, seed 1 (other placements, rooms, lights, cameras);
 3. held-out Kinect recordings: the paper-scale experiment's three UR test recordings (``armsight
@@ -49,10 +50,22 @@ def _stage(folder: Path, settings: dict, build) -> Path:
     return folder
 
 
+def simulator_code_key() -> str:
+    """A hash of the code that makes corpus pixels and labels: a changed simulator re-runs the stages."""
+    files = sorted((REPO / "labeler" / "simulate").glob("*.py")) + [
+        REPO / "labeler" / name for name in ("render.py", "meshes.py", "camera.py", "kinematics.py", "robots.py")]
+    files += sorted((REPO / "labeler" / "shaders").glob("*")) + sorted((REPO / "calibration_data" / "cameras").glob("*"))
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def corpus_stage(out: Path, placements: int, frames: int, seed: int) -> Path:
     from labeler.simulate.corpus import CorpusConfig, make_corpus
 
-    settings = {"placements": placements, "frames": frames, "seed": seed, "family": "ur"}
+    settings = {"placements": placements, "frames": frames, "seed": seed, "family": "ur",
+                "code": simulator_code_key()}
     return _stage(out, settings, lambda f: make_corpus(CorpusConfig(placements=placements, frames=frames, seed=seed),
                                                        f, overwrite=True))
 

@@ -92,9 +92,10 @@ def train_stage(root: Path, corpus: Path, epochs: int) -> Path:
         row = train_run([corpus], folder / "run", epochs, val_split="recording")
         (folder / "train.json").write_text(json.dumps(row, indent=1, default=str) + "\n")
 
+    # the corpus's labels and config identify it (however it was made)
+    corpus_key = hashlib.sha256((corpus / "dataset.json").read_bytes() + (corpus / "samples.jsonl").read_bytes())
     return _stage(root / "corpus_model", {"corpus": str(corpus.resolve()), "epochs": epochs,
-                                          "corpus_key": json.loads((corpus / "stage.json").read_text())["key"]
-                                          if (corpus / "stage.json").is_file() else None}, build) / "run"
+                                          "corpus_key": corpus_key.hexdigest()[:16]}, build) / "run"
 
 
 def _cell(summary: dict, key: str, pct: bool) -> str:

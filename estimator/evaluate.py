@@ -26,8 +26,9 @@ from .checkpoint import load_run
 from .data import (ArmDataset, LoadedData, WarnOnce, baseline_from_items, image_contexts, load_datasets,
                    same_recording, warn_sizes)
 from .losses import LossWeights
+from .joint_readings import lifted_scores
 from .metrics import (DISTANCE_BINS, HELD_OUT, NOT_HELD_OUT, TEST_SET_MEAN, UNKNOWN, Baseline, across_recordings,
-                      figures_of, grouped)
+                      figures_of, grouped, summarise)
 from .model import MultiObjectiveNet
 from .report import draw_overlay, markdown_report, plot_error_cdf, plot_per_joint_errors, write_png
 from .train import _Batches, resolve_device, validate
@@ -129,9 +130,12 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
         baseline = Baseline.from_state(meta["baseline"])
     else:
         baseline = baseline_from_items(data.items, cfg.robots, cfg.n_joints, size, TEST_SET_MEAN)
-    acc = validate(model, counted(), cfg.robots, LossWeights(), contexts=image_contexts(data), baseline=baseline)
+    contexts = image_contexts(data)
+    acc = validate(model, counted(), cfg.robots, LossWeights(), contexts=contexts, baseline=baseline,
+                   keep_predictions=True)
     metrics = acc.summary()
     metrics.update(recording_figures(acc, baseline))
+    metrics["with_joint_readings"] = joint_reading_figures(acc, data, contexts, cfg.robots)
     metrics["protocol"], overlap = evaluation_protocol(meta, data.recording_refs())
     metrics["protocol_detail"] = {"evaluated_recordings": [r["name"] for r in data.recording_refs()],
                                   "training_recordings_evaluated": overlap,
@@ -158,6 +162,18 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
                        np.array(acc.base_errors_m) * 100.0, tmp / "error_cdf.png")
         _write_overlays(model, dataset, overlay_idx, device, tmp / "overlays")
     return metrics
+
+
+def joint_reading_figures(acc, data: LoadedData, contexts, robots: list[str]) -> dict | None:
+    """The figures after lifting with the samples' joint readings (None when no sample has them): pooled,
+    across recordings (median, 95 % bootstrap interval), and how many images each mode produced."""
+    lifted, modes = lifted_scores(acc.scores, acc.predictions, [it.sample for it in data.items], contexts, robots)
+    if not lifted:
+        return None
+    per_recording = [{"recording": g["group"], "images": g["images"], "model": g["model"], "baseline": {}}
+                     for g in grouped(lifted, [], lambda s: s.recording)]
+    return {"modes": modes, **figures_of(summarise(lifted, robots)), "per_recording": per_recording,
+            "across_recordings": across_recordings(per_recording)}
 
 
 def recording_figures(acc, baseline: Baseline) -> dict:

@@ -205,9 +205,10 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
              f"{', '.join(detail.get('evaluated_recordings', [])) or '-'}"
              + (f"; of them the run trained on: {', '.join(detail['training_recordings_evaluated'])}"
                 if detail.get("training_recordings_evaluated") else "") + ".", "",
-             f"**Baseline: {source}.** For every image it predicts its robot's mean joint and base positions, the "
-             f"per-pixel mean mask thresholded at 0.5 and the majority robot type ({base.get('majority_robot', '-')}),"
-             " scored with the same functions as the model.", ""]
+             f"**Baseline: {source}.** For every image it predicts the same: the mean joint and base positions "
+             "over all its samples (blind to the robot type), the per-pixel mean mask thresholded at 0.5 and the "
+             f"majority robot type ({base.get('majority_robot', '-')}), scored with the same functions as the "
+             "model.", ""]
     across = m.get("across_recordings")
     if across:
         lines += [f"## Across recordings ({across['recordings']} recordings)", "",
@@ -218,6 +219,17 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
             if k in across["model"] or k in across["baseline"]:
                 lines.append(f"| {label} | {_with_ci(k, across['model'].get(k))} | "
                              f"{_with_ci(k, across['baseline'].get(k))} |")
+    lifted = m.get("with_joint_readings")
+    if lifted:
+        modes = ", ".join(f"{k}: {v}" for k, v in lifted["modes"].items())
+        ar = lifted["across_recordings"]["model"]
+        lines += ["", f"## With joint readings ({lifted['images']} images; {modes})", "",
+                  "The network's base and joints projected to 2D and lifted by RANSAC PnP against the forward "
+                  "kinematics at the sample's joint readings (mask and type are the network's).", "",
+                  "| figure | pooled | across recordings |", "|---|---|---|"]
+        for k, label in FIGURES.items():
+            if k in lifted and k not in ("mask_iou", "mask_pixel_accuracy", "type_accuracy"):
+                lines.append(f"| {label} | {fmt_value(k, lifted[k])} | {_with_ci(k, ar.get(k))} |")
     if m.get("by_camera_model"):
         lines += ["", "## Per camera model (images pooled; cells: model / baseline)", ""]
         lines += _group_table(m["by_camera_model"], [("camera model", "camera_model"), ("recordings", "recordings"),

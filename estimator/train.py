@@ -181,11 +181,12 @@ def train_one_epoch(module: nn.Module, batches, optimizer, scheduler, weights: L
 
 @torch.no_grad()
 def validate(model: MultiObjectiveNet, batches, robots: list[str], weights: LossWeights, contexts=None,
-             baseline: Baseline | None = None) -> Accumulator:
+             baseline: Baseline | None = None, keep_predictions: bool = False) -> Accumulator:
     """Losses and errors of ``model`` over ``batches`` of (inputs, targets); the module calls the full model
-    or, for cached features, the heads. ``contexts`` and ``baseline`` as in metrics.Accumulator."""
+    or, for cached features, the heads. ``contexts``, ``baseline`` and ``keep_predictions`` as in
+    metrics.Accumulator."""
     model.eval()
-    acc = Accumulator(robots, weights, contexts=contexts, baseline=baseline)
+    acc = Accumulator(robots, weights, keep_predictions=keep_predictions, contexts=contexts, baseline=baseline)
     for inputs, targets in batches:
         outputs = model(*inputs) if len(inputs) == 1 else model.heads(*inputs)
         acc.add(outputs, targets)

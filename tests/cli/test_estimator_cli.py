@@ -67,6 +67,9 @@ def test_evaluate_predict_and_export_through_the_cli(run, data, tmp_path):
                 "base_lateral_error_median_cm", "add_auc_0_10cm", "empty_mask_pixel_accuracy"):
         assert key in metrics, key
     assert metrics["baseline"]["source"] == "training mean"
+    lifted = metrics["with_joint_readings"]                    # the dataset has joint readings
+    assert sum(lifted["modes"].values()) == lifted["images"] == 10 and "joint_error_median_cm" in lifted
+    assert "With joint readings" in (tmp_path / "rep" / "report.md").read_text()
     assert metrics["protocol"] == "includes training recordings (NOT held-out)"   # its one training recording
     assert "NOT held-out" in result.output and "training mean" in result.output
     result = runner.invoke(app, ["predict", str(run), str(data["ur5"] / "rgb"), "--out", str(tmp_path / "pred")])

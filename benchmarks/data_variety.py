@@ -110,7 +110,7 @@ def _cell(summary: dict, key: str, pct: bool) -> str:
     if not model:
         return f"{f(summary.get(key))} (mean {f(summary.get('baseline', {}).get(key))})"
     lo, hi = model.get("ci95", [None, None])
-    return f"{f(model.get('median'))} [{f(lo)}, {f(hi)}] (mean {f(base.get('median'))})"
+    return f"{f(model.get('median'))} [{f(lo)}, {f(hi)}]" + (f" (mean {f(base.get('median'))})" if base else "")
 
 
 def report(results: dict) -> str:
@@ -129,6 +129,9 @@ def report(results: dict) -> str:
                   "| figure | " + " | ".join(r for r, _ in runs) + " |", "|---|" + "---|" * len(runs)]
         for key, label, pct in FIGURES:
             lines.append(f"| {label} | " + " | ".join(_cell(results["eval"][rk][tkey], key, pct) for _, rk in runs) + " |")
+        for key, label, pct in FIGURES[3:7] + FIGURES[8:]:
+            cells = [_cell(results["eval"][rk][tkey].get("with_joint_readings") or {}, key, pct) for _, rk in runs]
+            lines.append(f"| with joint readings (PnP against FK): {label.strip()} | " + " | ".join(cells) + " |")
         lines.append("")
     t = results.get("corpus_train", {})
     lines += ["## Training", "", f"corpus model: {t.get('epochs')} epochs, {t.get('wall_s', 0) / 60:.1f} min on this "

@@ -165,7 +165,7 @@ def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = 
 SUMMARY_KEYS = ("images", "mask_iou", "mask_pixel_accuracy", "empty_mask_pixel_accuracy", "type_accuracy",
                 "joint_error_median_cm", "joint_error_mean_cm", "joint_error_per_joint", "add_auc_0_10cm",
                 "add_auc_0_100mm", "base_error_median_cm", "keypoint_error_median_px", "pck_10px",
-                "forward_ms_per_image", "protocol", "across_recordings")
+                "forward_ms_per_image", "protocol", "across_recordings", "with_joint_readings")
 
 
 def evaluate_summary(run: Path, datasets: list[Path], report: Path, overlays: int = 12) -> dict:

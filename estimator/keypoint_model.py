@@ -1,0 +1,291 @@
+"""KeypointNet: camera-independent 2D keypoints and scale-free depths, lifted to 3D with given intrinsics.
+
+The network sees pixels only. It predicts what pixels determine, whatever the camera:
+
+- per keypoint (base first, then the joints) a heatmap; its spatial softmax's expectation (soft-argmax, the
+  integral regression of Sun et al.) is the keypoint in input-image pixels, OpenCV convention (the centre of
+  pixel (u, v) at integer (u, v));
+- the root (base) depth as a scale-free term ``log_gamma`` with
+  ``z_base_m = gamma * sqrt(fx * fy) * reach_m / DEPTH_REF_PX``: gamma is DEPTH_REF_PX over the robot's
+  apparent size in pixels (``reach_m * f / z``), a quantity of the image alone;
+- per-keypoint depth relative to the base in units of the robot's reach (``(z_k - z_base) / reach_m``), read
+  from per-keypoint depth maps at the keypoint (the sum of depth map times softmax); the base's is 0.
+
+``keypoints_3d`` turns them into camera-frame metres with the input image's intrinsics (``camera_for_input``),
+so any calibrated camera works. Lens distortion is not modelled here: undistort keypoints outside
+(``cv2.undistortPoints`` with ``P=K``) or pass ``undistort`` to ``keypoints_3d``.
+
+Heatmap cell (i, j) at stride s covers input pixels s*j .. s*j + s - 1, so its centre is the input pixel
+``(s*j + (s-1)/2, s*i + (s-1)/2)``. The trunk keeps that geometry exactly: the input is zero-padded on the
+right and bottom to a multiple of 16, downsampling uses 4x4 stride-2 convolutions with padding 1 (output j
+centred on input 2j + 0.5) and upsampling is bilinear x2 with align_corners=False.
+
+Robots with different joint counts share the model: K = 1 + the largest joint count; a robot with fewer
+joints uses the first ones (as ``estimator/model.py``'s ``n_joints``), the rest are padding.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Callable, NamedTuple
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from labeler.camera import CameraIntrinsics
+
+# Reference apparent size (px) of the gamma depth term; any constant works, this keeps log_gamma near 0..3.
+DEPTH_REF_PX = 100.0
+_PAD_MULTIPLE = 16  # the trunk's coarsest stride
+_STRIDES = (2, 4, 8)
+
+
+@dataclass
+class KeypointNetConfig:
+    """Input size (px, pixels 0..1), robots (type classes in output order), their joints and reach (m)."""
+
+    robots: list[str]
+    joint_names: dict[str, list[str]]      # robot -> actuated joints (registry order)
+    reach_m: dict[str, float]              # robot -> size constant of the relative depths (m)
+    input_width: int = 256
+    input_height: int = 212
+    stride: int = 4                        # heatmap stride (input px per heatmap cell): 2, 4 or 8
+    width: int = 16                        # channels of the first layer; later layers are multiples
+    norm: str = "group"                    # "group" (per image, as estimator/model.py) or "batch"
+
+    def __post_init__(self) -> None:
+        if self.stride not in _STRIDES:
+            raise ValueError(f"stride {self.stride} is not one of {_STRIDES}")
+        if self.norm not in ("group", "batch"):
+            raise ValueError(f"norm {self.norm!r} is not 'group' or 'batch'")
+        missing = [r for r in self.robots if r not in self.joint_names or r not in self.reach_m]
+        if missing:
+            raise ValueError(f"robots {missing} have no joint_names or reach_m entry")
+
+    @property
+    def n_keypoints(self) -> int:
+        """Base + the largest joint count."""
+        return 1 + max(len(self.joint_names[r]) for r in self.robots)
+
+    @property
+    def heatmap_size(self) -> tuple[int, int]:
+        """(width, height) of the heatmaps: ceil(input / stride)."""
+        return -(-self.input_width // self.stride), -(-self.input_height // self.stride)
+
+    def keypoint_present(self, robot: str) -> torch.Tensor:
+        """(K,) bool: True for the robot's base and joints, False for padding."""
+        present = torch.zeros(self.n_keypoints, dtype=torch.bool)
+        present[: 1 + len(self.joint_names[robot])] = True
+        return present
+
+    def reach_of_types(self, type_index: torch.Tensor) -> torch.Tensor:
+        """(B,) reach (m) of robot classes ``type_index`` (B,)."""
+        table = torch.tensor([self.reach_m[r] for r in self.robots], dtype=torch.float32)
+        return table.to(type_index.device)[type_index]
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> "KeypointNetConfig":
+        return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})
+
+
+class KeypointOutput(NamedTuple):
+    """Outputs for a batch (B images, K keypoints, heatmaps h x w, input H x W)."""
+
+    heatmap_logits: torch.Tensor    # (B, K, h, w)
+    keypoints_px: torch.Tensor      # (B, K, 2) soft-argmax (u, v), input pixels
+    confidence: torch.Tensor        # (B, K) peak of the softmax, in (0, 1]
+    visibility_logits: torch.Tensor  # (B, K) learned "in frame" logit
+    mask_logits: torch.Tensor       # (B, H, W)
+    type_logits: torch.Tensor       # (B, n_robots)
+    log_gamma: torch.Tensor         # (B,) root depth term, see depth_from_log_gamma
+    relative_depth: torch.Tensor    # (B, K) (z_k - z_base) / reach_m; 0 for the base
+
+
+# ---------------------------------------------------------------------------------------------- geometry
+
+def cell_centres_px(n_cells: int, stride: int, device=None, dtype=torch.float32) -> torch.Tensor:
+    """(n_cells,) input-pixel coordinate of each heatmap cell's centre: s*i + (s-1)/2."""
+    return torch.arange(n_cells, device=device, dtype=dtype) * stride + (stride - 1) / 2.0
+
+
+def soft_argmax_2d(logits: torch.Tensor, stride: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Integral 2D keypoints of (B, K, h, w) heatmap logits: ((B, K, 2) (u, v) input px, (B, K) peak prob)."""
+    b, k, h, w = logits.shape
+    prob = torch.softmax(logits.reshape(b, k, h * w), dim=-1).reshape(b, k, h, w)
+    u = (prob.sum(2) * cell_centres_px(w, stride, logits.device, logits.dtype)).sum(-1)
+    v = (prob.sum(3) * cell_centres_px(h, stride, logits.device, logits.dtype)).sum(-1)
+    return torch.stack([u, v], dim=-1), prob.flatten(2).amax(-1)
+
+
+def integral_readout(maps: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+    """(B, K) expectation of (B, K, h, w) ``maps`` under the spatial softmax of ``logits``."""
+    prob = torch.softmax(logits.flatten(2), dim=-1)
+    return (maps.flatten(2) * prob).sum(-1)
+
+
+def camera_for_input(camera: CameraIntrinsics, input_size: tuple[int, int]) -> CameraIntrinsics:
+    """The camera as the network sees it, its image resized to ``input_size`` (W, H) px.
+
+    Each axis has its own factor (the resize need not keep the aspect ratio); the pixel-centre convention
+    gives c' = (c + 0.5) * factor - 0.5, as ``CameraIntrinsics.scaled``. Distortion is unchanged.
+    """
+    width, height = input_size
+    sx, sy = width / camera.width, height / camera.height
+    return CameraIntrinsics(width, height, camera.fx * sx, camera.fy * sy, (camera.cx + 0.5) * sx - 0.5,
+                            (camera.cy + 0.5) * sy - 0.5, camera.distortion)
+
+
+def project(points_camera_m: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Pinhole projection of (..., N, 3) camera-frame points with (..., 3, 3) intrinsics: (..., N, 2) px."""
+    fx, fy = K[..., 0, 0, None], K[..., 1, 1, None]
+    cx, cy = K[..., 0, 2, None], K[..., 1, 2, None]
+    x, y, z = points_camera_m.unbind(-1)
+    return torch.stack([fx * x / z + cx, fy * y / z + cy], dim=-1)
+
+
+def backproject(uv_px: torch.Tensor, z_m: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """(..., N, 3) camera-frame points at depth (..., N) ``z_m`` on the pinhole rays of (..., N, 2) pixels.
+
+    ``uv_px`` must be undistorted (pinhole) pixels of the image ``K`` (..., 3, 3) describes.
+    """
+    fx, fy = K[..., 0, 0, None], K[..., 1, 1, None]
+    cx, cy = K[..., 0, 2, None], K[..., 1, 2, None]
+    u, v = uv_px.unbind(-1)
+    return torch.stack([(u - cx) / fx * z_m, (v - cy) / fy * z_m, z_m], dim=-1)
+
+
+def log_gamma_from_depth(z_base_m: torch.Tensor, fx: torch.Tensor, fy: torch.Tensor,
+                         reach_m: torch.Tensor | float) -> torch.Tensor:
+    """Root depth term: log(z_base * DEPTH_REF_PX / (sqrt(fx fy) * reach)), fx, fy of the input image (px)."""
+    return torch.log(z_base_m * DEPTH_REF_PX / (torch.sqrt(fx * fy) * reach_m))
+
+
+def depth_from_log_gamma(log_gamma: torch.Tensor, fx: torch.Tensor, fy: torch.Tensor,
+                         reach_m: torch.Tensor | float) -> torch.Tensor:
+    """z_base_m = exp(log_gamma) * sqrt(fx fy) * reach / DEPTH_REF_PX (inverse of log_gamma_from_depth)."""
+    return torch.exp(log_gamma) * torch.sqrt(fx * fy) * reach_m / DEPTH_REF_PX
+
+
+def relative_depth_from_depths(z_m: torch.Tensor, reach_m: torch.Tensor | float) -> torch.Tensor:
+    """(B, K) (z_k - z_base) / reach from (B, K) depths (m), base first; reach (B,) or a float."""
+    reach = torch.as_tensor(reach_m, dtype=z_m.dtype, device=z_m.device).reshape(-1, 1)
+    return (z_m - z_m[:, :1]) / reach
+
+
+def depths_from_output(out: KeypointOutput, fx: torch.Tensor, fy: torch.Tensor,
+                       reach_m: torch.Tensor | float) -> torch.Tensor:
+    """(B, K) keypoint depths (m) from the network's scale-free terms; fx, fy (B,) of the input image (px)."""
+    reach = torch.as_tensor(reach_m, dtype=out.log_gamma.dtype, device=out.log_gamma.device)
+    reach = reach.expand_as(out.log_gamma)
+    z_base = depth_from_log_gamma(out.log_gamma, fx, fy, reach)
+    return z_base[:, None] + out.relative_depth * reach[:, None]
+
+
+def keypoints_3d(out: KeypointOutput, K_input: torch.Tensor, reach_m: torch.Tensor | float,
+                 undistort: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
+    """(B, K, 3) camera-frame keypoints (m) for input-image intrinsics (B, 3, 3) (``camera_for_input``).
+
+    ``undistort`` maps (B, K, 2) distorted input pixels to pinhole pixels of the same K_input (none: the
+    input image is already undistorted).
+    """
+    uv = out.keypoints_px if undistort is None else undistort(out.keypoints_px)
+    z = depths_from_output(out, K_input[:, 0, 0], K_input[:, 1, 1], reach_m)
+    return backproject(uv, z, K_input)
+
+
+# ---------------------------------------------------------------------------------------------- network
+
+def _norm(c: int, kind: str) -> nn.Module:
+    return nn.GroupNorm(min(8, c // 4), c) if kind == "group" else nn.BatchNorm2d(c)
+
+
+def _conv(c_in: int, c_out: int, norm: str, k: int = 3, stride: int = 1) -> nn.Sequential:
+    """Convolution + norm + ReLU; k=4 with stride 2 halves the size keeping cell centres at 2j + 0.5."""
+    pad = 1 if k == 4 else k // 2
+    return nn.Sequential(nn.Conv2d(c_in, c_out, k, stride, pad, bias=False), _norm(c_out, norm),
+                         nn.ReLU(inplace=True))
+
+
+class _Down(nn.Module):
+    """Halve the resolution (4x4 stride 2) then a residual 3x3 convolution."""
+
+    def __init__(self, c_in: int, c_out: int, norm: str):
+        super().__init__()
+        self.down = _conv(c_in, c_out, norm, k=4, stride=2)
+        self.conv = nn.Sequential(nn.Conv2d(c_out, c_out, 3, 1, 1, bias=False), _norm(c_out, norm))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.down(x)
+        return F.relu(x + self.conv(x))
+
+
+class _Up(nn.Module):
+    """Bilinear x2 of the coarse features + a 1x1 lateral of the skip, then a 3x3 convolution (FPN style)."""
+
+    def __init__(self, c_coarse: int, c_skip: int, c_out: int, norm: str):
+        super().__init__()
+        self.reduce = nn.Conv2d(c_coarse, c_out, 1)
+        self.lateral = nn.Conv2d(c_skip, c_out, 1)
+        self.conv = _conv(c_out, c_out, norm)
+
+    def forward(self, coarse: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        up = F.interpolate(self.reduce(coarse), scale_factor=2.0, mode="bilinear", align_corners=False)
+        return self.conv(up + self.lateral(skip))
+
+
+class KeypointNet(nn.Module):
+    """Fully convolutional encoder-decoder; input (B, 3, H, W) RGB in 0..1 at the config's input size."""
+
+    def __init__(self, config: KeypointNetConfig):
+        super().__init__()
+        self.config = config
+        w, n, k = config.width, config.norm, config.n_keypoints
+        chans = [w, 2 * w, 4 * w, 8 * w]                                   # /2 /4 /8 /16
+        self.stem = _conv(3, w, n, k=4, stride=2)
+        self.down = nn.ModuleList([_Down(chans[i], chans[i + 1], n) for i in range(3)])
+        n_up = 4 - int(math.log2(config.stride))                              # /16 -> /stride
+        d = 2 * w
+        self.up = nn.ModuleList([_Up(chans[3] if i == 0 else d, chans[2 - i], d, n) for i in range(n_up)])
+        # heads at /stride: heatmaps, relative depth maps, mask
+        self.heatmap_head = nn.Conv2d(d, k, 1)
+        self.depth_head = nn.Conv2d(d, k, 1)
+        self.mask_head = nn.Conv2d(d, 1, 1)
+        # global head: robot type, root depth term, per-keypoint visibility
+        self.global_head = nn.Sequential(nn.Linear(chans[3], 64), nn.ReLU(inplace=True),
+                                         nn.Linear(64, len(config.robots) + 1 + k))
+
+    def forward(self, images: torch.Tensor) -> KeypointOutput:
+        cfg = self.config
+        height, width = images.shape[-2:]
+        # written without negative floor division / modulo, which ONNX traces as truncation
+        pad_h = (_PAD_MULTIPLE - height % _PAD_MULTIPLE) % _PAD_MULTIPLE
+        pad_w = (_PAD_MULTIPLE - width % _PAD_MULTIPLE) % _PAD_MULTIPLE
+        x = F.pad(images, (0, pad_w, 0, pad_h))          # right/bottom only: pixel coordinates unchanged
+        feats = [self.stem(x)]
+        for down in self.down:
+            feats.append(down(feats[-1]))
+        y = feats[-1]
+        for i, up in enumerate(self.up):
+            y = up(y, feats[2 - i])
+        h, w = (height + cfg.stride - 1) // cfg.stride, (width + cfg.stride - 1) // cfg.stride
+        y = y[..., :h, :w]
+        heatmap_logits = self.heatmap_head(y)
+        keypoints_px, confidence = soft_argmax_2d(heatmap_logits, cfg.stride)
+        relative = integral_readout(self.depth_head(y), heatmap_logits)
+        relative = torch.cat([torch.zeros_like(relative[:, :1]), relative[:, 1:]], dim=1)  # base: 0
+        mask = F.interpolate(self.mask_head(y), scale_factor=float(cfg.stride), mode="bilinear",
+                             align_corners=False)[:, 0, :height, :width]
+        g = self.global_head(feats[-1].mean(dim=(2, 3)))
+        n_types = len(cfg.robots)
+        return KeypointOutput(heatmap_logits, keypoints_px, confidence, g[:, n_types + 1:], mask,
+                              g[:, :n_types], g[:, n_types], relative)
+
+    def init_log_gamma(self, log_gamma_mean: float) -> None:
+        """Start the root depth term at the training set's mean instead of at 0."""
+        with torch.no_grad():
+            self.global_head[-1].bias[len(self.config.robots)] = log_gamma_mean

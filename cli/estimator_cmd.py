@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
 from typing import Optional
 
@@ -25,8 +26,13 @@ def _parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+class Arch(str, Enum):
+    keypoint = "keypoint"
+    m18 = "m18"
+
+
 class _TrainProgress:
-    """A rich progress bar per epoch showing the four running losses."""
+    """A rich progress bar per epoch showing the running losses."""
 
     def __init__(self, bar):
         self.bar, self.tasks = bar, {}
@@ -42,9 +48,8 @@ class _TrainProgress:
         desc = None
         if "losses" in event:
             losses = event["losses"]
-            desc = (f"epoch {event['epoch'] + 1}/{event['epochs']}  total {losses['total']:.3f}  mask "
-                    f"{losses['mask']:.3f}  joints {losses['joints']:.3f}  base {losses['base']:.3f}  type "
-                    f"{losses['type']:.3f}")
+            desc = f"epoch {event['epoch'] + 1}/{event['epochs']}  " + "  ".join(
+                f"{k.replace('_', ' ')} {v:.3f}" for k, v in losses.items())
         self.bar.update(task, completed=event["step"], total=event.get("steps"),
                         **({"description": desc} if desc else {}))
 
@@ -57,15 +62,22 @@ def train_cmd(
     out: Path = typer.Option(..., "--out", "-o", help="run folder: checkpoint.pt, config.json, log.csv, "
                                                       "loss_curves.png"),
     base_run: Optional[Path] = typer.Option(None, "--from", help="start from this run's model"),
-    transfer: bool = typer.Option(False, help="with --from: freeze the convolutional layers but the last two "
-                                              "of the mask branch, resize the joints and type outputs"),
+    arch: Arch = typer.Option(Arch.keypoint, help="keypoint: heatmap keypoints + scale-free depths, lifted with "
+                                                  "the camera's intrinsics (works on other cameras); m18: the "
+                                                  "paper's network (camera-frame XYZ regression)"),
+    transfer: bool = typer.Option(False, help="with --from: freeze the early layers (m18: all convolutions but "
+                                              "the last two of the mask branch; keypoint: all but the last up "
+                                              "block and the heads), grow the joint and type outputs"),
     resume: bool = typer.Option(False, help="continue the run in --out from its checkpoint"),
     overwrite: bool = typer.Option(False, help="replace an existing run folder"),
     epochs: Optional[int] = typer.Option(None, help="epochs to train, default 30 (with --resume: a new total)"),
     batch_size: int = typer.Option(16, help="global mini-batch (shared by data-parallel processes)"),
     lr: float = typer.Option(1e-3, help="initial learning rate"),
     lr_final: float = typer.Option(1e-6, help="learning rate the cosine decay ends at"),
-    input_size: str = typer.Option("128x106", help="network input WIDTHxHEIGHT (paper: 256x212)"),
+    input_size: Optional[str] = typer.Option(None, help="network input WIDTHxHEIGHT; default keypoint 256x212 "
+                                                        "(the paper's), m18 128x106"),
+    crop_probability: float = typer.Option(0.3, help="keypoint arch: share of training images zoomed onto the "
+                                                     "robot (what the second, crop stage sees)"),
     width: int = typer.Option(16, help="channels of the first convolution (later layers are multiples)"),
     val_fraction: float = typer.Option(0.2, help="validation share of the seeded split (of the recordings, or of "
                                                  "the frames with --val-split frame)"),
@@ -74,11 +86,13 @@ def train_cmd(
                                                     "recordings, not held-out). One recording: frame split, "
                                                     "with a warning", show_default=True),
     seed: int = typer.Option(0, help="seed of split, order, augmentation and initialisation"),
-    augment: bool = typer.Option(True, help="colour jitter, noise and blur (no geometric changes)"),
-    w_mask: float = typer.Option(1.0, help="loss weight W_mask"),
-    w_joints: float = typer.Option(1.5, help="loss weight W_Jcoords"),
-    w_base: float = typer.Option(1.5, help="loss weight W_Bcoords"),
-    w_type: float = typer.Option(0.3, help="loss weight W_type"),
+    augment: bool = typer.Option(True, help="keypoint: exact geometric warps (zoom, shift, turn, crops; "
+                                            "intrinsics follow), new backgrounds, occluders, colour, blur, "
+                                            "noise; m18: colour jitter, noise and blur only"),
+    w_mask: float = typer.Option(1.0, help="m18 loss weight W_mask"),
+    w_joints: float = typer.Option(1.5, help="m18 loss weight W_Jcoords"),
+    w_base: float = typer.Option(1.5, help="m18 loss weight W_Bcoords"),
+    w_type: float = typer.Option(0.3, help="m18 loss weight W_type"),
     device: str = typer.Option("auto", help="auto (CUDA when present), cpu, cuda or cuda:N"),
     workers: int = typer.Option(0, help="DataLoader worker processes"),
     feature_cache: bool = typer.Option(True, help="transfer: train on cached frozen-layer outputs"),
@@ -86,7 +100,7 @@ def train_cmd(
     nproc: int = typer.Option(1, help="data-parallel CPU processes on this machine (gloo); for GPUs or "
                                       "several machines use torchrun (README)"),
 ) -> None:
-    """Train the multi-objective CNN on labelled datasets, transfer it to a new robot, or resume a run."""
+    """Train the estimator on labelled datasets, transfer it to a new robot, or resume a run."""
     from estimator.data import VAL_SPLITS
     from estimator.distributed import dist_from_env, spawn_train, train_from_env
     from estimator.losses import LossWeights
@@ -105,9 +119,9 @@ def train_cmd(
             raise InputError("--transfer needs --from BASE_RUN")
         if val_split not in VAL_SPLITS:
             raise InputError(f"--val-split must be one of {', '.join(VAL_SPLITS)}, got '{val_split}'")
-        w, h = _parse_size(input_size)
-        config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), input_width=w, input_height=h,
-                             width=width, epochs=30 if epochs is None else epochs, batch_size=batch_size, lr=lr,
+        w, h = _parse_size(input_size) if input_size else (None, None)
+        config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), arch=arch.value, input_width=w,
+                             input_height=h, width=width, crop_probability=crop_probability, epochs=30 if epochs is None else epochs, batch_size=batch_size, lr=lr,
                              lr_final=lr_final, val_fraction=val_fraction, val_split=val_split, seed=seed,
                              augment=augment,
                              weights=LossWeights(w_mask, w_joints, w_base, w_type), device=device, workers=workers,
@@ -139,8 +153,10 @@ def train_cmd(
         table.add_column("loss")
         table.add_column("train", justify="right")
         table.add_column("validation", justify="right")
-        for term in ("total", "mask", "joints", "base", "type"):
-            table.add_row(term, f"{last[f'train_{term}']:.4f}", f"{last.get(f'val_{term}', float('nan')):.4f}")
+        for term in ("total", *config.terms()):
+            table.add_row(term, f"{last[f'train_{term}']:.4f}", "")
+        for term in ("mask", "joints", "base", "type"):
+            table.add_row(f"{term} (paper's loss)", "", f"{last.get(f'val_{term}', float('nan')):.4f}")
         out_console.print(table)
         if "val_joint_error_median_cm" in last:
             meta = result.meta
@@ -206,12 +222,20 @@ def predict_cmd(
     run: Path = typer.Argument(..., help="run folder (or checkpoint.pt)"),
     images: list[Path] = typer.Argument(..., help="image files or folders of images"),
     out: Path = typer.Option(..., "--out", "-o", help="folder for NAME.json, NAME_mask.png, NAME_overlay.png"),
-    camera: Optional[Path] = typer.Option(None, help="camera JSON (or a session.json) for projecting joints; "
-                                                     "default: the training dataset's camera"),
+    camera: Optional[Path] = typer.Option(None, help="camera JSON (or a session.json) of the images: the keypoint "
+                                                     "arch back-projects with it (any calibrated camera); default: "
+                                                     "the training dataset's camera"),
+    joints: Optional[Path] = typer.Option(None, help="joints.csv (contract.md) of joint readings, matched to images "
+                                                     "by frame number (the last number in the file name): keypoints "
+                                                     "lifted by PnP against the robot's kinematics"),
+    refine: bool = typer.Option(True, help="keypoint arch: second stage on a full-resolution crop of the robot"),
+    fit: bool = typer.Option(True, help="keypoint arch, images without readings: fit joint angles and pose to the "
+                                        "keypoints (also gives the joint angles)"),
     overwrite: bool = typer.Option(False, help="replace an existing output folder"),
     device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:N"),
 ) -> None:
-    """Mask, robot type, base and joint positions (camera frame) for each image, with an overlay."""
+    """Mask, robot type, base and joint positions (camera frame) for each image, with an overlay; the keypoint
+    arch also gives joint angles and T_camera_base, and says which mode produced each prediction."""
     from labeler.camera import load_camera
     from estimator.predict import predict_images
 
@@ -226,11 +250,13 @@ def predict_cmd(
     with _progress() as bar:
         task = bar.add_task("predicting", total=None)
         records = predict_images(run, images, out, cam, overwrite=overwrite, device=device, warn=_warn,
-                                 progress=lambda d, t: bar.update(task, completed=d, total=t))
+                                 progress=lambda d, t: bar.update(task, completed=d, total=t), joints=joints,
+                                 refine=refine, fit=fit)
     for r in records:
+        mode = f", {r['mode']}" if "mode" in r else ""
         out_console.print(f"{Path(r['image']).name}: {r['robot']} ({r['type_probabilities'][r['robot']]:.2f}), "
                           f"base {', '.join(f'{v:.3f}' for v in r['base_camera_m'])} m, mask "
-                          f"{100 * r['mask_fraction']:.1f} %")
+                          f"{100 * r['mask_fraction']:.1f} %{mode}")
     typer.echo(f"wrote {len(records)} predictions to {out}")
 
 

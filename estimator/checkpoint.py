@@ -15,7 +15,18 @@ import torch
 from labeler.dataset import atomic_file
 from labeler.errors import InputError
 
+from .keypoint_model import KeypointEstimator, KeypointNetConfig
 from .model import ModelConfig, MultiObjectiveNet
+
+ARCHS = ("keypoint", "m18")   # the default first: keypoint heatmaps; m18 is the paper's network
+
+
+def model_of_config(model_config: dict):
+    """A new network (KeypointEstimator or MultiObjectiveNet) from a checkpoint's ``model_config``;
+    configs without ``arch`` (written before the keypoint network) are m18."""
+    if model_config.get("arch", "m18") == "keypoint":
+        return KeypointEstimator(KeypointNetConfig.from_json(model_config))
+    return MultiObjectiveNet(ModelConfig.from_json(model_config))
 
 FORMAT = "armsight-estimator/1"
 CHECKPOINT = "checkpoint.pt"
@@ -46,9 +57,12 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     return state
 
 
-def model_from_checkpoint(state: dict, path: object = None) -> MultiObjectiveNet:
+def model_from_checkpoint(state: dict, path: object = None):
     """Rebuild the network of a checkpoint (in eval mode, on the CPU)."""
-    model = MultiObjectiveNet(ModelConfig.from_json(state["model_config"]))
+    try:
+        model = model_of_config(state["model_config"])
+    except (TypeError, ValueError, KeyError) as exc:
+        raise InputError(f"checkpoint has a bad model config: {exc}", path=path) from None
     try:
         model.load_state_dict(state["model"])
     except RuntimeError as exc:
@@ -57,7 +71,7 @@ def model_from_checkpoint(state: dict, path: object = None) -> MultiObjectiveNet
     return model.eval()
 
 
-def load_run(run_dir: str | Path, device: str | torch.device = "cpu") -> tuple[MultiObjectiveNet, dict]:
+def load_run(run_dir: str | Path, device: str | torch.device = "cpu"):
     """(model on ``device`` in eval mode, run metadata) of a run folder or checkpoint file."""
     path = Path(run_dir)
     state = load_checkpoint(path)

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 import torch
 
-from labeler.camera import CameraIntrinsics
+from labeler.camera import CameraIntrinsics, in_image, project_points
 from labeler.dataset import Dataset, Sample, read_dataset
 from labeler.errors import InputError
 
@@ -225,7 +225,8 @@ class ArmDataset(torch.utils.data.Dataset):
     """
 
     def __init__(self, items: list[Item], robots: list[str], n_joints: int, size: tuple[int, int],
-                 augment: Augment | None = None, seed: int = 0, cache_mb: float = 512.0):
+                 augment=None, seed: int = 0, cache_mb: float = 512.0, reach_m: dict[str, float] | None = None):
+        self.reach_m = reach_m          # given: keypoint targets (keypoint_targets) for the keypoint network
         self.items = items
         self.robots = list(robots)
         self.n_joints = n_joints
@@ -270,7 +271,15 @@ class ArmDataset(torch.utils.data.Dataset):
                 "type": torch.tensor(self.robots.index(s.robot), dtype=torch.long),
                 "index": torch.tensor(index, dtype=torch.long)}
 
+    def input_camera(self, index: int) -> CameraIntrinsics:
+        """The item's camera as the network sees it (resized to the input size)."""
+        from .keypoint_model import camera_for_input
+
+        return camera_for_input(CameraIntrinsics.from_json(self.items[index].camera()), self.size)
+
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        if self.reach_m is not None:
+            return self._keypoint_item(index)
         rgb, mask = self.load(index)
         image = rgb.astype(np.float32) / 255.0
         if self.augment is not None:
@@ -279,6 +288,67 @@ class ArmDataset(torch.utils.data.Dataset):
                "mask": torch.from_numpy(mask.astype(np.float32))}
         out.update(self.targets(index))
         return out
+
+
+    def _keypoint_item(self, index: int) -> dict[str, torch.Tensor]:
+        """Image, mask and targets with keypoint targets; an ``AugmentConfig`` augment warps them exactly."""
+        from .augment import AugmentConfig, augment_sample, training_sample_of
+
+        rgb, mask = self.load(index)
+        it = self.items[index]
+        ts = training_sample_of(rgb, mask, self.input_camera(index), it.sample)
+        rotation = np.eye(3)
+        if self.augment is not None:
+            rng = np.random.default_rng([self.seed, self.epoch, index])
+            if isinstance(self.augment, AugmentConfig):
+                ts = augment_sample(ts, rng, self.augment)
+                rotation = ts.R_augmented_original
+            else:
+                ts.image = (self.augment(rgb.astype(np.float32) / 255.0, rng) * 255.0 + 0.5).astype(np.uint8)
+        out = {"image": torch.from_numpy(ts.image.astype(np.float32) / 255.0).permute(2, 0, 1).contiguous(),
+               "mask": torch.from_numpy(ts.mask.astype(np.float32))}
+        out.update(self.targets(index))
+        if self.augment is not None:
+            R = torch.from_numpy(rotation.astype(np.float32))
+            out["joints"] = out["joints"] @ R.T
+            out["base"] = R @ out["base"]
+        out.update(keypoint_targets(ts, 1 + self.n_joints, self.reach_m[it.sample.robot]))
+        return out
+
+
+DISTORTION_SLOTS = 14  # OpenCV's longest distortion vector; shorter ones are zero-padded
+
+
+def keypoint_targets(ts, n_keypoints: int, reach_m: float) -> dict[str, torch.Tensor]:
+    """Keypoint-network targets of a (possibly augmented) ``augment.TrainingSample``, base first, padded to
+    ``n_keypoints``: ``keypoints_px`` (K, 2) the 3D points projected through the sample's camera (with its
+    distortion), ``keypoint_valid`` (in frame: visible or occluded), ``keypoint_present`` (not padding),
+    ``points_camera_m`` (K, 3), ``K_input`` (3, 3), ``distortion`` (14,), ``reach_m`` and
+    ``undistort_offset_px`` (K, 2), the pinhole projection minus the distorted one (what undistortion adds
+    at the true keypoint, so training back-projects distorted estimates to first order exactly)."""
+    cam = ts.camera
+    n = len(ts.points_camera_m)
+    pts = np.zeros((n_keypoints, 3), np.float32)
+    pts[:n] = ts.points_camera_m
+    uv = np.zeros((n_keypoints, 2), np.float32)
+    offset = np.zeros((n_keypoints, 2), np.float32)
+    projected = project_points(cam, ts.points_camera_m)
+    pinhole = project_points(CameraIntrinsics(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy),
+                             ts.points_camera_m)
+    finite = np.all(np.isfinite(projected), axis=1)
+    uv[:n][finite] = projected[finite]
+    offset[:n][finite] = (pinhole - projected)[finite]
+    valid = np.zeros(n_keypoints, bool)
+    valid[:n] = finite & np.array([v != "out_of_frame" for v in ts.visibility]) & in_image(cam, projected)
+    present = np.zeros(n_keypoints, bool)
+    present[:n] = True
+    dist = np.zeros(DISTORTION_SLOTS, np.float32)
+    dist[: len(cam.distortion)] = cam.distortion
+    return {"keypoints_px": torch.from_numpy(uv), "keypoint_valid": torch.from_numpy(valid),
+            "keypoint_present": torch.from_numpy(present), "points_camera_m": torch.from_numpy(pts),
+            "K_input": torch.from_numpy(cam.K.astype(np.float32)), "distortion": torch.from_numpy(dist),
+            "reach_m": torch.tensor(reach_m, dtype=torch.float32),
+            "undistort_offset_px": torch.from_numpy(offset)}
 
 
 def split_indices(n: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:

@@ -31,7 +31,8 @@ from .metrics import (DISTANCE_BINS, HELD_OUT, NOT_HELD_OUT, TEST_SET_MEAN, UNKN
                       figures_of, grouped, summarise)
 from .model import MultiObjectiveNet
 from .report import draw_overlay, markdown_report, plot_error_cdf, plot_per_joint_errors, write_png
-from .train import _Batches, resolve_device, validate
+from .keypoint_model import KeypointEstimator
+from .train import _Batches, model_outputs, resolve_device, validate
 
 
 @dataclass
@@ -45,6 +46,7 @@ class EvaluateConfig:
     overlays: int = 12            # overlay images written (spread over the dataset)
     timing_repeats: int = 20      # forward passes timed per batch size
     device: str = "auto"
+    refine: bool = True           # keypoint arch: the pipeline's crop stage
 
 
 @torch.no_grad()
@@ -59,7 +61,7 @@ def forward_ms_per_image(model: MultiObjectiveNet, batch: int, device: torch.dev
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         t = time.perf_counter()
-        model(x)
+        model.raw(x) if isinstance(model, KeypointEstimator) else model(x)
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         if i >= warmup:
@@ -116,7 +118,9 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
     warn_sizes(meta, data.image_sizes, warn_once)
     cfg = model.config
     size = (cfg.input_width, cfg.input_height)
-    dataset = ArmDataset(data.items, cfg.robots, cfg.n_joints, size, None)
+    keypoint = getattr(model, "arch", "m18") == "keypoint"
+    dataset = ArmDataset(data.items, cfg.robots, cfg.n_joints, size, None,
+                         reach_m=cfg.reach_m if keypoint else None)
     n = len(dataset)
     batches = [list(range(i, min(n, i + config.batch_size))) for i in range(0, n, config.batch_size)]
 
@@ -135,7 +139,13 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
                    keep_predictions=True)
     metrics = acc.summary()
     metrics.update(recording_figures(acc, baseline))
-    metrics["with_joint_readings"] = joint_reading_figures(acc, data, contexts, cfg.robots)
+    if keypoint:
+        metrics["pipeline"] = pipeline_figures(model, data, contexts, acc, config.refine,
+                                               progress=progress)
+        metrics["with_joint_readings"] = metrics["pipeline"].pop("with_joint_readings", None)
+    else:
+        metrics["with_joint_readings"] = joint_reading_figures(acc, data, contexts, cfg.robots)
+    metrics["arch"] = getattr(model, "arch", "m18")
     metrics["protocol"], overlap = evaluation_protocol(meta, data.recording_refs())
     metrics["protocol_detail"] = {"evaluated_recordings": [r["name"] for r in data.recording_refs()],
                                   "training_recordings_evaluated": overlap,
@@ -176,6 +186,74 @@ def joint_reading_figures(acc, data: LoadedData, contexts, robots: list[str]) ->
             "across_recordings": across_recordings(per_recording)}
 
 
+def _figures_with_recordings(scores: list, robots: list[str]) -> dict:
+    per_recording = [{"recording": g["group"], "images": g["images"], "model": g["model"], "baseline": {}}
+                     for g in grouped(scores, [], lambda s: s.recording)]
+    return {**figures_of(summarise(scores, robots)), "per_recording": per_recording,
+            "across_recordings": across_recordings(per_recording)}
+
+
+def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True, progress=None) -> dict:
+    """The keypoint arch's whole pipeline (pipeline.py) on every image at its full resolution: the network
+    after its stages (``network``), the kinematic fit without readings (``kinematic_fit``) and, where the
+    sample has joint readings, PnP against FK(q) (``with_joint_readings``); each pooled and across
+    recordings, with the modes that produced them and the time per image. Mask and type scores are the
+    network's (stage 1, as in the main figures)."""
+    from dataclasses import replace as dc_replace
+
+    from .lifting import points_from_depths
+    from .metrics import score_image
+    from .pipeline import lift, network_keypoints
+
+    robots = model.config.robots
+    by_index = {s.index: s for s in acc.scores}
+    out: dict[str, list] = {"network": [], "kinematic_fit": [], "with_joint_readings": []}
+    modes: dict[str, dict[str, int]] = {k: {} for k in out}
+    times = {"network_ms": [], "kinematic_fit_ms": [], "with_joint_readings_ms": []}
+    empty = np.zeros((1, 1), bool)
+    n = len(data.items)
+    for i, it in enumerate(data.items):
+        s = it.sample
+        cam, context = contexts[i].camera, contexts[i]
+        rgb = it.dataset.load_rgb(s)
+        t0 = time.perf_counter()
+        net = network_keypoints(model, rgb, cam, refine)
+        t1 = time.perf_counter()
+        variants = [("network", lift(net, cam, None, fit=False), t1 - t0)]
+        t2 = time.perf_counter()
+        variants.append(("kinematic_fit", lift(net, cam, None, fit=True), t1 - t0 + time.perf_counter() - t2))
+        dof = len(s.joints_camera_m)
+        if s.q and len(s.q) == dof and net.dof == dof:
+            t3 = time.perf_counter()
+            variants.append(("with_joint_readings", lift(net, cam, np.asarray(s.q, float)),
+                             t1 - t0 + time.perf_counter() - t3))
+        first = by_index[i]
+        for key, est, seconds in variants:
+            joints = est.joints_camera_m[:dof]
+            if len(joints) < dof:      # a robot with fewer joints predicted: the network's own for the rest
+                extra = points_from_depths(cam, net.used.keypoints_px[1 + len(joints):1 + dof],
+                                           net.used.depths_m[1 + len(joints):1 + dof])
+                joints = np.vstack([joints, extra])
+            scored = score_image(joints, est.base_camera_m, empty, est.robot, np.asarray(s.joints_camera_m),
+                                 np.asarray(s.base_camera_m), empty, s.robot, context, i)
+            out[key].append(dc_replace(scored, mask_iou=first.mask_iou, mask_accuracy=first.mask_accuracy,
+                                       empty_mask_accuracy=first.empty_mask_accuracy,
+                                       type_correct=first.type_correct))
+            modes[key][est.mode] = modes[key].get(est.mode, 0) + 1
+            times[f"{key}_ms"].append(seconds * 1000.0)
+        if progress:
+            progress(i + 1, n)
+    result = {"refine": refine, "stages_note": "network keypoints after the crop stage" if refine else
+              "network keypoints of the whole image"}
+    for key, scores in out.items():
+        if scores:
+            result[key] = {"modes": modes[key], "ms_per_image_median": float(np.median(times[f"{key}_ms"])),
+                           **_figures_with_recordings(scores, robots)}
+        else:
+            result[key] = None
+    return result
+
+
 def recording_figures(acc, baseline: Baseline) -> dict:
     """metrics.json's baseline, per_recording, across_recordings, by_camera_model and by_distance_bin."""
     model, base = acc.scores, acc.baseline_scores
@@ -206,7 +284,8 @@ def _write_overlays(model: MultiObjectiveNet, dataset: ArmDataset, indices: list
     for i in indices:
         item = dataset.items[i]
         row = dataset[i]
-        mask_logits, joints, base, type_logits = model(row["image"][None].to(device))
+        targets = {k: v[None].to(device) for k, v in row.items() if k in ("K_input", "distortion")}
+        mask_logits, joints, base, type_logits = model_outputs(model, (row["image"][None].to(device),), targets)
         robot = model.config.robots[int(type_logits.argmax())]
         dof = model.config.dof(item.sample.robot)
         camera = CameraIntrinsics.from_json(item.camera())

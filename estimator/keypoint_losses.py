@@ -4,7 +4,7 @@ Targets are a dict of tensors (B images, K keypoints, base first):
 ``keypoints_px`` (B, K, 2) input pixels; ``keypoint_valid`` (B, K) in frame and not padding;
 ``points_camera_m`` (B, K, 3); ``K_input`` (B, 3, 3) intrinsics of the input image; ``mask`` (B, H, W);
 ``type`` (B,) class index; ``reach_m`` (B,) the robot's reach; optional ``keypoint_present`` (B, K) not
-padding (default ``keypoint_valid``): depths are defined for out-of-frame keypoints too, 2D and 3D terms
+padding (default ``keypoint_valid``) and ``undistort_offset_px`` (B, K, 2) (data.keypoint_targets): depths are defined for out-of-frame keypoints too, 2D and 3D terms
 (which back-project the 2D estimate) are not.
 
 Every term is a batch mean of per-image values, normalised by its own keypoint count.
@@ -79,7 +79,10 @@ def keypoint_loss(out: KeypointOutput, targets: dict[str, torch.Tensor],
     K_input, reach, points = targets["K_input"], targets["reach_m"], targets["points_camera_m"]
     height, width = out.mask_logits.shape[-2:]
     z = depths_from_output(out, K_input[:, 0, 0], K_input[:, 1, 1], reach)
-    points_pred = backproject(out.keypoints_px, z, K_input)
+    # undistort to first order with the offset at the true keypoint (pinhole minus distorted projection)
+    offset = targets.get("undistort_offset_px")
+    uv = out.keypoints_px if offset is None else out.keypoints_px + offset
+    points_pred = backproject(uv, z, K_input)
     visibility = F.binary_cross_entropy_with_logits(out.visibility_logits, valid.float(), reduction="none")
     terms = {
         "keypoints_2d": keypoints_2d_loss(out.keypoints_px, targets["keypoints_px"], valid, (width, height)),

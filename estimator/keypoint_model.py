@@ -54,6 +54,7 @@ class KeypointNetConfig:
     stride: int = 4                        # heatmap stride (input px per heatmap cell): 2, 4 or 8
     width: int = 16                        # channels of the first layer; later layers are multiples
     norm: str = "group"                    # "group" (per image, as estimator/model.py) or "batch"
+    arch: str = "keypoint"                 # the checkpoint's architecture tag (estimator/model.py: "m18")
 
     def __post_init__(self) -> None:
         if self.stride not in _STRIDES:
@@ -68,6 +69,14 @@ class KeypointNetConfig:
     def n_keypoints(self) -> int:
         """Base + the largest joint count."""
         return 1 + max(len(self.joint_names[r]) for r in self.robots)
+
+    @property
+    def n_joints(self) -> int:
+        """Joint outputs: the largest joint count (as ModelConfig.n_joints)."""
+        return self.n_keypoints - 1
+
+    def dof(self, robot: str) -> int:
+        return len(self.joint_names[robot])
 
     @property
     def heatmap_size(self) -> tuple[int, int]:
@@ -259,8 +268,9 @@ class KeypointNet(nn.Module):
         self.global_head = nn.Sequential(nn.Linear(chans[3], 64), nn.ReLU(inplace=True),
                                          nn.Linear(64, len(config.robots) + 1 + k))
 
-    def forward(self, images: torch.Tensor) -> KeypointOutput:
-        cfg = self.config
+    def features(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The part transfer learning freezes: (decoder features before the last up block, that block's
+        skip, globally pooled coarsest features)."""
         height, width = images.shape[-2:]
         # written without negative floor division / modulo, which ONNX traces as truncation
         pad_h = (_PAD_MULTIPLE - height % _PAD_MULTIPLE) % _PAD_MULTIPLE
@@ -270,8 +280,15 @@ class KeypointNet(nn.Module):
         for down in self.down:
             feats.append(down(feats[-1]))
         y = feats[-1]
-        for i, up in enumerate(self.up):
+        for i, up in enumerate(self.up[:-1]):
             y = up(y, feats[2 - i])
+        return y, feats[3 - len(self.up)], feats[-1].mean(dim=(2, 3))
+
+    def heads(self, y: torch.Tensor, skip: torch.Tensor, pooled: torch.Tensor) -> KeypointOutput:
+        """The part transfer learning trains: the last up block, the heatmap/depth/mask heads, the global head."""
+        cfg = self.config
+        height, width = cfg.input_height, cfg.input_width
+        y = self.up[-1](y, skip)
         h, w = (height + cfg.stride - 1) // cfg.stride, (width + cfg.stride - 1) // cfg.stride
         y = y[..., :h, :w]
         heatmap_logits = self.heatmap_head(y)
@@ -280,12 +297,72 @@ class KeypointNet(nn.Module):
         relative = torch.cat([torch.zeros_like(relative[:, :1]), relative[:, 1:]], dim=1)  # base: 0
         mask = F.interpolate(self.mask_head(y), scale_factor=float(cfg.stride), mode="bilinear",
                              align_corners=False)[:, 0, :height, :width]
-        g = self.global_head(feats[-1].mean(dim=(2, 3)))
+        g = self.global_head(pooled)
         n_types = len(cfg.robots)
         return KeypointOutput(heatmap_logits, keypoints_px, confidence, g[:, n_types + 1:], mask,
                               g[:, :n_types], g[:, n_types], relative)
+
+    def forward(self, images: torch.Tensor) -> KeypointOutput:
+        """Outputs for images at the config's input size."""
+        return self.heads(*self.features(images))
 
     def init_log_gamma(self, log_gamma_mean: float) -> None:
         """Start the root depth term at the training set's mean instead of at 0."""
         with torch.no_grad():
             self.global_head[-1].bias[len(self.config.robots)] = log_gamma_mean
+
+
+# ---------------------------------------------------------------------------------------------- the estimator
+
+def undistort_px(uv_px: torch.Tensor, K: torch.Tensor, distortion: torch.Tensor | None) -> torch.Tensor:
+    """(B, N, 2) distorted pixels -> pinhole pixels of the same K (B, 3, 3) with OpenCV's iterative
+    undistortion (cv2.undistortPoints, P=K); images whose (B, D) distortion is all zero are returned as they are.
+    Not differentiable (evaluation and inference only)."""
+    if distortion is None or not bool(torch.any(distortion != 0)):
+        return uv_px
+    import cv2
+    import numpy as np
+
+    out = uv_px.detach().cpu().double().numpy().copy()
+    Ks, ds = K.detach().cpu().double().numpy(), distortion.detach().cpu().double().numpy()
+    for i in range(out.shape[0]):
+        if np.any(ds[i] != 0) and np.all(np.isfinite(out[i])):
+            out[i] = cv2.undistortPoints(out[i].reshape(-1, 1, 2), Ks[i], ds[i], P=Ks[i]).reshape(-1, 2)
+    return torch.as_tensor(out, dtype=uv_px.dtype, device=uv_px.device)
+
+
+class KeypointEstimator(nn.Module):
+    """KeypointNet behind the estimator's common interface: ``forward(image, K_input, distortion=None)``
+    returns (mask logits (B, H, W), joints (B, J, 3) m, base (B, 3) m, type logits), positions in the camera
+    frame, so validation, evaluation and prediction treat it as the m18 network. The robot's size constant
+    (reach) is the predicted type's. ``net`` is what training optimises (its raw ``KeypointOutput``)."""
+
+    arch = "keypoint"
+
+    def __init__(self, config: KeypointNetConfig):
+        super().__init__()
+        self.config = config
+        self.net = KeypointNet(config)
+
+    def raw(self, image: torch.Tensor) -> KeypointOutput:
+        return self.net(image)
+
+    def lift(self, out: KeypointOutput, K_input: torch.Tensor, distortion: torch.Tensor | None = None
+             ) -> torch.Tensor:
+        """(B, K, 3) camera-frame keypoints (m) of raw outputs, reach of the predicted type."""
+        reach = self.config.reach_of_types(out.type_logits.argmax(1)).to(out.log_gamma.dtype)
+        return keypoints_3d(out, K_input, reach, lambda uv: undistort_px(uv, K_input, distortion))
+
+    def features(self, image: torch.Tensor):
+        return self.net.features(image)
+
+    def heads(self, *features: torch.Tensor) -> KeypointOutput:
+        return self.net.heads(*features)
+
+    def outputs_of(self, out: KeypointOutput, K_input: torch.Tensor, distortion: torch.Tensor | None = None):
+        """The common outputs (mask logits, joints, base, type logits) of raw outputs."""
+        points = self.lift(out, K_input, distortion)
+        return out.mask_logits, points[:, 1:], points[:, 0], out.type_logits
+
+    def forward(self, image: torch.Tensor, K_input: torch.Tensor, distortion: torch.Tensor | None = None):
+        return self.outputs_of(self.net(image), K_input, distortion)

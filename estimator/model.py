@@ -35,6 +35,7 @@ class ModelConfig:
     input_width: int = CPU_INPUT_SIZE[0]
     input_height: int = CPU_INPUT_SIZE[1]
     width: int = 16                         # channels of the first layer; later layers are multiples
+    arch: str = "m18"                       # the checkpoint's architecture tag (keypoint_model.py: "keypoint")
 
     @property
     def n_joints(self) -> int:
@@ -80,6 +81,8 @@ def _stage_size(size: int, strides: int) -> int:
 
 class MultiObjectiveNet(nn.Module):
     """The multi-objective CNN. Input (B, 3, H, W) RGB in 0..1 at the config's input size."""
+
+    arch = "m18"
 
     def __init__(self, config: ModelConfig):
         super().__init__()

@@ -1,14 +1,22 @@
-"""``armsight predict RUN_DIR IMAGE_OR_DIR --out DIR``: per image a JSON of the four outputs and an overlay.
+"""``armsight predict RUN_DIR IMAGE_OR_DIR --out DIR``: per image a JSON of the outputs and an overlay.
 
 Per image ``NAME``: ``NAME.json`` (robot type and probabilities, joints and base in the camera frame (m),
-their pixels with the camera used, mask fraction), ``NAME_mask.png`` (8-bit, 255 robot, at the image's
-size) and ``NAME_overlay.png`` (mask tinted, predicted joints red circles, base magenta). Joints are the
-predicted robot's own (its joint count).
+their pixels with the camera used, mask fraction; the keypoint arch adds the mode that produced the 3D
+figures, the joint angles (read or fitted), ``T_camera_base`` and the stages run), ``NAME_mask.png``
+(8-bit, 255 robot, at the image's size) and ``NAME_overlay.png`` (mask tinted, predicted joints red
+circles, base magenta). Joints are the predicted robot's own (its joint count).
+
+The keypoint arch back-projects with ``camera`` (``--camera``, default: the training dataset's), so any
+calibrated camera works; an image of another size than the camera's is accepted when the aspect ratio is
+the same (the camera is scaled, with a warning). With ``joints`` (a joints.csv, contract.md), an image's
+frame number is the last number in its file name, and that row's readings lift the keypoints by PnP
+against the robot's kinematics (pipeline.py); images without a row are predicted from the image alone.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -57,10 +65,33 @@ def _px(uv) -> list | None:
     return [float(uv[0]), float(uv[1])] if np.all(np.isfinite(uv)) else None
 
 
+def frame_number(path: Path) -> int | None:
+    """The frame number of an image: the last run of digits in its file name (``000123.png`` -> 123)."""
+    found = re.findall(r"\d+", Path(path).stem)
+    return int(found[-1]) if found else None
+
+
+def camera_for_image(camera: CameraIntrinsics, size: tuple[int, int], warn_once) -> CameraIntrinsics:
+    """``camera`` for an image of ``size`` (w, h): itself, or scaled when only the resolution differs;
+    InputError when the aspect ratio differs (the intrinsics cannot describe that image)."""
+    w, h = size
+    if (w, h) == (camera.width, camera.height):
+        return camera
+    if abs(w / h - camera.width / camera.height) > 0.01:
+        raise InputError(f"the image is {w}x{h}, the camera {camera.width}x{camera.height} (another aspect "
+                         "ratio): pass --camera with this image's intrinsics")
+    warn_once(f"scaled{w}x{h}", f"images are {w}x{h}, the camera is {camera.width}x{camera.height}: using the "
+                                "camera scaled to the image")
+    return camera.scaled(w / camera.width)
+
+
 @torch.no_grad()
 def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera: CameraIntrinsics | None = None,
-                   overwrite: bool = False, device: str = "auto", warn=None, progress=None) -> list[dict]:
-    """Run the model on every image; writes ``out`` atomically and returns the per-image records."""
+                   overwrite: bool = False, device: str = "auto", warn=None, progress=None,
+                   joints: str | Path | None = None, refine: bool = True, fit: bool = True) -> list[dict]:
+    """Run the model on every image; writes ``out`` atomically and returns the per-image records.
+    ``joints``: a joints.csv of readings; ``refine``: the crop stage; ``fit``: the kinematic fit where an
+    image has no readings (keypoint arch)."""
     warn_once = WarnOnce(warn)
     out = Path(out)
     if out.exists() and not overwrite:
@@ -69,6 +100,11 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
     model, meta = load_run(run, dev)
     images = list_images(inputs)
     camera = camera or CameraIntrinsics.from_json(meta["camera"])
+    if getattr(model, "arch", "m18") == "keypoint":
+        return _predict_keypoint(model, meta, images, out, camera, overwrite, warn_once, progress, joints, refine,
+                                 fit)
+    if joints is not None:
+        raise InputError("--joints needs a keypoint-arch run (this run is the paper's m18 network)", path=run)
     cfg = model.config
     size = (cfg.input_width, cfg.input_height)
     records = []
@@ -101,6 +137,70 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
                 "mask": f"{name}_mask.png", "mask_fraction": float(mask_full.mean()),
                 "overlay": f"{name}_overlay.png", "image_size": [w, h], "input_size": list(size),
                 "camera": camera.to_json(),
+            }
+            (tmp / f"{name}.json").write_text(json.dumps(record, indent=2) + "\n")
+            records.append(record)
+            if progress:
+                progress(k + 1, len(images))
+    return records
+
+
+def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: CameraIntrinsics, overwrite: bool,
+                      warn_once, progress, joints, refine: bool, fit: bool) -> list[dict]:
+    from labeler.session import joints_csv_columns, read_joint_readings
+
+    from .pipeline import MODE_PNP, estimate
+
+    cfg = model.config
+    readings: dict[int, np.ndarray] = {}
+    if joints is not None:
+        joints = Path(joints)
+        if not joints.is_file():
+            raise InputError("joints file not found", path=joints)
+        n_q = joints_csv_columns(joints)
+        readings = read_joint_readings(joints, n_q, f"a {n_q}-joint robot")
+    records = []
+    with atomic_folder(out, overwrite=overwrite) as tmp:
+        for k, path in enumerate(images):
+            rgb = read_image_rgb(path)
+            h, w = rgb.shape[:2]
+            cam = camera_for_image(camera, (w, h), warn_once)
+            frame = frame_number(path)
+            q = readings.get(frame) if frame is not None else None
+            notes = []
+            if joints is not None and q is None:
+                notes.append(f"no joint readings for frame {frame} in {joints.name}: image only")
+            est = estimate(model, rgb, cam, q, refine=refine, fit=fit)
+            if q is not None and est.mode != MODE_PNP:
+                q = None                     # the readings were not used (see the notes)
+            notes += est.notes
+            name = path.stem
+            mask_full = est.mask_prob >= 0.5
+            ok = cv2.imwrite(str(tmp / f"{name}_mask.png"), mask_full.astype(np.uint8) * 255)
+            if not ok:
+                raise InputError("cannot write the mask image", path=tmp / f"{name}_mask.png")
+            prob = est.type_probabilities[est.robot]
+            write_png(tmp / f"{name}_overlay.png",
+                      draw_overlay(rgb, cam, est.mask_prob, est.joints_camera_m, est.base_camera_m,
+                                   caption=f"{est.robot} ({prob:.2f}) {est.mode}"))
+            record = {
+                "image": str(path), "frame": frame, "arch": "keypoint", "robot": est.robot,
+                "type_probabilities": est.type_probabilities, "joint_names": cfg.joint_names[est.robot],
+                "mode": est.mode, "joints_camera_m": est.joints_camera_m.tolist(),
+                "base_camera_m": est.base_camera_m.tolist(),
+                "q": None if est.q is None else np.asarray(est.q).tolist(),
+                "q_source": None if est.q is None else ("joint readings" if q is not None else "kinematic fit"),
+                "T_camera_base": None if est.T_camera_base is None else np.asarray(est.T_camera_base).tolist(),
+                "reprojection_rms_px": est.reprojection_rms_px,
+                "network": {"keypoints_px": [_px(uv) for uv in est.keypoints_px],
+                            "joints_camera_m": est.network_joints_camera_m.tolist(),
+                            "base_camera_m": est.network_base_camera_m.tolist()},
+                "joints_px": [_px(uv) for uv in project_to_image(cam, est.joints_camera_m, (w, h))],
+                "base_px": _px(project_to_image(cam, est.base_camera_m, (w, h))[0]),
+                "stages": est.stages, "crop_box_px": None if est.crop_box_px is None else list(est.crop_box_px),
+                "mask": f"{name}_mask.png", "mask_fraction": float(mask_full.mean()),
+                "overlay": f"{name}_overlay.png", "image_size": [w, h],
+                "input_size": [cfg.input_width, cfg.input_height], "camera": cam.to_json(), "notes": notes,
             }
             (tmp / f"{name}.json").write_text(json.dumps(record, indent=2) + "\n")
             records.append(record)

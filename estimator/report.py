@@ -219,13 +219,37 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
             if k in across["model"] or k in across["baseline"]:
                 lines.append(f"| {label} | {_with_ci(k, across['model'].get(k))} | "
                              f"{_with_ci(k, across['baseline'].get(k))} |")
+    pipe = m.get("pipeline")
+    if pipe:
+        lines += ["", "## The whole pipeline (keypoint arch, full-resolution images)", "",
+                  f"The figures above are the network's first stage, back-projected, as validation computes them. "
+                  f"Here: {pipe['stages_note']} (`network`), then lifted without readings by fitting joint angles "
+                  "and pose to them (`kinematic fit`). Cells: median over recordings [95 % interval]; mask and "
+                  "type are the first stage's.", ""]
+        parts = [(k, pipe.get(k)) for k in ("network", "kinematic_fit")]
+        parts = [(k, p) for k, p in parts if p]
+        lines += ["| figure | " + " | ".join(k.replace("_", " ") for k, _ in parts) + " |",
+                  "|---|" + "---|" * len(parts)]
+        for k, label in FIGURES.items():
+            if k in ("mask_iou", "mask_pixel_accuracy", "type_accuracy"):
+                continue
+            if any(k in p["across_recordings"]["model"] for _, p in parts):
+                lines.append(f"| {label} | " + " | ".join(_with_ci(k, p["across_recordings"]["model"].get(k))
+                                                         for _, p in parts) + " |")
+        lines.append("| time per image (median, ms) | " + " | ".join(f"{p['ms_per_image_median']:.1f}"
+                                                                    for _, p in parts) + " |")
+        lines.append("| modes | " + " | ".join(", ".join(f"{a}: {b}" for a, b in p["modes"].items())
+                                               for _, p in parts) + " |")
     lifted = m.get("with_joint_readings")
     if lifted:
         modes = ", ".join(f"{k}: {v}" for k, v in lifted["modes"].items())
         ar = lifted["across_recordings"]["model"]
+        how = ("The network's 2D keypoints (after its stages) lifted by RANSAC PnP against the forward kinematics "
+               "at the sample's joint readings" if pipe else
+               "The network's base and joints projected to 2D and lifted by RANSAC PnP against the forward "
+               "kinematics at the sample's joint readings")
         lines += ["", f"## With joint readings ({lifted['images']} images; {modes})", "",
-                  "The network's base and joints projected to 2D and lifted by RANSAC PnP against the forward "
-                  "kinematics at the sample's joint readings (mask and type are the network's).", "",
+                  how + " (mask and type are the network's).", "",
                   "| figure | pooled | across recordings |", "|---|---|---|"]
         for k, label in FIGURES.items():
             if k in lifted and k not in ("mask_iou", "mask_pixel_accuracy", "type_accuracy"):

@@ -36,9 +36,13 @@ from torch import nn
 from labeler.dataset import atomic_file
 from labeler.errors import InputError
 
-from .checkpoint import CHECKPOINT, load_checkpoint, model_from_checkpoint, save_checkpoint
+from .augment import AugmentConfig, GeometricAugment
+from .checkpoint import ARCHS, CHECKPOINT, load_checkpoint, model_from_checkpoint, save_checkpoint
 from .data import (ArmDataset, Augment, LoadedData, Split, WarnOnce, baseline_from_items, collate, load_datasets,
                    make_split, same_recording, warn_sizes)
+from .keypoint_losses import TERMS as KEYPOINT_TERMS
+from .keypoint_losses import KeypointLossWeights, keypoint_loss
+from .keypoint_model import KeypointEstimator, KeypointNetConfig, log_gamma_from_depth
 from .losses import TERMS, LossWeights, multi_objective_loss
 from .metrics import NOT_HELD_OUT, TRAINING_MEAN, Accumulator, Baseline, figures_of, loss_row
 from .model import ModelConfig, MultiObjectiveNet, count_parameters
@@ -54,9 +58,11 @@ class TrainConfig:
 
     datasets: list[str]
     out: str
-    input_width: int = 128            # CPU default; the paper's is 256 x 212
-    input_height: int = 106
+    arch: str = "keypoint"            # keypoint heatmaps (keypoint_model.py) or the paper's "m18" (model.py)
+    input_width: int | None = None    # None: the arch's default (keypoint 256 x 212, the paper's; m18 128 x 106)
+    input_height: int | None = None
     width: int = 16                   # first-layer channels of the network
+    stride: int = 4                   # keypoint arch: heatmap stride (px)
     epochs: int = 30
     batch_size: int = 16              # global batch (split across data-parallel processes)
     lr: float = 1e-3
@@ -66,6 +72,8 @@ class TrainConfig:
     seed: int = 0
     augment: bool = True
     weights: LossWeights = field(default_factory=LossWeights)
+    keypoint_weights: KeypointLossWeights = field(default_factory=KeypointLossWeights)
+    crop_probability: float = 0.3     # keypoint arch: share of training images zoomed onto the robot (stage 2)
     device: str = "auto"
     workers: int = 0                  # DataLoader worker processes
     base_run: str | None = None       # --from: start from this run's weights
@@ -81,8 +89,24 @@ class TrainConfig:
     def from_json(cls, data: dict) -> "TrainConfig":
         data = {k: data[k] for k in cls.__dataclass_fields__ if k in data}
         data["weights"] = LossWeights(**data.get("weights", {}))
+        data["keypoint_weights"] = KeypointLossWeights(**data.get("keypoint_weights", {}))
         data.setdefault("val_split", "frame")   # configs written before val_split existed split by frame
+        data.setdefault("arch", "m18")          # configs written before the keypoint network are m18
         return cls(**data)
+
+    def input_size(self) -> tuple[int, int]:
+        """(width, height) px: as given, else the arch's default."""
+        default = (256, 212) if self.arch == "keypoint" else (128, 106)
+        return (self.input_width or default[0], self.input_height or default[1])
+
+    def terms(self) -> tuple[str, ...]:
+        return KEYPOINT_TERMS if self.arch == "keypoint" else TERMS
+
+    def loss(self, outputs, targets: dict) -> dict[str, torch.Tensor]:
+        """The arch's training loss: named terms and ``total``."""
+        if self.arch == "keypoint":
+            return keypoint_loss(outputs, targets, self.keypoint_weights)
+        return multi_objective_loss(outputs, targets, self.weights)
 
 
 @dataclass
@@ -155,17 +179,22 @@ def _to(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
-def train_one_epoch(module: nn.Module, batches, optimizer, scheduler, weights: LossWeights, sums: dict,
+def train_one_epoch(module: nn.Module, batches, optimizer, scheduler, loss, sums: dict,
                     on_step=None) -> None:
     """One pass over ``batches`` of (inputs tuple, targets); running loss sums (per image) go into ``sums``.
+    ``loss(outputs, targets)`` gives the named terms and ``total`` (``TrainConfig.loss``; a LossWeights is
+    taken as the m18 loss with those weights).
 
     ``on_step(sums)`` is called after every step (progress display; raising KeyboardInterrupt there
     interrupts cleanly, as Ctrl-C does).
     """
+    if isinstance(loss, LossWeights):
+        weights = loss
+        loss = lambda outputs, targets: multi_objective_loss(outputs, targets, weights)  # noqa: E731
     module.train()
     for inputs, targets in batches:
         outputs = module(*inputs)
-        terms = multi_objective_loss(outputs, targets, weights)
+        terms = loss(outputs, targets)
         optimizer.zero_grad(set_to_none=True)
         terms["total"].backward()
         optimizer.step()
@@ -188,9 +217,18 @@ def validate(model: MultiObjectiveNet, batches, robots: list[str], weights: Loss
     model.eval()
     acc = Accumulator(robots, weights, keep_predictions=keep_predictions, contexts=contexts, baseline=baseline)
     for inputs, targets in batches:
-        outputs = model(*inputs) if len(inputs) == 1 else model.heads(*inputs)
-        acc.add(outputs, targets)
+        acc.add(model_outputs(model, inputs, targets), targets)
     return acc
+
+
+def model_outputs(model: nn.Module, inputs: tuple, targets: dict):
+    """The common outputs (mask logits, joints (B, J, 3) m, base (B, 3) m, type logits) of either arch,
+    from images (``inputs`` = (image,)) or from a transfer feature cache (the heads' inputs); the keypoint
+    arch back-projects with the batch's ``K_input`` and ``distortion``."""
+    if isinstance(model, KeypointEstimator):
+        raw = model.raw(inputs[0]) if len(inputs) == 1 else model.heads(*inputs)
+        return model.outputs_of(raw, targets["K_input"], targets.get("distortion"))
+    return model(*inputs) if len(inputs) == 1 else model.heads(*inputs)
 
 
 class _Batches:
@@ -280,8 +318,11 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
     if dist.world_size > 1:
         torch.distributed.barrier()  # every process has checked RUN_DIR before rank 0 creates it
     state = load_checkpoint(run / CHECKPOINT) if resume else None
-    if config.input_width < 32 or config.input_height < 32:
-        raise InputError(f"input size must be at least 32x32, got {config.input_width}x{config.input_height}")
+    if config.arch not in ARCHS:
+        raise InputError(f"--arch must be one of {', '.join(ARCHS)}, got '{config.arch}'")
+    in_w, in_h = config.input_size()
+    if in_w < 32 or in_h < 32:
+        raise InputError(f"input size must be at least 32x32, got {in_w}x{in_h}")
     if config.epochs < 1 or config.batch_size < 1:
         raise InputError("--epochs and --batch-size must be positive")
     data = load_datasets(config.datasets)
@@ -291,6 +332,7 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
     base_state = load_checkpoint(config.base_run) if config.base_run and state is None else None
     if base_state is not None:
         base_model = model_from_checkpoint(base_state, config.base_run)
+        config.arch = base_model.arch          # --from: the base run's architecture
         if not config.transfer:
             _check_against_base(base_model.config, data, config.base_run)
     elif config.transfer and state is None:
@@ -303,20 +345,26 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
         if config.transfer:
             freeze_for_transfer(model)
     elif base_state is not None and config.transfer:
-        model = transfer_model(base_model, robots_new, seed=config.seed)
+        model = transfer_model(base_model, robots_new, seed=config.seed, reach_m=robot_sizes_m(data))
         freeze_for_transfer(model)
     elif base_state is not None:
         model = base_model
     else:
         torch.manual_seed(config.seed)
-        model = MultiObjectiveNet(ModelConfig(robots=sorted(robots_new), joint_names=robots_new,
-                                              input_width=config.input_width, input_height=config.input_height,
-                                              width=config.width))
+        if config.arch == "keypoint":
+            model = KeypointEstimator(KeypointNetConfig(
+                robots=sorted(robots_new), joint_names=robots_new, reach_m=robot_sizes_m(data),
+                input_width=in_w, input_height=in_h, stride=config.stride, width=config.width))
+        else:
+            model = MultiObjectiveNet(ModelConfig(robots=sorted(robots_new), joint_names=robots_new,
+                                                  input_width=in_w, input_height=in_h, width=config.width))
+    if state is not None:
+        config.arch = model.arch
     mcfg = model.config
     size = (mcfg.input_width, mcfg.input_height)
     if base_state is not None:
         warn_sizes(base_state["meta"], data.image_sizes, warn_once)
-        if (config.input_width, config.input_height) != size:
+        if (config.input_width or size[0], config.input_height or size[1]) != size:
             notes.append(f"input size is the base model's {size[0]}x{size[1]}")
     if len(data.image_sizes) > 1:
         warn_once("sizes", f"datasets have images of sizes {sorted(data.image_sizes)}; all are resized to "
@@ -327,15 +375,22 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
     if split.warning:
         warn_once("split", split.warning)
     train_idx, val_idx = split.train, split.val
-    augment = Augment() if config.augment else None
+    keypoint = config.arch == "keypoint"
+    augment = (keypoint_augment(config.crop_probability) if keypoint else Augment()) if config.augment else None
     use_cache = config.transfer and config.feature_cache
     if use_cache and augment is not None:
         notes.append("augmentation is off with the feature cache (frozen features are computed once)")
         augment = None
-    train_set = ArmDataset(data.items, mcfg.robots, mcfg.n_joints, size, augment, config.seed, config.image_cache_mb)
-    plain_set = ArmDataset(data.items, mcfg.robots, mcfg.n_joints, size, None, config.seed, config.image_cache_mb)
+    reach = mcfg.reach_m if keypoint else None
+    train_set = ArmDataset(data.items, mcfg.robots, mcfg.n_joints, size, augment, config.seed, config.image_cache_mb,
+                           reach)
+    plain_set = ArmDataset(data.items, mcfg.robots, mcfg.n_joints, size, None, config.seed, config.image_cache_mb,
+                           reach)
 
-    if state is None:
+    if state is None and keypoint:
+        if base_state is None or config.transfer:   # the root depth term starts at the (new) data's mean
+            model.net.init_log_gamma(mean_log_gamma(plain_set, train_idx))
+    elif state is None:
         joints_mean, base_mean = target_means(plain_set, train_idx)
         if base_state is None:
             model.init_output_bias(joints_mean, base_mean)
@@ -368,14 +423,14 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
             "input_size": list(size), "source_sizes": sorted(map(list, data.image_sizes)),
             "camera": data.items[0].camera(), "datasets": [str(p) for p in data.paths],
             **split_meta(data, split, state["meta"] if state is not None else None, warn_once),
-            "transfer": config.transfer, "base_run": config.base_run,
+            "arch": model.arch, "transfer": config.transfer, "base_run": config.base_run,
             "trainable_parameters": count_parameters(model, trainable_only=True),
             "parameters": count_parameters(model), "baseline": baseline.to_state()}
     if state is not None and "val_baseline" in state["meta"]:
         meta["val_baseline"] = state["meta"]["val_baseline"]
 
     # ---- data parallel
-    module: nn.Module = HeadsOnly(model) if use_cache else model
+    module: nn.Module = HeadsOnly(model) if use_cache else (model.net if keypoint else model)
     if dist.world_size > 1:
         module = nn.parallel.DistributedDataParallel(module,
                                                      device_ids=[device.index] if device.type == "cuda" else None)
@@ -411,7 +466,7 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
     def end_epoch(epoch: int, sums: dict, train_seconds: float, t_epoch: float) -> None:
         """Validate, log, checkpoint (epoch + 1 is where a resume starts), plot."""
         row = {"epoch": epoch + 1, "lr": optimizer.param_groups[0]["lr"]}
-        row.update(_reduce_losses(sums, dist, device))
+        row.update(_reduce_losses(sums, dist, device, config.terms()))
         row["images_per_s"] = sums.get("images", 0) * dist.world_size / max(train_seconds, 1e-9)
         if not dist.is_main:
             return
@@ -473,12 +528,12 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
             def after_step(s, epoch=epoch):
                 done = s["steps"]  # steps of this epoch, including those before a resume
                 emit(phase="train", epoch=epoch, epochs=config.epochs, step=done, steps=steps,
-                     losses={k: s[k] / s["images"] for k in ("total", *TERMS)})
+                     losses={k: s[k] / s["images"] for k in ("total", *config.terms())})
                 if on_step is not None:
                     on_step(epoch, done)
 
             try:
-                train_one_epoch(module, batches_of(my_batches), optimizer, scheduler, config.weights, sums,
+                train_one_epoch(module, batches_of(my_batches), optimizer, scheduler, config.loss, sums,
                                 after_step)
                 end_epoch(epoch, sums, time.perf_counter() - t_epoch, t_epoch)
             except KeyboardInterrupt:
@@ -541,9 +596,9 @@ def write_config_json(run: Path, config: TrainConfig, mcfg: ModelConfig, meta: d
         tmp.write_text(json.dumps({"train": config.to_json(), "model": mcfg.to_json(), "meta": meta_json}, indent=2))
 
 
-def _reduce_losses(sums: dict, dist: DistInfo, device: torch.device) -> dict:
+def _reduce_losses(sums: dict, dist: DistInfo, device: torch.device, terms: tuple[str, ...] = TERMS) -> dict:
     """Per-image mean training losses over all processes."""
-    keys = ("total", *TERMS)
+    keys = ("total", *terms)
     values = torch.tensor([sums.get(k, 0.0) for k in keys] + [float(sums.get("images", 0))], dtype=torch.float64)
     if dist.world_size > 1:
         values = values.to(device)
@@ -551,6 +606,41 @@ def _reduce_losses(sums: dict, dist: DistInfo, device: torch.device) -> dict:
         values = values.cpu()
     n = max(float(values[-1]), 1.0)
     return {f"train_{k}": float(v) / n for k, v in zip(keys, values[:-1])}
+
+
+def keypoint_augment(crop_probability: float = 0.3) -> AugmentConfig:
+    """The keypoint arch's training augmentation (augment.py): zoom, shift, turn, crops onto the robot (what
+    the second stage sees), new backgrounds, occluders, photometric jitter."""
+    return AugmentConfig(geometric=GeometricAugment(crop_probability=crop_probability, crop_fill_range=(0.5, 0.9)))
+
+
+def robot_sizes_m(data: LoadedData) -> dict[str, float]:
+    """Each robot's size constant of the keypoint arch (m): a registry robot's reach (labeler.kinematics),
+    else the largest base-to-joint distance in the data."""
+    from labeler.kinematics import RobotModel, robot_reach_m
+    from labeler.robots import registry_names, robot_spec
+
+    out = {}
+    for robot in data.robots:
+        if robot in registry_names():
+            out[robot] = robot_reach_m(RobotModel(robot_spec(robot)))
+        else:
+            out[robot] = max(float(np.max(np.linalg.norm(np.asarray(it.sample.joints_camera_m)
+                                                         - np.asarray(it.sample.base_camera_m), axis=1)))
+                             for it in data.items if it.sample.robot == robot)
+    return out
+
+
+def mean_log_gamma(dataset: ArmDataset, indices: list[int]) -> float:
+    """Mean root-depth term (keypoint_model.log_gamma_from_depth) of the samples at the input size."""
+    values = []
+    for i in indices:
+        cam = dataset.input_camera(i)
+        s = dataset.items[i].sample
+        z = torch.tensor(float(s.base_camera_m[2]))
+        values.append(float(log_gamma_from_depth(z, torch.tensor(cam.fx), torch.tensor(cam.fy),
+                                                 dataset.reach_m[s.robot])))
+    return float(np.mean(values)) if values else 0.0
 
 
 def lr_at(step: int, total_steps: int, lr: float, lr_final: float) -> float:

@@ -19,18 +19,29 @@ import torch
 from torch import nn
 
 from .data import ArmDataset, collate
+from .keypoint_model import KeypointEstimator, KeypointNetConfig
 from .model import TRAINABLE_IN_TRANSFER, ModelConfig, MultiObjectiveNet
 
 
-def is_trainable_in_transfer(name: str) -> bool:
-    return name.startswith(TRAINABLE_IN_TRANSFER)
+def is_trainable_in_transfer(name: str, prefixes: tuple[str, ...] = TRAINABLE_IN_TRANSFER) -> bool:
+    return name.startswith(prefixes)
 
 
-def freeze_for_transfer(model: MultiObjectiveNet) -> list[str]:
+def trainable_prefixes(model: nn.Module) -> tuple[str, ...]:
+    """Parameter-name prefixes transfer trains: m18's last mask layers and fully-connected branches; the
+    keypoint arch's last up block, its heads and its global head."""
+    if isinstance(model, KeypointEstimator):
+        return (f"net.up.{len(model.net.up) - 1}.", "net.heatmap_head.", "net.depth_head.", "net.mask_head.",
+                "net.global_head.")
+    return TRAINABLE_IN_TRANSFER
+
+
+def freeze_for_transfer(model: nn.Module) -> list[str]:
     """Freeze every parameter but the transfer-trained layers'; returns the trainable parameter names."""
     trainable = []
+    prefixes = trainable_prefixes(model)
     for name, p in model.named_parameters():
-        p.requires_grad_(is_trainable_in_transfer(name))
+        p.requires_grad_(is_trainable_in_transfer(name, prefixes))
         if p.requires_grad:
             trainable.append(name)
     return trainable
@@ -48,12 +59,15 @@ def _resize_linear(old: nn.Linear, out_features: int, keep: list[tuple[int, int]
     return new
 
 
-def transfer_model(base: MultiObjectiveNet, joint_names: dict[str, list[str]], seed: int = 0) -> MultiObjectiveNet:
+def transfer_model(base: nn.Module, joint_names: dict[str, list[str]], seed: int = 0,
+                   reach_m: dict[str, float] | None = None) -> nn.Module:
     """A model for the base robots plus those of ``joint_names``, every base parameter copied.
 
     The input size stays the base model's. Joint outputs become max(base, new) joints; type classes are
-    the base robots followed by the new ones.
+    the base robots followed by the new ones. A keypoint base needs the new robots' ``reach_m``.
     """
+    if isinstance(base, KeypointEstimator):
+        return transfer_keypoint_model(base, joint_names, reach_m or {}, seed)
     cfg = base.config
     robots = list(cfg.robots) + [r for r in joint_names if r not in cfg.robots]
     names = dict(cfg.joint_names)
@@ -73,6 +87,48 @@ def transfer_model(base: MultiObjectiveNet, joint_names: dict[str, list[str]], s
     return model
 
 
+def transfer_keypoint_model(base: KeypointEstimator, joint_names: dict[str, list[str]],
+                            reach_m: dict[str, float], seed: int = 0) -> KeypointEstimator:
+    """The keypoint arch's transfer model: every base parameter copied; a robot with more joints adds
+    keypoints whose heatmap and depth filters (and visibility row) start as copies of the last base keypoint's
+    (the nearest joint along the chain), type rows of new robots start small."""
+    cfg = base.config
+    robots = list(cfg.robots) + [r for r in joint_names if r not in cfg.robots]
+    names = dict(cfg.joint_names)
+    names.update({r: list(j) for r, j in joint_names.items() if r not in cfg.joint_names})
+    reach = dict(cfg.reach_m)
+    missing = [r for r in robots if r not in reach and r not in reach_m]
+    if missing:
+        raise ValueError(f"no reach_m for new robots {missing}")
+    reach.update({r: float(v) for r, v in reach_m.items() if r not in reach})
+    new_cfg = KeypointNetConfig(**{**cfg.to_json(), "robots": robots, "joint_names": names, "reach_m": reach})
+    torch.manual_seed(seed)
+    model = KeypointEstimator(new_cfg)
+    k_old, k_new = cfg.n_keypoints, new_cfg.n_keypoints
+    keypoint_rows = [(i, i) for i in range(k_old)] + [(i, k_old - 1) for i in range(k_old, k_new)]
+    state = base.state_dict()
+    heads = ("net.heatmap_head.", "net.depth_head.", "net.global_head.2.")
+    missing_keys, unexpected = model.load_state_dict({k: v for k, v in state.items() if not k.startswith(heads)},
+                                                     strict=False)
+    assert not unexpected and all(k.startswith(heads) for k in missing_keys), (missing_keys, unexpected)
+    with torch.no_grad():
+        for head in (model.net.heatmap_head, model.net.depth_head):
+            old = base.net.heatmap_head if head is model.net.heatmap_head else base.net.depth_head
+            for n, o in keypoint_rows:
+                head.weight[n] = old.weight[o]
+                head.bias[n] = old.bias[o]
+        g_old, g_new = base.net.global_head[2], model.net.global_head[2]
+        t_old, t_new = len(cfg.robots), len(robots)
+        rows = [(i, i) for i in range(t_old)] + [(t_new, t_old)]           # types, then log_gamma
+        rows += [(t_new + 1 + n, t_old + 1 + o) for n, o in keypoint_rows]  # visibility
+        g_new.weight.mul_(0.1)
+        g_new.bias.zero_()
+        for n, o in rows:
+            g_new.weight[n] = g_old.weight[o]
+            g_new.bias[n] = g_old.bias[o]
+    return model
+
+
 def new_joint_rows(base_config: ModelConfig, model: MultiObjectiveNet) -> slice:
     """The joint indices the transfer added (to start from the data's mean)."""
     return slice(base_config.n_joints, model.config.n_joints)
@@ -81,11 +137,12 @@ def new_joint_rows(base_config: ModelConfig, model: MultiObjectiveNet) -> slice:
 class FeatureCache:
     """``model.features`` of every image of a dataset, computed once; batches of (features, targets).
 
-    Tensors are kept in memory while they fit ``budget_mb``, else written to float32 memory-mapped files
-    in ``folder`` (removed by ``close``). The dataset must not augment (the cache would freeze one draw).
+    Works for either arch (features are a tuple of tensors). Tensors are kept in memory while they fit
+    ``budget_mb``, else written to float32 memory-mapped files in ``folder`` (removed by ``close``). The
+    dataset must not augment (the cache would freeze one draw); its targets are kept beside the features.
     """
 
-    def __init__(self, model: MultiObjectiveNet, dataset: ArmDataset, device: torch.device, budget_mb: float,
+    def __init__(self, model: nn.Module, dataset: ArmDataset, device: torch.device, budget_mb: float,
                  folder: Path, batch_size: int = 16, progress=None):
         if dataset.augment is not None:
             raise ValueError("a feature cache needs a dataset without augmentation")
@@ -94,60 +151,57 @@ class FeatureCache:
         self.folder = Path(folder)
         n = len(dataset)
         with torch.no_grad():
-            probe_m, probe_r = model.features(dataset[0]["image"][None].to(device))
-        self.mask_shape, self.reg_shape = tuple(probe_m.shape[1:]), tuple(probe_r.shape[1:])
-        per_image = 4 * (int(np.prod(self.mask_shape)) + int(np.prod(self.reg_shape)))
-        self.nbytes = per_image * n
+            probe = model.features(dataset[0]["image"][None].to(device))
+        self.shapes = [tuple(p.shape[1:]) for p in probe]
+        self.nbytes = 4 * n * sum(int(np.prod(shape)) for shape in self.shapes)
         self.on_disk = self.nbytes > budget_mb * 2**20
         if self.on_disk:
             self.folder.mkdir(parents=True, exist_ok=True)
-            self.mask_f = np.lib.format.open_memmap(self.folder / "mask_features.npy", "w+", np.float32,
-                                                    (n, *self.mask_shape))
-            self.reg_f = np.lib.format.open_memmap(self.folder / "reg_features.npy", "w+", np.float32,
-                                                   (n, *self.reg_shape))
+            self.features = [np.lib.format.open_memmap(self.folder / f"features_{k}.npy", "w+", np.float32,
+                                                       (n, *shape)) for k, shape in enumerate(self.shapes)]
         else:
-            self.mask_f = torch.empty((n, *self.mask_shape))
-            self.reg_f = torch.empty((n, *self.reg_shape))
-        self.masks = torch.empty((n, dataset.size[1], dataset.size[0]), dtype=torch.uint8)
+            self.features = [torch.empty((n, *shape)) for shape in self.shapes]
+        self.targets: dict[str, torch.Tensor] = {}
         model.eval()
         with torch.no_grad():
             for start in range(0, n, batch_size):
                 rows = [dataset[i] for i in range(start, min(n, start + batch_size))]
                 images = torch.stack([r["image"] for r in rows]).to(device)
-                m, r = model.features(images)
                 end = start + len(rows)
-                if self.on_disk:
-                    self.mask_f[start:end] = m.cpu().numpy()
-                    self.reg_f[start:end] = r.cpu().numpy()
-                else:
-                    self.mask_f[start:end] = m.cpu()
-                    self.reg_f[start:end] = r.cpu()
-                self.masks[start:end] = torch.stack([r["mask"] for r in rows]).to(torch.uint8)
+                for store, f in zip(self.features, model.features(images)):
+                    store[start:end] = f.cpu().numpy() if self.on_disk else f.cpu()
+                batch = collate([{k: v for k, v in r.items() if k != "image"} for r in rows])
+                batch["mask"] = batch["mask"].to(torch.uint8)
+                for k, v in batch.items():
+                    if k not in self.targets:
+                        self.targets[k] = torch.empty((n, *v.shape[1:]), dtype=v.dtype)
+                    self.targets[k][start:end] = v
                 if progress:
                     progress(end, n)
         if self.on_disk:
-            self.mask_f.flush()
-            self.reg_f.flush()
+            for f in self.features:
+                f.flush()
 
-    def batch(self, indices: list[int]) -> tuple[tuple[torch.Tensor, torch.Tensor], dict[str, torch.Tensor]]:
-        """((mask features, regression features), targets) of dataset ``indices``, on the device."""
+    def batch(self, indices: list[int]) -> tuple[tuple[torch.Tensor, ...], dict[str, torch.Tensor]]:
+        """(features, targets) of dataset ``indices``, on the device."""
         idx = np.asarray(indices)
+        t = torch.as_tensor(idx)
         if self.on_disk:
             order = np.argsort(idx)  # memory-mapped reads in file order
-            m = torch.empty((len(idx), *self.mask_shape))
-            r = torch.empty((len(idx), *self.reg_shape))
-            m[order] = torch.from_numpy(np.ascontiguousarray(self.mask_f[idx[order]]))
-            r[order] = torch.from_numpy(np.ascontiguousarray(self.reg_f[idx[order]]))
+            feats = []
+            for store, shape in zip(self.features, self.shapes):
+                f = torch.empty((len(idx), *shape))
+                f[order] = torch.from_numpy(np.ascontiguousarray(store[idx[order]]))
+                feats.append(f)
         else:
-            t = torch.as_tensor(idx)
-            m, r = self.mask_f[t], self.reg_f[t]
-        targets = collate([self.dataset.targets(int(i)) for i in idx])
-        targets["mask"] = self.masks[torch.as_tensor(idx)].float()
+            feats = [store[t] for store in self.features]
+        targets = {k: v[t] for k, v in self.targets.items()}
+        targets["mask"] = targets["mask"].float()
         targets = {k: v.to(self.device) for k, v in targets.items()}
-        return (m.to(self.device), r.to(self.device)), targets
+        return tuple(f.to(self.device) for f in feats), targets
 
     def close(self) -> None:
-        self.mask_f = self.reg_f = None
+        self.features = []
         if self.on_disk:
             shutil.rmtree(self.folder, ignore_errors=True)
 
@@ -155,9 +209,9 @@ class FeatureCache:
 class HeadsOnly(nn.Module):
     """The trainable part as a module of its own (what DistributedDataParallel wraps for cached training)."""
 
-    def __init__(self, model: MultiObjectiveNet):
+    def __init__(self, model: nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, mask_features: torch.Tensor, reg_features: torch.Tensor):
-        return self.model.heads(mask_features, reg_features)
+    def forward(self, *features: torch.Tensor):
+        return self.model.heads(*features)

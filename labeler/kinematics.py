@@ -114,3 +114,10 @@ class RobotModel:
         """Per joint: whether ``q`` lies within the URDF's position limits."""
         q = np.asarray(q, dtype=float)
         return (q >= self.lower_limits - tol) & (q <= self.upper_limits + tol)
+
+
+def robot_reach_m(model: RobotModel) -> float:
+    """Distance from the base to the farthest joint or flange at the zero configuration (m)."""
+    fk = model.fk(np.clip(np.zeros(model.dof), model.lower_limits, model.upper_limits))
+    pts = np.vstack([fk.joints_base_m, fk.T_base_flange[:3, 3]])
+    return float(np.max(np.linalg.norm(pts, axis=1)))

@@ -88,7 +88,7 @@ def load_session(path: str | Path, robot_override: RobotSpec | None = None,
     if marker is not None and not isinstance(marker, dict):
         raise InputError("'marker' must be an object", path=meta_path)
 
-    frames, bad = _read_joints(path / "joints.csv", robot, lower_limits, upper_limits)
+    frames, bad = _read_joints(path / "joints.csv", robot.dof, robot.name, robot.joints, lower_limits, upper_limits)
     rgb_dir, depth_dir = path / "rgb", path / "depth"
     if not rgb_dir.is_dir():
         raise InputError("session has no rgb/ folder", path=path)
@@ -113,8 +113,30 @@ def load_session(path: str | Path, robot_override: RobotSpec | None = None,
     return Session(path, robot, camera, float(unit), out, marker, dict(sorted(bad.items())), meta)
 
 
-def _read_joints(csv_path: Path, robot: RobotSpec, lower: np.ndarray | None, upper: np.ndarray | None
-                 ) -> tuple[list[Frame], dict[int, InputError]]:
+def joints_csv_columns(csv_path: Path) -> int:
+    """The number of joint columns of a joints.csv's header (InputError naming the file if unreadable)."""
+    try:
+        header = next(csv.reader(csv_path.read_text().splitlines()[:1]), [])
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(f"cannot read: {exc}", path=csv_path) from None
+    header = [h.strip() for h in header]
+    if not header or header[0] != "frame":
+        raise InputError("first line must be the header 'frame,[stamp,]q0,...'", path=csv_path)
+    return len(header) - 1 - int(len(header) > 1 and header[1] == "stamp")
+
+
+def read_joint_readings(csv_path: str | Path, dof: int, robot_name: str = "the robot") -> dict[int, np.ndarray]:
+    """frame -> q (rad) of a joints.csv (contract.md) with ``dof`` joint columns; InputError naming the file
+    and line for any bad row."""
+    csv_path = Path(csv_path)
+    frames, bad = _read_joints(csv_path, dof, robot_name, tuple(f"q{i}" for i in range(dof)), None, None)
+    if bad:
+        raise next(iter(bad.values()))
+    return {f.index: f.q for f in frames}
+
+
+def _read_joints(csv_path: Path, dof: int, robot_name: str, joint_names, lower: np.ndarray | None,
+                 upper: np.ndarray | None) -> tuple[list[Frame], dict[int, InputError]]:
     if not csv_path.is_file():
         raise InputError("joints.csv not found", path=csv_path)
     try:
@@ -126,8 +148,8 @@ def _read_joints(csv_path: Path, robot: RobotSpec, lower: np.ndarray | None, upp
     header = [h.strip() for h in rows[0]]
     has_stamp = len(header) > 1 and header[1] == "stamp"
     n_q = len(header) - 1 - int(has_stamp)
-    if n_q != robot.dof:
-        raise InputError(f"header has {n_q} joint columns, {robot.name} has {robot.dof} joints", path=csv_path)
+    if n_q != dof:
+        raise InputError(f"header has {n_q} joint columns, {robot_name} has {dof} joints", path=csv_path)
     frames, bad, seen = [], {}, set()
     for line_no, row in enumerate(rows[1:], start=2):
         if not row or all(not c.strip() for c in row):
@@ -145,7 +167,7 @@ def _read_joints(csv_path: Path, robot: RobotSpec, lower: np.ndarray | None, upp
         values = row[1:]
         if len(values) != len(header) - 1:
             bad[index] = InputError(f"line {line_no} has {len(values) - int(has_stamp)} joint values, "
-                                    f"{robot.name} has {robot.dof} joints", path=csv_path, frame=index)
+                                    f"{robot_name} has {dof} joints", path=csv_path, frame=index)
             continue
         try:
             numbers = [float(v) for v in values]
@@ -162,7 +184,7 @@ def _read_joints(csv_path: Path, robot: RobotSpec, lower: np.ndarray | None, upp
             if out.size:
                 j = int(out[0])
                 bad[index] = InputError(
-                    f"line {line_no}: {robot.joints[j]} = {q[j]:.4f} rad is outside its limits "
+                    f"line {line_no}: {joint_names[j]} = {q[j]:.4f} rad is outside its limits "
                     f"[{lower[j]:.4f}, {upper[j]:.4f}]", path=csv_path, frame=index)
                 continue
         frames.append(Frame(index, q, Path(), None, stamp))

@@ -11,7 +11,7 @@ import trimesh
 from PIL import Image
 
 from ..camera import CameraIntrinsics
-from ..kinematics import RobotModel
+from ..kinematics import RobotModel, robot_reach_m  # noqa: F401 (robot_reach_m: used as sc.robot_reach_m)
 from ..meshes import geometry_meshes
 from ..render import Renderer
 from ..transforms import invert, look_at, make_transform
@@ -108,13 +108,6 @@ def person_meshes(height_m: float, color_rgb) -> list[trimesh.Trimesh]:
     for p in parts:
         p.visual.face_colors = np.array([*color_rgb, 255], np.uint8)
     return parts
-
-
-def robot_reach_m(model: RobotModel) -> float:
-    """Distance from the base to the farthest joint or flange at the zero configuration (m)."""
-    fk = model.fk(np.clip(np.zeros(model.dof), model.lower_limits, model.upper_limits))
-    pts = np.vstack([fk.joints_base_m, fk.T_base_flange[:3, 3]])
-    return float(np.max(np.linalg.norm(pts, axis=1)))
 
 
 def camera_pose(rng: np.random.Generator, reach_m: float, distance_m: float,

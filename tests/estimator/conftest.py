@@ -39,13 +39,25 @@ def sim_ur5_dataset(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def ur5_run(sim_ur5_dataset, tmp_path_factory):
-    """A model trained on the simulated UR5 frames (40 epochs of 6 steps at 64x53, seeded 80/20 split)."""
+    """The paper's network (m18) trained on the simulated UR5 frames (40 epochs of 6 steps at 64x53, seeded
+    80/20 split)."""
     from estimator.train import TrainConfig, train
 
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("est_runs") / "ur5_run"
-    return train(TrainConfig([str(sim_ur5_dataset)], str(out), input_width=SIZE[0], input_height=SIZE[1],
-                             epochs=40, batch_size=4, seed=0))
+    return train(TrainConfig([str(sim_ur5_dataset)], str(out), arch="m18", input_width=SIZE[0],
+                             input_height=SIZE[1], epochs=40, batch_size=4, seed=0))
+
+
+@pytest.fixture(scope="session")
+def ur5_keypoint_run(sim_ur5_dataset, tmp_path_factory):
+    """The keypoint network (the default arch) trained on the simulated UR5 frames at 96x80."""
+    from estimator.train import TrainConfig, train
+
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("est_runs") / "ur5_keypoint_run"
+    return train(TrainConfig([str(sim_ur5_dataset)], str(out), input_width=96, input_height=80, epochs=30,
+                             batch_size=4, seed=0))
 
 
 @pytest.fixture(scope="session")
@@ -66,8 +78,9 @@ def synthetic_multi(tmp_path_factory) -> Path:
 
 
 def small_config(dataset: Path, out: Path, **kw):
+    """A tiny m18 run (pass arch="keypoint" for the keypoint network)."""
     from estimator.train import TrainConfig
 
-    base = dict(input_width=SIZE[0], input_height=SIZE[1], epochs=2, batch_size=4, seed=0)
+    base = dict(arch="m18", input_width=SIZE[0], input_height=SIZE[1], epochs=2, batch_size=4, seed=0)
     base.update(kw)
     return TrainConfig([str(dataset)], str(out), **base)

@@ -1,0 +1,237 @@
+"""The keypoint arch's inference pipeline for one image: whole-image stage, crop stage, kinematic lifting.
+
+1. **Stage 1** runs the network on the whole image resized to the input size (the paper's 256x212) with
+   that image's intrinsics (``keypoint_model.camera_for_input``).
+2. **Stage 2** (``refine``) crops the full-resolution frame around stage 1's robot (its mask and keypoints,
+   padded by ``CROP_MARGIN`` and given the input's aspect ratio), resizes the crop to the input size with
+   the intrinsics that crop has (``augment.crop_warp``: an exact new pinhole camera) and runs the same
+   network on it; training crops the same way (``train.keypoint_augment``'s crop share), so the one network
+   serves both stages. Its keypoints, mapped back to full-frame pixels, and its depths replace stage 1's.
+3. **Lifting** with the robot's kinematics (``lifting.py``): with joint readings ``q``, RANSAC PnP against
+   FK(q) (``MODE_PNP``); without, joint angles and ``T_camera_base`` fitted to the keypoints and depths
+   (``MODE_FIT``), which also gives the joint angles. Where lifting fails or is off, the network's own
+   back-projected keypoints stand (``MODE_NETWORK``). ``Estimate.mode`` says which produced the figures.
+
+Pixels are full-frame pixels of the image as given (OpenCV convention); 3D is the camera's optical frame (m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import torch
+
+from labeler.camera import CameraIntrinsics
+from labeler.kinematics import RobotModel
+from labeler.robots import registry_names, robot_spec
+
+from .augment import crop_warp, warp_image, warp_points_px
+from .keypoint_model import KeypointEstimator, KeypointOutput, camera_for_input, depths_from_output
+from .lifting import MODE_FIT, MODE_PNP, fit_kinematics, pnp_with_joints, points_from_depths  # noqa: F401 (modes re-exported)
+
+MODE_NETWORK = "network"
+CROP_MARGIN = 0.15         # stage 2's box: the robot's box grown by this share of its size on every side
+MIN_CONFIDENCE = 0.5       # keypoints whose in-frame probability is below this are not used for lifting
+
+
+@dataclass
+class StageOutput:
+    """One network pass mapped to full-frame pixels: keypoints (K, 2) px, depths (K,) m, in-frame
+    probability (K,), mask probability (H, W) at the full image size, type probabilities."""
+
+    keypoints_px: np.ndarray
+    depths_m: np.ndarray
+    in_frame: np.ndarray
+    mask_prob: np.ndarray
+    type_probabilities: np.ndarray
+    box_px: tuple[int, int, int, int] | None = None     # stage 2: the crop (u0, v0, w, h), full-frame px
+
+
+@dataclass
+class Estimate:
+    """The pipeline's answer for one image (``mode``: which step produced joints and base)."""
+
+    robot: str
+    type_probabilities: dict[str, float]
+    mask_prob: np.ndarray                 # (H, W) at the image's size
+    keypoints_px: np.ndarray              # (1 + dof, 2) full-frame px, base first (the network's)
+    joints_camera_m: np.ndarray           # (dof, 3)
+    base_camera_m: np.ndarray             # (3,)
+    mode: str
+    network_joints_camera_m: np.ndarray   # the network's own, before lifting
+    network_base_camera_m: np.ndarray
+    q: np.ndarray | None = None           # joint angles: the readings (PnP) or fitted (kinematic fit)
+    T_camera_base: np.ndarray | None = None
+    reprojection_rms_px: float | None = None
+    stages: int = 1
+    crop_box_px: tuple[int, int, int, int] | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def full_from_input_px(uv_px: np.ndarray, full_size: tuple[int, int], input_size: tuple[int, int]) -> np.ndarray:
+    """Pixels of the resized input image -> pixels of the full image (pixel-centre convention)."""
+    sx, sy = input_size[0] / full_size[0], input_size[1] / full_size[1]
+    return (np.asarray(uv_px, float) + 0.5) / (sx, sy) - 0.5
+
+
+def crop_box(mask_prob: np.ndarray, keypoints_px: np.ndarray, in_frame: np.ndarray, aspect: float,
+             margin: float = CROP_MARGIN) -> tuple[int, int, int, int] | None:
+    """(u0, v0, w, h) around the mask (>= 0.5) and the in-frame keypoints, grown by ``margin`` of its size
+    per side and widened to ``aspect`` = width / height; None when there is no robot to crop on."""
+    vs, us = np.nonzero(mask_prob >= 0.5)
+    pts = [np.stack([us, vs], 1).astype(float)] if len(us) else []
+    kp = keypoints_px[in_frame >= MIN_CONFIDENCE]
+    kp = kp[np.all(np.isfinite(kp), axis=1)]
+    if len(kp):
+        pts.append(kp)
+    if not pts:
+        return None
+    pts = np.vstack(pts)
+    lo, hi = pts.min(0), pts.max(0)
+    size = np.maximum(hi - lo, 8.0) * (1 + 2 * margin)
+    if size[0] / size[1] < aspect:
+        size[0] = size[1] * aspect
+    else:
+        size[1] = size[0] / aspect
+    centre = (lo + hi) / 2
+    u0, v0 = np.round(centre - size / 2).astype(int)
+    return int(u0), int(v0), int(np.ceil(size[0])), int(np.ceil(size[1]))
+
+
+def _input_tensor(image_rgb: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(image_rgb.astype(np.float32) / 255.0).permute(2, 0, 1)[None].contiguous()
+
+
+@torch.no_grad()
+def _run(model: KeypointEstimator, image_rgb: np.ndarray, camera_in: CameraIntrinsics, robot_index: int | None
+         ) -> tuple[KeypointOutput, np.ndarray, np.ndarray]:
+    """Raw outputs, depths (K,) m for ``camera_in`` (the input image's) and the type probabilities."""
+    device = next(model.parameters()).device
+    out = model.raw(_input_tensor(image_rgb).to(device))
+    probs = torch.softmax(out.type_logits[0], 0).cpu().numpy()
+    robot = int(probs.argmax()) if robot_index is None else robot_index
+    reach = model.config.reach_of_types(torch.tensor([robot], device=device)).to(out.log_gamma.dtype)
+    fx = torch.tensor([camera_in.fx], dtype=out.log_gamma.dtype, device=device)
+    fy = torch.tensor([camera_in.fy], dtype=out.log_gamma.dtype, device=device)
+    depths = depths_from_output(out, fx, fy, reach)[0].cpu().numpy()
+    return out, depths, probs
+
+
+def stage_whole(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIntrinsics) -> StageOutput:
+    """Stage 1 on the whole image (any size: resized to the input size, intrinsics with it)."""
+    cfg = model.config
+    size = (cfg.input_width, cfg.input_height)
+    h, w = image_rgb.shape[:2]
+    small = cv2.resize(image_rgb, size, interpolation=cv2.INTER_AREA) if (w, h) != size else image_rgb
+    out, depths, probs = _run(model, small, camera_for_input(camera, size), None)
+    kp = full_from_input_px(out.keypoints_px[0].cpu().numpy(), (w, h), size)
+    mask = torch.sigmoid(out.mask_logits[0]).cpu().numpy()
+    mask_full = cv2.resize(mask, (w, h), interpolation=cv2.INTER_LINEAR) if (w, h) != size else mask
+    return StageOutput(kp, depths, torch.sigmoid(out.visibility_logits[0]).cpu().numpy(), mask_full, probs)
+
+
+def stage_crop(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIntrinsics, first: StageOutput
+               ) -> StageOutput | None:
+    """Stage 2 on a full-resolution crop placed by ``first``; None when there is nothing to crop on."""
+    cfg = model.config
+    size = (cfg.input_width, cfg.input_height)
+    box = crop_box(first.mask_prob, first.keypoints_px, first.in_frame, size[0] / size[1])
+    if box is None:
+        return None
+    cw = crop_warp(camera, box, size)
+    crop = warp_image(image_rgb, cw.warp_px, size)
+    out, depths, probs = _run(model, crop, cw.camera, int(first.type_probabilities.argmax()))
+    kp = warp_points_px(np.linalg.inv(cw.warp_px), out.keypoints_px[0].cpu().numpy())
+    return StageOutput(kp, depths, torch.sigmoid(out.visibility_logits[0]).cpu().numpy(), first.mask_prob,
+                       first.type_probabilities, box)
+
+
+_MODELS: dict[str, RobotModel] = {}
+
+
+def robot_model(robot: str) -> RobotModel | None:
+    """The registry robot's kinematic model (built once per process), None for robots not in the registry."""
+    if robot not in registry_names():
+        return None
+    if robot not in _MODELS:
+        _MODELS[robot] = RobotModel(robot_spec(robot))
+    return _MODELS[robot]
+
+
+@dataclass
+class NetworkKeypoints:
+    """The network's answer for one image after its stages: the predicted robot (of the model's
+    ``robots``), stage 1 (mask, type) and the stage whose keypoints and depths are used."""
+
+    robots: list[str]
+    robot: str
+    dof: int
+    first: StageOutput
+    used: StageOutput
+    stages: int
+    notes: list[str]
+
+    def keypoints(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(keypoints (1 + dof, 2) px, depths (1 + dof,) m, in-frame probability (1 + dof,)) of the robot."""
+        n = 1 + self.dof
+        return self.used.keypoints_px[:n], self.used.depths_m[:n], self.used.in_frame[:n]
+
+
+def network_keypoints(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIntrinsics,
+                      refine: bool = True) -> NetworkKeypoints:
+    """Stage 1 and, with ``refine``, stage 2 on one image."""
+    first = stage_whole(model, image_rgb, camera)
+    robot = model.config.robots[int(first.type_probabilities.argmax())]
+    used, stages, notes = first, 1, []
+    if refine:
+        second = stage_crop(model, image_rgb, camera, first)
+        if second is not None:
+            used, stages = second, 2
+        else:
+            notes.append("no robot found for the crop stage: whole-image keypoints kept")
+    return NetworkKeypoints(list(model.config.robots), robot, model.config.dof(robot), first, used, stages, notes)
+
+
+def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None = None, fit: bool = True) -> Estimate:
+    """Joints and base of the network's keypoints: by PnP against FK(q) with readings ``q``, else (``fit``)
+    by the kinematic fit, else (or where lifting fails or the robot is not in the registry) back-projected."""
+    robot, dof = net.robot, net.dof
+    kp, depths, in_frame = net.keypoints()
+    points = points_from_depths(camera, kp, depths)
+    est = Estimate(robot, {r: float(p) for r, p in zip(net.robots, net.first.type_probabilities)},
+                   net.first.mask_prob, kp, points[1:], points[0], MODE_NETWORK, points[1:], points[0],
+                   stages=net.stages, crop_box_px=net.used.box_px, notes=list(net.notes))
+    kin = robot_model(robot)
+    if kin is None:
+        if q is not None or fit:
+            est.notes.append(f"'{robot}' is not a registry robot: no kinematic lifting")
+        return est
+    if q is not None and np.size(q) != dof:
+        est.notes.append(f"the joint readings have {np.size(q)} values, the predicted {robot} has {dof} joints: "
+                         "readings not used")
+        q = None
+    if q is not None:
+        result = pnp_with_joints(kin, np.asarray(q, float).reshape(dof), kp, camera, in_frame,
+                                 min_confidence=MIN_CONFIDENCE)
+    elif fit:
+        result = fit_kinematics(kin, kp, camera, depths_m=depths, confidence=in_frame, min_confidence=MIN_CONFIDENCE,
+                                max_evaluations=100)
+    else:
+        return est
+    if not result.ok:
+        est.notes.append(f"{result.mode} failed ({result.reason}): the network's keypoints kept")
+        return est
+    est.joints_camera_m, est.base_camera_m = result.joints_camera_m, result.base_camera_m
+    est.mode, est.q, est.T_camera_base = result.mode, result.q, result.T_camera_base
+    est.reprojection_rms_px = result.reprojection_rms_px
+    est.notes += list(result.warnings)
+    return est
+
+
+def estimate(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIntrinsics, q: np.ndarray | None = None,
+             refine: bool = True, fit: bool = True) -> Estimate:
+    """The whole pipeline on one RGB image (uint8, H x W x 3) taken with ``camera`` (intrinsics of that
+    image's size). ``q``: joint readings of the predicted robot (radians, registry order), if logged."""
+    return lift(network_keypoints(model, image_rgb, camera, refine), camera, q, fit)

@@ -297,6 +297,9 @@ class ArmDataset(torch.utils.data.Dataset):
         rgb, mask = self.load(index)
         it = self.items[index]
         ts = training_sample_of(rgb, mask, self.input_camera(index), it.sample)
+        # the labelled pixels are the full image's: to the input image's (pixel-centre convention)
+        scale = np.array(self.size, float) / it.image_size
+        ts.keypoints_px = (ts.keypoints_px + 0.5) * scale - 0.5
         rotation = np.eye(3)
         if self.augment is not None:
             rng = np.random.default_rng([self.seed, self.epoch, index])

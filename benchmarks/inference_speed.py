@@ -105,7 +105,7 @@ torch.set_num_threads({threads!r})
 def steady(log):
     rows = log[1:] or log
     return sum(r["images_per_s"] for r in rows) / len(rows)
-common = dict(input_width=w, input_height=h, epochs=epochs, batch_size=16, val_fraction=0.0, device=device)
+common = dict(arch="m18", input_width=w, input_height=h, epochs=epochs, batch_size=16, val_fraction=0.0, device=device)
 full = train(TrainConfig([str(tmp / "ds")], str(tmp / f"full{{w}}"), **common))
 rows = [{{"size": f"{{w}}x{{h}}", "mode": "full training", "images_per_s": steady(full.log)}}]
 for cache in (False, True):

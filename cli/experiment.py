@@ -148,11 +148,12 @@ def subset_datasets(sources: list[Path], count: int | None, out: Path, seed: int
 
 def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = None, transfer: bool = False,
               feature_cache: bool = True, input_size=(128, 106), seed: int = 0, val_split: str = "recording",
-              progress=None) -> dict:
-    """One training run; returns its final log row plus wall time, the split and its protocol."""
+              progress=None, arch: str = "m18") -> dict:
+    """One training run (the paper's network unless ``arch`` says otherwise: this is its reproduction);
+    returns its final log row plus wall time, the split and its protocol."""
     from estimator.train import TrainConfig, train
 
-    config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), epochs=epochs,
+    config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), epochs=epochs, arch=arch,
                          input_width=input_size[0], input_height=input_size[1], seed=seed, val_split=val_split,
                          base_run=str(base) if base else None, transfer=transfer, feature_cache=feature_cache)
     t = time.perf_counter()

@@ -17,14 +17,17 @@ from dataclasses import dataclass
 import torch
 from torch.nn import functional as F
 
-from .keypoint_model import KeypointOutput, backproject, depths_from_output, log_gamma_from_depth
+from .keypoint_model import KeypointOutput, backproject, cell_centres_px, depths_from_output, log_gamma_from_depth
 from .losses import mask_loss, type_loss
 
-TERMS = ("keypoints_2d", "root_depth", "relative_depth", "points_3d", "visibility", "mask", "type")
+TERMS = ("heatmap", "keypoints_2d", "root_depth", "relative_depth", "points_3d", "visibility", "mask", "type")
+HEATMAP_SIGMA_CELLS = 1.0   # the heatmap target's Gaussian width, in heatmap cells
 
 
 @dataclass
 class KeypointLossWeights:
+    heatmap: float = 0.2           # KL divergence of the spatial softmax from a Gaussian at the keypoint (DREAM's
+                                   # heatmap supervision: fast early learning, the L1 term gives the sub-pixel)
     keypoints_2d: float = 10.0     # L1 on integral 2D keypoints / input diagonal
     root_depth: float = 1.0        # L1 on log z_base
     relative_depth: float = 1.0    # L1 in reach units
@@ -38,6 +41,26 @@ def _masked_mean(per_keypoint: torch.Tensor, weight: torch.Tensor) -> torch.Tens
     """Mean over each image's weighted keypoints (images without any count 0), then over the batch."""
     weight = weight.to(per_keypoint.dtype)
     return ((per_keypoint * weight).sum(1) / weight.sum(1).clamp(min=1.0)).mean()
+
+
+def heatmap_target_log(true_px: torch.Tensor, shape: tuple[int, int], stride: int,
+                       sigma_cells: float = HEATMAP_SIGMA_CELLS) -> torch.Tensor:
+    """(B, K, h, w) log of the normalised Gaussian target around (B, K, 2) input pixels on heatmap cells."""
+    h, w = shape
+    sigma = stride * sigma_cells
+    du = (cell_centres_px(w, stride, true_px.device, true_px.dtype) - true_px[..., :1]) / sigma   # (B, K, w)
+    dv = (cell_centres_px(h, stride, true_px.device, true_px.dtype) - true_px[..., 1:]) / sigma   # (B, K, h)
+    log_t = -0.5 * (dv[..., :, None] ** 2 + du[..., None, :] ** 2)
+    return log_t - torch.logsumexp(log_t.flatten(2), dim=-1)[..., None, None]
+
+
+def heatmap_loss(heatmap_logits: torch.Tensor, true_px: torch.Tensor, valid: torch.Tensor, stride: int
+                 ) -> torch.Tensor:
+    """KL(target || softmax) of each valid keypoint's heatmap (nats), 0 when the softmax is the target."""
+    log_t = heatmap_target_log(true_px, heatmap_logits.shape[-2:], stride).flatten(2)
+    log_p = torch.log_softmax(heatmap_logits.flatten(2), dim=-1)
+    kl = (log_t.exp() * (log_t - log_p)).sum(-1)
+    return _masked_mean(kl, valid)
 
 
 def keypoints_2d_loss(keypoints_px: torch.Tensor, true_px: torch.Tensor, valid: torch.Tensor,
@@ -84,7 +107,9 @@ def keypoint_loss(out: KeypointOutput, targets: dict[str, torch.Tensor],
     uv = out.keypoints_px if offset is None else out.keypoints_px + offset
     points_pred = backproject(uv, z, K_input)
     visibility = F.binary_cross_entropy_with_logits(out.visibility_logits, valid.float(), reduction="none")
+    stride = max(1, round(width / out.heatmap_logits.shape[-1]))
     terms = {
+        "heatmap": heatmap_loss(out.heatmap_logits, targets["keypoints_px"], valid, stride),
         "keypoints_2d": keypoints_2d_loss(out.keypoints_px, targets["keypoints_px"], valid, (width, height)),
         "root_depth": root_depth_loss(out.log_gamma, points[:, 0, 2], K_input, reach),
         "relative_depth": relative_depth_loss(out.relative_depth, points, reach, present),

@@ -71,7 +71,8 @@ def frame_number(path: Path) -> int | None:
     return int(found[-1]) if found else None
 
 
-def camera_for_image(camera: CameraIntrinsics, size: tuple[int, int], warn_once) -> CameraIntrinsics:
+def camera_for_image(camera: CameraIntrinsics, size: tuple[int, int], warn_once, path: Path | None = None
+                     ) -> CameraIntrinsics:
     """``camera`` for an image of ``size`` (w, h): itself, or scaled when only the resolution differs;
     InputError when the aspect ratio differs (the intrinsics cannot describe that image)."""
     w, h = size
@@ -79,7 +80,7 @@ def camera_for_image(camera: CameraIntrinsics, size: tuple[int, int], warn_once)
         return camera
     if abs(w / h - camera.width / camera.height) > 0.01:
         raise InputError(f"the image is {w}x{h}, the camera {camera.width}x{camera.height} (another aspect "
-                         "ratio): pass --camera with this image's intrinsics")
+                         "ratio): pass --camera with this image's intrinsics", path=path)
     warn_once(f"scaled{w}x{h}", f"images are {w}x{h}, the camera is {camera.width}x{camera.height}: using the "
                                 "camera scaled to the image")
     return camera.scaled(w / camera.width)
@@ -164,7 +165,7 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
         for k, path in enumerate(images):
             rgb = read_image_rgb(path)
             h, w = rgb.shape[:2]
-            cam = camera_for_image(camera, (w, h), warn_once)
+            cam = camera_for_image(camera, (w, h), warn_once, path)
             frame = frame_number(path)
             q = readings.get(frame) if frame is not None else None
             notes = []

@@ -47,12 +47,21 @@ def assert_clean_failure(result, *words: str, code: int = 2):
     return lines[0]
 
 
-def test_train_writes_the_run_folder(run):
+def test_train_writes_the_run_folder(run, data, tmp_path):
     for name in ("checkpoint.pt", "config.json", "log.csv", "loss_curves.png"):
         assert (run / name).stat().st_size > 0
     header = (run / "log.csv").read_text().splitlines()[0].split(",")
-    for column in ("train_mask", "train_joints", "train_base", "train_type", "val_total", "lr", "images_per_s"):
+    for column in ("train_mask", "train_keypoints_2d", "train_root_depth", "train_points_3d", "train_type",
+                   "val_total", "val_joints", "lr", "images_per_s"):
         assert column in header
+    assert json.loads((run / "config.json").read_text())["model"]["arch"] == "keypoint"    # the default
+    result = runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "m18"), "--arch", "m18",
+                                 "--epochs", "1", *SMALL])
+    assert result.exit_code == 0, result.output
+    header = (tmp_path / "m18" / "log.csv").read_text().splitlines()[0].split(",")
+    assert "train_joints" in header and "train_base" in header
+    bad = runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "x"), "--arch", "resnet", *SMALL])
+    assert bad.exit_code == 2 and "'resnet' is not one of 'keypoint'" in bad.output and not (tmp_path / "x").exists()
 
 
 def test_evaluate_predict_and_export_through_the_cli(run, data, tmp_path):
@@ -200,9 +209,16 @@ def test_images_of_another_size_are_resized_with_one_warning(run, data, tmp_path
     assert result.exit_code == 0, result.output
     warnings = [line for line in result.output.splitlines() if line.startswith("warning:")]
     assert len(warnings) == 1 and "80x60" in warnings[0] and "64x53" in warnings[0], result.output
+    # another aspect ratio: the training camera cannot describe these images, so predict asks for theirs
     result = runner.invoke(app, ["predict", str(run), str(data["ur5_big"] / "rgb"), "--out", str(tmp_path / "p")])
+    assert_clean_failure(result, "80x60", "--camera")
+    assert not (tmp_path / "p").exists()
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps(json.loads((data["ur5_big"] / "dataset.json").read_text())["camera"]))
+    result = runner.invoke(app, ["predict", str(run), str(data["ur5_big"] / "rgb"), "--out", str(tmp_path / "p"),
+                                 "--camera", str(camera)])
     assert result.exit_code == 0, result.output
-    assert sum("80x60, the model" in line for line in result.output.splitlines()) == 1
+    assert len(list((tmp_path / "p").glob("*.json"))) == 5
 
 
 def test_corrupt_checkpoint_is_refused(run, data, tmp_path):

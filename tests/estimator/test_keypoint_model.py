@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from estimator.keypoint_losses import TERMS, keypoint_loss
+from estimator.keypoint_losses import TERMS, heatmap_target_log, keypoint_loss
 from estimator.keypoint_model import (KeypointNet, KeypointNetConfig, KeypointOutput, backproject,
                                       camera_for_input, depths_from_output,
                                       keypoints_3d, log_gamma_from_depth, project,
@@ -242,7 +242,8 @@ def _loss_case():
     targets = {"keypoints_px": project(points, K), "keypoint_valid": valid, "keypoint_present": present,
                "points_camera_m": points, "K_input": K, "mask": mask, "type": type_index, "reach_m": reach}
     out = _output_from_truth(points, K, reach, 2, size, type_index)._replace(
-        mask_logits=torch.where(mask, 30.0, -30.0), visibility_logits=torch.where(valid, 30.0, -30.0))
+        mask_logits=torch.where(mask, 30.0, -30.0), visibility_logits=torch.where(valid, 30.0, -30.0),
+        heatmap_logits=heatmap_target_log(targets["keypoints_px"], (27, 32), 4))
     return out, targets
 
 
@@ -253,6 +254,7 @@ def test_every_loss_term_is_zero_at_the_truth_and_positive_off_it():
     for name in TERMS:
         assert terms[name] < 1e-5, name
     wrong = {
+        "heatmap": out._replace(heatmap_logits=torch.roll(out.heatmap_logits, 2, dims=-1)),
         "keypoints_2d": out._replace(keypoints_px=out.keypoints_px + 2.0),
         "root_depth": out._replace(log_gamma=out.log_gamma + 0.1),
         "relative_depth": out._replace(relative_depth=out.relative_depth + 0.1),

@@ -1,0 +1,228 @@
+"""The keypoint arch end to end: targets that stay true through augmentation, training and reloading,
+transfer to a robot with more joints, the pipeline's pixel bookkeeping, and ``predict`` with another camera
+and with joint readings."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from estimator.checkpoint import load_run
+from estimator.data import ArmDataset, collate, load_datasets
+from estimator.keypoint_model import KeypointEstimator, camera_for_input
+from estimator.pipeline import crop_box, full_from_input_px
+from estimator.predict import frame_number, predict_images
+from estimator.train import keypoint_augment, model_outputs, train
+from estimator.transfer import FeatureCache, HeadsOnly, freeze_for_transfer, is_trainable_in_transfer, \
+    trainable_prefixes, transfer_model
+from labeler.camera import CameraIntrinsics, preset, project_points
+from labeler.errors import InputError
+from labeler.session import read_joint_readings
+
+from .conftest import small_config
+
+
+def _dataset(path, augment=None, size=(96, 80)):
+    data = load_datasets([path])
+    robots = sorted(data.robots)
+    reach = {r: 0.9 for r in robots}
+    n = max(len(j) for j in data.robots.values())
+    return ArmDataset(data.items, robots, n, size, augment, seed=3, reach_m=reach)
+
+
+def test_keypoint_targets_stay_true_through_every_augmentation(sim_ur5_dataset):
+    ds = _dataset(sim_ur5_dataset, keypoint_augment(crop_probability=0.5))
+    checked = 0
+    for epoch in range(4):
+        ds.set_epoch(epoch)
+        for i in range(0, len(ds), 3):
+            row = ds[i]
+            K = row["K_input"].double().numpy()
+            cam = CameraIntrinsics(96, 80, K[0, 0], K[1, 1], K[0, 2], K[1, 2], tuple(row["distortion"][:5].tolist()))
+            pts = row["points_camera_m"].double().numpy()
+            valid = row["keypoint_valid"].numpy()
+            uv = project_points(cam, pts)
+            assert np.allclose(uv[valid], row["keypoints_px"].numpy()[valid], atol=1e-3)
+            # the 3D targets turned with the camera: joints and base are the keypoints' rows
+            assert torch.allclose(row["base"], row["points_camera_m"][0], atol=1e-5)
+            assert torch.allclose(row["joints"], row["points_camera_m"][1:7], atol=1e-5)
+            # a valid keypoint lies on the image; the true depth is unchanged by a turn about z
+            assert np.all((uv[valid] > -0.5) & (uv[valid] < (95.5, 79.5)))
+            z0 = np.asarray(ds.items[i].sample.base_camera_m)[2]
+            assert abs(pts[0, 2] - z0) < 1e-5
+            checked += int(valid.sum())
+    assert checked > 100
+
+
+def test_keypoint_run_trains_and_reloads(ur5_keypoint_run):
+    result = ur5_keypoint_run
+    assert result.log[-1]["train_total"] < 0.6 * result.log[0]["train_total"]
+    model, meta = load_run(result.run_dir)
+    assert isinstance(model, KeypointEstimator) and meta["arch"] == "keypoint"
+    assert model.config.input_width == 96 and model.config.reach_m["ur5"] > 0.8
+    x = torch.rand(1, 3, 80, 96)
+    K = torch.as_tensor(camera_for_input(preset("kinect_v2"), (96, 80)).K, dtype=torch.float32)[None]
+    a = model_outputs(model, (x,), {"K_input": K})
+    b = model_outputs(result.model.eval(), (x,), {"K_input": K})
+    for u, v in zip(a, b):
+        assert torch.allclose(u, v, atol=1e-5)
+
+
+def test_validation_of_the_keypoint_run_beats_the_training_mean_on_its_frames(ur5_keypoint_run):
+    # one recording: frame split (not held-out); the model must at least have learnt its frames' geometry
+    last, base = ur5_keypoint_run.log[-1], ur5_keypoint_run.meta["val_baseline"]
+    assert last["val_joint_error_median_cm"] < base["joint_error_median_cm"]
+
+
+def test_transfer_of_the_keypoint_arch_adds_keypoints_and_trains_only_the_heads(ur5_keypoint_run, synthetic_iiwa,
+                                                                                  tmp_path):
+    base, _ = load_run(ur5_keypoint_run.run_dir)
+    model = transfer_model(base, {"iiwa": [f"j{i}" for i in range(7)]}, reach_m={"iiwa": 1.2})
+    assert model.config.robots == ["ur5", "iiwa"] and model.config.n_keypoints == 8
+    assert model.net.heatmap_head.out_channels == 8
+    assert torch.equal(model.net.heatmap_head.weight[7], base.net.heatmap_head.weight[6])   # copied wrist
+    assert torch.equal(model.net.stem[0].weight, base.net.stem[0].weight)
+    trainable = freeze_for_transfer(model)
+    assert trainable and all(n.startswith(trainable_prefixes(model)) for n in trainable)
+    assert not model.net.stem[0].weight.requires_grad
+
+    result = train(small_config(synthetic_iiwa, tmp_path / "t", epochs=2, base_run=str(ur5_keypoint_run.run_dir),
+                                transfer=True))
+    new, _ = load_run(result.run_dir)
+    old = base.state_dict()
+    for k, v in new.state_dict().items():
+        if not is_trainable_in_transfer(k, trainable_prefixes(new)):
+            assert torch.equal(v, old[k]), f"frozen {k} changed"
+    assert result.meta["arch"] == "keypoint" and "feature cache" in " ".join(result.notes)
+
+
+def test_cached_and_uncached_keypoint_transfer_give_the_same_loss(ur5_keypoint_run, synthetic_iiwa, tmp_path):
+    from estimator.keypoint_losses import keypoint_loss
+
+    base, _ = load_run(ur5_keypoint_run.run_dir)
+    model = transfer_model(base, {"iiwa": [f"j{i}" for i in range(7)]}, reach_m={"iiwa": 1.2}).eval()
+    freeze_for_transfer(model)
+    data = load_datasets([synthetic_iiwa])
+    ds = ArmDataset(data.items, model.config.robots, 7, (96, 80), reach_m=model.config.reach_m)
+    cache = FeatureCache(model, ds, torch.device("cpu"), 64.0, tmp_path / "c")
+    feats, targets = cache.batch([0, 3, 5])
+    batch = collate([ds[i] for i in (0, 3, 5)])
+    with torch.no_grad():
+        cached = keypoint_loss(HeadsOnly(model)(*feats), targets)["total"]
+        full = keypoint_loss(model.net(batch.pop("image")), batch)["total"]
+    assert torch.allclose(cached, full, atol=1e-5)
+    cache.close()
+
+
+def test_full_from_input_px_inverts_the_resize():
+    cam = preset("kinect_v2")
+    size = (256, 212)
+    pts = np.array([[0.1, -0.2, 2.0], [-0.5, 0.3, 1.5]])
+    full = project_points(CameraIntrinsics(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy), pts)
+    small = project_points(camera_for_input(CameraIntrinsics(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy),
+                                            size), pts)
+    assert np.allclose(full_from_input_px(small, (cam.width, cam.height), size), full, atol=1e-9)
+
+
+def test_crop_box_holds_the_robot_with_the_input_aspect():
+    mask = np.zeros((424, 512))
+    mask[100:200, 300:340] = 1.0
+    kp = np.array([[310.0, 90.0], [330.0, 210.0], [np.nan, np.nan]])
+    u0, v0, w, h = crop_box(mask, kp, np.array([0.9, 0.9, 0.9]), 256 / 212)
+    assert abs(w / h - 256 / 212) < 0.02
+    assert u0 <= 300 and v0 <= 90 and u0 + w >= 340 and v0 + h >= 210
+    assert crop_box(np.zeros((10, 10)), np.full((2, 2), np.nan), np.zeros(2), 1.0) is None
+
+
+def test_frame_number_is_the_last_number_in_the_name(tmp_path):
+    assert frame_number(tmp_path / "000123.png") == 123
+    assert frame_number(tmp_path / "cam2_frame_0042.jpg") == 42
+    assert frame_number(tmp_path / "robot.png") is None
+
+
+def test_joint_readings_file_errors_name_the_file_and_line(tmp_path):
+    path = tmp_path / "joints.csv"
+    path.write_text("frame,q0,q1\n0,0.1,0.2\n1,0.3,x\n")
+    with pytest.raises(InputError, match="line 3.*not a number"):
+        read_joint_readings(path, 2)
+    path.write_text("frame,stamp,q0,q1\n4,0.5,0.1,0.2\n")
+    assert np.allclose(read_joint_readings(path, 2)[4], [0.1, 0.2])
+
+
+# ------------------------------------------------------------------------------------------ predict
+
+@pytest.fixture(scope="module")
+def two_camera_scene(tmp_path_factory):
+    """One simulated UR5 scene seen by the Kinect v2 and by a 384x318 camera with the same lens (its images:
+    the Kinect's through augment.crop_warp of the whole frame, which is exactly what that camera sees)."""
+    import cv2
+
+    from estimator.augment import crop_warp, warp_image
+    from labeler.simulate.recorder import SimulateConfig, simulate_session
+
+    root = tmp_path_factory.mktemp("two_cams")
+    cam = preset("kinect_v2")
+    simulate_session(SimulateConfig(robot="ur5", frames=2, seed=1, camera=cam, capture=False, kinect=None,
+                                    workers=0), root / "kinect")
+    cw = crop_warp(cam, (0, 0, cam.width, cam.height), (384, 318))
+    (root / "small" / "session" / "rgb").mkdir(parents=True)
+    for path in sorted((root / "kinect" / "session" / "rgb").glob("*.png")):
+        image = cv2.imread(str(path))
+        cv2.imwrite(str(root / "small" / "session" / "rgb" / path.name), warp_image(image, cw.warp_px, (384, 318)))
+    return {"kinect": (root / "kinect", cam), "small": (root / "small", cw.camera)}
+
+
+def test_predict_with_two_cameras_gives_the_same_3d(ur5_keypoint_run, two_camera_scene, tmp_path):
+    records = {}
+    for name, (folder, cam) in two_camera_scene.items():
+        records[name] = predict_images(ur5_keypoint_run.run_dir, [folder / "session" / "rgb"], tmp_path / name, cam,
+                                       fit=False)
+    for a, b in zip(records["kinect"], records["small"]):
+        assert np.linalg.norm(np.subtract(a["base_camera_m"], b["base_camera_m"])) < 0.03
+        assert np.max(np.linalg.norm(np.subtract(a["joints_camera_m"], b["joints_camera_m"]), axis=1)) < 0.05
+        # and the wrong camera (the Kinect's for the small images) is refused or scaled, never silently used
+    wrong = predict_images(ur5_keypoint_run.run_dir, [two_camera_scene["small"][0] / "session" / "rgb"],
+                           tmp_path / "wrong", two_camera_scene["kinect"][1], fit=False)
+    assert wrong[0]["camera"]["width"] == 384
+
+
+def test_predict_camera_focal_length_scales_depth_and_keeps_rays(ur5_keypoint_run, two_camera_scene, tmp_path):
+    # the same image through a lens of twice the focal length: the robot (same apparent size) is twice as far,
+    # its depth extent (relative depths in robot-size units) unchanged, every ray at half the angle
+    folder, kinect = two_camera_scene["kinect"]
+    cam = CameraIntrinsics(kinect.width, kinect.height, kinect.fx, kinect.fy, kinect.cx, kinect.cy)
+    long = CameraIntrinsics(cam.width, cam.height, 2 * cam.fx, 2 * cam.fy, cam.cx, cam.cy)
+    a = predict_images(ur5_keypoint_run.run_dir, [folder / "session" / "rgb"], tmp_path / "a", cam, fit=False)
+    b = predict_images(ur5_keypoint_run.run_dir, [folder / "session" / "rgb"], tmp_path / "b", long, fit=False)
+    for ra, rb in zip(a, b):
+        pa = np.array([ra["base_camera_m"]] + ra["joints_camera_m"])
+        pb = np.array([rb["base_camera_m"]] + rb["joints_camera_m"])
+        assert np.isclose(pb[0, 2], 2 * pa[0, 2], rtol=1e-4)
+        assert np.allclose(pb[:, 2] - pb[0, 2], pa[:, 2] - pa[0, 2], atol=1e-4)
+        assert np.allclose(pb[:, :2] / pb[:, 2:], pa[:, :2] / pa[:, 2:] / 2, atol=1e-5)
+        assert ra["mode"] == rb["mode"] == "network"
+
+
+def test_predict_with_joint_readings_lifts_by_pnp(ur5_keypoint_run, sim_ur5_dataset, tmp_path):
+    # the training session's own frames: the network has learnt them, so its keypoints are good enough
+    source = load_datasets([sim_ur5_dataset]).items[0]
+    session = next(p for p in (sim_ur5_dataset.parent / "ur5").iterdir() if (p / "joints.csv").is_file())
+    images = sorted((session / "rgb").glob("*.png"))[:4]
+    lines = (session / "joints.csv").read_text().splitlines()
+    kept = [lines[0]] + [row for row in lines[1:] if int(row.split(",")[0]) != frame_number(images[-1])]
+    (tmp_path / "joints.csv").write_text("\n".join(kept) + "\n")
+    records = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "out", joints=tmp_path / "joints.csv")
+    assert source.sample.robot == "ur5"
+    readings = read_joint_readings(tmp_path / "joints.csv", 6)
+    lifted = [r for r in records if r["mode"] == "pnp+joints"]
+    assert lifted, [r["notes"] for r in records]
+    for r in lifted:
+        assert np.allclose(r["q"], readings[r["frame"]]) and r["q_source"] == "joint readings"
+        assert np.asarray(r["T_camera_base"]).shape == (4, 4)
+    last = records[-1]
+    assert last["mode"] != "pnp+joints" and any("no joint readings" in n for n in last["notes"])
+    saved = json.loads((tmp_path / "out" / f"{images[0].stem}.json").read_text())
+    assert saved["mode"] == records[0]["mode"]

@@ -101,31 +101,83 @@ def read_dataset(path: str | Path) -> Dataset:
     return Dataset(path, meta, samples)
 
 
+def current_umask() -> int:
+    """The process's umask (read by setting and restoring it)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (no-op where directories cannot be opened, e.g. Windows)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one step (Linux renameat2 RENAME_EXCHANGE); False where that is not available."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
 @contextlib.contextmanager
 def atomic_folder(out: str | Path, overwrite: bool = False):
-    """Yield a temporary folder beside ``out``; on success it replaces ``out``, on error it is removed."""
+    """Yield a temporary folder beside ``out``; on success it replaces ``out``, on error it is removed.
+
+    The folder gets the mode the umask gives (0755 under umask 022). An existing ``out`` is swapped with the
+    new one in one step where the system can (Linux), else renamed aside and put back if the new one cannot
+    take its place; it is removed only once the new one is in place.
+    """
     out = Path(out)
     if out.exists() and not overwrite:
         raise InputError("output already exists (use --overwrite to replace it)", path=out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
+        os.chmod(tmp, 0o777 & ~current_umask())
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if out.exists():
+    if out.exists() and out.is_dir() and not out.is_symlink() and _exchange(tmp, out):
+        shutil.rmtree(tmp, ignore_errors=True)          # tmp now holds the old output
+    elif out.exists():
         old = out.with_name(f".{out.name}.old-{os.getpid()}")
         os.replace(out, old)
-        os.replace(tmp, out)
+        try:
+            os.replace(tmp, out)
+        except BaseException:
+            os.replace(old, out)
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
         shutil.rmtree(old, ignore_errors=True) if old.is_dir() else old.unlink()
     else:
         os.replace(tmp, out)
+    _fsync_dir(out.parent)
 
 
 @contextlib.contextmanager
 def atomic_file(out: str | Path, overwrite: bool = True):
-    """Yield a temporary path beside file ``out``, renamed to ``out`` on success, removed on error."""
+    """Yield a temporary path beside file ``out``, renamed to ``out`` on success, removed on error.
+
+    The file gets the mode the umask gives (0644 under umask 022) and is flushed to disk (fsync, then the
+    folder) before and after the rename, so a checkpoint or calibration survives a power loss whole.
+    """
     out = Path(out)
     if out.exists() and not overwrite:
         raise InputError("output already exists (use --overwrite to replace it)", path=out)
@@ -134,10 +186,14 @@ def atomic_file(out: str | Path, overwrite: bool = True):
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, 0o666 & ~current_umask())
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     os.replace(tmp, out)
+    _fsync_dir(out.parent)
 
 
 def link_or_copy(src: Path, dst: Path) -> None:

@@ -147,6 +147,16 @@ def _fmt(value, share: bool) -> str:
     return f"{100 * value:.1f} %" if share else f"{value:.2f}"
 
 
+def cell(metrics: dict, path: tuple[str, ...], share: bool) -> str:
+    """A table cell: median [95 % interval] (baseline), or '-'."""
+    f = figure(metrics, path)
+    if not f:
+        return "-"
+    lo, hi = f["ci95"]
+    text = f"{_fmt(f['median'], share)} [{_fmt(lo, share)}, {_fmt(hi, share)}]"
+    return text + (f" ({_fmt(f['baseline'], share)})" if f.get("baseline") is not None else "")
+
+
 def report(results: dict) -> str:
     lines = ["# Generalization to unseen placements, rooms and camera models", "",
              "Produced by `.venv/bin/python benchmarks/generalization.py " + " ".join(results["argv"]) + "`. "
@@ -159,17 +169,7 @@ def report(results: dict) -> str:
         lines += [f"## {label}", "", "| figure | " + " | ".join(f"{r['arch']}, N={r['placements']}" for r in cols)
                   + " |", "|---|" + "---|" * len(cols)]
         for name, path, share in ROWS:
-            cells = []
-            for r in cols:
-                f = figure(r["tests"][test], path)
-                if not f:
-                    cells.append("-")
-                    continue
-                lo, hi = f["ci95"]
-                text = f"{_fmt(f['median'], share)} [{_fmt(lo, share)}, {_fmt(hi, share)}]"
-                if f.get("baseline") is not None:
-                    text += f" ({_fmt(f['baseline'], share)})"
-                cells.append(text)
+            cells = [cell(r["tests"][test], path, share) for r in cols]
             if any(c != "-" for c in cells):
                 lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("| training: images / epochs / steps | " + " | ".join(

@@ -60,6 +60,14 @@ def test_train_writes_the_run_folder(run, data, tmp_path):
     assert result.exit_code == 0, result.output
     header = (tmp_path / "m18" / "log.csv").read_text().splitlines()[0].split(",")
     assert "train_joints" in header and "train_base" in header
+    result = runner.invoke(app, ["predict", str(tmp_path / "m18"), str(data["ur5"] / "rgb"), "--out",
+                                 str(tmp_path / "m18_pred")])
+    assert result.exit_code == 0, result.output
+    record = json.loads(sorted((tmp_path / "m18_pred").glob("*.json"))[0].read_text())
+    assert len(record["joints_camera_m"]) == 6 and "mode" not in record
+    assert_clean_failure(runner.invoke(app, ["predict", str(tmp_path / "m18"), str(data["ur5"] / "rgb"), "--out",
+                                             str(tmp_path / "m18_j"), "--joints", str(tmp_path / "none.csv")]),
+                         "--joints", "m18")
     bad = runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "x"), "--arch", "resnet", *SMALL])
     assert bad.exit_code == 2 and "'resnet' is not one of 'keypoint'" in bad.output and not (tmp_path / "x").exists()
 

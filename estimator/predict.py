@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from labeler.camera import CameraIntrinsics
-from labeler.dataset import atomic_folder
+from labeler.dataset import atomic_folder, write_image
 from labeler.errors import InputError
 
 from .checkpoint import load_run
@@ -125,7 +125,7 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
             mask_prob = torch.sigmoid(mask_logits[0]).cpu().numpy()
             mask_full = cv2.resize(mask_prob, (w, h), interpolation=cv2.INTER_LINEAR) >= 0.5
             name = path.stem
-            cv2.imwrite(str(tmp / f"{name}_mask.png"), mask_full.astype(np.uint8) * 255)
+            write_image(tmp / f"{name}_mask.png", mask_full.astype(np.uint8) * 255)
             write_png(tmp / f"{name}_overlay.png",
                       draw_overlay(rgb, camera, mask_prob, joints_m, base_m, caption=f"{robot} ({probs.max():.2f})"))
             record = {
@@ -177,9 +177,7 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
             notes += est.notes
             name = path.stem
             mask_full = est.mask_prob >= 0.5
-            ok = cv2.imwrite(str(tmp / f"{name}_mask.png"), mask_full.astype(np.uint8) * 255)
-            if not ok:
-                raise InputError("cannot write the mask image", path=tmp / f"{name}_mask.png")
+            write_image(tmp / f"{name}_mask.png", mask_full.astype(np.uint8) * 255)
             prob = est.type_probabilities[est.robot]
             write_png(tmp / f"{name}_overlay.png",
                       draw_overlay(rgb, cam, est.mask_prob, est.joints_camera_m, est.base_camera_m,

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from labeler.camera import CameraIntrinsics, project_points  # noqa: E402
-from labeler.dataset import atomic_file  # noqa: E402
+from labeler.dataset import atomic_file, write_image  # noqa: E402
 
 from .losses import TERMS  # noqa: E402
 from .metrics import FIGURES, PERCENT_FIGURES  # noqa: E402
@@ -147,8 +147,7 @@ def draw_overlay(image_rgb: np.ndarray, camera: CameraIntrinsics, mask_prob: np.
 
 def write_png(path: Path, image_bgr: np.ndarray) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), image_bgr):
-        raise OSError(f"{path}: cannot write image")
+    write_image(path, image_bgr)
 
 
 GROUP_FIGURES = ("mask_iou", "mask_pixel_accuracy", "type_accuracy", "joint_error_median_cm",

@@ -205,6 +205,15 @@ def link_or_copy(src: Path, dst: Path) -> None:
         shutil.copy2(src, dst)
 
 
+def write_image(path: str | Path, image: np.ndarray, params: list[int] | None = None) -> None:
+    """cv2.imwrite that fails loudly: InputError naming the file when it cannot be written."""
+    path = Path(path)
+    ok = cv2.imwrite(str(path), image, params or [])
+    if not ok:
+        raise InputError("cannot write image (missing folder, no permission, full disk or unknown extension)",
+                         path=path)
+
+
 def write_mask(path: Path, mask: np.ndarray) -> None:
     """8-bit PNG, 255 robot, 0 not robot."""
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from .camera import CameraIntrinsics
-from .dataset import Sample, atomic_folder, link_or_copy, write_dataset_files, write_mask
+from .dataset import Sample, atomic_folder, link_or_copy, write_dataset_files, write_image, write_mask
 from .errors import InputError
 from .label import DEFAULT_OCCLUSION_MARGIN_M, label_frame, point_visibility
 from .robots import RobotSpec
@@ -147,7 +147,7 @@ def label_chunk(job: _Job, context: _Context) -> tuple[list[dict], list[tuple[in
             over = draw_label_overlay(rgb, label.mask, label.joints_px, label.joint_visibility, label.base_px)
             path = job.out / ".overlays" / stem
             path.parent.mkdir(parents=True, exist_ok=True)
-            cv2.imwrite(str(path), cv2.cvtColor(over, cv2.COLOR_RGB2BGR))
+            write_image(path, cv2.cvtColor(over, cv2.COLOR_RGB2BGR))
         samples.append(Sample(
             id=f"{job.session_name}/{frame.index:06d}", robot=job.robot.name, rgb=f"rgb/{stem}",
             depth=f"depth/{stem}" if frame.depth is not None else None, mask=f"mask/{stem}",

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import CameraIntrinsics
+from ..dataset import write_image
 from ..errors import InputError
 from ..kinematics import RobotModel
 from ..session import Session, load_session, read_rgb
@@ -289,6 +290,6 @@ def write_overlays(run: CalibrationRun, out: str | Path, overwrite: bool = True)
                                                reasons.get(frame.index, "not used"))
             img = draw_overlay(rgb, None if det is None or det.reason else det.uv_px, pred, cam, T_cm, axis_m,
                                text, rejected=frame.index in reasons)
-            cv2.imwrite(str(tmp / f"{frame.index:06d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+            write_image(tmp / f"{frame.index:06d}.png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
             n += 1
     return n

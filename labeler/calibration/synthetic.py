@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..dataset import write_image
 from ..camera import CameraIntrinsics, in_image, project_points, undistorted_rays
 from ..kinematics import RobotModel
 from ..transforms import look_at, make_transform, matrix_from_rotvec, transform_points
@@ -151,7 +152,7 @@ def write_capture(folder: str | Path, scene: Scene, qs: np.ndarray, images: list
     rows = []
     for i, q in enumerate(qs):
         image = images[i] if images is not None else render_marker_image(scene, scene.robot.fk(q).T_base_flange)
-        cv2.imwrite(str(folder / "rgb" / f"{i:06d}.png"), image)
+        write_image(folder / "rgb" / f"{i:06d}.png", image)
         rows.append(f"{i}," + ",".join(f"{v:.12f}" for v in q))
     (folder / "joints.csv").write_text("frame," + ",".join(f"q{j}" for j in range(len(qs[0]))) + "\n"
                                        + "\n".join(rows) + "\n")

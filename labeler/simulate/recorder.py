@@ -28,7 +28,7 @@ import numpy as np
 
 from ..camera import CameraIntrinsics, preset, project_points
 from ..collision import SelfCollision
-from ..dataset import atomic_folder
+from ..dataset import atomic_folder, write_image
 from ..kinematics import RobotModel
 from ..robots import robot_spec
 from ..transforms import invert, look_at, make_transform, matrix_from_rpy, transform_points
@@ -310,10 +310,10 @@ class _FrameRenderer:
         visible = (index == 1) & full
         rgb, depth_mm = self._sensor(color, depth, rng)
         name = f"{i:06d}.png"
-        cv2.imwrite(str(self.root / "session" / "rgb" / name), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-        cv2.imwrite(str(self.root / "session" / "depth" / name), depth_mm)
-        cv2.imwrite(str(self.root / "truth" / "mask" / name), visible.astype(np.uint8) * 255)
-        cv2.imwrite(str(self.root / "truth" / "full_mask" / name), full.astype(np.uint8) * 255)
+        write_image(self.root / "session" / "rgb" / name, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        write_image(self.root / "session" / "depth" / name, depth_mm)
+        write_image(self.root / "truth" / "mask" / name, visible.astype(np.uint8) * 255)
+        write_image(self.root / "truth" / "full_mask" / name, full.astype(np.uint8) * 255)
         joints_cam = transform_points(self.T_camera_base, fk.joints_base_m)
         n_full = int(full.sum())
         return {"frame": i, "mask": f"truth/mask/{name}", "full_mask": f"truth/full_mask/{name}",
@@ -337,7 +337,7 @@ class _FrameRenderer:
         color, _ = r.render_color(scale=self.color_scale)
         rgb, _ = self._sensor(color, np.zeros(color.shape[:2], np.float32), rng)
         name = f"{j:06d}.png"
-        cv2.imwrite(str(self.root / "calibration_capture" / "rgb" / name), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        write_image(self.root / "calibration_capture" / "rgb" / name, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         T_camera_marker = self.T_camera_base @ T_base_marker
         corners = transform_points(T_camera_marker, self.marker.corners_marker)
         n_cam = T_camera_marker[:3, :3] @ self.marker.front_normal_marker

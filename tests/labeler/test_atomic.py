@@ -74,3 +74,16 @@ def test_an_error_inside_leaves_no_file(tmp_path):
             tmp.write_text("half")
             raise RuntimeError("boom")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_image_that_cannot_be_written_is_named(tmp_path):
+    import numpy as np
+
+    from labeler.dataset import write_image
+    from labeler.errors import InputError
+
+    with pytest.raises(InputError, match="cannot write image") as info:
+        write_image(tmp_path / "missing_folder" / "a.png", np.zeros((4, 4), np.uint8))
+    assert "missing_folder" in str(info.value)
+    write_image(tmp_path / "a.png", np.zeros((4, 4), np.uint8))
+    assert (tmp_path / "a.png").stat().st_size > 0

@@ -371,7 +371,9 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
                            f"{size[0]}x{size[1]}")
 
     # ---- data: the seeded split (by recording unless asked for the paper's frame split)
-    split = make_split(data, config.val_split, config.val_fraction, config.seed)
+    split = saved_split(data, state["meta"], warn_once) if state is not None else None
+    if split is None:
+        split = make_split(data, config.val_split, config.val_fraction, config.seed)
     if split.warning:
         warn_once("split", split.warning)
     train_idx, val_idx = split.train, split.val
@@ -561,6 +563,29 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
         if replaced is not None:
             shutil.rmtree(replaced, ignore_errors=True)
     return TrainResult(run, epoch, log, result_model, notes, meta)
+
+
+def saved_split(data: LoadedData, meta: dict, warn_once=None) -> Split | None:
+    """On resume, the split the checkpoint saved (its sample ids), so the same samples stay training and
+    validation samples whatever the datasets' order; None (with a warning) when the data no longer holds
+    them all."""
+    train_ids, val_ids = meta.get("train_ids"), meta.get("val_ids")
+    if train_ids is None or val_ids is None:
+        return None
+    index = {it.sample.id: i for i, it in enumerate(data.items)}
+    missing = [i for i in list(train_ids) + list(val_ids) if i not in index]
+    if missing:
+        if warn_once is not None:
+            warn_once("resume-ids", f"{len(missing)} samples of the saved split (e.g. {missing[0]}) are not in the "
+                                    "datasets: the split is drawn again")
+        return None
+    new = sorted(set(index) - set(train_ids) - set(val_ids))
+    train = [index[i] for i in train_ids] + [index[i] for i in new]   # samples added since: training
+    if new and warn_once is not None:
+        warn_once("resume-new", f"{len(new)} samples not in the saved split join the training samples")
+    val_split = meta.get("val_split", "frame")
+    return Split(sorted(train), sorted(index[i] for i in val_ids), val_split, meta.get("val_split_requested",
+                                                                                        val_split))
 
 
 def split_meta(data: LoadedData, split: Split, previous: dict | None, warn_once=None) -> dict:

@@ -87,6 +87,14 @@ def test_resume_after_interruption_gives_the_same_weights(synthetic_ur5, tmp_pat
                                                                      rel=1e-6)
 
 
+def test_resume_keeps_the_saved_split_whatever_the_options(synthetic_ur5, tmp_path):
+    first = train(small_config(synthetic_ur5, tmp_path / "run", epochs=1))
+    # another fraction and seed would draw another split: the resumed run keeps the checkpoint's samples
+    resumed = train(resume_config(tmp_path / "run", epochs=2, val_fraction=0.5, seed=7), resume=True)
+    assert resumed.meta["train_ids"] == first.meta["train_ids"]
+    assert resumed.meta["val_ids"] == first.meta["val_ids"]
+
+
 def test_one_model_trains_on_several_robots_with_padded_joints(synthetic_multi, tmp_path):
     result = train(small_config(synthetic_multi, tmp_path / "multi", epochs=1, augment=False))
     cfg = result.model.config

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from labeler.dataset import atomic_file
+
 UR_ROBOTS = ("ur3", "ur5", "ur10")
 
 
@@ -31,6 +33,12 @@ class RecordingSpec:
     frames: int
     seed: int
     split: str          # "train" or "test" (test scenes share no camera placement or room with train)
+
+
+def write_json(path: Path, data) -> None:
+    """A JSON file written atomically (labeler.dataset.atomic_file): a crash never leaves half of one."""
+    with atomic_file(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=1, default=str) + "\n")
 
 
 def experiment_recordings(scale: str = "paper") -> list[RecordingSpec]:
@@ -96,9 +104,7 @@ def build_data(root: Path, scale: str = "paper", workers: int = 2, progress=None
         if progress:
             progress(i + 1, len(specs), spec.name)
     summary = {"scale": scale, "recordings": records}
-    tmp = root / ".data.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1) + "\n")
-    tmp.replace(root / "data.json")
+    write_json(root / "data.json", summary)
     return summary
 
 
@@ -190,7 +196,7 @@ def train_base(root: Path, epochs: int = 40, scale: str = "paper", progress=None
     row = train_run(datasets_of(root, UR_ROBOTS, "train", scale), run, epochs, val_split="frame", progress=progress)
     metrics = evaluate_summary(run, datasets_of(root, UR_ROBOTS, "test", scale), root / "reports" / "base_ur")
     out = {"train": row, "test": metrics}
-    (root / "base_ur.json").write_text(json.dumps(out, indent=1) + "\n")
+    write_json(root / "base_ur.json", out)
     return out
 
 
@@ -218,7 +224,7 @@ def transfer_sweep(root: Path, base_run: Path, counts=TRANSFER_COUNTS, scale: st
                             transfer=mode == "transfer", val_split="frame", progress=progress)
             metrics = evaluate_summary(run, tests, root / "reports" / f"iiwa_{mode}_{n}", overlays=6)
             rows.append({"mode": mode, "samples": n, "train": row, "test": metrics})
-            (root / "transfer.json").write_text(json.dumps(rows, indent=1) + "\n")
+            write_json(root / "transfer.json", rows)
     return rows
 
 
@@ -365,7 +371,8 @@ def write_report(root: Path, out: Path | None = None) -> Path:
                   f"(T_camera_base translation): median {np.median(cal):.2f} mm, max {cal.max():.2f} mm; label "
                   f"mask IoU vs truth: mean {iou.mean():.4f}, min {iou.min():.4f}; joint position error: max "
                   f"{jerr.max():.2f} mm over all frames."]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
+    with atomic_file(out / "report.md") as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     for mode, style in (("transfer", "o-"), ("scratch", "s--")):

@@ -7,8 +7,9 @@ Conventions converted here, once:
   is given to pyrender shifted by +0.5 px. Depth and masks are rendered with multisampling off (pyrender's
   SEG pass), because a multisampled depth buffer resolves to a sample that is not the pixel centre.
 - Lens distortion: the scene is rendered through an undistorted (pinhole) virtual camera that covers every
-  distorted pixel's ray, then resampled (nearest) along each pixel's ray. Depth is z in the camera frame,
-  which resampling along rays preserves.
+  distorted pixel's ray, then resampled along each pixel's ray: colour bilinearly; depth bilinearly inside
+  surfaces and nearest across depth edges (``_resample_depth``), the silhouette by bilinear coverage. Depth is
+  z in the camera frame, which resampling along rays preserves.
 
 Shading: pyrender's own metallic-roughness shader, or (``fast_shading=True``) armsight's
 ``labeler/shaders/fast_mesh.frag`` (Lambert plus normalised Blinn-Phong, one bilinear shadow lookup), which
@@ -147,8 +148,8 @@ class VirtualCamera:
 def virtual_camera(camera: CameraIntrinsics, supersample: int = 2, max_scale: float = 2.0) -> VirtualCamera:
     """The undistorted camera whose image covers all of ``camera``'s pixel rays.
 
-    Its focal length is ``supersample`` times the real one, so nearest resampling along the rays is off by at
-    most 0.5 / supersample px.
+    Its focal length is ``supersample`` times the real one, so a nearest-neighbour lookup along the rays (depth
+    across edges) is off by at most 0.5 / supersample px.
     """
     if not camera.has_distortion:
         return VirtualCamera(camera, None, None)

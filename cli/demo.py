@@ -14,25 +14,50 @@ import shutil
 import time
 from pathlib import Path
 
+from labeler.errors import InputError
+
 from .experiment import (PAPER_TABLE_II, RecordingSpec, build_recording, evaluate_summary, fmt_figure, train_run,
                          transfer_epochs)
 
 BASE_MODEL = Path(__file__).resolve().parent.parent / "calibration_data" / "models" / "base_ur.pt"
 
 
+DEMO_MARK = ".armsight-demo"   # the demo's own output folders carry this file
+
+
+def check_demo_folder(out: Path, overwrite: bool = False) -> None:
+    """The demo writes only into an empty or missing folder or one holding an earlier demo (its mark, or the
+    report.json of a demo written before the mark existed); anything else needs ``overwrite``."""
+    if not out.exists() or overwrite:
+        return
+    if not out.is_dir():
+        raise InputError("not a folder (pass --overwrite to replace it)", path=out)
+    if not any(out.iterdir()) or (out / DEMO_MARK).is_file():
+        return
+    try:
+        old = json.loads((out / "report.json").read_text())
+        if isinstance(old, dict) and {"metrics", "stages"} <= set(old):
+            return
+    except (OSError, ValueError):
+        pass
+    raise InputError("the folder holds files that are not an armsight demo's; choose another --out or pass "
+                     "--overwrite to replace its demo subfolders", path=out)
+
+
 def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int = 60, seed: int = 0,
              base_model: Path | None = None, epochs: int | None = None, capture_frames: int | None = None,
-             workers: int = 2, progress_bar=None) -> dict:
-    """Run every stage into ``out`` (replacing an earlier demo there); returns the report dict."""
+             workers: int = 2, progress_bar=None, overwrite: bool = False) -> dict:
+    """Run every stage into ``out`` (replacing an earlier demo there, refusing a folder that holds anything
+    else unless ``overwrite``); returns the report dict."""
     from labeler.export import export_dataset
 
     out = Path(out)
     base_model = Path(base_model) if base_model else BASE_MODEL
     if not (base_model.is_file() or (base_model / "checkpoint.pt").is_file()):
-        from labeler.errors import InputError
-
         raise InputError("base model not found (train one with `armsight experiment base`)", path=base_model)
+    check_demo_folder(out, overwrite)
     out.mkdir(parents=True, exist_ok=True)
+    (out / DEMO_MARK).write_text("written by `armsight demo`; the demo replaces this folder's demo output\n")
     for stale in ("recordings", "datasets", "runs", "reports"):
         shutil.rmtree(out / stale, ignore_errors=True)
     stages: dict[str, float] = {}

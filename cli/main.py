@@ -158,6 +158,8 @@ def demo(
     epochs: Optional[int] = typer.Option(None, help="transfer epochs (default: from the sample count)"),
     capture_frames: Optional[int] = typer.Option(None, help="calibration capture poses (default: 15-40)"),
     base_model: Optional[Path] = typer.Option(None, help="base run/checkpoint (default: the shipped UR model)"),
+    overwrite: bool = typer.Option(False, help="write into an --out folder that holds other files (the demo's "
+                                               "subfolders there are replaced)"),
 ) -> None:
     """The main job on the built-in synthetic default: simulate -> calibrate -> label -> transfer -> evaluate."""
     from labeler.robots import robot_spec
@@ -169,7 +171,8 @@ def demo(
         raise InputError("--frames must be >= 10 and --test-frames >= 2")
     with _progress() as bar:
         report = run_demo(out, robot=robot, frames=frames, test_frames=test_frames, seed=seed, epochs=epochs,
-                          capture_frames=capture_frames, base_model=base_model, progress_bar=bar)
+                          capture_frames=capture_frames, base_model=base_model, progress_bar=bar,
+                          overwrite=overwrite)
     m = report["metrics"]
     table = Table(title=f"armsight demo: {robot}, held-out recording")
     table.add_column("figure")

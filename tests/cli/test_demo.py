@@ -50,3 +50,35 @@ def test_reduced_demo_end_to_end(tmp_path):
     baseline_cm = 100 * np.linalg.norm(joints("iiwa_test") - mean, axis=-1).mean()
     assert m["joint_error_mean_cm"] < baseline_cm, (m["joint_error_mean_cm"], baseline_cm)
     print(f"joint error mean {m['joint_error_mean_cm']:.1f} cm, predict-the-mean {baseline_cm:.1f} cm")
+
+
+def test_demo_refuses_a_folder_holding_other_files(tmp_path):
+    out = tmp_path / "mine"
+    (out / "datasets").mkdir(parents=True)
+    (out / "datasets" / "precious.txt").write_text("a lab's own file")
+    result = runner.invoke(app, ["demo", "--out", str(out), "--frames", "10", "--test-frames", "2"])
+    assert result.exit_code == 2 and "--overwrite" in result.output and "Traceback" not in result.output
+    assert (out / "datasets" / "precious.txt").read_text() == "a lab's own file"
+
+
+def test_demo_folder_check_accepts_its_own_output(tmp_path):
+    from cli.demo import DEMO_MARK, check_demo_folder
+    from labeler.errors import InputError
+
+    check_demo_folder(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    check_demo_folder(tmp_path / "empty")
+    (tmp_path / "own").mkdir()
+    (tmp_path / "own" / DEMO_MARK).write_text("")
+    check_demo_folder(tmp_path / "own")
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "report.json").write_text(json.dumps({"metrics": {}, "stages": {}}))
+    check_demo_folder(tmp_path / "old")
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("x")
+    try:
+        check_demo_folder(tmp_path / "other")
+        raise AssertionError("a foreign folder was accepted")
+    except InputError as exc:
+        assert "--overwrite" in str(exc)
+    check_demo_folder(tmp_path / "other", overwrite=True)

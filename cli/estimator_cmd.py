@@ -31,6 +31,11 @@ class Arch(str, Enum):
     m18 = "m18"
 
 
+class Readings(str, Enum):
+    rigid = "rigid"
+    pnp = "pnp"
+
+
 class _TrainProgress:
     """A rich progress bar per epoch showing the running losses."""
 
@@ -228,6 +233,9 @@ def predict_cmd(
     joints: Optional[Path] = typer.Option(None, help="joints.csv (contract.md) of joint readings, matched to images "
                                                      "by frame number (the last number in the file name): keypoints "
                                                      "lifted by PnP against the robot's kinematics"),
+    readings: Readings = typer.Option(Readings.rigid, help="with --joints: rigid (FK at the readings placed on the "
+                                                          "network's 3D keypoints; default) or pnp (RANSAC PnP of "
+                                                          "its 2D keypoints against FK)"),
     refine: bool = typer.Option(True, help="keypoint arch: second stage on a full-resolution crop of the robot"),
     fit: bool = typer.Option(True, help="keypoint arch, images without readings: fit joint angles and pose to the "
                                         "keypoints (also gives the joint angles)"),
@@ -251,7 +259,7 @@ def predict_cmd(
         task = bar.add_task("predicting", total=None)
         records = predict_images(run, images, out, cam, overwrite=overwrite, device=device, warn=_warn,
                                  progress=lambda d, t: bar.update(task, completed=d, total=t), joints=joints,
-                                 refine=refine, fit=fit)
+                                 refine=refine, fit=fit, readings=readings.value)
     for r in records:
         mode = f", {r['mode']}" if "mode" in r else ""
         out_console.print(f"{Path(r['image']).name}: {r['robot']} ({r['type_probabilities'][r['robot']]:.2f}), "

@@ -196,7 +196,9 @@ def _figures_with_recordings(scores: list, robots: list[str]) -> dict:
 def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True, progress=None) -> dict:
     """The keypoint arch's whole pipeline (pipeline.py) on every image at its full resolution: the network
     after its stages (``network``), the kinematic fit without readings (``kinematic_fit``) and, where the
-    sample has joint readings, PnP against FK(q) (``with_joint_readings``); each pooled and across
+    sample has joint readings, FK(q) placed on the network's 3D keypoints (``with_joint_readings``, the
+    default of predict --joints) and by RANSAC PnP of its 2D keypoints (``with_joint_readings_pnp``); each
+    pooled and across
     recordings, with the modes that produced them and the time per image. Mask and type scores are the
     network's (stage 1, as in the main figures)."""
     from dataclasses import replace as dc_replace
@@ -207,9 +209,10 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
 
     robots = model.config.robots
     by_index = {s.index: s for s in acc.scores}
-    out: dict[str, list] = {"network": [], "kinematic_fit": [], "with_joint_readings": []}
+    out: dict[str, list] = {"network": [], "kinematic_fit": [], "with_joint_readings": [],
+                            "with_joint_readings_pnp": []}
     modes: dict[str, dict[str, int]] = {k: {} for k in out}
-    times = {"network_ms": [], "kinematic_fit_ms": [], "with_joint_readings_ms": []}
+    times = {f"{k}_ms": [] for k in out}
     empty = np.zeros((1, 1), bool)
     n = len(data.items)
     for i, it in enumerate(data.items):
@@ -224,9 +227,10 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
         variants.append(("kinematic_fit", lift(net, cam, None, fit=True), t1 - t0 + time.perf_counter() - t2))
         dof = len(s.joints_camera_m)
         if s.q and len(s.q) == dof and net.dof == dof:
-            t3 = time.perf_counter()
-            variants.append(("with_joint_readings", lift(net, cam, np.asarray(s.q, float)),
-                             t1 - t0 + time.perf_counter() - t3))
+            for key, how in (("with_joint_readings", "rigid"), ("with_joint_readings_pnp", "pnp")):
+                t3 = time.perf_counter()
+                variants.append((key, lift(net, cam, np.asarray(s.q, float), readings=how),
+                                 t1 - t0 + time.perf_counter() - t3))
         first = by_index[i]
         for key, est, seconds in variants:
             joints = est.joints_camera_m[:dof]

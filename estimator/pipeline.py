@@ -8,8 +8,9 @@
    network on it; training crops the same way (``train.keypoint_augment``'s crop share), so the one network
    serves both stages. Its keypoints, mapped back to full-frame pixels, and its depths replace stage 1's.
 3. **Lifting** with the robot's kinematics (``lifting.py``): with joint readings ``q``, RANSAC PnP against
-   FK(q) (``MODE_PNP``); without, joint angles and ``T_camera_base`` fitted to the keypoints and depths
-   (``MODE_FIT``), which also gives the joint angles. Where lifting fails or is off, the network's own
+   FK(q) placed on the network's 3D keypoints by a weighted rigid fit (``MODE_READINGS``; RANSAC PnP
+   against FK(q), ``MODE_PNP``, on request); without, joint angles and ``T_camera_base`` fitted to the
+   keypoints and depths (``MODE_FIT``), which also gives the joint angles. Where lifting fails or is off, the network's own
    back-projected keypoints stand (``MODE_NETWORK``). ``Estimate.mode`` says which produced the figures.
 
 Pixels are full-frame pixels of the image as given (OpenCV convention); 3D is the camera's optical frame (m).
@@ -23,15 +24,19 @@ import cv2
 import numpy as np
 import torch
 
-from labeler.camera import CameraIntrinsics
+from labeler.camera import CameraIntrinsics, project_points
 from labeler.kinematics import RobotModel
 from labeler.robots import registry_names, robot_spec
+from labeler.transforms import transform_points
 
 from .augment import crop_warp, warp_image, warp_points_px
 from .keypoint_model import KeypointEstimator, KeypointOutput, camera_for_input, depths_from_output
-from .lifting import MODE_FIT, MODE_PNP, fit_kinematics, pnp_with_joints, points_from_depths  # noqa: F401 (modes re-exported)
+from .lifting import (MODE_FIT, MODE_PNP, fit_kinematics, initial_pose_from_points,  # noqa: F401 (modes re-exported)
+                      keypoints_base_m, pnp_with_joints, points_from_depths)
 
 MODE_NETWORK = "network"
+MODE_READINGS = "joint readings (rigid fit)"   # FK(q) placed on the network's 3D keypoints (weighted Kabsch)
+READINGS_LIFTS = ("rigid", "pnp")
 CROP_MARGIN = 0.15         # stage 2's box: the robot's box grown by this share of its size on every side
 MIN_CONFIDENCE = 0.5       # keypoints whose in-frame probability is below this are not used for lifting
 
@@ -194,9 +199,20 @@ def network_keypoints(model: KeypointEstimator, image_rgb: np.ndarray, camera: C
     return NetworkKeypoints(list(model.config.robots), robot, model.config.dof(robot), first, used, stages, notes)
 
 
-def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None = None, fit: bool = True) -> Estimate:
-    """Joints and base of the network's keypoints: by PnP against FK(q) with readings ``q``, else (``fit``)
-    by the kinematic fit, else (or where lifting fails or the robot is not in the registry) back-projected."""
+def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None = None, fit: bool = True,
+         readings: str = "rigid") -> Estimate:
+    """Joints and base of the network's keypoints. With joint readings ``q``: FK(q), placed by ``readings``
+    = "rigid" (weighted Kabsch of FK(q) onto the network's back-projected 3D keypoints, weights their
+    in-frame probabilities; the default) or "pnp" (RANSAC PnP of the 2D keypoints against FK(q), DREAM's
+    way). Without: (``fit``) the kinematic fit of joint angles and pose to the 2D keypoints and depths. Else,
+    or where lifting fails or the robot is not in the registry: the back-projected keypoints.
+
+    Why "rigid" by default: measured on held-out corpus recordings with the CPU-trained model (2D keypoints
+    ~25 px off at 512 px), PnP turned 2D error into depth error (joint median 75 cm against the network's
+    26 cm) while the rigid fit improved on the network (23 cm): the network's depths carry what PnP lacks.
+    With sub-pixel keypoints PnP would win (the issue's table); ``readings="pnp"`` keeps it."""
+    if readings not in READINGS_LIFTS:
+        raise ValueError(f"readings must be one of {READINGS_LIFTS}, got {readings!r}")
     robot, dof = net.robot, net.dof
     kp, depths, in_frame = net.keypoints()
     points = points_from_depths(camera, kp, depths)
@@ -212,12 +228,26 @@ def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None =
         est.notes.append(f"the joint readings have {np.size(q)} values, the predicted {robot} has {dof} joints: "
                          "readings not used")
         q = None
+    if q is not None and readings == "rigid":
+        q = np.asarray(q, float).reshape(dof)
+        good = np.all(np.isfinite(points), axis=1)
+        if good.sum() < 3:
+            est.notes.append("fewer than 3 keypoints with a depth: the joint readings were not used")
+            return est
+        T = initial_pose_from_points(kin, points, q, np.clip(in_frame, 0.05, 1.0))
+        lifted = transform_points(T, keypoints_base_m(kin, q))
+        est.joints_camera_m, est.base_camera_m = lifted[1:], lifted[0]
+        est.mode, est.q, est.T_camera_base = MODE_READINGS, q, T
+        reproj = project_points(camera, lifted) - kp
+        est.reprojection_rms_px = float(np.sqrt(np.nanmean(np.sum(reproj ** 2, axis=1))))
+        return est
     if q is not None:
         result = pnp_with_joints(kin, np.asarray(q, float).reshape(dof), kp, camera, in_frame,
                                  min_confidence=MIN_CONFIDENCE)
     elif fit:
+        # one start (the network's 3D keypoints, Kabsch): four random restarts cost 5x the time for no gain
         result = fit_kinematics(kin, kp, camera, depths_m=depths, confidence=in_frame, min_confidence=MIN_CONFIDENCE,
-                                max_evaluations=100)
+                                restarts=0, max_evaluations=50)
     else:
         return est
     if not result.ok:
@@ -231,7 +261,7 @@ def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None =
 
 
 def estimate(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIntrinsics, q: np.ndarray | None = None,
-             refine: bool = True, fit: bool = True) -> Estimate:
+             refine: bool = True, fit: bool = True, readings: str = "rigid") -> Estimate:
     """The whole pipeline on one RGB image (uint8, H x W x 3) taken with ``camera`` (intrinsics of that
     image's size). ``q``: joint readings of the predicted robot (radians, registry order), if logged."""
-    return lift(network_keypoints(model, image_rgb, camera, refine), camera, q, fit)
+    return lift(network_keypoints(model, image_rgb, camera, refine), camera, q, fit, readings)

@@ -9,8 +9,9 @@ circles, base magenta). Joints are the predicted robot's own (its joint count).
 The keypoint arch back-projects with ``camera`` (``--camera``, default: the training dataset's), so any
 calibrated camera works; an image of another size than the camera's is accepted when the aspect ratio is
 the same (the camera is scaled, with a warning). With ``joints`` (a joints.csv, contract.md), an image's
-frame number is the last number in its file name, and that row's readings lift the keypoints by PnP
-against the robot's kinematics (pipeline.py); images without a row are predicted from the image alone.
+frame number is the last number in its file name, and the robot's kinematics at that row's readings is
+placed on the keypoints (pipeline.lift: a rigid fit, or RANSAC PnP); images without a row are predicted
+from the image alone.
 """
 
 from __future__ import annotations
@@ -89,10 +90,12 @@ def camera_for_image(camera: CameraIntrinsics, size: tuple[int, int], warn_once,
 @torch.no_grad()
 def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera: CameraIntrinsics | None = None,
                    overwrite: bool = False, device: str = "auto", warn=None, progress=None,
-                   joints: str | Path | None = None, refine: bool = True, fit: bool = True) -> list[dict]:
+                   joints: str | Path | None = None, refine: bool = True, fit: bool = True,
+                   readings: str = "rigid") -> list[dict]:
     """Run the model on every image; writes ``out`` atomically and returns the per-image records.
     ``joints``: a joints.csv of readings; ``refine``: the crop stage; ``fit``: the kinematic fit where an
-    image has no readings (keypoint arch)."""
+    image has no readings; ``readings``: how readings place the robot, "rigid" or "pnp" (pipeline.lift)
+    (keypoint arch)."""
     warn_once = WarnOnce(warn)
     out = Path(out)
     if out.exists() and not overwrite:
@@ -103,7 +106,7 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
     camera = camera or CameraIntrinsics.from_json(meta["camera"])
     if getattr(model, "arch", "m18") == "keypoint":
         return _predict_keypoint(model, meta, images, out, camera, overwrite, warn_once, progress, joints, refine,
-                                 fit)
+                                 fit, readings)
     if joints is not None:
         raise InputError("--joints needs a keypoint-arch run (this run is the paper's m18 network)", path=run)
     cfg = model.config
@@ -147,10 +150,10 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
 
 
 def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: CameraIntrinsics, overwrite: bool,
-                      warn_once, progress, joints, refine: bool, fit: bool) -> list[dict]:
+                      warn_once, progress, joints, refine: bool, fit: bool, readings_lift: str) -> list[dict]:
     from labeler.session import joints_csv_columns, read_joint_readings
 
-    from .pipeline import MODE_PNP, estimate
+    from .pipeline import MODE_PNP, MODE_READINGS, estimate
 
     cfg = model.config
     readings: dict[int, np.ndarray] = {}
@@ -171,8 +174,8 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
             notes = []
             if joints is not None and q is None:
                 notes.append(f"no joint readings for frame {frame} in {joints.name}: image only")
-            est = estimate(model, rgb, cam, q, refine=refine, fit=fit)
-            if q is not None and est.mode != MODE_PNP:
+            est = estimate(model, rgb, cam, q, refine=refine, fit=fit, readings=readings_lift)
+            if q is not None and est.mode not in (MODE_PNP, MODE_READINGS):
                 q = None                     # the readings were not used (see the notes)
             notes += est.notes
             name = path.stem

@@ -243,8 +243,11 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
     if lifted:
         modes = ", ".join(f"{k}: {v}" for k, v in lifted["modes"].items())
         ar = lifted["across_recordings"]["model"]
-        how = ("The network's 2D keypoints (after its stages) lifted by RANSAC PnP against the forward kinematics "
-               "at the sample's joint readings" if pipe else
+        how = ("The forward kinematics at the sample's joint readings placed on the network's 3D keypoints (after "
+               "its stages) by a rigid fit weighted by their in-frame probabilities; RANSAC PnP of the 2D keypoints "
+               "instead: joint median "
+               + _with_ci("joint_error_median_cm", ((pipe.get("with_joint_readings_pnp") or {}).get(
+                   "across_recordings") or {}).get("model", {}).get("joint_error_median_cm")) if pipe else
                "The network's base and joints projected to 2D and lifted by RANSAC PnP against the forward "
                "kinematics at the sample's joint readings")
         lines += ["", f"## With joint readings ({lifted['images']} images; {modes})", "",

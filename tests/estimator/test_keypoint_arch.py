@@ -217,12 +217,25 @@ def test_predict_with_joint_readings_lifts_by_pnp(ur5_keypoint_run, sim_ur5_data
     records = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "out", joints=tmp_path / "joints.csv")
     assert source.sample.robot == "ur5"
     readings = read_joint_readings(tmp_path / "joints.csv", 6)
-    lifted = [r for r in records if r["mode"] == "pnp+joints"]
+    lifted = [r for r in records if r["mode"] == "joint readings (rigid fit)"]
     assert lifted, [r["notes"] for r in records]
     for r in lifted:
         assert np.allclose(r["q"], readings[r["frame"]]) and r["q_source"] == "joint readings"
         assert np.asarray(r["T_camera_base"]).shape == (4, 4)
     last = records[-1]
-    assert last["mode"] != "pnp+joints" and any("no joint readings" in n for n in last["notes"])
+    assert last["mode"] not in ("joint readings (rigid fit)", "pnp+joints")
+    assert any("no joint readings" in n for n in last["notes"])
     saved = json.loads((tmp_path / "out" / f"{images[0].stem}.json").read_text())
     assert saved["mode"] == records[0]["mode"]
+    # the joints keep the robot's geometry: FK(q) moved by T_camera_base
+    from labeler.kinematics import RobotModel
+    from labeler.robots import robot_spec
+    from labeler.transforms import transform_points
+
+    kin = RobotModel(robot_spec("ur5"))
+    for r in lifted:
+        fk = transform_points(np.asarray(r["T_camera_base"]), kin.fk(np.asarray(r["q"])).joints_base_m)
+        assert np.allclose(fk, r["joints_camera_m"], atol=1e-6)
+    pnp = predict_images(ur5_keypoint_run.run_dir, images[:2], tmp_path / "pnp", joints=tmp_path / "joints.csv",
+                         readings="pnp")
+    assert {r["mode"] for r in pnp} <= {"pnp+joints", "network", "kinematic fit"}

@@ -8,7 +8,10 @@ held-out iiwa recordings (unseen placements and rooms).
 Data (made unless they exist): ``simulate-corpus --family iiwa --placements 31 --frames 10 --seed 10``
 (310 samples; the run validates on 10 % of its recordings, so it trains on about 280) and a held-out
 ``--seed 11`` corpus of 15 placements. Transfer: ``train --from BASE --transfer`` (frozen trunk, feature
-cache, no augmentation); scratch: ``train`` of a new keypoint network with the full augmentation. Results:
+cache, no augmentation); transfer, augmented: the same frozen layers run on every augmented image
+(``--no-feature-cache``: it sees crops and new backgrounds, at the cost of the full forward pass); scratch:
+``train`` of a new keypoint network with the full augmentation. Modes already in results.json are kept
+(``--rerun`` trains them again). Results:
 ``benchmarks/results/transfer_keypoint/{results.json,report.md}``.
 """
 
@@ -56,16 +59,35 @@ def main() -> None:
     parser.add_argument("--train", type=Path, default=None)
     parser.add_argument("--test", type=Path, default=None)
     parser.add_argument("--epochs", type=int, default=40)
+    parser.add_argument("--modes", nargs="+", default=["transfer", "transfer, augmented", "scratch"],
+                        help="transfer (feature cache, no augmentation), 'transfer, augmented' (frozen trunk "
+                             "run on every augmented image), scratch")
+    parser.add_argument("--rerun", action="store_true", help="train modes already in results.json again")
     parser.add_argument("--results", type=Path, default=REPO / "benchmarks" / "results" / "transfer_keypoint")
     args = parser.parse_args()
     train_set = corpus(args.train or args.root / "iiwa_train", 31, 10)
     test_set = corpus(args.test or args.root / "iiwa_test", 15, 11)
     runs = args.root / "runs"
     common = dict(epochs=args.epochs, batch_size=16, val_fraction=0.1)
-    rows = [run("transfer", TrainConfig([str(train_set)], str(runs / "iiwa_transfer"), base_run=str(args.base),
-                                        transfer=True, **common)),
-            run("scratch", TrainConfig([str(train_set)], str(runs / "iiwa_scratch"), **common))]
+    configs = {
+        "transfer": TrainConfig([str(train_set)], str(runs / "iiwa_transfer"), base_run=str(args.base),
+                                transfer=True, **common),
+        "transfer, augmented": TrainConfig([str(train_set)], str(runs / "iiwa_transfer_aug"), base_run=str(args.base),
+                                           transfer=True, feature_cache=False, **common),
+        "scratch": TrainConfig([str(train_set)], str(runs / "iiwa_scratch"), **common)}
+    previous = {}
+    if (args.results / "results.json").is_file():
+        previous = {r["mode"]: r for r in json.loads((args.results / "results.json").read_text())["runs"]}
+    rows = []
+    for mode in args.modes:
+        if mode in previous and not args.rerun:
+            rows.append(previous[mode])       # kept from an earlier run of this script
+            continue
+        rows.append(run(mode, configs[mode]))
+        rows[-1]["fresh"] = True
     for row in rows:
+        if not row.pop("fresh", False):
+            continue
         m = evaluate_run(EvaluateConfig(row["run"], [str(test_set)], str(args.root / "reports" / f"iiwa_{row['mode']}"),
                                         overlays=6, timing_repeats=5), overwrite=True)
         row["test"] = {k: m.get(k) for k in ("across_recordings", "pipeline", "with_joint_readings", "protocol",

@@ -40,8 +40,12 @@ def run(name: str, config) -> dict:
     from estimator.train import train
 
     t = time.perf_counter()
-    result = train(config, overwrite=True, warn=lambda m: None)
-    return {"mode": name, "run": config.out, "seconds": time.perf_counter() - t, "epochs": config.epochs,
+    log = Path(config.out) / "log.csv"
+    done = log.is_file() and len(log.read_text().splitlines()) - 1 >= config.epochs
+    # a finished run of the same folder is reused (resume with the same epochs trains nothing)
+    result = train(config, resume=done, overwrite=not done, warn=lambda m: None)
+    seconds = sum(float(r.get("seconds", 0.0)) for r in result.log) if done else time.perf_counter() - t
+    return {"mode": name, "run": config.out, "seconds": seconds, "epochs": config.epochs,
             "train_images": len(result.meta["train_ids"]), "notes": result.notes,
             "trainable_parameters": result.meta["trainable_parameters"], "last": result.log[-1]}
 

@@ -38,6 +38,7 @@ MODE_NETWORK = "network"
 MODE_READINGS = "joint readings (rigid fit)"   # FK(q) placed on the network's 3D keypoints (weighted Kabsch)
 READINGS_LIFTS = ("rigid", "pnp")
 CROP_MARGIN = 0.15         # stage 2's box: the robot's box grown by this share of its size on every side
+MIN_DEPTH_M = 0.05         # keypoint depths below this (m) are treated as missing
 MIN_CONFIDENCE = 0.5       # keypoints whose in-frame probability is below this are not used for lifting
 
 
@@ -181,7 +182,10 @@ class NetworkKeypoints:
     def keypoints(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(keypoints (1 + dof, 2) px, depths (1 + dof,) m, in-frame probability (1 + dof,)) of the robot."""
         n = 1 + self.dof
-        return self.used.keypoints_px[:n], self.used.depths_m[:n], self.used.in_frame[:n]
+        depths = self.used.depths_m[:n]
+        # a depth the network puts at or behind the camera is no depth: NaN (lifting skips it)
+        depths = np.where(depths > MIN_DEPTH_M, depths, np.nan)
+        return self.used.keypoints_px[:n], depths, self.used.in_frame[:n]
 
 
 def network_keypoints(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIntrinsics,

@@ -44,7 +44,7 @@ def main() -> None:
     data = load_datasets([args.dataset])
     items = data.items[:: max(1, len(data.items) // args.images)][: args.images]
     frames = [(it.dataset.load_rgb(it.sample), CameraIntrinsics.from_json(it.camera()), it.sample.q) for it in items]
-    t = {k: [] for k in ("stage1", "stage2", "fit", "pnp", "image_only_total", "with_readings_total")}
+    t = {k: [] for k in ("stage1", "stage2", "fit", "readings_rigid", "image_only_total", "with_readings_total")}
     for rgb, cam, q in frames[:3]:                       # warm-up
         lift(network_keypoints(model, rgb, cam), cam, None)
     for rgb, cam, q in frames:
@@ -62,7 +62,7 @@ def main() -> None:
         t["stage1"].append(t1 - t0)
         t["stage2"].append(t2 - t1)
         t["fit"].append(t4 - t3)
-        t["pnp"].append(t5 - t4)
+        t["readings_rigid"].append(t5 - t4)
         t["image_only_total"].append(t1 - t0 + t2 - t1 + t4 - t3)
         t["with_readings_total"].append(t1 - t0 + t2 - t1 + t5 - t4)
     ms = {k: {"median": float(np.median(v) * 1000), "p90": float(np.percentile(v, 90) * 1000)} for k, v in t.items()}

@@ -59,6 +59,14 @@ def _resize_linear(old: nn.Linear, out_features: int, keep: list[tuple[int, int]
     return new
 
 
+def grown_robots(robots: list[str], known: dict[str, list[str]], joint_names: dict[str, list[str]]
+                 ) -> tuple[list[str], dict[str, list[str]]]:
+    """(type classes, robot -> joints) after transfer: the base robots first, then the new ones."""
+    names = dict(known)
+    names.update({r: list(j) for r, j in joint_names.items() if r not in known})
+    return list(robots) + [r for r in joint_names if r not in robots], names
+
+
 def transfer_model(base: nn.Module, joint_names: dict[str, list[str]], seed: int = 0,
                    reach_m: dict[str, float] | None = None) -> nn.Module:
     """A model for the base robots plus those of ``joint_names``, every base parameter copied.
@@ -69,9 +77,7 @@ def transfer_model(base: nn.Module, joint_names: dict[str, list[str]], seed: int
     if isinstance(base, KeypointEstimator):
         return transfer_keypoint_model(base, joint_names, reach_m or {}, seed)
     cfg = base.config
-    robots = list(cfg.robots) + [r for r in joint_names if r not in cfg.robots]
-    names = dict(cfg.joint_names)
-    names.update({r: list(j) for r, j in joint_names.items() if r not in cfg.joint_names})
+    robots, names = grown_robots(cfg.robots, cfg.joint_names, joint_names)
     new_cfg = ModelConfig(robots=robots, joint_names=names, input_width=cfg.input_width,
                           input_height=cfg.input_height, width=cfg.width)
     torch.manual_seed(seed)
@@ -93,9 +99,7 @@ def transfer_keypoint_model(base: KeypointEstimator, joint_names: dict[str, list
     keypoints whose heatmap and depth filters (and visibility row) start as copies of the last base keypoint's
     (the nearest joint along the chain), type rows of new robots start small."""
     cfg = base.config
-    robots = list(cfg.robots) + [r for r in joint_names if r not in cfg.robots]
-    names = dict(cfg.joint_names)
-    names.update({r: list(j) for r, j in joint_names.items() if r not in cfg.joint_names})
+    robots, names = grown_robots(cfg.robots, cfg.joint_names, joint_names)
     reach = dict(cfg.reach_m)
     missing = [r for r in robots if r not in reach and r not in reach_m]
     if missing:
@@ -112,20 +116,14 @@ def transfer_keypoint_model(base: KeypointEstimator, joint_names: dict[str, list
                                                      strict=False)
     assert not unexpected and all(k.startswith(heads) for k in missing_keys), (missing_keys, unexpected)
     with torch.no_grad():
-        for head in (model.net.heatmap_head, model.net.depth_head):
-            old = base.net.heatmap_head if head is model.net.heatmap_head else base.net.depth_head
+        for new, old in ((model.net.heatmap_head, base.net.heatmap_head), (model.net.depth_head, base.net.depth_head)):
             for n, o in keypoint_rows:
-                head.weight[n] = old.weight[o]
-                head.bias[n] = old.bias[o]
-        g_old, g_new = base.net.global_head[2], model.net.global_head[2]
-        t_old, t_new = len(cfg.robots), len(robots)
-        rows = [(i, i) for i in range(t_old)] + [(t_new, t_old)]           # types, then log_gamma
-        rows += [(t_new + 1 + n, t_old + 1 + o) for n, o in keypoint_rows]  # visibility
-        g_new.weight.mul_(0.1)
-        g_new.bias.zero_()
-        for n, o in rows:
-            g_new.weight[n] = g_old.weight[o]
-            g_new.bias[n] = g_old.bias[o]
+                new.weight[n] = old.weight[o]
+                new.bias[n] = old.bias[o]
+    t_old, t_new = len(cfg.robots), len(robots)
+    rows = [(i, i) for i in range(t_old)] + [(t_new, t_old)]               # types, then log_gamma
+    rows += [(t_new + 1 + n, t_old + 1 + o) for n, o in keypoint_rows]      # visibility
+    model.net.global_head[2] = _resize_linear(base.net.global_head[2], t_new + 1 + k_new, rows)
     return model
 
 

@@ -18,6 +18,7 @@ Pixels are full-frame pixels of the image as given (OpenCV convention); 3D is th
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import cv2
@@ -154,16 +155,10 @@ def stage_crop(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIn
                        first.type_probabilities, box)
 
 
-_MODELS: dict[str, RobotModel] = {}
-
-
+@functools.lru_cache(maxsize=None)
 def robot_model(robot: str) -> RobotModel | None:
     """The registry robot's kinematic model (built once per process), None for robots not in the registry."""
-    if robot not in registry_names():
-        return None
-    if robot not in _MODELS:
-        _MODELS[robot] = RobotModel(robot_spec(robot))
-    return _MODELS[robot]
+    return RobotModel(robot_spec(robot)) if robot in registry_names() else None
 
 
 @dataclass

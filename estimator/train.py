@@ -182,15 +182,11 @@ def _to(batch: dict, device: torch.device) -> dict:
 def train_one_epoch(module: nn.Module, batches, optimizer, scheduler, loss, sums: dict,
                     on_step=None) -> None:
     """One pass over ``batches`` of (inputs tuple, targets); running loss sums (per image) go into ``sums``.
-    ``loss(outputs, targets)`` gives the named terms and ``total`` (``TrainConfig.loss``; a LossWeights is
-    taken as the m18 loss with those weights).
+    ``loss(outputs, targets)`` gives the named terms and ``total`` (``TrainConfig.loss``).
 
     ``on_step(sums)`` is called after every step (progress display; raising KeyboardInterrupt there
     interrupts cleanly, as Ctrl-C does).
     """
-    if isinstance(loss, LossWeights):
-        weights = loss
-        loss = lambda outputs, targets: multi_objective_loss(outputs, targets, weights)  # noqa: E731
     module.train()
     for inputs, targets in batches:
         outputs = module(*inputs)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import functools
+import os
+import traceback
 
 import typer
 from rich.console import Console
@@ -15,6 +17,21 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 console = Console(stderr=True)
 out_console = Console()
 
+DEBUG_ENV = "ARMSIGHT_DEBUG"
+
+
+def debug_enabled() -> bool:
+    """True when ARMSIGHT_DEBUG is set to anything but empty, 0, false or no (``--debug`` sets it)."""
+    return os.environ.get(DEBUG_ENV, "").strip().lower() not in ("", "0", "false", "no")
+
+
+@app.callback()
+def _options(debug: bool = typer.Option(False, "--debug", help=f"show the traceback of input errors too "
+                                                                f"(same as {DEBUG_ENV}=1)")) -> None:
+    """Options given before the command."""
+    if debug:
+        os.environ[DEBUG_ENV] = "1"
+
 
 def _fail(message: str, code: int = 2) -> None:
     """One line on stderr, non-zero exit, no traceback."""
@@ -23,13 +40,16 @@ def _fail(message: str, code: int = 2) -> None:
 
 
 def handles_input_errors(fn):
-    """Turn InputError/ValueError/FileNotFoundError into a one-line message and exit code 2."""
+    """Turn InputError (bad input) into a one-line message and exit code 2, with its traceback first when
+    debugging. Anything else is a bug and propagates: cli.main.main prints its traceback and exits 1."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
-        except (InputError, ValueError, FileNotFoundError) as exc:
+        except InputError as exc:
+            if debug_enabled():
+                traceback.print_exc()
             _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
         except KeyboardInterrupt:
             _fail("interrupted; nothing was written", 130)

@@ -26,6 +26,10 @@ def import_bag_cmd(
     joints_topic: Optional[str] = typer.Option(None, help="sensor_msgs/JointState topic"),
     tolerance_s: float = typer.Option(0.05, help="largest time (s) from a colour image to its depth image and "
                                                  "to the joint readings on either side of it"),
+    rectified: Optional[bool] = typer.Option(None, "--rectified/--raw",
+                                             help="colour images are rectified (intrinsics from CameraInfo's P, no "
+                                                  "distortion) or raw (K and D) [default: rectified for an "
+                                                  "image_rect* topic]", show_default=False),
     overwrite: bool = typer.Option(False, help="replace an existing output"),
 ) -> None:
     """Import a ROS1/ROS2 bag (colour, depth, camera info, joint states) as a session folder."""
@@ -35,12 +39,15 @@ def import_bag_cmd(
         task = bar.add_task("importing", total=None)
         stats = import_bag(bag, out, robot, color_topic=color_topic, depth_topic=depth_topic,
                            info_topic=info_topic, joints_topic=joints_topic, tolerance_s=tolerance_s,
-                           overwrite=overwrite, progress=lambda d, t: bar.update(task, completed=d, total=t))
+                           overwrite=overwrite, progress=lambda d, t: bar.update(task, completed=d, total=t),
+                           rectified=rectified)
+    for note in stats.notes:
+        typer.echo(f"note: {note}", err=True)
     t = stats.topics
     typer.echo(f"colour  {t.color} ({t.color_encoding}, {stats.color_messages} messages)")
     typer.echo(f"depth   {t.depth} ({t.depth_encoding}, {stats.depth_messages} messages)" if t.depth
                else "depth   none (colour only)")
-    typer.echo(f"camera  {t.info}")
+    typer.echo(f"camera  {t.info} ({'P, rectified' if stats.rectified else 'K and D'})")
     typer.echo(f"joints  {t.joints} ({stats.joint_messages} messages"
                + (f", {stats.joint_messages_ignored} without all {robot} joints" if stats.joint_messages_ignored
                   else "") + ")")

@@ -124,6 +124,8 @@ def train_cmd(
             raise InputError("--transfer needs --from BASE_RUN")
         if val_split not in VAL_SPLITS:
             raise InputError(f"--val-split must be one of {', '.join(VAL_SPLITS)}, got '{val_split}'")
+        if not 0.0 <= crop_probability <= 1.0:
+            raise InputError(f"--crop-probability must be within 0..1, got {crop_probability:g}")
         w, h = _parse_size(input_size) if input_size else (None, None)
         config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), arch=arch.value, input_width=w,
                              input_height=h, width=width, crop_probability=crop_probability, epochs=30 if epochs is None else epochs, batch_size=batch_size, lr=lr,

@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 
 from .camera import CameraIntrinsics, undistorted_rays
+from .errors import InputError
 
 BACKENDS = ("egl", "osmesa")
 FAST_FRAGMENT_SHADER = os.path.join(os.path.dirname(__file__), "shaders", "fast_mesh.frag")
@@ -37,7 +38,7 @@ _T_CV_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 
 def _import_pyrender(backend: str):
     if backend not in BACKENDS:
-        raise ValueError(f"render backend must be one of {BACKENDS}, got '{backend}'")
+        raise InputError(f"render backend must be one of {', '.join(BACKENDS)}, got '{backend}'")
     current = os.environ.get("PYOPENGL_PLATFORM")
     if current is None:
         os.environ["PYOPENGL_PLATFORM"] = backend

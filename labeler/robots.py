@@ -95,9 +95,9 @@ def registry_names() -> list[str]:
 
 
 def robot_spec(name: str) -> RobotSpec:
-    """The registry entry ``name``; ValueError listing the valid names if unknown."""
+    """The registry entry ``name``; InputError listing the valid names if unknown."""
     if name not in _REGISTRY:
-        raise ValueError(f"unknown robot '{name}'; valid: {', '.join(_REGISTRY)} (or a user URDF)")
+        raise InputError(f"unknown robot '{name}'; valid: {', '.join(_REGISTRY)} (or a user URDF)")
     return _REGISTRY[name]()
 
 

@@ -10,7 +10,10 @@ readings just before and just after it; both must lie within the tolerance. A co
 joint stream's span takes the end reading if that is within the tolerance. Frames that fail are dropped
 and counted by reason.
 
-Extension to the contract: session.json gets an ``import_bag`` object (the bag, topics, tolerance).
+Intrinsics: raw images take CameraInfo's K and D; rectified ones (an ``image_rect*`` colour topic, or
+``rectified=True``) are undistorted already, so they take P's fx, fy, cx, cy with no distortion.
+
+Extension to the contract: session.json gets an ``import_bag`` object (the bag, topics, tolerance, rectified).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ JOINT_STATE = "sensor_msgs/msg/JointState"
 COLOR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8")
 DEPTH_ENCODINGS = ("16UC1", "32FC1")
 DEPTH_UNIT_M = 0.001
+TRANSPORTS = ("compressed",)  # image_transport suffixes after the image topic's own name
 
 DROP_NO_DEPTH = "no depth image within tolerance"
 DROP_JOINT_GAP = "no joint reading within tolerance on both sides"
@@ -59,7 +63,8 @@ class BagTopics:
 
 @dataclass
 class ImportStats:
-    """What ``import_bag`` wrote: frames, frames dropped by reason, topics and message counts."""
+    """What ``import_bag`` wrote: frames, frames dropped by reason, topics, message counts, whether the colour
+    images were taken as rectified, and notes for the user."""
 
     frames: int
     dropped: dict[str, int]
@@ -68,6 +73,8 @@ class ImportStats:
     depth_messages: int
     joint_messages: int
     joint_messages_ignored: int = 0
+    rectified: bool = False
+    notes: list[str] = field(default_factory=list)
 
     @property
     def dropped_total(self) -> int:
@@ -82,6 +89,7 @@ class ImportBagConfig:
     robot: str
     topics: dict
     tolerance_s: float
+    rectified: bool = False
 
 
 @dataclass
@@ -136,10 +144,11 @@ def _library_errors() -> tuple[type[BaseException], ...]:
 def import_bag(bag: str | Path, out: str | Path, robot: str = "ur5", color_topic: str | None = None,
                depth_topic: str | None = None, info_topic: str | None = None, joints_topic: str | None = None,
                tolerance_s: float = 0.05, overwrite: bool = False,
-               progress: Callable[[int, int], None] | None = None) -> ImportStats:
+               progress: Callable[[int, int], None] | None = None, rectified: bool | None = None) -> ImportStats:
     """Write the session folder ``out`` from ``bag``; InputError (naming the bag) on bad input.
 
     ``progress(done, total)`` is called as messages are read (the bag is read twice: stamps, then images).
+    ``rectified``: whether the colour images are undistorted already (None: from the topic name, image_rect*).
     """
     bag, out = Path(bag), Path(out)
     spec = robot_spec(robot)
@@ -154,7 +163,7 @@ def import_bag(bag: str | Path, out: str | Path, robot: str = "ur5", color_topic
         try:
             with _open_reader(bag) as reader:
                 stats, camera = _import(reader, bag, tmp, spec, color_topic, depth_topic, info_topic,
-                                        joints_topic, tolerance_ns, progress)
+                                        joints_topic, tolerance_ns, progress, rectified)
         except InputError:
             raise
         except errors as exc:
@@ -162,7 +171,7 @@ def import_bag(bag: str | Path, out: str | Path, robot: str = "ur5", color_topic
                 raise InputError(f"cannot write the session: {exc.strerror}", path=out) from None
             raise InputError(f"cannot read the bag (truncated or corrupt?): {_one_line(exc)}", path=bag) from None
         config = ImportBagConfig(str(bag), spec.name, {k: v for k, v in asdict(stats.topics).items() if v},
-                                 float(tolerance_s))
+                                 float(tolerance_s), stats.rectified)
         session = {"robot": spec.name, "camera": camera.to_json(), "depth_unit_m": DEPTH_UNIT_M,
                    "import_bag": asdict(config)}
         (tmp / "session.json").write_text(json.dumps(session, indent=2) + "\n")
@@ -207,7 +216,8 @@ def _open_reader(bag: Path):
 
 
 def _import(reader, bag: Path, folder: Path, spec: RobotSpec, color_topic, depth_topic, info_topic,
-            joints_topic, tolerance_ns: int, progress) -> tuple[ImportStats, CameraIntrinsics]:
+            joints_topic, tolerance_ns: int, progress, rectified: bool | None
+            ) -> tuple[ImportStats, CameraIntrinsics]:
     """Read the bag twice (stamps and joints, then the frames kept) and write rgb/, depth/, joints.csv."""
     topics = _choose_topics(reader, bag, spec, color_topic, depth_topic, info_topic, joints_topic)
     by_topic = reader.topics
@@ -228,7 +238,8 @@ def _import(reader, bag: Path, folder: Path, spec: RobotSpec, color_topic, depth
     if not scan.joint_stamps_ns:
         raise InputError(f"no message on {topics.joints} holds finite positions for all of {spec.name}'s joints",
                          path=bag)
-    camera = camera_from_info(scan.info, topics.info, bag)
+    rectified = is_rectified(topics.color) if rectified is None else rectified
+    camera = camera_from_info(scan.info, topics.info, bag, rectified)
     frames = _match(scan, topics.depth is not None, tolerance_ns)
     if frames.color_stamps_ns.size == 0:
         detail = ", ".join(f"{n} {r}" for r, n in frames.dropped.items())
@@ -238,8 +249,10 @@ def _import(reader, bag: Path, folder: Path, spec: RobotSpec, color_topic, depth
     _write_joints_csv(folder / "joints.csv", frames.color_stamps_ns, frames.q)
     used = BagTopics(topics.color, topics.depth, topics.info, topics.joints, scan.color_encoding,
                      scan.depth_encoding)
+    notes = [f"{topics.color} is taken as rectified: intrinsics from P of {topics.info}, no distortion"] \
+        if rectified else []
     stats = ImportStats(int(frames.color_stamps_ns.size), frames.dropped, used, len(scan.color_stamps_ns),
-                        len(scan.depth_stamps_ns), scan.joint_messages, scan.joint_ignored)
+                        len(scan.depth_stamps_ns), scan.joint_messages, scan.joint_ignored, rectified, notes)
     return stats, camera
 
 
@@ -325,7 +338,7 @@ def _write_frames(reader, connections, topics: BagTopics, frames: _Frames, camer
         is_color = conn.topic == topics.color
         try:
             image = (color_image if is_color else depth_image_mm)(msg, conn.msgtype, conn.topic)
-        except ValueError as exc:
+        except InputError as exc:
             raise InputError(str(exc), path=bag) from None
         h, w = image.shape[:2]
         if (w, h) != (camera.width, camera.height):
@@ -464,15 +477,27 @@ def _has_joints(reader, info, spec: RobotSpec) -> bool:
 
 # ---- camera, joints, images ---------------------------------------------------------------------------------
 
-def camera_from_info(msg, topic: str, bag: Path) -> CameraIntrinsics:
-    """CameraIntrinsics (OpenCV k1 k2 p1 p2 k3) from a CameraInfo message (ROS1 ``K``/``D`` or ROS2 ``k``/``d``)."""
+def is_rectified(topic: str) -> bool:
+    """True for a rectified image topic: its own name (before a ``/compressed`` transport) starts with
+    ``image_rect`` (image_rect, image_rect_color, image_rect_raw)."""
+    parts = [p for p in topic.split("/") if p]
+    if len(parts) > 1 and parts[-1] in TRANSPORTS:
+        parts = parts[:-1]
+    return bool(parts) and parts[-1].startswith("image_rect")
+
+
+def camera_from_info(msg, topic: str, bag: Path, rectified: bool = False) -> CameraIntrinsics:
+    """CameraIntrinsics (OpenCV k1 k2 p1 p2 k3) from a CameraInfo message (ROS1 ``K``/``D`` or ROS2 ``k``/``d``);
+    for ``rectified`` images P's intrinsics with no distortion (the images are undistorted already)."""
+    if int(msg.width) <= 0 or int(msg.height) <= 0:
+        raise InputError(f"camera info on {topic} has image size {msg.width}x{msg.height}", path=bag)
+    if rectified:
+        return _camera_from_projection(msg, topic, bag)
     K = np.asarray(msg.k if hasattr(msg, "k") else msg.K, dtype=float)
     D = np.asarray(msg.d if hasattr(msg, "d") else msg.D, dtype=float).ravel()
     fx, cx, fy, cy = K[0], K[2], K[4], K[5]
     if not (fx > 0 and fy > 0) or not np.all(np.isfinite(K)):
         raise InputError(f"camera info on {topic} has no calibration (K = {K.tolist()})", path=bag)
-    if int(msg.width) <= 0 or int(msg.height) <= 0:
-        raise InputError(f"camera info on {topic} has image size {msg.width}x{msg.height}", path=bag)
     model = str(msg.distortion_model)
     if not np.all(np.isfinite(D)):
         raise InputError(f"camera info on {topic} has non-finite distortion {D.tolist()}", path=bag)
@@ -487,6 +512,19 @@ def camera_from_info(msg, topic: str, bag: Path) -> CameraIntrinsics:
     dist[:min(5, D.size)] = D[:5]
     return CameraIntrinsics(int(msg.width), int(msg.height), float(fx), float(fy), float(cx), float(cy),
                             tuple(float(d) for d in dist))
+
+
+def _camera_from_projection(msg, topic: str, bag: Path) -> CameraIntrinsics:
+    """The rectified camera of a CameraInfo: fx = P[0], cx = P[2], fy = P[5], cy = P[6], no distortion."""
+    P = np.asarray(msg.p if hasattr(msg, "p") else msg.P, dtype=float).ravel()
+    if P.size != 12 or not np.any(P):
+        raise InputError(f"camera info on {topic} has no projection matrix P (all zero), which rectified images "
+                         "need; pass --raw if the colour images are not rectified", path=bag)
+    fx, cx, fy, cy = P[0], P[2], P[5], P[6]
+    if not (fx > 0 and fy > 0) or not np.all(np.isfinite(P)):
+        raise InputError(f"camera info on {topic} has no usable projection matrix P ({P.tolist()})", path=bag)
+    return CameraIntrinsics(int(msg.width), int(msg.height), float(fx), float(fy), float(cx), float(cy),
+                            (0.0,) * 5)
 
 
 def _joint_vector(names: list[str], positions: np.ndarray, spec: RobotSpec) -> np.ndarray | None:
@@ -558,7 +596,7 @@ def _raw_pixels(msg, channels: int, dtype: str, topic: str) -> np.ndarray:
     item = np.dtype(dtype).itemsize
     data = np.asarray(msg.data, dtype=np.uint8)
     if step < w * channels * item or data.size < h * step:
-        raise ValueError(f"{topic}: image data ({data.size} bytes, step {step}) is too short for {w}x{h} "
+        raise InputError(f"{topic}: image data ({data.size} bytes, step {step}) is too short for {w}x{h} "
                          f"{msg.encoding}")
     rows = data[:h * step].reshape(h, step)[:, :w * channels * item]
     order = ">" if msg.is_bigendian and item > 1 else "<"
@@ -569,13 +607,14 @@ def _raw_pixels(msg, channels: int, dtype: str, topic: str) -> np.ndarray:
 def color_image(msg, msgtype: str, topic: str) -> np.ndarray:
     """An 8-bit image ready for cv2.imwrite (BGR or grey) from an Image or CompressedImage message."""
     if msgtype == COMPRESSED:
-        image = cv2.imdecode(np.asarray(msg.data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        data = np.asarray(msg.data, dtype=np.uint8)
+        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
         if image is None or image.dtype != np.uint8:
-            raise ValueError(f"{topic}: cannot decode the compressed image ({msg.format}) as 8-bit colour")
+            raise InputError(f"{topic}: cannot decode the compressed image ({msg.format}) as 8-bit colour")
         return cv2.cvtColor(image, cv2.COLOR_BGRA2BGR) if image.ndim == 3 and image.shape[2] == 4 else image
     encoding = str(msg.encoding)
     if encoding not in COLOR_ENCODINGS:
-        raise ValueError(f"{topic}: colour encoding '{encoding}' is not supported ({', '.join(COLOR_ENCODINGS)})")
+        raise InputError(f"{topic}: colour encoding '{encoding}' is not supported ({', '.join(COLOR_ENCODINGS)})")
     channels = {"mono8": 1, "rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4}[encoding]
     pixels = _raw_pixels(msg, channels, "uint8", topic)
     convert = {"rgb8": cv2.COLOR_RGB2BGR, "rgba8": cv2.COLOR_RGBA2BGR, "bgra8": cv2.COLOR_BGRA2BGR}
@@ -586,7 +625,7 @@ def depth_image_mm(msg, msgtype: str, topic: str) -> np.ndarray:
     """16-bit depth in mm, 0 = no reading: 16UC1 as is, 32FC1 metres rounded (NaN, inf, <= 0, too far: 0)."""
     encoding = str(getattr(msg, "encoding", getattr(msg, "format", "")))
     if msgtype != IMAGE or encoding not in DEPTH_ENCODINGS:
-        raise ValueError(f"{topic}: depth must be a sensor_msgs/Image in {' or '.join(DEPTH_ENCODINGS)}, "
+        raise InputError(f"{topic}: depth must be a sensor_msgs/Image in {' or '.join(DEPTH_ENCODINGS)}, "
                          f"got {msgtype} '{encoding}'")
     if encoding == "16UC1":
         return _raw_pixels(msg, 1, "uint16", topic)

@@ -77,9 +77,9 @@ def load_session(path: str | Path, robot_override: RobotSpec | None = None,
     try:
         robot = robot_override or resolve_robot(meta.get("robot"), base_dir=path)
         camera = CameraIntrinsics.from_json(meta.get("camera"))
-    except InputError:
-        raise
-    except ValueError as exc:
+    except ValueError as exc:  # InputError too: named after session.json unless it names its own file (a URDF)
+        if isinstance(exc, InputError) and exc.path is not None:
+            raise
         raise InputError(str(exc), path=meta_path) from None
     unit = meta.get("depth_unit_m", 0.001)
     if isinstance(unit, bool) or not isinstance(unit, (int, float)) or not unit > 0:

@@ -20,6 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..errors import InputError
+
 KINDS = ("aruco", "charuco")
 
 
@@ -229,12 +231,12 @@ def write_target_pdf(spec: MarkerSpec, path: str | Path, paper: str = "a4") -> P
     from ..dataset import atomic_file
 
     if paper not in PAPERS_MM:
-        raise ValueError(f"paper must be one of {sorted(PAPERS_MM)}, got '{paper}'")
+        raise InputError(f"paper must be one of {sorted(PAPERS_MM)}, got '{paper}'")
     pw, ph = PAPERS_MM[paper]
     image, to_px = marker_texture(spec, px_per_m=20000.0 if spec.kind == "aruco" else 12000.0, margin_m=0.0)
     w_mm, h_mm = (e * 1000 for e in spec.extent_m())
     if w_mm > pw - 20 or h_mm > ph - 45:
-        raise ValueError(f"the target ({w_mm:.0f} x {h_mm:.0f} mm) does not fit on {paper} "
+        raise InputError(f"the target ({w_mm:.0f} x {h_mm:.0f} mm) does not fit on {paper} "
                          f"({pw:.0f} x {ph:.0f} mm) with margins; pick a larger paper or a smaller target")
     fig = plt.figure(figsize=(pw / 25.4, ph / 25.4))
     left, top = (pw - w_mm) / 2, 25.0

@@ -19,12 +19,11 @@ BASE_KEYPOINT = "base"
 def export_dataset(dataset_path: str | Path, fmt: str, out: str | Path, overwrite: bool = False) -> Path:
     """Export the dataset folder ``dataset_path`` as ``fmt`` to ``out``; returns the written path.
 
-    Raises ValueError for an unknown format and InputError for bad input or an existing ``out``
-    (unless ``overwrite``).
+    Raises InputError for an unknown format, bad input or an existing ``out`` (unless ``overwrite``).
     """
     name = str(fmt).strip().lower()
     if name not in FORMATS:
-        raise ValueError(f"unknown export format '{fmt}'; valid: {', '.join(FORMATS)}")
+        raise InputError(f"unknown export format '{fmt}'; valid: {', '.join(FORMATS)}")
     dataset = read_dataset(dataset_path)
     if name == "coco":
         from .coco import export_coco

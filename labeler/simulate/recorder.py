@@ -29,6 +29,7 @@ import numpy as np
 from ..camera import CameraIntrinsics, preset, project_points
 from ..collision import SelfCollision
 from ..dataset import atomic_folder, write_image
+from ..errors import InputError
 from ..kinematics import RobotModel
 from ..robots import robot_spec
 from ..transforms import invert, look_at, make_transform, matrix_from_rpy, transform_points
@@ -473,7 +474,7 @@ def simulate(config: SimulateConfig, out: Path, overwrite: bool = False, progres
     ``progress(done, total)`` counts rendered frames (recording + capture) over all recordings.
     """
     if config.marker not in MARKERS:
-        raise ValueError(f"--marker must be one of {', '.join(MARKERS)}, got '{config.marker}'")
+        raise InputError(f"--marker must be one of {', '.join(MARKERS)}, got '{config.marker}'")
     robot_spec(config.robot)
     summaries = []
     with atomic_folder(Path(out), overwrite=overwrite) as tmp:

@@ -139,3 +139,21 @@ def test_output_must_not_replace_the_bag(tmp_path):
         result = run_import(bag, out, "--overwrite")
         assert result.exit_code == 2 and "would replace the bag" in result.output, result.output
     assert (bag / "metadata.yaml").is_file()
+
+
+def test_rectified_topic_is_noted_and_raw_overrides(tmp_path):
+    spec = BagSpec(kind="ros1", depth=None, n_images=2, color_topic="/camera/color/image_rect_color")
+    bag = write_bag(bag_path(tmp_path, spec), spec)
+    out = tmp_path / "s"
+    assert_clean_failure(run_import(bag, out), out, str(bag), "/camera/color/camera_info", "projection matrix P",
+                         "--raw")                                    # P is all zero in this bag
+    result = run_import(bag, out, "--raw")
+    assert result.exit_code == 0 and "camera  /camera/color/camera_info (K and D)" in result.output, result.output
+    spec = BagSpec(kind="ros1", depth=None, n_images=2, color_topic="/camera/color/image_rect_color",
+                   P=(58.0, 0.0, 30.5, 0.0, 0.0, 59.0, 22.75, 0.0, 0.0, 0.0, 1.0, 0.0))
+    (tmp_path / "p").mkdir()
+    bag = write_bag(bag_path(tmp_path / "p", spec), spec)
+    result = run_import(bag, out, "--overwrite")
+    assert result.exit_code == 0, result.output
+    assert "note: /camera/color/image_rect_color is taken as rectified: intrinsics from P" in result.output
+    assert load_session(out, need_depth=False).camera.fx == 58.0

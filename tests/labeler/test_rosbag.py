@@ -8,6 +8,7 @@ out is compared with what was written.
 from __future__ import annotations
 
 import csv
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -62,6 +63,8 @@ class BagSpec:
                               "wrist_3_joint", "shoulder_lift_joint", "wrist_1_joint")
     distortion_model: str = "plumb_bob"
     D: tuple[float, ...] = (0.1, -0.05, 0.001, 0.002, 0.01)
+    P: tuple[float, ...] = (0.0,) * 12      # CameraInfo's projection matrix (row-major 3x4)
+    color_topic: str = "/camera/color/image_raw"
     zero_image_stamps: bool = False
     second_color_topic: bool = False
     latency_ns: int = 3_000_000             # receive time = header stamp + latency (header stamps must win)
@@ -116,14 +119,14 @@ def write_bag(path: Path, spec: BagSpec) -> Path:
         info_cls = T["sensor_msgs/msg/CameraInfo"]
         info = info_cls(header=header(T0_NS), height=H, width=W, distortion_model=spec.distortion_model,
                         D=np.array(spec.D, dtype=float), K=np.array([60.0, 0, 31.5, 0, 61.0, 23.25, 0, 0, 1]),
-                        R=np.eye(3).ravel(), P=np.zeros(12), binning_x=0, binning_y=0,
+                        R=np.eye(3).ravel(), P=np.array(spec.P, dtype=float), binning_x=0, binning_y=0,
                         roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
                                                                   do_rectify=False))
     else:
         info = T["sensor_msgs/msg/CameraInfo"](
             header=header(T0_NS), height=H, width=W, distortion_model=spec.distortion_model,
             d=np.array(spec.D, dtype=float), k=np.array([60.0, 0, 31.5, 0, 61.0, 23.25, 0, 0, 1]),
-            r=np.eye(3).ravel(), p=np.zeros(12), binning_x=0, binning_y=0,
+            r=np.eye(3).ravel(), p=np.array(spec.P, dtype=float), binning_x=0, binning_y=0,
             roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
                                                       do_rectify=False))
 
@@ -135,7 +138,7 @@ def write_bag(path: Path, spec: BagSpec) -> Path:
         spec.image_stamps_ns.append(ns)
         stamp = 0 if spec.zero_image_stamps else ns
         if spec.color:
-            messages.append((ns + spec.latency_ns, "/camera/color/image_raw", msgtype_color, color_msg(stamp, k)))
+            messages.append((ns + spec.latency_ns, spec.color_topic, msgtype_color, color_msg(stamp, k)))
             if spec.second_color_topic:
                 messages.append((ns + spec.latency_ns, "/camera/ir/image_raw", msgtype_color, color_msg(stamp, k)))
         if spec.depth:
@@ -330,3 +333,47 @@ def test_two_colour_topics_need_an_option(tmp_path):
         import_bag(bag, tmp_path / "s", "ur5")
     stats = import_bag(bag, tmp_path / "s", "ur5", color_topic="/camera/ir/image_raw")
     assert stats.topics.color == "/camera/ir/image_raw" and stats.frames == 2
+
+
+P_RECT = (58.0, 0.0, 30.5, 0.0, 0.0, 59.0, 22.75, 0.0, 0.0, 0.0, 1.0, 0.0)   # differs from K on purpose
+
+
+@pytest.mark.parametrize("kind,topic", [("ros1", "/camera/color/image_rect_color"),
+                                        ("sqlite3", "/camera/color/image_rect")])
+def test_rectified_topic_takes_p_and_no_distortion(tmp_path, kind, topic):
+    spec = BagSpec(kind=kind, depth=None, n_images=2, color_topic=topic, P=P_RECT)
+    bag = write_bag(bag_path(tmp_path, spec), spec)
+    stats = import_bag(bag, tmp_path / "s", "ur5")
+    cam = load_session(tmp_path / "s", need_depth=False).camera
+    assert (cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy) == (W, H, 58.0, 59.0, 30.5, 22.75)
+    assert cam.distortion == (0.0,) * 5
+    assert stats.rectified and len(stats.notes) == 1 and topic in stats.notes[0] and "P" in stats.notes[0]
+    assert json.loads((tmp_path / "s" / "session.json").read_text())["import_bag"]["rectified"] is True
+
+
+def test_raw_topic_keeps_k_and_d(tmp_path):
+    spec = BagSpec(kind="mcap", depth=None, n_images=2, P=P_RECT)
+    bag = write_bag(bag_path(tmp_path, spec), spec)
+    import_bag(bag, tmp_path / "s", "ur5")
+    cam = load_session(tmp_path / "s", need_depth=False).camera
+    assert (cam.fx, cam.fy, cam.cx, cam.cy) == (60.0, 61.0, 31.5, 23.25) and cam.distortion == spec.D
+
+
+def test_rectified_option_overrides_the_topic_name(tmp_path):
+    spec = BagSpec(kind="mcap", depth=None, n_images=2, P=P_RECT)
+    bag = write_bag(bag_path(tmp_path, spec), spec)
+    stats = import_bag(bag, tmp_path / "s", "ur5")
+    assert not stats.rectified and stats.notes == []
+    stats = import_bag(bag, tmp_path / "r", "ur5", rectified=True)         # raw-named images taken as rectified
+    assert stats.rectified and load_session(tmp_path / "r", need_depth=False).camera.fx == 58.0
+
+
+def test_rectified_topic_without_p_is_refused(tmp_path):
+    spec = BagSpec(kind="ros1", depth=None, n_images=2, color_topic="/camera/color/image_rect_color/compressed",
+                   color="png")
+    bag = write_bag(bag_path(tmp_path, spec), spec)
+    with pytest.raises(InputError, match="camera info on /camera/color/camera_info has no projection matrix P"):
+        import_bag(bag, tmp_path / "s", "ur5")
+    assert not (tmp_path / "s").exists()
+    stats = import_bag(bag, tmp_path / "s", "ur5", rectified=False)            # --raw: K and D
+    assert stats.frames == 2 and load_session(tmp_path / "s", need_depth=False).camera.distortion == spec.D

@@ -132,12 +132,23 @@ def new_joint_rows(base_config: ModelConfig, model: MultiObjectiveNet) -> slice:
     return slice(base_config.n_joints, model.config.n_joints)
 
 
+def _wait_for_every_rank() -> None:
+    """A barrier when this process is one of several ranks of a torch.distributed run, else nothing."""
+    dist = torch.distributed
+    if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1:
+        dist.barrier()
+
+
 class FeatureCache:
     """``model.features`` of every image of a dataset, computed once; batches of (features, targets).
 
     Works for either arch (features are a tuple of tensors). Tensors are kept in memory while they fit
     ``budget_mb``, else written to float32 memory-mapped files in ``folder`` (removed by ``close``). The
     dataset must not augment (the cache would freeze one draw); its targets are kept beside the features.
+
+    In a data-parallel run (a torch.distributed process group of several ranks) every rank builds its cache
+    together: a barrier comes before any rank touches ``folder``, so rank 0 has made (or replaced) the run
+    folder the caches live in before another rank creates its ``.feature_cache-N`` inside it.
     """
 
     def __init__(self, model: nn.Module, dataset: ArmDataset, device: torch.device, budget_mb: float,
@@ -153,6 +164,7 @@ class FeatureCache:
         self.shapes = [tuple(p.shape[1:]) for p in probe]
         self.nbytes = 4 * n * sum(int(np.prod(shape)) for shape in self.shapes)
         self.on_disk = self.nbytes > budget_mb * 2**20
+        _wait_for_every_rank()
         if self.on_disk:
             self.folder.mkdir(parents=True, exist_ok=True)
             self.features = [np.lib.format.open_memmap(self.folder / f"features_{k}.npy", "w+", np.float32,

@@ -1,7 +1,8 @@
 """The labelling job: sessions + calibration -> one dataset (``armsight label``).
 
 Frames are labelled in worker processes (one renderer each, both cores by default); the dataset is written
-into a temporary folder and renamed into place only when every frame is done.
+into a temporary folder and renamed into place only when every frame is done. The first bad frame (or
+Ctrl-C) stops the run: queued chunks are dropped and running ones stop before their next frame.
 """
 
 from __future__ import annotations
@@ -9,8 +10,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -98,26 +100,35 @@ class _Context:
 
 
 _WORKER_CONTEXT: _Context | None = None  # one per worker process, created in _worker_init
+_WORKER_STOP = None                      # the run's stop Event, shared by its workers
 
 
-def _worker_init() -> None:
-    global _WORKER_CONTEXT
-    _WORKER_CONTEXT = _Context()
+def _worker_init(stop) -> None:
+    global _WORKER_CONTEXT, _WORKER_STOP
+    # Ctrl-C reaches the whole process group: only the parent handles it (it sets ``stop``)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _WORKER_CONTEXT, _WORKER_STOP = _Context(), stop
 
 
 def _label_chunk_in_worker(job: _Job):
-    return label_chunk(job, _WORKER_CONTEXT)
+    return label_chunk(job, _WORKER_CONTEXT, _WORKER_STOP)
 
 
-def label_chunk(job: _Job, context: _Context) -> tuple[list[dict], list[tuple[int, str]], dict[str, float]]:
-    """Label a chunk; returns sample dicts, bad frames (index, message) and time per stage."""
+def label_chunk(job: _Job, context: _Context, stop=None
+                ) -> tuple[list[dict], list[tuple[int, str]], dict[str, float]]:
+    """Label a chunk; returns sample dicts, bad frames (index, message) and time per stage.
+
+    Returns early, before the next frame, once the Event ``stop`` is set, and at the first bad frame unless
+    bad frames are skipped."""
     from .overlay import draw_label_overlay
 
     cfg = job.config
-    model, renderer = context.get(job.robot, job.camera, cfg)
     times = {"kinematics": 0.0, "render": 0.0, "occlusion": 0.0, "io": 0.0}
     samples, bad = [], []
     for frame in job.frames:
+        if stop is not None and stop.is_set():
+            break
+        model, renderer = context.get(job.robot, job.camera, cfg)  # cached; built after the stop check
         t0 = time.perf_counter()
         try:
             rgb = read_rgb(frame.rgb, job.camera, frame.index) if cfg.overlays else None
@@ -126,6 +137,8 @@ def label_chunk(job: _Job, context: _Context) -> tuple[list[dict], list[tuple[in
             measured = read_depth(frame.depth, job.camera, job.depth_unit_m, frame.index) if frame.depth else None
         except InputError as exc:
             bad.append((frame.index, str(exc)))
+            if not cfg.skip_bad_frames:
+                break
             continue
         t1 = time.perf_counter()
         fk = model.fk(frame.q, cfg.mesh_set)
@@ -243,7 +256,6 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], 
 
     total = sum(len(s.frames) for s in sessions)
     t_start = time.perf_counter()
-    all_samples: list[dict] = []
     with atomic_folder(out, overwrite=overwrite) as tmp:
         jobs = []
         for s, name, T in zip(sessions, names, T_camera_bases):
@@ -253,16 +265,17 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], 
                                  tuple(frames[i:i + config.chunk_frames]), tmp, config))
         workers = config.workers or min(os.cpu_count() or 1, 2)
         workers = max(1, min(workers, len(jobs)))
-        done = 0
+        done, per_job = 0, [([], [])] * len(jobs)
         with contextlib.closing(_run_jobs(jobs, workers)) as results:
-            for job, (samples, bad, times) in _checked(zip(jobs, results), config):
-                stats.skipped += [msg for _, msg in bad]
-                all_samples += samples
+            for i, (samples, bad, times) in _checked(results, config):
+                per_job[i] = samples, [msg for _, msg in bad]
                 for k, v in times.items():
                     stats.seconds[k] += v
-                done += len(job.frames)
+                done += len(jobs[i].frames)
                 if progress:
                     progress(done, total)
+        all_samples = [d for samples, _ in per_job for d in samples]   # in frame order, however chunks finished
+        stats.skipped += [msg for _, skipped in per_job for msg in skipped]
         if not all_samples:
             raise InputError("no frame could be labelled", path=session_paths[0])
         robots_meta = {}
@@ -288,12 +301,12 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], 
     return stats
 
 
-def _checked(pairs, config: LabelConfig):
+def _checked(results, config: LabelConfig):
     """Stop at the first bad frame unless bad frames are skipped."""
-    for job, result in pairs:
+    for i, result in results:
         if result[1] and not config.skip_bad_frames:
             raise InputError(result[1][0][1])
-        yield job, result
+        yield i, result
 
 
 def _move_overlays(src: Path, dst: Path, overwrite: bool) -> None:
@@ -305,16 +318,27 @@ def _move_overlays(src: Path, dst: Path, overwrite: bool) -> None:
 
 
 def _run_jobs(jobs: list[_Job], workers: int):
-    """Run label_chunk over jobs, in order; in this process when ``workers == 1``."""
+    """Run label_chunk over jobs, yielding (job index, result): as chunks finish, or in order in this process
+    when ``workers == 1``. Closing the generator (or an error) stops the workers before it returns."""
     if workers == 1:
         context = _Context()
         try:
-            for job in jobs:
-                yield label_chunk(job, context)
+            for i, job in enumerate(jobs):
+                yield i, label_chunk(job, context)
         finally:
             # close now: a renderer left to the garbage collector can release the GL context mid-render
             context.close()
         return
     # spawn: a worker must not inherit an OpenGL context or Pinocchio state from its parent
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_init) as pool:
-        yield from pool.map(_label_chunk_in_worker, jobs)
+    mp = get_context("spawn")
+    stop = mp.Event()
+    pool = ProcessPoolExecutor(workers, mp_context=mp, initializer=_worker_init, initargs=(stop,))
+    try:
+        futures = {pool.submit(_label_chunk_in_worker, job): i for i, job in enumerate(jobs)}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+    finally:
+        # drop the queued chunks, stop the running ones at their next frame, and wait for them: no worker
+        # may write into the temporary folder once the caller removes it
+        stop.set()
+        pool.shutdown(wait=True, cancel_futures=True)

@@ -351,10 +351,13 @@ def _sigma_estimate(residuals: dict[int, np.ndarray], n_params: int) -> float:
 
 def refine(obs: list[FrameObservation], object_points: np.ndarray, camera: CameraIntrinsics,
            starts: dict[str, HandEye], opts: RefineOptions = RefineOptions()) -> RefineResult:
-    """Refine from the closed-form ``starts``; reject outlier frames; covariance from Marginals."""
+    """Refine from the closed-form ``starts``; reject outlier frames; covariance from Marginals.
+
+    Frames are used in the order given (``used`` and ``frame_rms_px`` follow it): calibrate.py passes them in
+    its canonical joint order, which sorting by frame number here would undo."""
     if not starts:
         raise RefineError("no closed-form start (every OpenCV method failed)")
-    obs = sorted(obs, key=lambda o: o.frame)  # the graph's order never depends on the caller's order
+    obs = list(obs)
     n_params = 12 + (4 if opts.refine_intrinsics else 0)
     sol, start_name, start_costs = _solve(obs, object_points, camera, starts, opts.sigma_px, opts)
     sigma = opts.sigma_px

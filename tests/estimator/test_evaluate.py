@@ -55,6 +55,23 @@ def test_evaluate_writes_every_figure(evaluation):
     assert saved["protocol"] == "includes training recordings (NOT held-out)"
 
 
+def test_evaluated_model_beats_the_training_mean_baseline_with_a_margin(evaluation):
+    """The figures above would pass for a model that predicts the mean pose and a nearly empty mask (joint
+    median ~22 cm, pixel accuracy ~0.92): the trained run must beat the training-mean baseline, scored on the
+    same images, by a wide margin. Measured (ur5_run on its 30 frames): joint median 1.56 cm vs 22.45 cm, keypoint median
+    2.7 px vs 52.3 px, PCK@10px 0.81 vs 0.29, mask IoU 0.55 vs 0.40, mask pixel accuracy 0.938 vs 0.922 for
+    an empty mask (the mean mask's 0.950 is not beaten: that figure is left unasserted)."""
+    metrics, report = evaluation
+    saved = json.loads((report / "metrics.json").read_text())
+    base = saved["baseline"]
+    assert base["source"] == "training mean"
+    assert saved["joint_error_median_cm"] < 0.25 * base["joint_error_median_cm"]
+    assert saved["keypoint_error_median_px"] < 0.25 * base["keypoint_error_median_px"]
+    assert saved["pck_10px"] > base["pck_10px"] + 0.3
+    assert saved["mask_iou"] > base["mask_iou"] + 0.05 and saved["mask_iou"] > 0.4
+    assert saved["mask_pixel_accuracy"] > saved["empty_mask_pixel_accuracy"] + 0.005
+
+
 def test_evaluate_refuses_an_existing_report(evaluation, ur5_run, sim_ur5_dataset):
     _, report = evaluation
     before = (report / "metrics.json").read_text()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from estimator.model import CPU_INPUT_SIZE, PAPER_INPUT_SIZE, ModelConfig, MultiObjectiveNet
+from estimator.model import CPU_INPUT_SIZE, PAPER_INPUT_SIZE, TRAINABLE_IN_TRANSFER, ModelConfig, MultiObjectiveNet
 
 
 def config(size, robots=("ur3", "ur5", "iiwa")):
@@ -23,14 +23,49 @@ def test_outputs_have_the_input_size_and_one_row_per_joint(size):
     assert base.shape == (2, 3) and type_logits.shape == (2, 3)
 
 
-def test_forward_is_heads_of_features():
-    model = MultiObjectiveNet(config((64, 53))).eval()
-    x = torch.rand(3, 3, 53, 64)
+def _gradient_reach(outputs, params: dict) -> set[str]:
+    """Names of the parameters a random projection of ``outputs`` has a non-zero gradient for."""
+    torch.manual_seed(1)
+    total = sum((o * torch.randn_like(o)).sum() for o in outputs)
+    grads = torch.autograd.grad(total, list(params.values()), allow_unused=True)
+    return {n for n, g in zip(params, grads) if g is not None and bool(g.abs().sum() > 0)}
+
+
+def test_features_use_exactly_the_frozen_layers_and_heads_exactly_the_transfer_trained_ones():
+    """What the transfer feature cache relies on: ``features`` depends on every frozen parameter and on no
+    layer transfer trains (else a cache would go stale as the heads train), and ``heads`` on every trainable
+    layer and on no frozen one (else it would hold a frozen computation the cache does not save)."""
+    model = MultiObjectiveNet(config((64, 53))).train()
+    params = dict(model.named_parameters())
+    trainable = {n for n in params if n.startswith(TRAINABLE_IN_TRANSFER)}
+    frozen = set(params) - trainable
+    assert {n.split(".")[0] for n in trainable} == {"mask_conv3", "mask_conv4", "joints_fc", "base_fc", "type_fc"}
+    x = torch.rand(2, 3, 53, 64)
+    features = model.features(x)
+    assert _gradient_reach(features, params) == frozen
+    detached = tuple(f.detach().requires_grad_() for f in features)
+    assert _gradient_reach(model.heads(*detached), params) == trainable
+    # nudging every transfer-trained weight moves all four outputs and leaves the features bit for bit
     with torch.no_grad():
-        direct = model(x)
-        split = model.heads(*model.features(x))
-    for a, b in zip(direct, split):
-        assert torch.equal(a, b)
+        before = model.features(x)
+        outputs_before = model(x)
+        for n in trainable:
+            params[n].add_(0.01 * torch.randn_like(params[n]))
+        after = model.features(x)
+        outputs_after = model(x)
+    assert all(torch.equal(a, b) for a, b in zip(before, after))
+    assert all(not torch.allclose(a, b) for a, b in zip(outputs_before, outputs_after))
+
+
+@pytest.mark.parametrize("robots,joints", [(("ur3", "ur5"), 6), (("ur5", "iiwa"), 7), (("iiwa",), 7)])
+def test_joint_outputs_follow_the_largest_joint_count(robots, joints):
+    model = MultiObjectiveNet(config((64, 53), robots)).eval()
+    assert model.config.n_joints == joints
+    with torch.no_grad():
+        mask, j, base, type_logits = model(torch.rand(3, 3, 53, 64))
+    assert mask.shape == (3, 53, 64) and j.shape == (3, joints, 3)
+    assert base.shape == (3, 3) and type_logits.shape == (3, len(robots))
+    assert model.joints_fc[2].out_features == 3 * joints
 
 
 def test_output_bias_starts_at_the_mean_position():

@@ -1,5 +1,5 @@
-"""Training: it learns (beats predicting the mean on its validation frames), resumes exactly, trains several
-robots at once, two gloo processes reach the single-process weights; validation holds out whole
+"""Training: it learns (fits its recording, and beats predicting the training mean on a recording it never saw),
+resumes exactly, trains several robots at once, two gloo processes reach the single-process weights; validation holds out whole
 recordings, and the checkpoint keeps the split and the predict-the-training-mean baseline."""
 
 from __future__ import annotations
@@ -21,8 +21,10 @@ from .conftest import SIZE, small_config
 from .synthetic import write_synthetic_dataset
 
 
-def test_short_training_lowers_the_loss_and_beats_the_mean_on_validation_frames(ur5_run, sim_ur5_dataset):
-    # one recording: the split falls back to frames of that recording (not held-out), and says so
+def test_short_training_lowers_the_loss_and_fits_the_frames_of_its_recording(ur5_run, sim_ur5_dataset):
+    # one recording: the split falls back to frames of that recording (not held-out), and says so. Its
+    # validation frames sit between training frames of the same trajectory: beating the mean on them shows a
+    # fit, not generalization (that is the held-out test below)
     assert ur5_run.meta["val_split"] == "frame" and ur5_run.meta["val_split_requested"] == "recording"
     assert ur5_run.meta["val_protocol"] == FRAME_SPLIT
     log = ur5_run.log
@@ -43,6 +45,39 @@ def test_short_training_lowers_the_loss_and_beats_the_mean_on_validation_frames(
         _, joints, _, _ = model(torch.stack([ds[i]["image"] for i in range(len(ds))]))
     error_m = np.linalg.norm(joints.numpy() - val_joints, axis=-1).mean()
     assert error_m < 0.7 * baseline_m, (error_m, baseline_m)
+
+
+def test_training_beats_the_training_mean_on_a_held_out_recording(tmp_path):
+    """Validation on a recording none of whose frames was trained on (4 recordings of 20 stick-figure frames,
+    one held out). Measured (seeds 0/0, 0/3, 1/0 of data/training): joint error 0.69-0.74 of the training
+    mean's, 0.50-0.57 across the image plane (a stick figure of constant line width says little about depth:
+    there the model is no better than the mean), mask IoU 0.62-0.66 against 0.02-0.05."""
+    ds = write_synthetic_dataset(tmp_path / "ds", {"ur5": 6}, 80, SIZE, seed=0, recordings=4)
+    result = train(small_config(ds, tmp_path / "run", epochs=30, augment=False, val_fraction=0.25))
+    meta = result.meta
+    assert meta["val_protocol"] == HELD_OUT and len(meta["val_sessions"]) == 1
+    assert not set(meta["val_sessions"]) & set(meta["train_sessions"])
+    data = load_datasets([ds])
+    by_id = {it.sample.id: it for it in data.items}
+    val_items = [by_id[i] for i in meta["val_ids"]]
+    assert len(val_items) == 20 and {it.session for it in val_items} == set(meta["val_sessions"])
+    assert not {it.session for it in val_items} & {by_id[i].session for i in meta["train_ids"]}
+    mean = np.mean([by_id[i].sample.joints_camera_m for i in meta["train_ids"]], axis=0)
+    true = np.array([it.sample.joints_camera_m for it in val_items])
+    model = result.model.eval()
+    ds_val = ArmDataset(val_items, model.config.robots, model.config.n_joints, SIZE)
+    with torch.no_grad():
+        _, joints, _, _ = model(torch.stack([ds_val[i]["image"] for i in range(len(ds_val))]))
+    pred = joints.numpy()
+
+    def error(p, dims=slice(None)):
+        return float(np.linalg.norm((p - true)[..., dims], axis=-1).mean())
+
+    assert error(pred) < 0.85 * error(mean[None]), (error(pred), error(mean[None]))
+    assert error(pred, slice(0, 2)) < 0.75 * error(mean[None], slice(0, 2))
+    # the run's own held-out figures say the same: against the training-mean baseline on those frames
+    assert result.log[-1]["val_mask_iou"] > meta["val_baseline"]["mask_iou"] + 0.4
+    assert result.log[-1]["val_joint_error_median_cm"] < 0.85 * meta["val_baseline"]["joint_error_median_cm"]
 
 
 def test_learning_rate_decays_from_1e_3_towards_1e_6(ur5_run):

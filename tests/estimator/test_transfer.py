@@ -105,3 +105,64 @@ def test_cached_and_uncached_transfer_runs_reach_the_same_weights(ur5_run, synth
     diffs = torch.cat([(a[k] - b[k]).abs().flatten() for k in a])
     assert float(diffs.max()) < 1e-4 and float((diffs > 1e-6).float().mean()) < 1e-3
     assert any("feature cache" in n for n in runs[0].notes)
+
+
+# ---------------------------------------------------------------- data-parallel transfer: the cache folders
+
+RANK0_MKDIR_DELAY_S = 8.0   # how long rank 0 holds back its mkdir of RUN_DIR while another rank may run ahead
+
+
+def _cache_race_worker(rank: int, config, init_file: str, seen: str) -> None:
+    """One of two gloo ranks of a cached transfer run. Rank 0 is made slow to create RUN_DIR (it waits until
+    something else has made it, or RANK0_MKDIR_DELAY_S): without a barrier between rank 0's mkdir and the other
+    ranks' cache folders, rank 1 creates RUN_DIR/.feature_cache-1 first and rank 0's mkdir fails with
+    FileExistsError. Every rank also checks, after each step, that its memory-mapped cache is in RUN_DIR."""
+    import os
+    import pathlib
+    import time
+
+    import torch.distributed as tdist
+
+    from estimator.train import DistInfo
+
+    torch.set_num_threads(1)
+    run = pathlib.Path(config.out)
+    if rank == 0:
+        real_mkdir = pathlib.Path.mkdir
+
+        def late_mkdir(self, *args, **kwargs):
+            if self == run:
+                t0 = time.monotonic()
+                while not run.exists() and time.monotonic() - t0 < RANK0_MKDIR_DELAY_S:
+                    time.sleep(0.05)
+            return real_mkdir(self, *args, **kwargs)
+
+        pathlib.Path.mkdir = late_mkdir
+
+    def check_cache(epoch, step):
+        files = sorted(p.name for p in (run / f".feature_cache-{rank}").glob("features_*.npy"))
+        assert files == ["features_0.npy", "features_1.npy"], (rank, files, sorted(os.listdir(run.parent)))
+        pathlib.Path(seen, f"rank{rank}-step{step}").touch()
+
+    tdist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=2)
+    try:
+        train(config, dist=DistInfo(rank, 2, rank), on_step=check_cache)
+    finally:
+        tdist.destroy_process_group()
+
+
+def test_two_gloo_processes_each_build_their_disk_cache_inside_the_new_run(synthetic_ur5, synthetic_iiwa, tmp_path):
+    base = train(small_config(synthetic_ur5, tmp_path / "base", epochs=1, augment=False)).run_dir
+    out = tmp_path / "transfer"
+    config = small_config(synthetic_iiwa, out, epochs=1, batch_size=8, base_run=str(base), transfer=True,
+                          augment=False, cache_mb=0.0, device="cpu")   # cache_mb=0: the caches go to disk
+    seen = tmp_path / "seen"
+    seen.mkdir()
+    torch.multiprocessing.spawn(_cache_race_worker, args=(config, str(tmp_path / "store"), str(seen)), nprocs=2,
+                                join=True)
+    # 13 training images (16 less a 20 % split), batches of 8: one step, 4 images per rank
+    assert sorted(p.name for p in seen.iterdir()) == ["rank0-step1", "rank1-step1"]
+    model, meta = load_run(out)
+    assert meta["transfer"] and meta["feature_cache"]["on_disk"] and model.config.robots == ["ur5", "iiwa"]
+    assert not list(out.glob(".feature_cache-*"))                       # each rank removed its own
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]   # no run folder set aside

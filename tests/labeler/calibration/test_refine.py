@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -69,6 +71,21 @@ def test_frame_order_does_not_change_the_result(charuco_scene):
     b = calibrate(charuco_scene, shuffled).calibration
     assert np.allclose(a.T_camera_base, b.T_camera_base, atol=1e-9)
     assert np.allclose(a.T_flange_marker, b.T_flange_marker, atol=1e-9)
+
+
+def test_refine_keeps_the_joint_order_so_frame_names_change_nothing(charuco_scene):
+    """calibrate sorts the frames by joint readings; refine keeps that order (it must not re-sort by frame
+    number), so renaming the frames gives bit-identical numbers."""
+    obs = observations(charuco_scene, poses(charuco_scene, 8, seed=13)[1], 0.5, seed=14)
+    renamed = [replace(o, frame=100 - i) for i, o in enumerate(obs)]   # frame numbers now run backwards
+    a, b = calibrate(charuco_scene, obs), calibrate(charuco_scene, renamed)
+    for run in (a, b):
+        order = [o.frame for o in run.observations]
+        assert order != sorted(order)                   # the joint order is not the frame-number order
+        assert run.refined.used == order and list(run.refined.frame_rms_px) == order
+    assert np.array_equal(a.calibration.T_camera_base, b.calibration.T_camera_base)
+    assert np.array_equal(a.calibration.T_flange_marker, b.calibration.T_flange_marker)
+    assert np.array_equal(a.refined.covariance, b.refined.covariance)
 
 
 def test_rotation_about_one_axis_is_degenerate(aruco_scene, ur5_model):

@@ -1,10 +1,12 @@
-"""The main job on the built-in synthetic default (``armsight demo``): the paper's transfer on one unseen robot.
+"""The main job on the built-in synthetic default (``armsight demo``): what a lab gets on a robot the shipped
+model never saw.
 
-Simulate a recording of the robot (iiwa by default) and a held-out recording from another camera and room,
-each with its calibration capture; calibrate each from its capture (hand-eye, no truth used); label with
-those calibrations; export COCO and DREAM; transfer-train the shipped UR base model on ~300 samples;
-evaluate on the held-out recording; write a report folder with the metrics beside the paper's Table II,
-overlays and plots.
+Simulate one training recording of the robot (iiwa by default: one setup, ~300 frames, the Kinect v2) and
+held-out recordings of other setups (other camera placements and rooms; the last with a camera model the
+transfer data does not have), each with its calibration capture; calibrate each from its capture (hand-eye,
+no truth used); label with those calibrations; export COCO and DREAM; transfer the shipped UR base model on
+the training recording; evaluate on the held-out recordings, image only and with the joint readings; write a
+report with the paper's Table II beside ours and the predict-the-training-mean baseline.
 """
 
 from __future__ import annotations
@@ -16,13 +18,12 @@ from pathlib import Path
 
 from labeler.errors import InputError
 
-from .experiment import (PAPER_TABLE_II, RecordingSpec, build_recording, evaluate_summary, fmt_figure, train_run,
-                         transfer_epochs)
-
-BASE_MODEL = Path(__file__).resolve().parent.parent / "calibration_data" / "models" / "base_ur.pt"
-
+from .experiment import PAPER_TABLE_II, RecordingSpec, build_recording, evaluate_summary, fmt_figure, train_run
+from .shipped_model import BASE_MODEL
 
 DEMO_MARK = ".armsight-demo"   # the demo's own output folders carry this file
+TRAIN_CAMERA = "kinect_v2"
+UNSEEN_CAMERA = "realsense_d455"
 
 
 def check_demo_folder(out: Path, overwrite: bool = False) -> None:
@@ -44,9 +45,37 @@ def check_demo_folder(out: Path, overwrite: bool = False) -> None:
                      "--overwrite to replace its demo subfolders", path=out)
 
 
-def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int = 60, seed: int = 0,
-             base_model: Path | None = None, epochs: int | None = None, capture_frames: int | None = None,
-             workers: int = 2, progress_bar=None, overwrite: bool = False) -> dict:
+def base_arch(base_model: Path) -> str:
+    """The architecture of a base run folder or checkpoint file ("keypoint" or "m18")."""
+    from estimator.checkpoint import load_checkpoint
+
+    state = load_checkpoint(base_model if base_model.is_file() else base_model / "checkpoint.pt")
+    return (state.get("config") or {}).get("arch", "m18")
+
+
+def demo_transfer_epochs(n_train: int, arch: str) -> int:
+    """Transfer epochs for ``n_train`` samples: about 7200 presentations for the keypoint arch (8 to 60
+    epochs), about 6000 for m18."""
+    presentations = 7200 if arch == "keypoint" else 6000
+    return int(min(60, max(8, round(presentations / max(n_train, 1)))))
+
+
+def demo_recordings(robot: str, frames: int, test_frames: int, test_recordings: int, seed: int
+                    ) -> list[RecordingSpec]:
+    """One training recording (the Kinect v2) and ``test_recordings`` held-out ones (other placements and
+    rooms; the last one with a camera model the training recording does not have)."""
+    specs = [RecordingSpec(f"{robot}_train", robot, frames, 100 + seed, "train", camera=TRAIN_CAMERA)]
+    for k in range(test_recordings):
+        unseen = k == test_recordings - 1 and test_recordings > 1
+        specs.append(RecordingSpec(f"{robot}_test_{UNSEEN_CAMERA}" if unseen else f"{robot}_test_{k}", robot,
+                                   test_frames, 900 + 10 * seed + k, "test",
+                                   camera=UNSEEN_CAMERA if unseen else TRAIN_CAMERA))
+    return specs
+
+
+def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int = 60, test_recordings: int = 3,
+             seed: int = 0, base_model: Path | None = None, epochs: int | None = None,
+             capture_frames: int | None = None, workers: int = 2, progress_bar=None, overwrite: bool = False) -> dict:
     """Run every stage into ``out`` (replacing an earlier demo there, refusing a folder that holds anything
     else unless ``overwrite``); returns the report dict."""
     from labeler.export import export_dataset
@@ -54,7 +83,10 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
     out = Path(out)
     base_model = Path(base_model) if base_model else BASE_MODEL
     if not (base_model.is_file() or (base_model / "checkpoint.pt").is_file()):
-        raise InputError("base model not found (train one with `armsight experiment base`)", path=base_model)
+        raise InputError("base model not found (make one with `armsight experiment base --ship`)", path=base_model)
+    if test_recordings < 1:
+        raise InputError(f"--test-recordings must be at least 1, got {test_recordings}")
+    arch = base_arch(base_model)
     check_demo_folder(out, overwrite)
     out.mkdir(parents=True, exist_ok=True)
     (out / DEMO_MARK).write_text("written by `armsight demo`; the demo replaces this folder's demo output\n")
@@ -68,73 +100,168 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
         tid = progress_bar.add_task(name, total=total)
         return lambda d, t=None, *_: progress_bar.update(tid, completed=d, total=t or total)
 
-    t = time.perf_counter()
-    specs = [RecordingSpec(f"{robot}_train", robot, frames, 100 + seed, "train"),
-             RecordingSpec(f"{robot}_test", robot, test_frames, 900 + seed, "test")]
+    specs = demo_recordings(robot, frames, test_frames, test_recordings, seed)
     records = [build_recording(s, out, workers, capture_frames, progress=task(f"simulate + calibrate + label {s.name}"))
                for s in specs]
     for r in records:
         for k, v in r["seconds"].items():
             stages[k] = stages.get(k, 0.0) + v
+    train_set, tests = out / "datasets" / specs[0].name, [out / "datasets" / s.name for s in specs[1:]]
     t = time.perf_counter()
-    export_dataset(out / "datasets" / specs[0].name, "coco", out / "coco.json", overwrite=True)
-    export_dataset(out / "datasets" / specs[0].name, "dream", out / "dream", overwrite=True)
+    export_dataset(train_set, "coco", out / "coco.json", overwrite=True)
+    export_dataset(train_set, "dream", out / "dream", overwrite=True)
     stages["export"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    ep = epochs or transfer_epochs(int(0.8 * frames))
+    ep = epochs or demo_transfer_epochs(int(0.8 * frames), arch)
     bar = task("transfer-train", None)
 
     def on_progress(event: dict):
         if bar and event.get("steps"):
             bar(event.get("epoch", 0) * event["steps"] + event.get("step", 0), event.get("epochs", ep) * event["steps"])
 
-    # one training recording: its validation can only be frames of it (the held-out figures come from the
-    # test recording)
-    row = train_run([out / "datasets" / specs[0].name], out / "runs" / "transfer", ep, base=base_model, transfer=True,
-                    val_split="frame", progress=on_progress)
+    # one training recording: its validation can only be frames of it (the paper's protocol); the held-out
+    # figures come from the test recordings. The keypoint arch transfers on augmented images (whole images
+    # and crops) rather than cached features: crops are what its refinement stage sees.
+    run = out / "runs" / "transfer"
+    row = train_run([train_set], run, ep, base=base_model, transfer=True, val_split="frame", progress=on_progress,
+                    arch=arch, input_size=None if arch == "keypoint" else (128, 106),
+                    feature_cache=arch != "keypoint")
     stages["transfer"] = time.perf_counter() - t
     t = time.perf_counter()
-    metrics = evaluate_summary(out / "runs" / "transfer", [out / "datasets" / specs[1].name], out / "reports" / "held_out")
+    metrics = evaluate_summary(run, tests, out / "reports" / "held_out")
     stages["evaluate"] = time.perf_counter() - t
 
-    calib = {r["name"]: {"error_mm": r["calibration_error_mm"], "error_deg": r["calibration_error_deg"],
-                         "verdict": r["calibration_verdict"], "labels_vs_truth": r["labels_vs_truth"]}
-             for r in records}
-    report = {"robot": robot, "frames": frames, "test_frames": test_frames, "epochs": ep, "base_model": str(base_model),
-              "metrics": metrics, "train": row, "calibration": calib, "stage_seconds": stages,
+    calib = {r["name"]: {"camera": r.get("camera") or "kinect_v2", "error_mm": r["calibration_error_mm"],
+                         "error_deg": r["calibration_error_deg"], "verdict": r["calibration_verdict"],
+                         "labels_vs_truth": r["labels_vs_truth"]} for r in records}
+    shipped = shipped_card(base_model)
+    report = {"robot": robot, "frames": frames, "test_frames": test_frames, "test_recordings": test_recordings,
+              "epochs": ep, "arch": arch, "base_model": str(base_model), "metrics": metrics, "train": row,
+              "calibration": calib, "shipped_model": shipped, "stage_seconds": stages,
               "report_path": str(out / "report.md")}
+    with_atomic_text(out / "report.md", "\n".join(report_lines(report)) + "\n")
+    with_atomic_text(out / "report.json", json.dumps(report, indent=2, default=str) + "\n")
+    return report
+
+
+def with_atomic_text(path: Path, text: str) -> None:
+    from labeler.dataset import atomic_file
+
+    with atomic_file(path) as tmp:
+        tmp.write_text(text)
+
+
+def shipped_card(base_model: Path) -> dict | None:
+    """The JSON card beside a shipped model (how it was made, its held-out figures), if there is one."""
+    card = base_model.with_suffix(".json") if base_model.is_file() else None
+    try:
+        return json.loads(card.read_text()) if card else None
+    except (OSError, ValueError):
+        return None
+
+
+def across(metrics: dict | None, key: str, block: str = "model") -> float | None:
+    """Median over recordings of a figure (None when missing)."""
+    entry = ((metrics or {}).get("across_recordings") or {}).get(block, {}).get(key)
+    return entry["median"] if entry else None
+
+
+def demo_rows(report: dict) -> list[tuple[str, str, str, str, str, str]]:
+    """Table II, ours beside the paper's: (figure, paper transfer, ours held-out, ours unseen camera,
+    training-mean baseline, ours on the paper's protocol)."""
+    m, row = report["metrics"], report["train"]
     P = PAPER_TABLE_II["transfer"]
+    unseen = next((r for r in m.get("per_recording", []) if UNSEEN_CAMERA in r["recording"]), None)
+    readings = m.get("with_joint_readings") or {}
+    readings_unseen = next((r for r in readings.get("per_recording", []) if UNSEEN_CAMERA in r["recording"]), None)
+    val, val_base = row, row.get("val_baseline") or {}
+    rows = []
+    for key, label, pct, val_key in (("mask_iou", "mask IoU", True, "val_mask_iou"),
+                                     ("mask_pixel_accuracy", "mask accuracy", True, "val_mask_accuracy"),
+                                     ("type_accuracy", "robot type", True, "val_type_accuracy"),
+                                     ("joint_error_median_cm", "joint median (cm)", False,
+                                      "val_joint_error_median_cm"),
+                                     ("base_error_median_cm", "base median (cm)", False, "val_base_error_median_cm"),
+                                     ("keypoint_error_median_px", "2D keypoint median (px)", False, None)):
+        paper = P.get(key)
+        base = across(m, key, "baseline")
+        rows.append((label, fmt_figure(paper, pct), fmt_figure(across(m, key), pct),
+                     fmt_figure((unseen or {}).get("model", {}).get(key), pct), fmt_figure(base, pct),
+                     f"{fmt_figure(val.get(val_key), pct)} ({fmt_figure(val_base.get(key), pct)})" if val_key else "-"))
+    rows.append(("joint median, with joint readings (cm)", "-",
+                 fmt_figure(across(readings, "joint_error_median_cm")),
+                 fmt_figure((readings_unseen or {}).get("model", {}).get("joint_error_median_cm")), "-", "-"))
+    return rows
+
+
+def report_lines(report: dict) -> list[str]:
+    """The demo's report.md."""
+    m, row, robot = report["metrics"], report["train"], report["robot"]
+    ep, frames = report["epochs"], report["frames"]
     lines = [f"# armsight demo: transfer to the {robot}", "",
-             f"The shipped UR3/UR5/UR10 model transferred to the {robot} from {frames} labelled frames ({ep} epochs, "
-             f"{row['wall_s']:.0f} s), evaluated on a held-out recording ({test_frames} frames, another camera "
-             "and room). Labels come from calibrations estimated from each recording's simulated capture. "
-             f"Protocol of the figures below: {metrics.get('protocol', 'unknown')}; the baseline predicts the "
-             f"{metrics['baseline'].get('source', 'training mean')} for every image.", "",
-             "| | paper (iiwa, transfer) | armsight | predict-the-training-mean |", "|---|---|---|---|"]
-    B = metrics["baseline"]
-    for key, label, pct, paper in (("mask_iou", "mask IoU", True, None),
-                                   ("mask_pixel_accuracy", "mask accuracy", True, P["mask_pixel_accuracy"]),
-                                   ("type_accuracy", "robot type", True, None),
-                                   ("joint_error_median_cm", "joint error median (cm)", False,
-                                    P["joint_error_median_cm"]),
-                                   ("base_error_median_cm", "base error median (cm)", False, P["base_error_median_cm"]),
-                                   ("add_auc_0_10cm", "ADD AUC 0-10 cm", True, None),
-                                   ("keypoint_error_median_px", "2D keypoint error median (px)", False, None)):
-        lines.append(f"| {label} | {fmt_figure(paper, pct)} | {fmt_figure(metrics.get(key), pct)} | "
-                     f"{fmt_figure(B.get(key), pct)} |")
-    lines += [f"| forward (ms, batch 1) | 13.5 (GPU) | {metrics['forward_ms_per_image']['batch_1']:.1f} (CPU) | - |",
-              f"| transfer training time | 2 h (GPU) | {row['wall_s'] / 60:.1f} min (2-core CPU) | - |", "",
-              "| recording | calibration error (mm / deg) | verdict | label mask IoU vs truth | joint label error max (mm) |",
-              "|---|---|---|---|---|"]
-    for name, c in calib.items():
+             f"The shipped UR3/UR5/UR10 model ({report['arch']} arch) transferred to the {robot} from {frames} "
+             f"labelled frames of one setup ({TRAIN_CAMERA}; {ep} epochs, {row['wall_s'] / 60:.1f} min on this "
+             f"machine), evaluated on {report['test_recordings']} held-out recordings of other setups (other camera "
+             f"placements and rooms; `{robot}_test_{UNSEEN_CAMERA}` with a camera model the transfer data does not "
+             "have). Labels come from calibrations estimated from each recording's simulated capture. Everything "
+             "here is simulated.", "",
+             f"Protocol: \"held-out\" columns: {m.get('protocol', 'unknown')}, median over the test recordings; "
+             "\"paper's protocol\": frames of the training recording the model did not train on (the paper's "
+             "80/20 split, not held-out), with the baseline in parentheses. The baseline predicts the "
+             f"{m['baseline'].get('source', 'training mean')} for every image.", "",
+             "| figure | paper, iiwa transfer | ours, held-out | ours, held-out, unseen camera | "
+             "predict-the-training-mean, held-out | ours, paper's protocol (baseline) |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {' | '.join(r)} |" for r in demo_rows(report)]
+    lines += [f"| forward (ms, batch 1) | 13.5 (GPU) | {m['forward_ms_per_image']['batch_1']:.1f} (CPU) | | | |",
+              f"| transfer training time | 2 h (GPU) | {row['wall_s'] / 60:.1f} min (2-core CPU) | | | |", ""]
+    goals = [("joint median", across(m, "joint_error_median_cm"), PAPER_TABLE_II["transfer"]["joint_error_median_cm"]),
+             ("base median", across(m, "base_error_median_cm"), PAPER_TABLE_II["transfer"]["base_error_median_cm"])]
+    lines.append("Against the paper's transfer (held-out): " + "; ".join(
+        f"{name} {v:.2f} cm vs {g:.2f} cm ({'met' if v <= g else f'{v / g:.1f}x the paper'})"
+        for name, v, g in goals if v is not None) + ".")
+    card = report.get("shipped_model")
+    if card:
+        seen = card.get("held_out", {}).get("seen", {})
+        j = seen.get("joint_error_median_cm", {})
+        if j:
+            lines += ["", f"The shipped model itself (Table II's \"full\" column; its card "
+                      f"`calibration_data/models/base_ur.json`): UR joint median {j['median']:.2f} cm on held-out "
+                      f"UR recordings (baseline {j['baseline']:.2f} cm; the paper's full training 2.46 cm), trained on "
+                      f"{card.get('train_images')} images of {card.get('train_recordings')} placements in "
+                      f"{(card.get('training_seconds') or 0) / 60:.0f} min."]
+    lines += ["", "| held-out recording | camera | images | joint median (cm) | with joint readings (cm) | "
+              "mask IoU | baseline joint median (cm) |", "|---|---|---|---|---|---|---|"]
+    readings = {r["recording"]: r for r in (m.get("with_joint_readings") or {}).get("per_recording", [])}
+    for r in m.get("per_recording", []):
+        rd = readings.get(r["recording"], {}).get("model", {})
+        lines.append(f"| {r['recording']} | {r.get('camera_model', '-')} | {r['images']} | "
+                     f"{fmt_figure(r['model'].get('joint_error_median_cm'))} | "
+                     f"{fmt_figure(rd.get('joint_error_median_cm'))} | {fmt_figure(r['model'].get('mask_iou'), True)} | "
+                     f"{fmt_figure(r['baseline'].get('joint_error_median_cm'))} |")
+    lines += ["", "| recording | camera | calibration error (mm / deg) | verdict | label mask IoU vs truth | "
+              "joint label error max (mm) |", "|---|---|---|---|---|---|"]
+    for name, c in report["calibration"].items():
         lt = c["labels_vs_truth"]
-        lines.append(f"| {name} | {c['error_mm']:.2f} / {c['error_deg']:.3f} | {c['verdict']} | "
+        lines.append(f"| {name} | {c['camera']} | {c['error_mm']:.2f} / {c['error_deg']:.3f} | {c['verdict']} | "
                      f"{lt['mask_iou_mean']:.4f} | {lt['joint_error_max_mm']:.2f} |")
-    lines += ["", "| stage | seconds |", "|---|---|"] + [f"| {k} | {v:.1f} |" for k, v in stages.items()]
+    lines += ["", "| stage | seconds |", "|---|---|"] + [f"| {k} | {v:.1f} |" for k, v in report["stage_seconds"].items()]
     lines += ["", "Files: `reports/held_out/` (metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/), "
               "`runs/transfer/` (checkpoint, log.csv, loss_curves.png), `recordings/` (simulation, truth, calibration),"
               " `datasets/`, `coco.json`, `dream/`."]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
-    (out / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
-    return report
+    return lines
+
+
+def demo_table(report: dict):
+    """The demo's Table II as a rich table for the terminal."""
+    from rich.table import Table
+
+    table = Table(title=f"armsight demo: {report['robot']}, transfer from {report['frames']} frames")
+    for name, justify in (("figure", "left"), ("paper (transfer)", "right"), ("ours, held-out", "right"),
+                          ("ours, unseen camera", "right"), ("training mean, held-out", "right"),
+                          ("ours, paper's protocol (mean)", "right")):
+        table.add_column(name, justify=justify)
+    for row in demo_rows(report):
+        table.add_row(*row)
+    return table

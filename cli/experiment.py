@@ -1,25 +1,37 @@
-"""The paper's experiment on armsight's own data (issue 6): recordings simulated, calibrated from their own
-captures (not the truth) and labelled with that calibration; then the UR base model and the iiwa transfer.
+"""The paper's experiment on armsight's own data: Table II and Fig. 5c re-measured with armsight's model.
 
-Orchestration across labeler and estimator lives here (cli is the only package that imports both). Each
-stage skips what an earlier, completed run already wrote, so an interrupted build resumes.
+- ``data``: recordings simulated, calibrated from their own captures (not the truth) and labelled with that
+  calibration (the whole labelling chain against the truth);
+- ``base``: the shipped UR model (cli/shipped_model.py: a many-placement corpus, the keypoint arch);
+- ``transfer``: the iiwa sweep, transfer vs scratch, sample counts x seeds, every run evaluated on the same
+  held-out iiwa corpora (one with a camera model no training recording has);
+- ``report``: Table II on both protocols beside the paper's, the goals, Fig. 5c.
+
+Orchestration across labeler and estimator lives here (cli is the only package that imports both). Every
+stage is keyed by a hash of its config and inputs (cli/stages.py): a completed stage with the same key is
+reused, a changed one re-runs, so an interrupted build resumes and a changed scale never reuses stale output.
 
     ROOT/recordings/<name>/      simulate output (session/, calibration_capture/, truth.json)
     ROOT/recordings/<name>/calibration.json   from `calibrate` on the capture
     ROOT/datasets/<name>/        labelled with that calibration
     ROOT/data.json               per recording: robot, split, frames, calibration error, label error vs truth
+    ROOT/corpus/, runs/, reports/, base_ur.json, transfer.json   the base model and the sweep
 """
 
 from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from labeler.dataset import atomic_file
+from labeler.errors import InputError
+
+from .shipped_model import SEEN_CAMERAS, UNSEEN_CAMERA, CorpusSpec, ShipConfig
+from .stages import is_current, mark_stage, stage_key, stage_record
 
 UR_ROBOTS = ("ur3", "ur5", "ur10")
 
@@ -33,6 +45,7 @@ class RecordingSpec:
     frames: int
     seed: int
     split: str          # "train" or "test" (test scenes share no camera placement or room with train)
+    camera: str | None = None   # a camera preset (calibration_data/cameras); None: the Kinect v2
 
 
 def write_json(path: Path, data) -> None:
@@ -47,7 +60,7 @@ def experiment_recordings(scale: str = "paper") -> list[RecordingSpec]:
     sizes = {"paper": (3, 400, 1, 80, 12, 150, 2, 100), "small": (1, 120, 1, 30, 3, 80, 1, 40),
              "tiny": (1, 8, 1, 4, 1, 12, 1, 4)}
     if scale not in sizes:
-        raise ValueError(f"scale must be one of {', '.join(sizes)}, got '{scale}'")
+        raise InputError(f"--scale must be one of {', '.join(sizes)}, got '{scale}'")
     ur_n, ur_f, ur_tn, ur_tf, ii_n, ii_f, ii_tn, ii_tf = sizes[scale]
     specs = []
     for r_i, robot in enumerate(UR_ROBOTS):
@@ -62,6 +75,7 @@ def build_recording(spec: RecordingSpec, root: Path, workers: int = 2, capture_f
                     progress=None) -> dict:
     """Simulate, calibrate from the capture, label with that calibration; returns the recording's record."""
     from labeler.calibration.calibrate import calibrate_capture
+    from labeler.camera import preset
     from labeler.calibration.result import load_calibration, save_calibration
     from labeler.truth import compare_to_truth
     from labeler.labelling import LabelConfig, label_sessions
@@ -70,21 +84,31 @@ def build_recording(spec: RecordingSpec, root: Path, workers: int = 2, capture_f
 
     rec = root / "recordings" / spec.name
     dataset = root / "datasets" / spec.name
+    label_config = LabelConfig(workers=workers)
+    # each stage keyed by what went into it: a changed spec re-simulates, and so re-calibrates and re-labels
+    keys = {"simulate": stage_key({"stage": "simulate", **asdict(spec), "capture_frames": capture_frames})}
+    keys["calibrate"] = stage_key({"stage": "calibrate", "recording": keys["simulate"]})
+    keys["label"] = stage_key({"stage": "label", "calibration": keys["calibrate"],
+                               **{k: v for k, v in asdict(label_config).items() if k != "workers"}})
     seconds = {}
     t = time.perf_counter()
-    if not (rec / "truth.json").is_file():
+    if not is_current(rec, keys["simulate"]):
         simulate_session(SimulateConfig(spec.robot, spec.frames, spec.seed, workers=workers,
-                                        capture_frames=capture_frames), rec, overwrite=True, progress=progress)
+                                        capture_frames=capture_frames,
+                                        camera=preset(spec.camera) if spec.camera else None),
+                         rec, overwrite=True, progress=progress)
+        mark_stage(rec, keys["simulate"], asdict(spec))
     seconds["simulate"] = time.perf_counter() - t
     t = time.perf_counter()
-    if not (rec / "calibration.json").is_file():
+    if not is_current(rec / "calibration.json", keys["calibrate"]):
         save_calibration(rec / "calibration.json", calibrate_capture(rec / "calibration_capture").calibration)
+        mark_stage(rec / "calibration.json", keys["calibrate"], {"capture": str(rec / "calibration_capture")})
     calib = load_calibration(rec / "calibration.json")
     seconds["calibrate"] = time.perf_counter() - t
     t = time.perf_counter()
-    if not (dataset / "samples.jsonl").is_file():
-        label_sessions([rec / "session"], [calib.T_camera_base], dataset, LabelConfig(workers=workers),
-                       overwrite=True)
+    if not is_current(dataset, keys["label"]):
+        label_sessions([rec / "session"], [calib.T_camera_base], dataset, label_config, overwrite=True)
+        mark_stage(dataset, keys["label"], {"recording": str(rec)})
     seconds["label"] = time.perf_counter() - t
     truth = json.loads((rec / "truth.json").read_text())
     t_err, r_err = pose_error(calib.T_camera_base, np.array(truth["T_camera_base"]))
@@ -114,9 +138,7 @@ def datasets_of(root: Path, robots: tuple[str, ...], split: str, scale: str = "p
             if s.robot in robots and s.split == split]
 
 
-# ---------------------------------------------------------------- the base model and the transfer sweep
-
-TRANSFER_COUNTS = (25, 50, 100, 200, 312, 500, 1000, None)  # None: all training samples
+# ---------------------------------------------------------------- training and evaluation runs
 
 PAPER_TABLE_II = {  # Miseikis et al., Table II: full training on UR, transfer to the iiwa
     "full": {"mask_pixel_accuracy": 0.98, "type_accuracy": 0.983, "joint_error_median_cm": 2.46,
@@ -153,14 +175,15 @@ def subset_datasets(sources: list[Path], count: int | None, out: Path, seed: int
 
 
 def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = None, transfer: bool = False,
-              feature_cache: bool = True, input_size=(128, 106), seed: int = 0, val_split: str = "recording",
+              feature_cache: bool = True, input_size: tuple[int, int] | None = (128, 106), seed: int = 0, val_split: str = "recording",
               progress=None, arch: str = "m18") -> dict:
     """One training run (the paper's network unless ``arch`` says otherwise: this is its reproduction);
-    returns its final log row plus wall time, the split and its protocol."""
+    returns its final log row plus wall time, the split and its protocol. ``input_size`` None: the arch's."""
     from estimator.train import TrainConfig, train
 
+    w, h = input_size or (None, None)
     config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), epochs=epochs, arch=arch,
-                         input_width=input_size[0], input_height=input_size[1], seed=seed, val_split=val_split,
+                         input_width=w, input_height=h, seed=seed, val_split=val_split,
                          base_run=str(base) if base else None, transfer=transfer, feature_cache=feature_cache)
     t = time.perf_counter()
     result = train(config, overwrite=True, progress=progress)
@@ -172,7 +195,8 @@ def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = 
 SUMMARY_KEYS = ("images", "mask_iou", "mask_pixel_accuracy", "empty_mask_pixel_accuracy", "type_accuracy",
                 "joint_error_median_cm", "joint_error_mean_cm", "joint_error_per_joint", "add_auc_0_10cm",
                 "add_auc_0_100mm", "base_error_median_cm", "keypoint_error_median_px", "pck_10px",
-                "forward_ms_per_image", "protocol", "across_recordings", "with_joint_readings")
+                "forward_ms_per_image", "protocol", "across_recordings", "per_recording", "by_camera_model",
+                "with_joint_readings", "pipeline", "arch")
 
 
 def evaluate_summary(run: Path, datasets: list[Path], report: Path, overlays: int = 12) -> dict:
@@ -187,47 +211,6 @@ def evaluate_summary(run: Path, datasets: list[Path], report: Path, overlays: in
     return out
 
 
-def train_base(root: Path, epochs: int = 40, scale: str = "paper", progress=None) -> dict:
-    """Full training on the UR train recordings; evaluated on the held-out UR test recordings."""
-    root = Path(root)
-    run = root / "runs" / "base_ur"
-    # validation: the paper's protocol (a random 80/20 of frames: frames of the training recordings, not
-    # held-out); the held-out figures are the evaluation on the test recordings
-    row = train_run(datasets_of(root, UR_ROBOTS, "train", scale), run, epochs, val_split="frame", progress=progress)
-    metrics = evaluate_summary(run, datasets_of(root, UR_ROBOTS, "test", scale), root / "reports" / "base_ur")
-    out = {"train": row, "test": metrics}
-    write_json(root / "base_ur.json", out)
-    return out
-
-
-def transfer_epochs(n_train: int) -> int:
-    """Epochs for a run on ``n_train`` samples: about 6000 sample presentations, 8 to 60 epochs."""
-    return int(np.clip(round(6000 / max(n_train, 1)), 8, 60))
-
-
-def transfer_sweep(root: Path, base_run: Path, counts=TRANSFER_COUNTS, scale: str = "paper",
-                   scratch: bool = True, progress=None) -> list[dict]:
-    """Transfer the base model to the iiwa with each sample count (and train from scratch on the same
-    samples); every run is evaluated on the held-out iiwa test recordings. Writes ROOT/transfer.json."""
-    root = Path(root)
-    sources = datasets_of(root, ("iiwa",), "train", scale)
-    tests = datasets_of(root, ("iiwa",), "test", scale)
-    total = sum(len((Path(s) / "samples.jsonl").read_text().splitlines()) for s in sources)
-    rows = []
-    for count in counts:
-        n = min(count or total, total)
-        subset = subset_datasets(sources, n, root / "subsets" / f"iiwa_{n}")
-        epochs = transfer_epochs(int(0.8 * n))
-        for mode in ("transfer", "scratch") if scratch else ("transfer",):
-            run = root / "runs" / f"iiwa_{mode}_{n}"
-            row = train_run(subset, run, epochs, base=base_run if mode == "transfer" else None,
-                            transfer=mode == "transfer", val_split="frame", progress=progress)
-            metrics = evaluate_summary(run, tests, root / "reports" / f"iiwa_{mode}_{n}", overlays=6)
-            rows.append({"mode": mode, "samples": n, "train": row, "test": metrics})
-            write_json(root / "transfer.json", rows)
-    return rows
-
-
 def fmt_figure(v, pct: bool = False) -> str:
     if v is None or (isinstance(v, float) and not np.isfinite(v)):
         return "-"
@@ -240,174 +223,302 @@ VAL_KEYS = {"mask_iou": "val_mask_iou", "mask_pixel_accuracy": "val_mask_accurac
             "base_error_median_cm": "val_base_error_median_cm"}
 
 
-def held_out_label(test: dict) -> str:
-    """'held-out recordings' where the evaluation says its recordings are disjoint from the training ones
-    (results written before evaluate checked it: the test recordings are separate simulations)."""
-    from estimator.metrics import HELD_OUT
+# ---------------------------------------------------------------- the transfer sweep (Fig. 5c)
 
-    protocol = test.get("protocol", HELD_OUT)
-    return HELD_OUT if protocol == HELD_OUT else f"test recordings: {protocol}"
+@dataclass(frozen=True)
+class SweepConfig:
+    """The iiwa transfer sweep: corpora (training, and two fixed held-out sets), sample counts, seeds."""
 
-
-def _with_baseline(value, baseline, pct: bool) -> str:
-    text = fmt_figure(value, pct)
-    return f"{text} (mean {fmt_figure(baseline, pct)})" if baseline is not None and text != "-" else text
-
-
-def frame_split_cell(train_row: dict, key: str, pct: bool) -> str:
-    """A figure of the run's validation on the paper's frame split, with the training-mean baseline's."""
-    return _with_baseline(train_row.get(VAL_KEYS[key]), (train_row.get("val_baseline") or {}).get(key), pct)
+    train: CorpusSpec = field(default_factory=lambda: CorpusSpec(180, 10, SEEN_CAMERAS, family="iiwa"))
+    test_seen: CorpusSpec = field(default_factory=lambda: CorpusSpec(15, 11, SEEN_CAMERAS, family="iiwa"))
+    test_unseen: CorpusSpec = field(default_factory=lambda: CorpusSpec(10, 12, (UNSEEN_CAMERA,), family="iiwa"))
+    counts: tuple[int, ...] = (25, 50, 100, 200, 312, 500, 1000, 1800)
+    seeds: tuple[int, ...] = (0, 1, 2)
+    modes: tuple[str, ...] = ("transfer", "scratch")
+    presentations: int = 7200      # training samples shown per run (epochs from it, 8 to 60)
+    min_epochs: int = 8
+    max_epochs: int = 60
 
 
-def held_out_cell(test: dict, key: str, pct: bool) -> str:
-    """A figure of the evaluation on the test recordings (pooled), with the training-mean baseline's."""
-    return _with_baseline(test.get(key), (test.get("baseline") or {}).get(key), pct)
+SWEEP_SCALES = {
+    "paper": SweepConfig(),
+    "small": SweepConfig(counts=(25, 100, 312), presentations=3600),
+    "tiny": SweepConfig(train=CorpusSpec(8, 10, SEEN_CAMERAS, frames=4, max_side_px=160, family="iiwa"),
+                        test_seen=CorpusSpec(2, 11, SEEN_CAMERAS, frames=3, max_side_px=160, family="iiwa"),
+                        test_unseen=CorpusSpec(2, 12, (UNSEEN_CAMERA,), frames=3, max_side_px=160, family="iiwa"),
+                        counts=(10, 20), seeds=(0, 1), presentations=40, min_epochs=1, max_epochs=3),
+}
+PAPER_TRANSFER_SAMPLES = 312   # the paper's transfer set: Table II's transfer column
 
 
-def across_recordings_section(runs: list[tuple[str, dict]]) -> list[str]:
-    """Median over the test recordings with 95 % bootstrap intervals, model and baseline (runs that have it)."""
-    from estimator.metrics import FIGURES, PERCENT_FIGURES
+def sweep_epochs(sweep: SweepConfig, n_train: int) -> int:
+    """Epochs for a run on ``n_train`` samples: ``presentations`` samples shown, within the sweep's limits."""
+    return int(np.clip(round(sweep.presentations / max(n_train, 1)), sweep.min_epochs, sweep.max_epochs))
 
-    runs = [(name, t) for name, t in runs if t.get("across_recordings")]
-    if not runs:
-        return []
-    lines = ["", "## Across the test recordings (median over recordings, 95 % bootstrap interval)", "",
-             "| figure | " + " | ".join(f"{name}: model | {name}: {t['baseline'].get('source', 'baseline')}"
-                                       for name, t in runs) + " |", "|---|" + "---|---|" * len(runs)]
 
-    def cell(entry, key):
-        if not entry:
-            return "-"
-        pct = key in PERCENT_FIGURES
+def file_key(path: Path) -> str:
+    """A content hash of a checkpoint (a run folder's checkpoint.pt) for stage keys."""
+    import hashlib
+
+    path = Path(path)
+    path = path / "checkpoint.pt" if path.is_dir() else path
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+def transfer_run(root: Path, sweep: SweepConfig, base: Path, base_key: str, corpus_key: str, count: int, seed: int,
+                 mode: str, progress=None) -> dict:
+    """One run of the sweep (keyed: a changed config, base model or corpus re-runs it); its training row."""
+    from estimator.train import train
+
+    from .shipped_model import train_config
+
+    run = root / "runs" / f"iiwa_{mode}_{count}_s{seed}"
+    subset = subset_datasets([root / "corpus" / "iiwa_train"], count, root / "subsets" / f"iiwa_{count}_s{seed}",
+                             seed=seed)
+    epochs = sweep_epochs(sweep, int(0.8 * count))
+    config = train_config(ShipConfig(epochs=epochs, seed=seed), subset[0], run)
+    config.datasets = [str(d) for d in subset]
+    config.val_split = "frame"         # the paper's protocol; the held-out figures come from the fixed test sets
+    if mode == "transfer":
+        config.base_run, config.transfer, config.feature_cache = str(base), True, False
+    cfg = {k: v for k, v in config.to_json().items() if k not in ("out", "datasets", "device", "workers")}
+    key = stage_key({"stage": "sweep run", "corpus": corpus_key, "count": count, "base": base_key
+                     if mode == "transfer" else None, **cfg})
+    if not is_current(run, key):
+        t = time.perf_counter()
+        result = train(config, overwrite=True, progress=progress)
+        row = {**result.log[-1], "wall_s": time.perf_counter() - t, "epochs": epochs,
+               "val_protocol": result.meta.get("val_protocol"), "val_baseline": result.meta.get("val_baseline")}
+        mark_stage(run, key, cfg, row=row)
+    return {**stage_record(run)["row"], "run": str(run), "key": key}
+
+
+def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | None = None, workers: int = 2,
+                   progress=None, log=print) -> list[dict]:
+    """Transfer the base model to the iiwa with each sample count and seed (and train from scratch on the same
+    samples); every run is evaluated on the same two held-out iiwa corpora. Writes ROOT/transfer.json."""
+    from .shipped_model import BASE_MODEL, evaluate_stage, headline, make_corpus_stage
+
+    root, sweep = Path(root), sweep or SWEEP_SCALES["paper"]
+    base = Path(base) if base else BASE_MODEL
+    base_key = file_key(base)
+    keys = {name: make_corpus_stage(spec, root / "corpus" / name, workers)
+            for name, spec in (("iiwa_train", sweep.train), ("iiwa_test", sweep.test_seen),
+                               ("iiwa_test_d455", sweep.test_unseen))}
+    total = len(json.loads((root / "corpus" / "iiwa_train" / "dataset.json").read_text()).get("sessions", {})) \
+        and sum(1 for line in (root / "corpus" / "iiwa_train" / "samples.jsonl").read_text().splitlines() if line)
+    rows = []
+    for count in sweep.counts:
+        n = min(count, total)
+        for seed in sweep.seeds:
+            for mode in sweep.modes:
+                row = transfer_run(root, sweep, base, base_key, keys["iiwa_train"], n, seed, mode, progress)
+                tests = {}
+                for label, name in (("seen", "iiwa_test"), ("unseen", "iiwa_test_d455")):
+                    m = evaluate_stage(Path(row["run"]), row["key"], root / "corpus" / name, keys[name],
+                                       root / "reports" / f"iiwa_{mode}_{n}_s{seed}_{label}")
+                    tests[label] = headline(m)
+                rows.append({"mode": mode, "samples": n, "seed": seed, "train": row, "test": tests})
+                log(f"{mode} {n} samples, seed {seed}: held-out joint median "
+                    f"{tests['seen'].get('joint_error_median_cm', {}).get('median', float('nan')):.2f} cm")
+                write_json(root / "transfer.json", {"sweep": asdict(sweep), "base": str(base), "base_key": base_key,
+                                                    "runs": rows})
+    return rows
+
+
+# ---------------------------------------------------------------- the report
+
+def _median(values) -> float | None:
+    values = [v for v in values if v is not None and np.isfinite(v)]
+    return float(np.median(values)) if values else None
+
+
+def over_seeds(rows: list[dict], pick) -> dict | None:
+    """Median and range over the seeds of ``pick(row)`` (None when no row has it)."""
+    values = [v for v in (pick(r) for r in rows) if v is not None and np.isfinite(v)]
+    if not values:
+        return None
+    return {"median": float(np.median(values)), "min": float(min(values)), "max": float(max(values)),
+            "seeds": len(values)}
+
+
+def held(test: dict, key: str, part: str = "median"):
+    entry = (test or {}).get(key) or {}
+    return entry.get(part)
+
+
+def _cell(entry: dict | None, pct: bool = False, baseline=None) -> str:
+    if not entry:
+        return "-"
+    text = fmt_figure(entry["median"], pct)
+    if "ci95" in entry:
         lo, hi = entry["ci95"]
-        return f"{fmt_figure(entry['median'], pct)} [{fmt_figure(lo, pct)}, {fmt_figure(hi, pct)}]"
+        text += f" [{fmt_figure(lo, pct)}, {fmt_figure(hi, pct)}]"
+    elif entry.get("seeds", 1) > 1:
+        text += f" [{fmt_figure(entry['min'], pct)}, {fmt_figure(entry['max'], pct)}]"
+    if baseline is not None:
+        text += f" (mean {fmt_figure(baseline, pct)})"
+    return text
 
-    for key, label in FIGURES.items():
-        if any(key in t["across_recordings"]["model"] for _, t in runs):
-            lines.append(f"| {label} | " + " | ".join(
-                f"{cell(t['across_recordings']['model'].get(key), key)} | "
-                f"{cell(t['across_recordings']['baseline'].get(key), key)}" for _, t in runs) + " |")
+
+GOALS = (("UR joint median, held-out (cm)", 2.46), ("iiwa transfer joint median, held-out (cm)", 2.87),
+         ("mask IoU, held-out", 0.90), ("robot type, held-out", 0.99), ("base median, held-out (cm)", 2.0),
+         ("joint median with joint readings, held-out (cm)", 1.0))
+
+ROWS = (("mask_iou", "mask IoU", True), ("mask_pixel_accuracy", "mask accuracy", True),
+        ("type_accuracy", "robot type", True), ("joint_error_median_cm", "joint median (cm)", False),
+        ("base_error_median_cm", "base median (cm)", False),
+        ("joint_error_median_cm_with_joint_readings", "joint median with joint readings (cm)", False))
+
+
+def table_ii(base: dict, transfer_rows: list[dict]) -> list[str]:
+    """Table II: the paper's full and transfer columns beside ours on the held-out sets and the paper's
+    protocol; the training-mean baseline in parentheses."""
+    P = PAPER_TABLE_II
+    held_out = base["held_out"]
+    lines = ["| figure | paper full | ours full, held-out | ours full, held-out, unseen camera | "
+             "ours full, frames seen in training | paper transfer | ours transfer, held-out | "
+             "ours transfer, held-out, unseen camera | ours transfer, paper's protocol |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for key, name, pct in ROWS:
+        full = [_cell(held_out.get(part, {}).get(key), pct, held(held_out.get(part), key, "baseline"))
+                for part in ("seen", "unseen", "trained")]
+        tr = [_cell(over_seeds(transfer_rows, lambda r: held(r["test"].get(part), key)), pct,
+                    _median(held(r["test"].get(part), key, "baseline") for r in transfer_rows))
+              for part in ("seen", "unseen")]
+        val_key = VAL_KEYS.get(key)
+        val = _cell(over_seeds(transfer_rows, lambda r: r["train"].get(val_key)), pct,
+                    _median((r["train"].get("val_baseline") or {}).get(key) for r in transfer_rows)) if val_key else "-"
+        lines.append(f"| {name} | {fmt_figure(P['full'].get(key), pct)} | {' | '.join(full)} | "
+                     f"{fmt_figure(P['transfer'].get(key), pct)} | {' | '.join(tr)} | {val} |")
+    fwd = held_out.get("seen", {}).get("forward_ms_batch_1")
+    tr_time = over_seeds(transfer_rows, lambda r: r["train"]["wall_s"] / 60)
+    lines.append(f"| forward pass (ms, batch 1) | 13.5 (GTX 1080 Ti) | {fmt_figure(fwd)} (2-core CPU) | | | 13.5 | "
+                 f"| | |")
+    lines.append(f"| training time | 60 h | {fmt_figure((base.get('training_seconds') or 0) / 60)} min "
+                 f"({base.get('train_images')} images) | | | 2 h | {_cell(tr_time)} min | | |")
     return lines
 
 
-def write_report(root: Path, out: Path | None = None) -> Path:
-    """ROOT/report/: report.md (our Table II beside the paper's, the sweep, the data), fig5c.png (final loss
-    and training time against sample count), fig5b.png (per-joint error of the 312-sample transfer)."""
+def goals_lines(base: dict, transfer_rows: list[dict]) -> list[str]:
+    """The issue's goals on the held-out protocol: target, ours, met or by how much it is missed."""
+    seen = base["held_out"].get("seen", {})
+    tr = over_seeds(transfer_rows, lambda r: held(r["test"].get("seen"), "joint_error_median_cm"))
+    ours = {GOALS[0][0]: held(seen, "joint_error_median_cm"), GOALS[1][0]: tr and tr["median"],
+            GOALS[2][0]: held(seen, "mask_iou"), GOALS[3][0]: held(seen, "type_accuracy"),
+            GOALS[4][0]: held(seen, "base_error_median_cm"),
+            GOALS[5][0]: held(seen, "joint_error_median_cm_with_joint_readings")}
+    lines = ["| goal (held-out protocol) | target | ours | verdict |", "|---|---|---|---|"]
+    for name, target in GOALS:
+        v = ours[name]
+        share = target < 1.5 and "cm" not in name
+        if v is None:
+            verdict = "not measured"
+        elif share:
+            verdict = "met" if v >= target else f"**missed** by {100 * (target - v):.1f} points"
+        else:
+            verdict = "met" if v <= target else f"**missed**: {v / target:.1f}x the target"
+        lines.append(f"| {name} | {fmt_figure(target, share)} | {fmt_figure(v, share)} | {verdict} |")
+    return lines
+
+
+def sweep_table(rows: list[dict]) -> list[str]:
+    lines = ["| samples | mode | seeds | epochs | fixed held-out loss | held-out joint median (cm) | "
+             "unseen camera joint median (cm) | with joint readings (cm) | held-out base median (cm) | "
+             "val joint median, paper's protocol (cm) | time (min) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for n in sorted({r["samples"] for r in rows}):
+        for mode in ("transfer", "scratch"):
+            rs = [r for r in rows if r["samples"] == n and r["mode"] == mode]
+            if not rs:
+                continue
+            cells = [_cell(over_seeds(rs, f)) for f in (
+                lambda r: (r["test"].get("seen") or {}).get("loss"),
+                lambda r: held(r["test"].get("seen"), "joint_error_median_cm"),
+                lambda r: held(r["test"].get("unseen"), "joint_error_median_cm"),
+                lambda r: held(r["test"].get("seen"), "joint_error_median_cm_with_joint_readings"),
+                lambda r: held(r["test"].get("seen"), "base_error_median_cm"),
+                lambda r: r["train"].get("val_joint_error_median_cm"),
+                lambda r: r["train"]["wall_s"] / 60)]
+            lines.append(f"| {n} | {mode} | {len(rs)} | {rs[0]['train']['epochs']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def plot_fig5c(rows: list[dict], path: Path) -> None:
+    """Fig. 5c: fixed held-out loss, held-out joint median and training time against the sample count,
+    transfer vs scratch, median over seeds with the seeds' range."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    picks = (("loss on the fixed held-out set", lambda r: (r["test"].get("seen") or {}).get("loss")),
+             ("held-out joint median (cm)", lambda r: held(r["test"].get("seen"), "joint_error_median_cm")),
+             ("training time (min)", lambda r: r["train"]["wall_s"] / 60))
+    for ax, (title, pick) in zip(axes, picks):
+        for mode, style in (("transfer", "o-"), ("scratch", "s--")):
+            ns = sorted({r["samples"] for r in rows if r["mode"] == mode})
+            stats = [over_seeds([r for r in rows if r["mode"] == mode and r["samples"] == n], pick) for n in ns]
+            keep = [(n, s) for n, s in zip(ns, stats) if s]
+            if not keep:
+                continue
+            x = [n for n, _ in keep]
+            line, = ax.plot(x, [s["median"] for _, s in keep], style, label=mode)
+            ax.fill_between(x, [s["min"] for _, s in keep], [s["max"] for _, s in keep], alpha=0.2,
+                            color=line.get_color())
+        ax.set_xscale("log"), ax.set_xlabel("iiwa samples"), ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3), ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(root: Path, out: Path | None = None) -> Path:
+    """ROOT/report/: report.md (Table II beside the paper's on both protocols, the goals, the sweep, the
+    labels-vs-truth check of the recordings), fig5c.png. Reads ROOT/base_ur.json (``experiment base``),
+    ROOT/transfer.json (``experiment transfer``) and, when there, ROOT/data.json (``experiment data``)."""
     root = Path(root)
     out = Path(out) if out else root / "report"
-    out.mkdir(parents=True, exist_ok=True)
-    data = json.loads((root / "data.json").read_text()) if (root / "data.json").is_file() else {"recordings": []}
+    for name, command in (("base_ur.json", "experiment base"), ("transfer.json", "experiment transfer")):
+        if not (root / name).is_file():
+            raise InputError(f"missing: run `armsight {command} --root {root}` first", path=root / name)
     base = json.loads((root / "base_ur.json").read_text())
     sweep = json.loads((root / "transfer.json").read_text())
-    by = {(r["mode"], r["samples"]): r for r in sweep}
-    counts = sorted({r["samples"] for r in sweep})
-    t312 = min(counts, key=lambda n: abs(n - 312))
-    tr = by[("transfer", t312)]
-    bt, tt = base["test"], tr["test"]
-    lines = ["# The paper's experiment on armsight's data", "",
-             "UR3/UR5/UR10 and KUKA LBR iiwa recordings simulated by `armsight simulate`, each calibrated from its "
-             "own calibration capture by `armsight calibrate` (not the truth) and labelled with that calibration. "
-             "Two test sets: a random 20 % of the training recordings' frames (the paper's 80/20 split, scenes the "
-             f"model saw; labelled \"{PAPER_PROTOCOL}\") and held-out recordings whose camera placements and rooms "
-             "no training recording has. In parentheses: the predict-the-training-mean baseline (mean joints and "
-             "base of the training samples, their mean mask, the majority robot type) on the same images.", "",
-             f"## Table II (full: the UR base model; transfer: {t312} iiwa samples)", "",
-             f"| | paper full | ours full, {PAPER_PROTOCOL} | ours full, {held_out_label(bt)} | paper transfer | "
-             f"ours transfer, {PAPER_PROTOCOL} | ours transfer, {held_out_label(tt)} |",
-             "|---|---|---|---|---|---|---|"]
-    P = PAPER_TABLE_II
-    bv, tv = base["train"], tr["train"]
-    for key, name, pct in (("mask_iou", "mask IoU", False), ("mask_pixel_accuracy", "mask accuracy", True),
-                           ("type_accuracy", "robot type", True),
-                           ("joint_error_median_cm", "joint error median (cm)", False),
-                           ("base_error_median_cm", "base error median (cm)", False)):
-        lines.append(f"| {name} | {fmt_figure(P['full'].get(key), pct)} | {frame_split_cell(bv, key, pct)} | "
-                     f"{held_out_cell(bt, key, pct)} | {fmt_figure(P['transfer'].get(key), pct)} | "
-                     f"{frame_split_cell(tv, key, pct)} | {held_out_cell(tt, key, pct)} |")
-    lines.append(f"| forward pass (ms, batch 1) | 13.5 (GTX 1080 Ti) | | {bt['forward_ms_per_image']['batch_1']:.1f} "
-                 f"(2-core CPU, 128x106) | 13.5 | | {tt['forward_ms_per_image']['batch_1']:.1f} |")
-    lines.append(f"| training time | 60 h | | {base['train']['wall_s'] / 60:.1f} min | 2 h | | "
-                 f"{tr['train']['wall_s'] / 60:.2f} min |")
-    goal_j, goal_m = tt["joint_error_median_cm"] <= 2.87, tt["mask_pixel_accuracy"] >= 0.973
-    lines += ["", f"Goals below are judged on the {held_out_label(tt)} (the harder test); the other \"ours\" "
-              f"columns are the {PAPER_PROTOCOL}."]
-    speedup = base["train"]["wall_s"] / max(tr["train"]["wall_s"], 1e-9)
-    lines += ["", "Goals (<= 312 samples): joint median <= 2.87 cm: "
-              + ("met" if goal_j else f"**not met** ({tt['joint_error_median_cm']:.2f} cm, "
-                                      f"{tt['joint_error_median_cm'] / 2.87:.1f}x)")
-              + "; mask accuracy >= 97.3 %: " + ("met" if goal_m else f"**not met** ({100 * tt['mask_pixel_accuracy']:.1f} %)")
-              + f"; transfer {speedup:.0f}x faster than full training (goal >= 30x: "
-              + ("met" if speedup >= 30 else "**not met**") + f"). On the {PAPER_PROTOCOL}, the transfer's "
-              f"joint median is {tv.get('val_joint_error_median_cm', float('nan')):.2f} cm and its mask accuracy "
-              f"{100 * tv.get('val_mask_accuracy', float('nan')):.1f} % (goals 2.87 cm, 97.3 %).",
-              *across_recordings_section([("full", bt), (f"transfer {t312}", tt)]), "",
-              "## Sample-count sweep (held-out iiwa recordings)", "",
-              "Validation loss and joint median: the paper's protocol (frames of the training recordings, not "
-              "held-out); the last three columns: the held-out iiwa recordings.", "",
-              "| samples | mode | epochs | final train loss | val loss (not held-out) | time (s) | val joint median, "
-              "not held-out (cm) | held-out joint median (cm) | held-out base median (cm) | held-out mask acc. |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
-    for n in counts:
-        for mode in ("transfer", "scratch"):
-            r = by.get((mode, n))
-            if r:
-                lines.append(f"| {n} | {mode} | {r['train']['epochs']} | {r['train']['train_total']:.3f} | "
-                             f"{r['train'].get('val_total', float('nan')):.3f} | {r['train']['wall_s']:.0f} | "
-                             f"{r['train'].get('val_joint_error_median_cm', float('nan')):.2f} | "
-                             f"{r['test']['joint_error_median_cm']:.2f} | {r['test']['base_error_median_cm']:.2f} | "
-                             f"{100 * r['test']['mask_pixel_accuracy']:.1f} % |")
-    recs = data["recordings"]
-    if recs:
-        cal = np.array([r["calibration_error_mm"] for r in recs])
-        iou = np.array([r["labels_vs_truth"]["mask_iou_mean"] for r in recs])
-        jerr = np.array([r["labels_vs_truth"]["joint_error_max_mm"] for r in recs])
-        lines += ["", "## Labels made through calibration vs the truth", "",
-                  f"{len(recs)} recordings, {sum(r['frames'] for r in recs)} frames. Calibration error "
-                  f"(T_camera_base translation): median {np.median(cal):.2f} mm, max {cal.max():.2f} mm; label "
-                  f"mask IoU vs truth: mean {iou.mean():.4f}, min {iou.min():.4f}; joint position error: max "
-                  f"{jerr.max():.2f} mm over all frames."]
+    rows = sweep["runs"]
+    counts = sorted({r["samples"] for r in rows})
+    n312 = min(counts, key=lambda n: abs(n - PAPER_TRANSFER_SAMPLES))
+    t312 = [r for r in rows if r["mode"] == "transfer" and r["samples"] == n312]
+    seeds = len({r["seed"] for r in rows})
+    lines = ["# The paper's experiment, re-measured with armsight's model", "",
+             "Everything here is simulated. Full training: the shipped UR3/UR5/UR10 model "
+             f"(`{base.get('command', 'armsight experiment base')}`; its card is beside the weights). Transfer: that "
+             f"model transferred to the KUKA LBR iiwa (7 joints) from {n312} samples of a simulated iiwa corpus, "
+             f"{len(t312)} seed(s). Protocols, side by side: **held-out** (the headline): recordings whose camera "
+             "placement and room no training recording has, and a second set whose camera model "
+             f"({UNSEEN_CAMERA}) is in no training recording; **paper's protocol**: frames of the training "
+             "recordings (for the transfer, the 20 % of its samples it did not train on, the paper's 80/20 split; "
+             "for the full model, frames it trained on, since every frame of a corpus recording is a training "
+             "frame). Cells: median [95 % bootstrap interval over recordings] for the full model; for the transfer, "
+             "median over seeds [range over seeds]; the predict-the-training-mean baseline in parentheses.", "",
+             f"## Table II (full: the UR base model; transfer: {n312} iiwa samples)", "", *table_ii(base, t312), "",
+             "## Goals", "", *goals_lines(base, t312), "",
+             f"## Fig. 5c: sample-count sweep ({seeds} seeds; the same held-out iiwa recordings for every count)", "",
+             "Loss: the multi-objective loss (mask, joints, base, type) on the fixed held-out iiwa set. Cells: "
+             "median over seeds [range].", "", *sweep_table(rows), "", "![fig5c](fig5c.png)", ""]
+    if (root / "data.json").is_file():
+        recs = json.loads((root / "data.json").read_text())["recordings"]
+        if recs:
+            cal = np.array([r["calibration_error_mm"] for r in recs])
+            iou = np.array([r["labels_vs_truth"]["mask_iou_mean"] for r in recs])
+            jerr = np.array([r["labels_vs_truth"]["joint_error_max_mm"] for r in recs])
+            lines += ["## Labels made through calibration vs the truth (`experiment data`)", "",
+                      f"{len(recs)} recordings, {sum(r['frames'] for r in recs)} frames, each calibrated from its "
+                      f"own capture. Calibration error (T_camera_base translation): median {np.median(cal):.2f} mm, "
+                      f"max {cal.max():.2f} mm; label mask IoU vs truth: mean {iou.mean():.4f}, min {iou.min():.4f}; "
+                      f"joint position error: max {jerr.max():.2f} mm over all frames.", ""]
+    out.mkdir(parents=True, exist_ok=True)
+    plot_fig5c(rows, out / "fig5c.png")
     with atomic_file(out / "report.md") as tmp:
         tmp.write_text("\n".join(lines) + "\n")
-
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    for mode, style in (("transfer", "o-"), ("scratch", "s--")):
-        ns = [n for n in counts if (mode, n) in by]
-        ax[0].plot(ns, [by[(mode, n)]["train"].get("val_total", np.nan) for n in ns], style, label=mode)
-        ax[1].plot(ns, [by[(mode, n)]["train"]["wall_s"] for n in ns], style, label=mode)
-    for a, t in zip(ax, ("final validation loss", "training time (s)")):
-        a.set_xscale("log"), a.set_xlabel("iiwa training samples"), a.set_title(t), a.legend(), a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "fig5c.png", dpi=120)
-    plt.close(fig)
-    per = tt["joint_error_per_joint"].get("iiwa", {})
-    if per:
-        fig, a = plt.subplots(figsize=(6, 3.5))
-        a.bar(np.arange(1, len(per["median_cm"]) + 1), per["median_cm"])
-        a.set_xlabel("iiwa joint"), a.set_ylabel("median error (cm)"), a.set_title(f"transfer, {t312} samples")
-        fig.tight_layout()
-        fig.savefig(out / "fig5b.png", dpi=120)
-        plt.close(fig)
+    write_json(out / "results.json", {"base": base, "transfer": sweep})
     return out / "report.md"
-
-
-def ship_base_model(run: Path, dest: Path | None = None) -> Path:
-    """The run's weights, model config and metadata (no optimizer state) as the package's base model."""
-    import torch
-
-    from estimator.checkpoint import load_checkpoint, save_checkpoint
-
-    from .demo import BASE_MODEL
-
-    state = load_checkpoint(run)
-    dest = Path(dest) if dest else BASE_MODEL
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    keep = {k: state[k] for k in ("model", "model_config", "meta", "config") if k in state}
-    keep["model"] = {k: v.clone() for k, v in keep["model"].items()}
-    save_checkpoint(dest, {**keep, "epoch": state.get("epoch"), "shipped_from": str(run),
-                           "torch": str(torch.__version__)})
-    return dest

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -11,54 +13,76 @@ from .app import _progress, app, handles_input_errors, out_console
 experiment_app = typer.Typer(no_args_is_help=True, help="The paper's experiment: data, base model, transfer sweep.")
 app.add_typer(experiment_app, name="experiment")
 
+
+class Scale(str, Enum):
+    paper = "paper"
+    small = "small"
+    tiny = "tiny"
+
+
 ROOT = typer.Option(Path("out/experiment"), "--root", help="experiment folder")
-SCALE = typer.Option("paper", help="paper (about the paper's sample counts), small, or tiny")
+SCALE = typer.Option(Scale.paper, help="paper (about the paper's sample counts), small (a quick look), tiny (tests)")
+WORKERS = typer.Option(2, help="rendering processes")
 
 
 @experiment_app.command("data")
 @handles_input_errors
-def data_cmd(root: Path = ROOT, scale: str = SCALE, workers: int = typer.Option(2, help="processes")) -> None:
+def data_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS) -> None:
     """Simulate every recording, calibrate each from its capture, label with that calibration."""
-    from .experiment import build_data, experiment_recordings
+    from .experiment import build_data
 
-    experiment_recordings(scale)
     with _progress() as bar:
         task = bar.add_task("recordings", total=None)
-        summary = build_data(root, scale, workers, progress=lambda d, t, name: bar.update(
+        summary = build_data(root, scale.value, workers, progress=lambda d, t, name: bar.update(
             task, completed=d, total=t, description=name))
     out_console.print(f"{len(summary['recordings'])} recordings; summary in {root / 'data.json'}")
 
 
 @experiment_app.command("base")
 @handles_input_errors
-def base_cmd(root: Path = ROOT, scale: str = SCALE, epochs: int = typer.Option(40, help="epochs"),
-             ship: bool = typer.Option(False, help="also write calibration_data/models/base_ur.pt (weights only)")) -> None:
-    """Full training on the UR train recordings, evaluated on the held-out UR recordings."""
-    from .experiment import ship_base_model, train_base
+def base_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
+             ship: bool = typer.Option(False, "--ship", help="also write the model and its card to "
+                                                             "calibration_data/models/base_ur.{pt,json}")) -> None:
+    """The UR base model: simulate its corpora, train the keypoint arch, evaluate on held-out corpora."""
+    from .shipped_model import BASE_MODEL, HEADLINE, SCALES, make_shipped_model
 
-    result = train_base(root, epochs, scale)
-    out_console.print({k: result["test"][k] for k in ("mask_pixel_accuracy", "type_accuracy",
-                                                      "joint_error_median_cm", "base_error_median_cm")})
+    with _progress() as bar:
+        task = bar.add_task("base model", total=None)
+
+        def progress(event: dict):
+            if event.get("steps"):
+                bar.update(task, completed=event.get("epoch", 0) * event["steps"] + event.get("step", 0),
+                           total=event.get("epochs", 1) * event["steps"], description=f"train ({event.get('phase')})")
+
+        card = make_shipped_model(root, SCALES[scale.value], dest=BASE_MODEL if ship else None, workers=workers,
+                                  progress=progress, log=lambda m: bar.console.print(m))
+    for part, figures in card["held_out"].items():
+        text = ", ".join(f"{name} {figures[key]['median']:.3g}" for key, name in HEADLINE if key in figures)
+        out_console.print(f"{part}: {text}")
     if ship:
-        out_console.print(f"wrote {ship_base_model(root / 'runs' / 'base_ur')}")
+        out_console.print(f"wrote {BASE_MODEL} and {BASE_MODEL.with_suffix('.json')}")
 
 
 @experiment_app.command("transfer")
 @handles_input_errors
-def transfer_cmd(root: Path = ROOT, scale: str = SCALE,
-                 base: Path = typer.Option(None, help="base run (default: ROOT/runs/base_ur)"),
-                 scratch: bool = typer.Option(True, help="also train from scratch on the same samples")) -> None:
-    """Transfer to the iiwa with 25 ... all samples (and from scratch); evaluate each on held-out recordings."""
-    from .experiment import transfer_sweep, write_report
+def transfer_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
+                 base: Optional[Path] = typer.Option(None, help="base run or checkpoint (default: the shipped model)")
+                 ) -> None:
+    """Transfer to the iiwa for each sample count and seed (and from scratch); evaluate on held-out corpora."""
+    from .experiment import SWEEP_SCALES, transfer_sweep, write_report
 
-    rows = transfer_sweep(root, base or root / "runs" / "base_ur", scale=scale, scratch=scratch)
-    out_console.print(f"{len(rows)} runs; report: {write_report(root)}")
+    with _progress() as bar:
+        rows = transfer_sweep(root, base, SWEEP_SCALES[scale.value], workers, log=lambda m: bar.console.print(m))
+    out_console.print(f"{len(rows)} runs")
+    if (root / "base_ur.json").is_file():
+        out_console.print(f"report: {write_report(root)}")
 
 
 @experiment_app.command("report")
 @handles_input_errors
-def report_cmd(root: Path = ROOT) -> None:
-    """Write ROOT/report/ (Table II beside the paper's, Fig. 5b/5c) from the runs' results."""
+def report_cmd(root: Path = ROOT, out: Optional[Path] = typer.Option(None, "--out", "-o",
+                                                                     help="report folder (default ROOT/report)")) -> None:
+    """Write the report (Table II beside the paper's, the goals, Fig. 5c) from the stages' results."""
     from .experiment import write_report
 
-    out_console.print(f"report: {write_report(root)}")
+    out_console.print(f"report: {write_report(root, out)}")

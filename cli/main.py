@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+import traceback
 from pathlib import Path
 from typing import Optional
 
@@ -153,7 +154,9 @@ def demo(
     out: Path = typer.Option(Path("out/demo"), "--out", "-o", help="folder for everything the demo writes"),
     robot: str = typer.Option("iiwa", help="the unseen robot to transfer to (iiwa, panda, or a UR)"),
     frames: int = typer.Option(300, help="frames of the training recording (the paper used ~312 samples)"),
-    test_frames: int = typer.Option(60, help="frames of the held-out recording"),
+    test_frames: int = typer.Option(60, help="frames of each held-out recording"),
+    test_recordings: int = typer.Option(3, help="held-out recordings of other setups (the last one with a camera "
+                                                "model the training recording does not have)"),
     seed: int = typer.Option(0, help="random seed"),
     epochs: Optional[int] = typer.Option(None, help="transfer epochs (default: from the sample count)"),
     capture_frames: Optional[int] = typer.Option(None, help="calibration capture poses (default: 15-40)"),
@@ -164,25 +167,16 @@ def demo(
     """The main job on the built-in synthetic default: simulate -> calibrate -> label -> transfer -> evaluate."""
     from labeler.robots import robot_spec
 
-    from .demo import run_demo
+    from .demo import demo_table, run_demo
 
     robot_spec(robot)
-    if frames < 10 or test_frames < 2:
-        raise InputError("--frames must be >= 10 and --test-frames >= 2")
+    if frames < 10 or test_frames < 2 or test_recordings < 1:
+        raise InputError("--frames must be >= 10, --test-frames >= 2 and --test-recordings >= 1")
     with _progress() as bar:
-        report = run_demo(out, robot=robot, frames=frames, test_frames=test_frames, seed=seed, epochs=epochs,
-                          capture_frames=capture_frames, base_model=base_model, progress_bar=bar,
-                          overwrite=overwrite)
-    m = report["metrics"]
-    table = Table(title=f"armsight demo: {robot}, held-out recording")
-    table.add_column("figure")
-    table.add_column("paper (transfer)", justify="right")
-    table.add_column("armsight", justify="right")
-    table.add_row("mask accuracy", "97.3 %", f"{100 * m['mask_pixel_accuracy']:.1f} %")
-    table.add_row("joint error median (cm)", "2.87", f"{m['joint_error_median_cm']:.2f}")
-    table.add_row("base error median (cm)", "2.02", f"{m['base_error_median_cm']:.2f}")
-    table.add_row("robot type accuracy", "-", f"{100 * m['type_accuracy']:.1f} %")
-    out_console.print(table)
+        report = run_demo(out, robot=robot, frames=frames, test_frames=test_frames, test_recordings=test_recordings,
+                          seed=seed, epochs=epochs, capture_frames=capture_frames, base_model=base_model,
+                          progress_bar=bar, overwrite=overwrite)
+    out_console.print(demo_table(report))
     for stage, seconds in report["stage_seconds"].items():
         out_console.print(f"  {stage}: {seconds:.1f} s")
     typer.echo(f"report: {report['report_path']}")
@@ -199,7 +193,8 @@ def robots_cmd() -> None:
 
 
 def main() -> None:
-    """Entry point: usage errors (a bad option value) come as one line like every other error."""
+    """Entry point: usage errors (a bad option value) come as one line like every other input error; any
+    other exception is a bug: its whole traceback, exit 1."""
     # typer 0.29 vendors click; its exceptions live in typer._click (UsageError is BadParameter's base)
     UsageError = typer.BadParameter.__mro__[1]
     NoArgsIsHelp = getattr(sys.modules[UsageError.__module__], "NoArgsIsHelpError", ())
@@ -216,6 +211,11 @@ def main() -> None:
     except typer.Abort:
         typer.echo("error: interrupted", err=True)
         sys.exit(130)
+    except Exception as exc:
+        traceback.print_exc()
+        typer.echo(f"armsight: internal error ({type(exc).__name__}), a bug rather than bad input; please "
+                   "report it with the traceback above", err=True)
+        sys.exit(1)
     sys.exit(code if isinstance(code, int) else 0)
 
 

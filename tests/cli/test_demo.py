@@ -19,14 +19,16 @@ def test_reduced_demo_end_to_end(tmp_path):
     assert BASE_MODEL.is_file(), "the shipped base model is missing"
     out = tmp_path / "demo"
     result = runner.invoke(app, ["demo", "--out", str(out), "--frames", "24", "--test-frames", "8",
-                                 "--capture-frames", "10", "--epochs", "10"])
+                                 "--test-recordings", "2", "--capture-frames", "10", "--epochs", "10"])
     assert result.exit_code == 0, result.output
     assert f"report: {out / 'report.md'}" in result.output
     for path in ("report.md", "report.json", "coco.json", "dream", "runs/transfer/checkpoint.pt",
                  "runs/transfer/loss_curves.png", "reports/held_out/metrics.json",
                  "reports/held_out/per_joint_error.png", "reports/held_out/error_cdf.png",
-                 "recordings/iiwa_train/calibration.json", "recordings/iiwa_test/calibration.json",
-                 "datasets/iiwa_train/samples.jsonl", "datasets/iiwa_test/samples.jsonl"):
+                 "recordings/iiwa_train/calibration.json", "recordings/iiwa_test_0/calibration.json",
+                 "recordings/iiwa_test_realsense_d455/calibration.json",
+                 "datasets/iiwa_train/samples.jsonl", "datasets/iiwa_test_0/samples.jsonl",
+                 "datasets/iiwa_test_realsense_d455/samples.jsonl"):
         assert (out / path).exists(), path
     assert list((out / "reports/held_out/overlays").glob("*.png"))
     report = json.loads((out / "report.json").read_text())
@@ -36,7 +38,13 @@ def test_reduced_demo_end_to_end(tmp_path):
     assert 0.0 <= m["type_accuracy"] <= 1.0
     assert m["protocol"] == "held-out recordings" and m["baseline"]["source"] == "training mean"
     text = (out / "report.md").read_text()
-    assert "Protocol of the figures below: held-out recordings" in text and "predict-the-training-mean" in text
+    assert "\"held-out\" columns: held-out recordings" in text and "predict-the-training-mean" in text
+    assert "paper's protocol" in text and "with joint readings" in text
+    # the second held-out recording has the camera model the transfer data lacks
+    assert {r["camera"] for r in report["calibration"].values()} == {"kinect_v2", "realsense_d455"}
+    cameras = {r["recording"].split("/")[0]: r["camera_model"] for r in m["per_recording"]}
+    assert cameras["iiwa_test_realsense_d455"].startswith("1280x720") and cameras["iiwa_test_0"].startswith("512x424")
+    assert report["arch"] == "keypoint" and math.isfinite(m["with_joint_readings"]["joint_error_median_cm"])
     run_config = json.loads((out / "runs/transfer/config.json").read_text())
     assert run_config["train"]["transfer"] and run_config["train"]["base_run"] == str(BASE_MODEL)
     for rec in report["calibration"].values():  # labels came through a calibration, close to the truth
@@ -47,7 +55,8 @@ def test_reduced_demo_end_to_end(tmp_path):
         return np.array([r["joints_camera_m"] for r in rows])
 
     mean = joints("iiwa_train").mean(axis=0)
-    baseline_cm = 100 * np.linalg.norm(joints("iiwa_test") - mean, axis=-1).mean()
+    tests = np.concatenate([joints("iiwa_test_0"), joints("iiwa_test_realsense_d455")])
+    baseline_cm = 100 * np.linalg.norm(tests - mean, axis=-1).mean()
     assert m["joint_error_mean_cm"] < baseline_cm, (m["joint_error_mean_cm"], baseline_cm)
     print(f"joint error mean {m['joint_error_mean_cm']:.1f} cm, predict-the-mean {baseline_cm:.1f} cm")
 

@@ -122,32 +122,39 @@ def test_one_recording_warns_that_validation_is_not_held_out(data, tmp_path):
     assert len(warnings) == 1 and "only one recording" in warnings[0] and "not held-out" in warnings[0]
 
 
-def test_experiment_report_names_each_protocol(tmp_path):
+def _figures(joint: float, baseline: float, **extra) -> dict:
+    fig = {"joint_error_median_cm": {"median": joint, "ci95": [joint - 1, joint + 1], "baseline": baseline},
+           "mask_iou": {"median": 0.5, "ci95": [0.4, 0.6], "baseline": 0.1},
+           "joint_error_median_cm_with_joint_readings": {"median": joint / 2, "ci95": [0, joint]},
+           "loss": 1.0, "forward_ms_batch_1": 5.0}
+    return {**fig, **extra}
+
+
+def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
     from cli.experiment import write_report
 
-    per_recording = {"recordings": 2, "resamples": 2000, "seed": 0,
-                     "model": {"mask_iou": {"median": 0.5, "ci95": [0.4, 0.6]}},
-                     "baseline": {"mask_iou": {"median": 0.1, "ci95": [0.05, 0.2]}}}
-    test = {"images": 10, "mask_iou": 0.5, "mask_pixel_accuracy": 0.9, "type_accuracy": 1.0,
-            "joint_error_median_cm": 20.0, "joint_error_mean_cm": 22.0, "base_error_median_cm": 9.0,
-            "joint_error_per_joint": {}, "forward_ms_per_image": {"batch_1": 3.0, "batch_32": 1.0},
-            "protocol": "held-out recordings", "across_recordings": per_recording,
-            "baseline": {"source": "training mean", "mask_iou": 0.1, "joint_error_median_cm": 31.0}}
-    train_row = {"val_mask_accuracy": 0.99, "val_joint_error_median_cm": 3.1, "val_type_accuracy": 1.0,
-                 "val_base_error_median_cm": 0.2, "wall_s": 600.0, "epochs": 2, "train_total": 0.1,
-                 "val_baseline": {"joint_error_median_cm": 25.0}}
-    (tmp_path / "base_ur.json").write_text(json.dumps({"train": train_row, "test": test}))
-    sweep = [{"mode": "transfer", "samples": 300, "train": {**train_row, "wall_s": 10.0},
-              "test": {**test, "protocol": "includes training recordings (NOT held-out)"}}]
-    (tmp_path / "transfer.json").write_text(json.dumps(sweep))
+    base = {"command": "armsight experiment base --ship", "training_seconds": 600.0, "train_images": 100,
+            "held_out": {"seen": _figures(20.0, 31.0), "unseen": _figures(25.0, 33.0), "trained": _figures(3.1, 25.0)}}
+    (tmp_path / "base_ur.json").write_text(json.dumps(base))
+    runs = [{"mode": mode, "samples": n, "seed": seed,
+             "train": {"wall_s": 60.0, "epochs": 10, "val_joint_error_median_cm": 4.0 + seed,
+                       "val_baseline": {"joint_error_median_cm": 30.0}},
+             "test": {"seen": _figures(10.0 + seed + (5 if mode == "scratch" else 0), 50.0),
+                      "unseen": _figures(12.0 + seed, 50.0)}}
+            for n in (25, 300) for seed in (0, 1, 2) for mode in ("transfer", "scratch")]
+    (tmp_path / "transfer.json").write_text(json.dumps({"runs": runs}))
     text = write_report(tmp_path).read_text()
-    table = text.split("## Table II")[1].split("\n\n")[1]
-    header = table.splitlines()[0]
-    assert "ours full, paper's protocol: frames of the training recordings (not held-out)" in header
-    assert "ours full, held-out recordings" in header
-    assert "ours transfer, held-out" not in header and "NOT held-out" in header   # its evaluation said so
-    assert "| joint error median (cm) | 2.46 | 3.10 (mean 25.00) | 20.00 (mean 31.00) |" in table
-    assert "## Across the test recordings" in text and "0.50 [0.40, 0.60]" in text
+    header = text.split("## Table II")[1].split("\n\n")[1].splitlines()[0]
+    for column in ("ours full, held-out", "ours full, held-out, unseen camera", "ours full, frames seen in training",
+                   "ours transfer, held-out", "ours transfer, paper's protocol"):
+        assert column in header
+    # full: median [interval over recordings] (baseline); transfer at 300 samples: median over 3 seeds [range]
+    assert "| joint median (cm) | 2.46 | 20.00 [19.00, 21.00] (mean 31.00) |" in text
+    assert "| 2.87 | 11.00 [10.00, 12.00] (mean 50.00) |" in text and "5.00 [4.00, 6.00] (mean 30.00)" in text
+    assert "| iiwa transfer joint median, held-out (cm) | 2.87 | 11.00 | **missed**: 3.8x the target |" in text
+    assert "| mask IoU, held-out | 90.0 % | 50.0 % | **missed** by 40.0 points |" in text
+    assert "| 300 | scratch | 3 | 10 |" in text and "16.00 [15.00, 17.00]" in text
+    assert (tmp_path / "report" / "fig5c.png").stat().st_size > 10_000
 
 
 def test_resume_extends_a_finished_run(run, tmp_path):

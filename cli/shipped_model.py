@@ -1,0 +1,235 @@
+"""The shipped UR3/UR5/UR10 base model (``armsight experiment base --ship``): how it is made, so anyone can
+remake it. A many-placement simulated corpus (``simulate-corpus``), the keypoint arch trained on it (whole
+image at 256 x 212, crops of the robot for the refinement stage), evaluated on held-out corpora (unseen
+placements and rooms; one with a camera model no training recording has), then the weights and a JSON card
+(config, data, training time, held-out figures) written into ``calibration_data/models/``.
+
+    ROOT/corpus/{ur_train,ur_test,ur_test_d455}/   each keyed by its CorpusConfig (cli/stages.py)
+    ROOT/runs/base_ur/                             keyed by the TrainConfig and the corpus's key
+    ROOT/reports/base_ur_{seen,unseen}/            keyed by the run's key and the test corpus's key
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from labeler.dataset import atomic_file, atomic_folder
+
+from .stages import is_current, mark_stage, stage_key, stage_record
+
+MODELS = Path(__file__).resolve().parent.parent / "calibration_data" / "models"
+BASE_MODEL = MODELS / "base_ur.pt"
+SEEN_CAMERAS = ("kinect_v2", "realsense_d435", "azure_kinect", "random")
+UNSEEN_CAMERA = "realsense_d455"
+
+
+@dataclass(frozen=True)
+class CorpusSpec:
+    """One simulated corpus of the shipped model's data."""
+
+    placements: int
+    seed: int
+    cameras: tuple[str, ...]
+    frames: int = 10
+    max_side_px: int = 512
+    family: str = "ur"          # simulate-corpus --family
+
+
+@dataclass(frozen=True)
+class ShipConfig:
+    """Everything that decides the shipped model (its hash keys the stages)."""
+
+    train: CorpusSpec = field(default_factory=lambda: CorpusSpec(600, 0, SEEN_CAMERAS))
+    test_seen: CorpusSpec = field(default_factory=lambda: CorpusSpec(30, 1, SEEN_CAMERAS))
+    test_unseen: CorpusSpec = field(default_factory=lambda: CorpusSpec(15, 2, (UNSEEN_CAMERA,)))
+    epochs: int = 12
+    batch_size: int = 16
+    width: int = 16
+    seed: int = 0
+
+
+SCALES = {"paper": ShipConfig(),
+          "small": ShipConfig(train=CorpusSpec(40, 0, SEEN_CAMERAS), test_seen=CorpusSpec(6, 1, SEEN_CAMERAS),
+                              test_unseen=CorpusSpec(4, 2, (UNSEEN_CAMERA,)), epochs=6),
+          "tiny": ShipConfig(train=CorpusSpec(6, 0, SEEN_CAMERAS, frames=4, max_side_px=160),
+                             test_seen=CorpusSpec(2, 1, SEEN_CAMERAS, frames=3, max_side_px=160),
+                             test_unseen=CorpusSpec(2, 2, (UNSEEN_CAMERA,), frames=3, max_side_px=160),
+                             epochs=2, batch_size=4, width=8)}
+
+
+def make_corpus_stage(spec: CorpusSpec, folder: Path, workers: int = 2, progress=None) -> str:
+    """The corpus of ``spec`` in ``folder`` (remade when its key changed); returns its key."""
+    from labeler.simulate.corpus import FAMILIES, CorpusConfig, make_corpus
+
+    config = CorpusConfig(robots=FAMILIES[spec.family], placements=spec.placements, frames=spec.frames, seed=spec.seed,
+                          cameras=spec.cameras, max_side_px=spec.max_side_px, workers=workers)
+    key = stage_key({"stage": "corpus", **asdict(config), "workers": None})
+    if not is_current(folder, key):
+        t = time.perf_counter()
+        make_corpus(config, folder, overwrite=True, progress=progress)
+        mark_stage(folder, key, asdict(spec), seconds=time.perf_counter() - t)
+    return key
+
+
+def train_config(ship: ShipConfig, dataset: Path, run: Path, input_size: tuple[int, int] | None = None):
+    """The TrainConfig of the shipped model (keypoint arch; 20 % of the recordings held out for validation)."""
+    from estimator.train import TrainConfig
+
+    w, h = input_size or (None, None)
+    return TrainConfig([str(dataset)], str(run), arch="keypoint", epochs=ship.epochs, batch_size=ship.batch_size,
+                       width=ship.width, seed=ship.seed, val_split="recording", input_width=w, input_height=h)
+
+
+def train_stage(ship: ShipConfig, dataset: Path, corpus_key: str, run: Path, progress=None,
+                input_size: tuple[int, int] | None = None) -> str:
+    """Train (or resume an interrupted run with the same key) into ``run``; returns the run's key."""
+    from estimator.train import train
+
+    config = train_config(ship, dataset, run, input_size)
+    cfg = {k: v for k, v in config.to_json().items() if k not in ("out", "datasets", "device", "workers")}
+    key = stage_key({"stage": "train", "corpus": corpus_key, **cfg})
+    if is_current(run, key):
+        return key
+    record = stage_record(run) or {}
+    # an interrupted run of the same config resumes from its last epoch's checkpoint
+    resume = record.get("key") == key and (run / "checkpoint.pt").is_file()
+    before = record.get("seconds", 0.0) if resume else 0.0
+    mark_stage(run, key, cfg, complete=False, seconds=before)
+    t = time.perf_counter()
+    train(config, resume=resume, overwrite=not resume, progress=progress)
+    mark_stage(run, key, cfg, seconds=before + time.perf_counter() - t)
+    return key
+
+
+def evaluate_stage(run: Path, run_key: str, dataset: Path, corpus_key: str, report: Path) -> dict:
+    """``armsight evaluate`` of the run on one test corpus (re-run when either key changed)."""
+    from estimator.evaluate import EvaluateConfig, evaluate_run
+
+    key = stage_key({"stage": "evaluate", "run": run_key, "corpus": corpus_key})
+    if not is_current(report, key):
+        evaluate_run(EvaluateConfig(str(run), [str(dataset)], str(report), overlays=6, timing_repeats=5),
+                     overwrite=True)
+        mark_stage(report, key, {"run": str(run), "dataset": str(dataset)})
+    return json.loads((report / "metrics.json").read_text())
+
+
+HEADLINE = (("mask_iou", "mask IoU"), ("mask_pixel_accuracy", "mask accuracy"), ("type_accuracy", "robot type"),
+            ("joint_error_median_cm", "joint median, stage 1 (cm)"),
+            ("base_error_median_cm", "base median, stage 1 (cm)"),
+            ("keypoint_error_median_px", "2D keypoint median (px)"))
+
+
+def headline(metrics: dict) -> dict:
+    """Median over recordings [95 % interval] and the training-mean baseline's median, per headline figure,
+    plus the whole pipeline's joint median (both stages, with joint readings)."""
+    across = metrics.get("across_recordings", {})
+    out = {}
+    for key, _ in HEADLINE:
+        m, b = across.get("model", {}).get(key), across.get("baseline", {}).get(key)
+        if m:
+            out[key] = {"median": m["median"], "ci95": m["ci95"], "baseline": b["median"] if b else None}
+    pipeline = {**metrics.get("pipeline", {}), "with_joint_readings": metrics.get("with_joint_readings")}
+    for name in ("network", "with_joint_readings", "with_joint_readings_pnp", "kinematic_fit"):
+        block = (pipeline.get(name) or {}).get("across_recordings", {}).get("model", {}).get("joint_error_median_cm")
+        if block:
+            out[f"joint_error_median_cm_{name}"] = {"median": block["median"], "ci95": block["ci95"]}
+    out["protocol"] = metrics.get("protocol")
+    out["images"] = metrics.get("images")
+    out["recordings"] = len(metrics.get("per_recording", []))
+    out["loss"] = (metrics.get("losses") or {}).get("total")
+    out["forward_ms_batch_1"] = (metrics.get("forward_ms_per_image") or {}).get("batch_1")
+    return out
+
+
+def training_recordings_subset(corpus: Path, run: Path, folder: Path, recordings: int) -> Path:
+    """The first ``recordings`` of the run's training recordings of ``corpus`` as a dataset folder (a subset of
+    samples.jsonl; images linked): frames the model trained on, for the paper's protocol."""
+    meta = json.loads((run / "config.json").read_text())["meta"]
+    keep = set(sorted(meta["train_sessions"])[:recordings])
+    data = json.loads((corpus / "dataset.json").read_text())
+    lines = [line for line in (corpus / "samples.jsonl").read_text().splitlines()
+             if line.strip() and json.loads(line)["id"].split("/")[0] in keep]
+    data["sessions"] = {k: v for k, v in data.get("sessions", {}).items() if k in keep}
+    if isinstance(data.get("cameras"), dict):
+        data["cameras"] = {k: v for k, v in data["cameras"].items() if k in keep}
+    data["subset_of"] = str(corpus.resolve())
+    with atomic_folder(folder, overwrite=True) as tmp:
+        (tmp / "dataset.json").write_text(json.dumps(data, indent=1) + "\n")
+        (tmp / "samples.jsonl").write_text("\n".join(lines) + "\n")
+        for sub in ("rgb", "mask", "depth"):
+            if (corpus / sub).exists():
+                (tmp / sub).symlink_to((corpus / sub).resolve(), target_is_directory=True)
+    return folder
+
+
+def ship_base_model(run: Path, dest: Path | None = None, card: dict | None = None) -> Path:
+    """The run's weights, model config and metadata (no optimizer state) as the package's base model, and
+    ``card`` (how it was made, what it measured) as JSON beside it."""
+    import torch
+
+    from estimator.checkpoint import load_checkpoint, save_checkpoint
+
+    state = load_checkpoint(run)
+    dest = Path(dest) if dest else BASE_MODEL
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    keep = {k: state[k] for k in ("model", "model_config", "meta", "config") if k in state}
+    keep["model"] = {k: v.clone() for k, v in keep["model"].items()}
+    save_checkpoint(dest, {**keep, "epoch": state.get("epoch"), "shipped_from": str(run),
+                           "torch": str(torch.__version__)})
+    if card is not None:
+        with atomic_file(dest.with_suffix(".json")) as tmp:
+            tmp.write_text(json.dumps({**card, "weights": dest.name, "size_bytes": dest.stat().st_size},
+                                      indent=1, default=str) + "\n")
+    return dest
+
+
+def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | None = None, workers: int = 2,
+                       log=print, progress=None, input_size: tuple[int, int] | None = None) -> dict:
+    """Every stage into ``root``; ships the model to ``dest`` (None: don't ship). Returns the card."""
+    ship = ship or SCALES["ship"]
+    root = Path(root)
+    keys, seconds = {}, {}
+    for name, spec in (("ur_train", ship.train), ("ur_test", ship.test_seen), ("ur_test_d455", ship.test_unseen)):
+        t = time.perf_counter()
+        keys[name] = make_corpus_stage(spec, root / "corpus" / name, workers)
+        seconds[f"corpus {name}"] = time.perf_counter() - t
+        log(f"corpus {name}: {seconds[f'corpus {name}']:.0f} s")
+    run = root / "runs" / "base_ur"
+    t = time.perf_counter()
+    run_key = train_stage(ship, root / "corpus" / "ur_train", keys["ur_train"], run, progress, input_size)
+    seconds["train"] = time.perf_counter() - t
+    log(f"train: {seconds['train']:.0f} s")
+    trained = training_recordings_subset(root / "corpus" / "ur_train", run, root / "corpus" / "ur_trained_frames",
+                                         ship.test_seen.placements)
+    keys["ur_trained_frames"] = stage_key({"subset of": keys["ur_train"], "run": run_key,
+                                           "recordings": ship.test_seen.placements})
+    tests = {}
+    for label, name in (("seen", "ur_test"), ("unseen", "ur_test_d455"), ("trained", "ur_trained_frames")):
+        t = time.perf_counter()
+        folder = trained if label == "trained" else root / "corpus" / name
+        m = evaluate_stage(run, run_key, folder, keys[name], root / "reports" / f"base_ur_{label}")
+        seconds[f"evaluate {label}"] = time.perf_counter() - t
+        tests[label] = headline(m)
+        log(f"evaluate {label}: {seconds[f'evaluate {label}']:.0f} s")
+    config = json.loads((run / "config.json").read_text())
+    train_record = stage_record(run) or {}
+    card = {"command": f"armsight experiment base --ship --root {root}", "ship_config": asdict(ship),
+            "stage_keys": {**keys, "run": run_key}, "train_config": config["train"],
+            "train_images": len(config["meta"]["train_ids"]),
+            "train_recordings": len(config["meta"]["train_sessions"]),
+            "training_seconds": train_record.get("seconds"),
+            "held_out": tests, "held_out_sets": {"seen": "ur_test: unseen placements and rooms, camera models "
+                                                 "seen in training", "unseen": f"ur_test_d455: unseen placements, "
+                                                 f"rooms and camera model ({UNSEEN_CAMERA})",
+                                        "trained": "frames of training recordings, seen in training (the paper's "
+                                                   "protocol tests on unseen frames of its training recordings; a "
+                                                   "corpus recording's frames are all training frames)"},
+            "stage_seconds": seconds}
+    with atomic_file(root / "base_ur.json") as tmp:
+        tmp.write_text(json.dumps(card, indent=1, default=str) + "\n")
+    if dest is not None:
+        ship_base_model(run, dest, card)
+    return card

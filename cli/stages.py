@@ -1,0 +1,45 @@
+"""Stages keyed by their config: beside a stage's output folder ``OUT`` lies ``OUT.stage.json`` with a hash
+of everything that went into it (its config and the keys of the stages it read), so a changed config re-runs
+the stage instead of reusing a stale output. The record sits beside the folder, not in it, so a stage that
+replaces its folder whole (``--overwrite``) cannot remove it."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from labeler.dataset import atomic_file
+
+
+def stage_key(config: dict) -> str:
+    """A short hash of ``config`` (JSON with sorted keys; tuples as lists)."""
+    text = json.dumps(config, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def record_path(folder: Path) -> Path:
+    folder = Path(folder)
+    return folder.with_name(folder.name + ".stage.json")
+
+
+def stage_record(folder: Path) -> dict | None:
+    """The stage record of ``folder``, or None when it has none (or an unreadable one)."""
+    try:
+        record = json.loads(record_path(folder).read_text())
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) else None
+
+
+def is_current(folder: Path, key: str) -> bool:
+    """True when ``folder`` exists and holds a completed stage made with ``key``."""
+    record = stage_record(folder)
+    return bool(Path(folder).exists() and record and record.get("key") == key and record.get("complete"))
+
+
+def mark_stage(folder: Path, key: str, config: dict, complete: bool = True, **extra) -> None:
+    """Record the stage of ``folder``: started (``complete=False``) or completed with ``key`` (atomically)."""
+    with atomic_file(record_path(folder)) as tmp:
+        tmp.write_text(json.dumps({"key": key, "complete": complete, "config": config, **extra}, indent=1,
+                                  sort_keys=True, default=str) + "\n")

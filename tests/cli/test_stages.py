@@ -1,0 +1,42 @@
+"""Stages keyed by their config (cli/stages.py): a changed config re-runs a stage, an unchanged one is reused,
+an interrupted one is not taken for complete."""
+
+from __future__ import annotations
+
+import json
+
+from cli.experiment import RecordingSpec, build_recording
+from cli.stages import is_current, mark_stage, record_path, stage_key, stage_record
+
+
+def test_keys_follow_the_config_and_only_complete_stages_count(tmp_path):
+    a, b = stage_key({"frames": 4, "seed": 1}), stage_key({"seed": 1, "frames": 4})
+    assert a == b and stage_key({"frames": 5, "seed": 1}) != a and stage_key({"cameras": ("x",)}) == \
+        stage_key({"cameras": ["x"]})
+    out = tmp_path / "stage"
+    out.mkdir()
+    assert not is_current(out, a)
+    mark_stage(out, a, {"frames": 4}, complete=False)
+    assert not is_current(out, a) and stage_record(out)["key"] == a
+    mark_stage(out, a, {"frames": 4})
+    assert is_current(out, a) and not is_current(out, stage_key({"frames": 5, "seed": 1}))
+    assert record_path(out).parent == tmp_path      # beside the folder: replacing the folder keeps it
+    out.rename(tmp_path / "gone")
+    assert not is_current(out, a)                   # a record without its folder is not a stage
+
+
+def test_a_changed_recording_spec_is_rebuilt_not_reused(tmp_path):
+    """`experiment --scale small` then `--scale paper` into one root: the second must not reuse the first's
+    recordings (it did when a stage was skipped because its output file existed)."""
+    spec = RecordingSpec("ur5_a", "ur5", 3, 7, "train")
+    first = build_recording(spec, tmp_path, workers=0, capture_frames=8)
+    samples = tmp_path / "datasets" / "ur5_a" / "samples.jsonl"
+    assert len(samples.read_text().splitlines()) == 3
+    stamp = samples.stat().st_mtime_ns
+    again = build_recording(spec, tmp_path, workers=0, capture_frames=8)
+    assert samples.stat().st_mtime_ns == stamp and again["calibration_error_mm"] == first["calibration_error_mm"]
+    bigger = RecordingSpec("ur5_a", "ur5", 5, 7, "train")
+    build_recording(bigger, tmp_path, workers=0, capture_frames=8)
+    assert len(samples.read_text().splitlines()) == 5
+    truth = json.loads((tmp_path / "recordings" / "ur5_a" / "truth.json").read_text())
+    assert len(truth["frames"]) == 5

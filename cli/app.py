@@ -5,6 +5,8 @@ from __future__ import annotations
 import functools
 import os
 import traceback
+from enum import Enum
+from typing import Optional
 
 import typer
 from rich.console import Console
@@ -18,6 +20,23 @@ console = Console(stderr=True)
 out_console = Console()
 
 DEBUG_ENV = "ARMSIGHT_DEBUG"
+
+
+class Backend(str, Enum):
+    """OpenGL platform of the renderer (labeler.render.BACKENDS)."""
+    egl = "egl"
+    osmesa = "osmesa"
+
+
+def backend_option():
+    """``--backend``: None lets the renderer choose (labeler.render.default_backend)."""
+    return typer.Option(None, help="OpenGL platform", show_default="$ARMSIGHT_RENDER_BACKEND, $PYOPENGL_PLATFORM "
+                                                                   "or egl")
+
+
+def choice_value(choice: Optional[Enum]) -> Optional[str]:
+    """The library's string for an Enum option (None stays None)."""
+    return None if choice is None else choice.value
 
 
 def debug_enabled() -> bool:

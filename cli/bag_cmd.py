@@ -15,8 +15,12 @@ from .app import _progress, app, handles_input_errors
 def import_bag_cmd(
     bag: Path = typer.Argument(..., help="ROS1 .bag file or ROS2 bag folder (sqlite3 or mcap)"),
     out: Path = typer.Option(..., "--out", "-o", help="session folder to write"),
-    robot: str = typer.Option(..., help="registry robot whose joints the JointState names (ur3 ur5 ur10 iiwa "
-                                        "panda); required: UR3, UR5 and UR10 share joint names"),
+    robot: str = typer.Option(..., help="registry robot the bag recorded (ur3 ur5 ur10 iiwa panda): its joints "
+                                        "are picked from the JointState by name, and session.json records it "
+                                        "for the kinematics and meshes labelling uses. Required: a JointState "
+                                        "carries joint names, not the robot model, and UR3, UR5 and UR10 share "
+                                        "their joint names, so the readings cannot say which arm (link lengths) "
+                                        "they came from"),
     color_topic: Optional[str] = typer.Option(None, help="colour sensor_msgs/Image or CompressedImage topic "
                                                          "(default: the one colour-encoded image topic)"),
     depth_topic: Optional[str] = typer.Option(None, help="depth sensor_msgs/Image topic, 16UC1 mm or 32FC1 m, "
@@ -28,9 +32,9 @@ def import_bag_cmd(
                                                  "to the joint readings on either side of it"),
     rectified: Optional[bool] = typer.Option(None, "--rectified/--raw",
                                              help="colour images are rectified (intrinsics from CameraInfo's P, no "
-                                                  "distortion) or raw (K and D) [default: rectified for an "
-                                                  "image_rect* topic]", show_default=False),
-    overwrite: bool = typer.Option(False, help="replace an existing output"),
+                                                  "distortion) or raw (K and D)",
+                                             show_default="rectified for an image_rect* topic, else raw"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing output"),
 ) -> None:
     """Import a ROS1/ROS2 bag (colour, depth, camera info, joint states) as a session folder."""
     from labeler.rosbag import import_bag

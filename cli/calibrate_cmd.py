@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
 from typing import Optional
 
@@ -11,6 +12,17 @@ from rich.table import Table
 from labeler.errors import InputError
 
 from .app import _progress, app, console, handles_input_errors, out_console  # noqa: F401
+
+
+class Paper(str, Enum):
+    """labeler.calibration.targets.PAPERS_MM."""
+    a4 = "a4"
+    a3 = "a3"
+    letter = "letter"
+
+
+# a shipped target or a spec file: not a fixed choice, so a string (the metavar says what it takes)
+MARKER_METAVAR = "<aruco|charuco|SPEC.json>"
 
 
 def _fmt3(values, digits: int = 3) -> str:
@@ -23,13 +35,14 @@ def calibrate(
     capture: Path = typer.Argument(..., help="calibration capture (session.json with 'marker', joints.csv, rgb/)"),
     out: Path = typer.Option(Path("calibration.json"), "--out", "-o", help="calibration.json to write"),
     overlays: Optional[Path] = typer.Option(None, help="write each frame with detected and reprojected corners"),
-    refine_intrinsics: bool = typer.Option(False, help="also refine fx, fy, cx, cy (refused where the poses "
-                                                       "cannot constrain them)"),
+    refine_intrinsics: bool = typer.Option(False, "--refine-intrinsics",
+                                           help="also refine fx, fy, cx, cy (refused where the poses cannot "
+                                                "constrain them)"),
     joint_noise_deg: float = typer.Option(0.0, help="treat joint readings as measurements with this sigma (deg)"),
     target_mm: float = typer.Option(1.0, help="'good' needs each T_camera_base translation std <= this (mm)"),
     target_deg: float = typer.Option(0.1, help="'good' needs each T_camera_base rotation std <= this (deg)"),
     max_rms_px: float = typer.Option(2.0, help="fail if the final reprojection RMS exceeds this (px)"),
-    overwrite: bool = typer.Option(False, help="replace an existing calibration.json"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing calibration.json"),
 ) -> None:
     """Hand-eye calibration (eye-to-hand): T_camera_base and T_flange_marker with their uncertainty."""
     from labeler.calibration.calibrate import CalibrateConfig, calibrate_capture, write_overlays
@@ -83,9 +96,10 @@ def _print_summary(run) -> None:
 @app.command("make-target")
 @handles_input_errors
 def make_target(
-    marker: str = typer.Option("aruco", help="aruco or charuco (the shipped specs), or a spec JSON file"),
+    marker: str = typer.Option("aruco", metavar=MARKER_METAVAR,
+                               help="aruco or charuco (the shipped specs), or a spec JSON file"),
     out: Path = typer.Option(..., "--out", "-o", help="PDF to write (its spec goes to the same name .json)"),
-    paper: str = typer.Option("a4", help="a4, a3 or letter"),
+    paper: Paper = typer.Option(Paper.a4, help="paper size"),
     side_m: Optional[float] = typer.Option(None, help="ArUco: marker side (m), overrides the shipped spec"),
     marker_id: Optional[int] = typer.Option(None, "--id", help="ArUco: marker id"),
 ) -> None:
@@ -106,7 +120,7 @@ def make_target(
                                          **({"id": marker_id} if marker_id is not None else {})))
     elif side_m is not None or marker_id is not None:
         raise InputError("--side-m and --id apply to ArUco targets; give a ChArUco spec file instead")
-    write_target_pdf(spec, out, paper)
+    write_target_pdf(spec, out, paper.value)
     typer.echo(f"wrote {out} and {out.with_suffix('.json')} ({spec.describe()}; print at 100 %)")
 
 
@@ -117,7 +131,8 @@ def plan_poses(
     camera: Path = typer.Option(..., exists=True, dir_okay=False, help="camera JSON (or a session.json)"),
     calibration: Optional[Path] = typer.Option(None, help="rough calibration.json (T_camera_base, "
                                                           "T_flange_marker); default: camera 1.5 m in front"),
-    marker: str = typer.Option("aruco", help="aruco, charuco or a spec JSON file"),
+    marker: str = typer.Option("aruco", metavar=MARKER_METAVAR,
+                               help="aruco or charuco (the shipped specs), or a spec JSON file"),
     count: int = typer.Option(20, help="poses to plan"),
     candidates: int = typer.Option(3000, help="random configurations to choose from"),
     seed: int = typer.Option(0, help="random seed"),
@@ -143,7 +158,7 @@ def calibrate_check(
     session: Path = typer.Argument(..., help="an RGB-D session (session.json, joints.csv, rgb/, depth/)"),
     calibration: Path = typer.Option(..., "--calibration", "-c", help="calibration.json to check"),
     frames: int = typer.Option(5, help="frames to use (spread over the session)"),
-    refine: bool = typer.Option(False, help="write the depth-corrected calibration to --out"),
+    refine: bool = typer.Option(False, "--refine", help="write the depth-corrected calibration to --out"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="corrected calibration.json (with --refine)"),
 ) -> None:
     """Markerless check: ICP of the rendered robot surface against the measured depth."""
@@ -151,7 +166,8 @@ def calibrate_check(
     from labeler.calibration.result import Calibration, load_calibration, save_calibration
 
     if refine and out is None:
-        raise InputError("--refine needs --out FILE for the corrected calibration")
+        raise InputError("--refine needs --out FILE to write the depth-corrected calibration to (the "
+                         "--calibration checked is not changed in place)")
     if frames < 1:
         raise InputError(f"--frames must be >= 1, got {frames}")
     calib = load_calibration(calibration)

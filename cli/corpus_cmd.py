@@ -12,7 +12,7 @@ from rich.table import Table
 
 from labeler.errors import InputError
 
-from .app import _progress, app, handles_input_errors, out_console
+from .app import Backend, _progress, app, backend_option, choice_value, handles_input_errors, out_console
 
 
 class Family(str, Enum):
@@ -21,25 +21,34 @@ class Family(str, Enum):
     panda = "panda"
 
 
+class CameraModel(str, Enum):
+    """labeler.simulate.cameras.CAMERA_MODELS."""
+    kinect_v2 = "kinect_v2"
+    realsense_d435 = "realsense_d435"
+    realsense_d455 = "realsense_d455"
+    azure_kinect = "azure_kinect"
+    random = "random"
+
+
 @app.command("simulate-corpus")
 @handles_input_errors
 def simulate_corpus(
     out: Path = typer.Option(..., "--out", "-o", help="dataset folder to write"),
-    family: Optional[Family] = typer.Option(None, help="robot family: ur (UR3/UR5/UR10 in turn), iiwa, panda "
-                                                       "[default: ur, unless --robot is given]"),
+    family: Optional[Family] = typer.Option(None, help="robot family: ur (UR3/UR5/UR10 in turn), iiwa, panda",
+                                            show_default="ur, unless --robot is given"),
     robot: Optional[list[str]] = typer.Option(None, help="registry robots instead of a family (repeatable)"),
     placements: int = typer.Option(300, help="recordings: each its own camera, pose, room, lights"),
     frames: int = typer.Option(10, help="frames per placement (independent arm configurations)"),
     seed: int = typer.Option(0, help="random seed (same seed, same dataset)"),
-    camera: Optional[list[str]] = typer.Option(None, help="camera models to draw from (repeatable): kinect_v2, "
-                                                          "realsense_d435, realsense_d455, azure_kinect, random "
-                                                          "[default: all]"),
+    camera: Optional[list[CameraModel]] = typer.Option(None, help="camera models to draw from (repeatable; "
+                                                                  "random: random pinhole cameras)",
+                                                       show_default="all"),
     max_side: int = typer.Option(640, help="longer image side (px); larger cameras are scaled down to it"),
     shadows: bool = typer.Option(True, help="shadow-casting key light"),
     workers: int = typer.Option(2, help="rendering processes (0: in this process)"),
-    backend: Optional[str] = typer.Option(None, help="OpenGL platform: egl (default) or osmesa"),
+    backend: Optional[Backend] = backend_option(),
     contact_sheet: Optional[Path] = typer.Option(None, help="also write a PNG grid of 64 random frames here"),
-    overwrite: bool = typer.Option(False, help="replace an existing output"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing output"),
 ) -> None:
     """Simulate a training corpus (labels from the simulation's truth) as a contract dataset."""
     from labeler.simulate.cameras import CAMERA_MODELS
@@ -54,14 +63,12 @@ def simulate_corpus(
         raise InputError(f"--seed must be a non-negative integer, got {seed}")
     if workers < 0:
         raise InputError("--workers must be >= 0")
-    cameras = tuple(camera) if camera else CAMERA_MODELS
-    for c in cameras:
-        if c not in CAMERA_MODELS:
-            raise InputError(f"unknown --camera '{c}'; valid: {', '.join(CAMERA_MODELS)}")
+    cameras = tuple(c.value for c in camera) if camera else CAMERA_MODELS
     if out.exists() and not overwrite:
         raise InputError(f"{out}: output exists; pass --overwrite to replace it")
     config = CorpusConfig(robots=robots, placements=placements, frames=frames, seed=seed, cameras=cameras,
-                          max_side_px=max_side, shadows=shadows, workers=workers, backend=backend)
+                          max_side_px=max_side, shadows=shadows, workers=workers,
+                          backend=choice_value(backend))
     t0 = time.perf_counter()
     with _progress() as bar:
         task = bar.add_task(f"simulating corpus ({', '.join(robots)})", total=placements * frames)

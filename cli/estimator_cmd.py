@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from enum import Enum
 from pathlib import Path
 from typing import Optional
@@ -34,6 +35,26 @@ class Arch(str, Enum):
 class Readings(str, Enum):
     rigid = "rigid"
     pnp = "pnp"
+
+
+class ValSplit(str, Enum):
+    """estimator.data.VAL_SPLITS."""
+    recording = "recording"
+    frame = "frame"
+
+
+DEVICE_METAVAR = "<auto|cpu|cuda|cuda:N>"
+
+
+def _device(value: str) -> str:
+    """``--device``: a choice, but cuda:N has any N, so a checked string rather than an Enum."""
+    if value in ("auto", "cpu", "cuda") or re.fullmatch(r"cuda:\d+", value):
+        return value
+    raise typer.BadParameter(f"'{value}' is not one of 'auto', 'cpu', 'cuda', 'cuda:N'.")
+
+
+def _device_option(help: str):
+    return typer.Option("auto", parser=_device, metavar=DEVICE_METAVAR, help=help)
 
 
 class _TrainProgress:
@@ -70,12 +91,15 @@ def train_cmd(
     arch: Arch = typer.Option(Arch.keypoint, help="keypoint: heatmap keypoints + scale-free depths, lifted with "
                                                   "the camera's intrinsics (works on other cameras); m18: the "
                                                   "paper's network (camera-frame XYZ regression)"),
-    transfer: bool = typer.Option(False, help="with --from: freeze the early layers (m18: all convolutions but "
-                                              "the last two of the mask branch; keypoint: all but the last up "
-                                              "block and the heads), grow the joint and type outputs"),
-    resume: bool = typer.Option(False, help="continue the run in --out from its checkpoint"),
-    overwrite: bool = typer.Option(False, help="replace an existing run folder"),
-    epochs: Optional[int] = typer.Option(None, help="epochs to train, default 30 (with --resume: a new total)"),
+    transfer: bool = typer.Option(False, "--transfer",
+                                  help="with --from: freeze the early layers (m18: all convolutions but the "
+                                       "last two of the mask branch; keypoint: all but the last up block and "
+                                       "the heads), grow the joint and type outputs"),
+    resume: bool = typer.Option(False, "--resume", help="continue the run in --out from its checkpoint"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing run folder"),
+    epochs: Optional[int] = typer.Option(None, help="epochs to train; with --resume, a new total (left out: the "
+                                                    "run's saved total)",
+                                         show_default="30, or with --resume the saved total"),
     batch_size: int = typer.Option(16, help="global mini-batch (shared by data-parallel processes)"),
     lr: float = typer.Option(1e-3, help="initial learning rate"),
     lr_final: float = typer.Option(1e-6, help="learning rate the cosine decay ends at"),
@@ -86,10 +110,11 @@ def train_cmd(
     width: int = typer.Option(16, help="channels of the first convolution (later layers are multiples)"),
     val_fraction: float = typer.Option(0.2, help="validation share of the seeded split (of the recordings, or of "
                                                  "the frames with --val-split frame)"),
-    val_split: str = typer.Option("recording", help="recording: validate on whole held-out recordings; frame: "
-                                                    "the paper's random 80/20 of frames (frames of the training "
-                                                    "recordings, not held-out). One recording: frame split, "
-                                                    "with a warning", show_default=True),
+    val_split: ValSplit = typer.Option(ValSplit.recording, help="recording: validate on whole held-out "
+                                                                "recordings; frame: the paper's random 80/20 of "
+                                                                "frames (frames of the training recordings, not "
+                                                                "held-out). One recording: frame split, with a "
+                                                                "warning"),
     seed: int = typer.Option(0, help="seed of split, order, augmentation and initialisation"),
     augment: bool = typer.Option(True, help="keypoint: exact geometric warps (zoom, shift, turn, crops; "
                                             "intrinsics follow), new backgrounds, occluders, colour, blur, "
@@ -98,15 +123,15 @@ def train_cmd(
     w_joints: float = typer.Option(1.5, help="m18 loss weight W_Jcoords"),
     w_base: float = typer.Option(1.5, help="m18 loss weight W_Bcoords"),
     w_type: float = typer.Option(0.3, help="m18 loss weight W_type"),
-    device: str = typer.Option("auto", help="auto (CUDA when present), cpu, cuda or cuda:N"),
-    workers: int = typer.Option(0, help="DataLoader worker processes"),
+    device: str = _device_option("auto: CUDA when present, else the CPU"),
+    loader_workers: int = typer.Option(0, "--loader-workers", help="DataLoader worker processes per training "
+                                                                   "process (0: load in the training process)"),
     feature_cache: bool = typer.Option(True, help="transfer: train on cached frozen-layer outputs"),
     cache_mb: float = typer.Option(1024.0, help="feature cache memory budget (MB); beyond it, on disk"),
     nproc: int = typer.Option(1, help="data-parallel CPU processes on this machine (gloo); for GPUs or "
                                       "several machines use torchrun (README)"),
 ) -> None:
     """Train the estimator on labelled datasets, transfer it to a new robot, or resume a run."""
-    from estimator.data import VAL_SPLITS
     from estimator.distributed import dist_from_env, spawn_train, train_from_env
     from estimator.losses import LossWeights
     from estimator.report import fmt_value
@@ -114,7 +139,7 @@ def train_cmd(
 
     if resume:
         config = resume_config(out, epochs=epochs, device=device if device != "auto" else None,
-                               workers=workers or None)
+                               workers=loader_workers or None)
         if datasets:
             config.datasets = [str(d) for d in datasets]
     else:
@@ -122,16 +147,15 @@ def train_cmd(
             raise InputError("give at least one DATASET (or --resume a run)")
         if transfer and base_run is None:
             raise InputError("--transfer needs --from BASE_RUN")
-        if val_split not in VAL_SPLITS:
-            raise InputError(f"--val-split must be one of {', '.join(VAL_SPLITS)}, got '{val_split}'")
         if not 0.0 <= crop_probability <= 1.0:
             raise InputError(f"--crop-probability must be within 0..1, got {crop_probability:g}")
         w, h = _parse_size(input_size) if input_size else (None, None)
         config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), arch=arch.value, input_width=w,
                              input_height=h, width=width, crop_probability=crop_probability, epochs=30 if epochs is None else epochs, batch_size=batch_size, lr=lr,
-                             lr_final=lr_final, val_fraction=val_fraction, val_split=val_split, seed=seed,
+                             lr_final=lr_final, val_fraction=val_fraction, val_split=val_split.value, seed=seed,
                              augment=augment,
-                             weights=LossWeights(w_mask, w_joints, w_base, w_type), device=device, workers=workers,
+                             weights=LossWeights(w_mask, w_joints, w_base, w_type), device=device,
+                             workers=loader_workers,
                              base_run=str(base_run) if base_run else None, transfer=transfer,
                              feature_cache=feature_cache, cache_mb=cache_mb)
     if nproc < 1:
@@ -188,17 +212,18 @@ def train_cmd(
 def evaluate_cmd(
     run: Path = typer.Argument(..., help="run folder (or checkpoint.pt)"),
     datasets: list[Path] = typer.Argument(..., help="labelled dataset folders to evaluate on"),
-    report: Path = typer.Option(..., "--report", "-r", help="folder for metrics.json, report.md, plots, overlays"),
-    overwrite: bool = typer.Option(False, help="replace an existing report folder"),
+    out: Path = typer.Option(..., "--out", "-o", "--report", "-r",
+                             help="report folder: metrics.json, report.md, plots, overlays"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing report folder"),
     overlays: int = typer.Option(12, help="overlay images to write"),
     batch_size: int = typer.Option(16, help="images per forward pass"),
-    device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:N"),
+    device: str = _device_option("auto: CUDA when present, else the CPU"),
 ) -> None:
     """Mask IoU/accuracy, type accuracy, 3D joint and base errors (depth, lateral), ADD/AUC, 2D px error/PCK,
     per recording and across recordings beside the predict-the-training-mean baseline; report and overlays."""
     from estimator.evaluate import EvaluateConfig, evaluate_run
 
-    config = EvaluateConfig(str(run), [str(d) for d in datasets], str(report), batch_size=batch_size,
+    config = EvaluateConfig(str(run), [str(d) for d in datasets], str(out), batch_size=batch_size,
                             overlays=overlays, device=device)
     with _progress() as bar:
         task = bar.add_task("evaluating", total=None)
@@ -220,7 +245,7 @@ def evaluate_cmd(
     table.add_row("forward batch 1 / 32 (ms/image)", f"{m['forward_ms_per_image']['batch_1']:.2f} / "
                                                      f"{m['forward_ms_per_image']['batch_32']:.2f}", "")
     out_console.print(table)
-    typer.echo(f"wrote {report}/metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/")
+    typer.echo(f"wrote {out}/metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/")
 
 
 @app.command("predict")
@@ -241,8 +266,8 @@ def predict_cmd(
     refine: bool = typer.Option(True, help="keypoint arch: second stage on a full-resolution crop of the robot"),
     fit: bool = typer.Option(True, help="keypoint arch, images without readings: fit joint angles and pose to the "
                                         "keypoints (also gives the joint angles)"),
-    overwrite: bool = typer.Option(False, help="replace an existing output folder"),
-    device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:N"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing output folder"),
+    device: str = _device_option("auto: CUDA when present, else the CPU"),
 ) -> None:
     """Mask, robot type, base and joint positions (camera frame) for each image, with an overlay; the keypoint
     arch also gives joint angles and T_camera_base, and says which mode produced each prediction."""
@@ -274,11 +299,11 @@ def predict_cmd(
 @handles_input_errors
 def export_model_cmd(
     run: Path = typer.Argument(..., help="run folder (or checkpoint.pt)"),
-    onnx: Path = typer.Option(..., "--onnx", help="ONNX file to write"),
-    overwrite: bool = typer.Option(False, help="replace an existing file"),
+    out: Path = typer.Option(..., "--out", "-o", "--onnx", help="ONNX file to write"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing file"),
 ) -> None:
     """Export the model to ONNX and check onnxruntime reproduces PyTorch's outputs."""
     from estimator.onnx import export_run
 
-    diffs = export_run(run, onnx, overwrite=overwrite)
-    typer.echo(f"wrote {onnx}; onnxruntime vs PyTorch max abs difference {max(diffs.values()):.2e}")
+    diffs = export_run(run, out, overwrite=overwrite)
+    typer.echo(f"wrote {out}; onnxruntime vs PyTorch max abs difference {max(diffs.values()):.2e}")

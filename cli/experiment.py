@@ -242,7 +242,8 @@ class SweepConfig:
 
 SWEEP_SCALES = {
     "paper": SweepConfig(),
-    "small": SweepConfig(counts=(25, 100, 312), presentations=3600),
+    "small": SweepConfig(train=CorpusSpec(60, 10, SEEN_CAMERAS, family="iiwa"), counts=(25, 100, 312),
+                         presentations=3600),
     "tiny": SweepConfig(train=CorpusSpec(8, 10, SEEN_CAMERAS, frames=4, max_side_px=160, family="iiwa"),
                         test_seen=CorpusSpec(2, 11, SEEN_CAMERAS, frames=3, max_side_px=160, family="iiwa"),
                         test_unseen=CorpusSpec(2, 12, (UNSEEN_CAMERA,), frames=3, max_side_px=160, family="iiwa"),

@@ -5,15 +5,40 @@ from __future__ import annotations
 import sys
 import time
 import traceback
+from enum import Enum
 from pathlib import Path
 from typing import Optional
 
 import typer
 from rich.table import Table
+# typer 0.29 vendors click as typer._click (not the click package, whose classes are others): its usage errors
+# are these classes, which typer does not re-export
+from typer._click.exceptions import NoArgsIsHelpError, UsageError
 
 from labeler.errors import InputError
 
-from .app import _fail, _progress, app, console, handles_input_errors, out_console  # noqa: F401
+from .app import (Backend, _fail, _progress, app, backend_option, choice_value, console,  # noqa: F401
+                  handles_input_errors, out_console)
+
+
+class MeshSet(str, Enum):
+    visual = "visual"
+    collision = "collision"
+
+
+class ExportFormat(str, Enum):
+    """labeler.export.FORMATS."""
+    coco = "coco"
+    dream = "dream"
+
+
+class SimMarker(str, Enum):
+    """labeler.simulate.recorder.MARKERS: the shipped targets simulate can put on the flange."""
+    aruco = "aruco"
+    charuco = "charuco"
+
+
+OVERWRITE_HELP = "replace an existing output"
 
 
 def _robot_override(robot: Optional[str], urdf: Optional[Path], package_dir: Optional[list[Path]],
@@ -32,13 +57,14 @@ def label(
     calibration: list[Path] = typer.Option(..., "--calibration", "-c",
                                            help="calibration.json: once for all sessions, or once per session"),
     out: Path = typer.Option(..., "--out", "-o", help="dataset folder to write"),
-    overwrite: bool = typer.Option(False, help="replace an existing output"),
-    skip_bad_frames: bool = typer.Option(False, help="skip bad frames with a warning instead of stopping"),
+    overwrite: bool = typer.Option(False, "--overwrite", help=OVERWRITE_HELP),
+    skip_bad_frames: bool = typer.Option(False, "--skip-bad-frames",
+                                         help="skip bad frames with a warning instead of stopping"),
     overlays: Optional[Path] = typer.Option(None, help="write label overlays (mask tint, joints) here"),
     occlusion_margin_m: float = typer.Option(0.03, help="measured depth this far in front of the rendered "
                                                         "robot counts as an occluder (m)"),
-    mesh_set: str = typer.Option("visual", help="render 'visual' or 'collision' meshes"),
-    backend: Optional[str] = typer.Option(None, help="OpenGL platform: egl (default) or osmesa"),
+    mesh_set: MeshSet = typer.Option(MeshSet.visual, help="meshes to render: the URDF's visual or collision ones"),
+    backend: Optional[Backend] = backend_option(),
     workers: int = typer.Option(0, help="worker processes (0: one per core, up to 2)"),
     robot: Optional[str] = typer.Option(None, help="registry robot overriding session.json's"),
     urdf: Optional[Path] = typer.Option(None, help="user URDF overriding session.json's robot"),
@@ -51,15 +77,14 @@ def label(
 
     if len(calibration) not in (1, len(sessions)):
         raise InputError(f"give --calibration once or once per session ({len(sessions)}), got {len(calibration)}")
-    if mesh_set not in ("visual", "collision"):
-        raise InputError(f"--mesh-set must be 'visual' or 'collision', got '{mesh_set}'")
     if occlusion_margin_m < 0:
         raise InputError("--occlusion-margin-m must be >= 0")
     calibs = [load_calibration(c).T_camera_base for c in calibration]
     if len(calibs) == 1:
         calibs = calibs * len(sessions)
-    config = LabelConfig(occlusion_margin_m=occlusion_margin_m, mesh_set=mesh_set, backend=backend,
-                         workers=workers, skip_bad_frames=skip_bad_frames, overlays=overlays)
+    config = LabelConfig(occlusion_margin_m=occlusion_margin_m, mesh_set=mesh_set.value,
+                         backend=choice_value(backend), workers=workers, skip_bad_frames=skip_bad_frames,
+                         overlays=overlays)
     spec = _robot_override(robot, urdf, package_dir, flange)
     with _progress() as bar:
         task = bar.add_task("labelling", total=None)
@@ -75,14 +100,18 @@ def label(
 @handles_input_errors
 def export(
     dataset: Path = typer.Argument(..., help="labelled dataset folder"),
-    format: str = typer.Option("coco", "--format", "-f", help="coco (one JSON file) or dream (a folder)"),
+    format: ExportFormat = typer.Option(ExportFormat.coco, "--format", "-f", case_sensitive=False,
+                                        help="coco (one JSON file) or dream (a folder)"),
     out: Path = typer.Option(..., "--out", "-o", help="output file (coco) or folder (dream)"),
-    overwrite: bool = typer.Option(False, help="replace an existing output"),
+    overwrite: bool = typer.Option(False, "--overwrite", help=OVERWRITE_HELP),
+    keep_distortion: bool = typer.Option(False, "--keep-distortion",
+                                         help="dream: keep the images and projections as labelled (lens "
+                                              "distortion included) instead of undistorting to a pinhole camera"),
 ) -> None:
     """Export a dataset to COCO (RLE masks + keypoints) or DREAM/NDDS per-frame JSON."""
     from labeler.export import export_dataset
 
-    path = export_dataset(dataset, format, out, overwrite=overwrite)
+    path = export_dataset(dataset, format.value, out, overwrite=overwrite, undistort=not keep_distortion)
     typer.echo(f"wrote {path}")
 
 
@@ -94,20 +123,20 @@ def simulate(
     frames: int = typer.Option(200, help="frames per recording"),
     seed: int = typer.Option(0, help="random seed (same seed, same files)"),
     recordings: int = typer.Option(1, help="independent recordings (own camera, room, lights), in recording_NNN/"),
-    marker: str = typer.Option("aruco", help="calibration target on the flange: aruco or charuco"),
+    marker: SimMarker = typer.Option(SimMarker.aruco, help="calibration target on the flange"),
     capture_frames: Optional[int] = typer.Option(None, help="calibration capture poses (default: 15-40, drawn)"),
     capture: bool = typer.Option(True, help="write the calibration capture"),
     occluder_probability: float = typer.Option(0.5, help="chance of each of two people walking through"),
     second_robot_probability: float = typer.Option(0.35, help="chance of a second, unlabelled robot"),
     workers: int = typer.Option(0, help="worker processes (0: one per core, up to 2)"),
-    backend: Optional[str] = typer.Option(None, help="OpenGL platform: egl (default) or osmesa"),
-    overwrite: bool = typer.Option(False, help="replace an existing output"),
+    backend: Optional[Backend] = backend_option(),
+    overwrite: bool = typer.Option(False, "--overwrite", help=OVERWRITE_HELP),
 ) -> None:
     """Write synthetic Kinect v2 recordings of a robot with their truth (and a calibration capture)."""
     import os
 
     from labeler.robots import robot_spec
-    from labeler.simulate.recorder import MARKERS, SimulateConfig, simulate as run_simulation
+    from labeler.simulate.recorder import SimulateConfig, simulate as run_simulation
 
     if frames <= 0:
         raise InputError(f"--frames must be a positive integer, got {frames}")
@@ -117,8 +146,6 @@ def simulate(
         raise InputError(f"--recordings must be a positive integer, got {recordings}")
     if capture_frames is not None and not 3 <= capture_frames <= 500:
         raise InputError(f"--capture-frames must be between 3 and 500, got {capture_frames}")
-    if marker not in MARKERS:
-        raise InputError(f"--marker must be one of {', '.join(MARKERS)}, got '{marker}'")
     for name, p in (("--occluder-probability", occluder_probability),
                     ("--second-robot-probability", second_robot_probability)):
         if not 0.0 <= p <= 1.0:
@@ -127,10 +154,11 @@ def simulate(
         raise InputError(f"{out}: output exists; pass --overwrite to replace it")
     robot_spec(robot)
     workers = workers or min(os.cpu_count() or 1, 2)
-    config = SimulateConfig(robot=robot, frames=frames, seed=seed, recordings=recordings, marker=marker,
+    config = SimulateConfig(robot=robot, frames=frames, seed=seed, recordings=recordings, marker=marker.value,
                             capture_frames=capture_frames, capture=capture,
                             occluder_probability=occluder_probability,
-                            second_robot_probability=second_robot_probability, workers=workers, backend=backend)
+                            second_robot_probability=second_robot_probability, workers=workers,
+                            backend=choice_value(backend))
     t0 = time.perf_counter()
     with _progress() as bar:
         task = bar.add_task(f"simulating {robot}", total=None)
@@ -161,8 +189,8 @@ def demo(
     epochs: Optional[int] = typer.Option(None, help="transfer epochs (default: from the sample count)"),
     capture_frames: Optional[int] = typer.Option(None, help="calibration capture poses (default: 15-40)"),
     base_model: Optional[Path] = typer.Option(None, help="base run/checkpoint (default: the shipped UR model)"),
-    overwrite: bool = typer.Option(False, help="write into an --out folder that holds other files (the demo's "
-                                               "subfolders there are replaced)"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="write into an --out folder that holds other files "
+                                                              "(the demo's subfolders there are replaced)"),
 ) -> None:
     """The main job on the built-in synthetic default: simulate -> calibrate -> label -> transfer -> evaluate."""
     from labeler.robots import robot_spec
@@ -195,14 +223,10 @@ def robots_cmd() -> None:
 def main() -> None:
     """Entry point: usage errors (a bad option value) come as one line like every other input error; any
     other exception is a bug: its whole traceback, exit 1."""
-    # typer 0.29 vendors click; its exceptions live in typer._click (UsageError is BadParameter's base)
-    UsageError = typer.BadParameter.__mro__[1]
-    NoArgsIsHelp = getattr(sys.modules[UsageError.__module__], "NoArgsIsHelpError", ())
-
     command = typer.main.get_command(app)
     try:
         code = command.main(standalone_mode=False, prog_name="armsight")
-    except NoArgsIsHelp as exc:
+    except NoArgsIsHelpError as exc:
         typer.echo(exc.ctx.get_help() if exc.ctx else str(exc))
         sys.exit(0)
     except UsageError as exc:

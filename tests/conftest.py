@@ -48,3 +48,13 @@ def assert_clean_failure(result, out: Path, *words: str) -> str:
     assert not out.exists()
     assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.tmp")]
     return lines[0]
+
+
+def assert_choice_refused(result, out: Path | None, value: str, *choices: str) -> None:
+    """typer refused a value outside an Enum option's choices: exit 2, the value and every choice named in its
+    error box, no traceback, nothing written at ``out``."""
+    assert result.exit_code == 2, result.output
+    text = " ".join(result.output.replace("│", " ").split())     # the box wraps the message; join it back
+    assert f"'{value}' is not one of " + ", ".join(f"'{c}'" for c in choices) in text, text
+    assert "Traceback" not in result.output
+    assert out is None or not out.exists()

@@ -18,7 +18,7 @@ from labeler.calibration.synthetic import asymmetric_scene, sample_configs, writ
 from labeler.calibration.targets import MarkerSpec, shipped_spec
 from labeler.camera import CameraIntrinsics
 from labeler.transforms import pose_error
-from tests.conftest import assert_clean_failure
+from tests.conftest import assert_choice_refused, assert_clean_failure
 
 runner = CliRunner()
 CAMERA = CameraIntrinsics(640, 480, 600.0, 600.0, 319.5, 239.5, (0.05, -0.08, 0.0005, -0.0003, 0.0))
@@ -180,7 +180,7 @@ def test_make_target_writes_true_size_pdf_and_spec(tmp_path):
     assert spec == {"kind": "aruco", "dictionary": "DICT_5X5_100", "id": 7, "side_m": 0.12}
     result = runner.invoke(app, ["make-target", "--marker", "charuco", "--out", str(tmp_path / "b.pdf"),
                                  "--paper", "a5"])
-    assert result.exit_code == 2 and "paper must be one of" in result.output
+    assert_choice_refused(result, tmp_path / "b.pdf", "a5", "a4", "a3", "letter")
 
 
 def test_plan_poses_cli(tmp_path):

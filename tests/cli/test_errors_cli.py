@@ -80,8 +80,13 @@ def test_user_input_raised_deep_down_is_still_input(tmp_path, monkeypatch, capsy
     def armsight(*args: str) -> tuple[int, str]:
         return run_main([str(a) for a in args], capsys, monkeypatch)
 
-    code, err = armsight("export", tmp_path, "--format", "yolo", "--out", tmp_path / "x")
-    assert code == 2 and err.strip().splitlines() == ["error: unknown export format 'yolo'; valid: coco, dream"]
+    from labeler.export import export_dataset
+
+    with pytest.raises(InputError, match=r"^unknown export format 'yolo'; valid: coco, dream$"):
+        export_dataset(tmp_path, "yolo", tmp_path / "x")
+    code, err = armsight("export", tmp_path, "--format", "yolo", "--out", tmp_path / "x")   # an Enum: typer refuses
+    assert code == 2 and err.strip().splitlines() == [
+        "error: Invalid value for '--format' / '-f': Value error, 'yolo' is not one of 'coco', 'dream'."]
     code, err = armsight("train", tmp_path, "--out", tmp_path / "r", "--crop-probability", "2")
     assert code == 2 and "--crop-probability must be within 0..1" in err and "Traceback" not in err
     code, err = armsight("train", tmp_path, "--out", tmp_path / "r", "--nproc", "2", "--device", "cuda")

@@ -12,6 +12,7 @@ import torch
 from typer.testing import CliRunner
 
 from cli.main import app
+from tests.conftest import assert_choice_refused
 from tests.estimator.conftest import _one_thread  # noqa: F401  (the autouse fixture: one torch thread)
 from tests.estimator.synthetic import write_synthetic_dataset
 
@@ -101,9 +102,9 @@ def test_evaluate_predict_and_export_through_the_cli(run, data, tmp_path):
 def test_val_split_option(data, tmp_path):
     result = runner.invoke(app, ["train", "--help"], terminal_width=200)
     assert "--val-split" in result.output and "recording" in result.output
-    assert_clean_failure(runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "r"),
-                                             "--val-split", "session", *SMALL]), "--val-split", "recording, frame")
-    assert not (tmp_path / "r").exists()
+    assert_choice_refused(runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "r"),
+                                              "--val-split", "session", *SMALL]), tmp_path / "r", "session",
+                          "recording", "frame")
     ds = write_synthetic_dataset(tmp_path / "ds", {"ur5": 6}, 10, (64, 53), seed=3, recordings=5)
     result = runner.invoke(app, ["train", str(ds), "--out", str(tmp_path / "f"), "--epochs", "1",
                                  "--val-split", "frame", *SMALL])

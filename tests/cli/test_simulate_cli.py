@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from tests.conftest import assert_clean_failure
+from tests.conftest import assert_choice_refused, assert_clean_failure
 
 runner = CliRunner()
 
@@ -40,7 +40,6 @@ BAD = {
     "negative frames": (["--frames", "-3"], ["--frames must be a positive integer"]),
     "negative seed": (["--seed", "-1"], ["--seed must be a non-negative integer"]),
     "zero recordings": (["--recordings", "0"], ["--recordings must be a positive integer"]),
-    "unknown marker": (["--marker", "qr"], ["--marker must be one of aruco, charuco"]),
     "too few capture frames": (["--capture-frames", "2"], ["--capture-frames must be between 3 and 500"]),
     "probability": (["--occluder-probability", "1.5"], ["--occluder-probability must be within 0..1"]),
 }
@@ -50,6 +49,11 @@ BAD = {
 def test_bad_input_fails_cleanly(name, tmp_path):
     args, words = BAD[name]
     assert_clean_failure(run_sim(tmp_path / "sim", *args), tmp_path / "sim", *words)
+
+
+def test_unknown_marker_is_refused_by_its_choices(tmp_path):
+    """--marker is an Enum: typer refuses other values (exit 2, the choices named) before anything runs."""
+    assert_choice_refused(run_sim(tmp_path / "sim", "--marker", "qr"), tmp_path / "sim", "qr", "aruco", "charuco")
 
 
 def test_non_integer_option_is_one_line_through_the_entry_point(tmp_path):
@@ -83,7 +87,6 @@ def test_simulate_corpus_writes_a_dataset_and_a_contact_sheet(tmp_path):
 
 
 CORPUS_BAD = {
-    "unknown camera": (["--camera", "gopro"], ["unknown --camera 'gopro'", "realsense_d435"]),
     "family and robot": (["--family", "ur", "--robot", "ur5"], ["--family or --robot"]),
     "unknown robot": (["--robot", "ur7"], ["unknown robot 'ur7'"]),
     "zero placements": (["--placements", "0"], ["--placements and --frames must be positive"]),
@@ -94,3 +97,8 @@ CORPUS_BAD = {
 def test_simulate_corpus_bad_input_fails_cleanly(name, tmp_path):
     args, words = CORPUS_BAD[name]
     assert_clean_failure(run_corpus(tmp_path / "c", *args), tmp_path / "c", *words)
+
+
+def test_simulate_corpus_unknown_camera_is_refused_by_its_choices(tmp_path):
+    assert_choice_refused(run_corpus(tmp_path / "c", "--camera", "gopro"), tmp_path / "c", "gopro", "kinect_v2",
+                          "realsense_d435", "realsense_d455", "azure_kinect", "random")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import filecmp
 import json
 from pathlib import Path
 
@@ -115,7 +116,9 @@ def test_dream_export(dataset_dir: Path, tmp_path: Path) -> None:
     assert objects["exported_object_classes"] == ["armA", "armB"]
     for n, s in enumerate(ds.samples):
         frame = json.loads((out / f"{n:06d}.json").read_text())
-        assert (out / f"{n:06d}.rgb.png").is_file()
+        # no distortion: the images as labelled (no resampling), the projections as labelled
+        assert filecmp.cmp(out / f"{n:06d}.rgb.png", ds.image_path(s.rgb), shallow=False)
+        assert filecmp.cmp(out / f"{n:06d}.cs.png", ds.image_path(s.mask), shallow=False)
         np.testing.assert_array_equal(cv2.imread(str(out / f"{n:06d}.cs.png"), cv2.IMREAD_UNCHANGED) > 127,
                                       ds.load_mask(s))
         (obj,) = frame["objects"]
@@ -160,3 +163,143 @@ def test_unlisted_robot_is_input_error(dataset_dir: Path, tmp_path: Path) -> Non
     with pytest.raises(InputError, match="armB"):
         export_dataset(dataset_dir, "coco", tmp_path / "c.json")
     assert not (tmp_path / "c.json").exists()
+
+
+# --- DREAM export of a camera with lens distortion (Kinect v2 preset) -------------------------------------
+
+KINECT_JOINTS = ["mid", "corner", "top_edge", "behind", "occl", "near_corner"]
+DISK_BGR = (0, 0, 255)
+DISK_R = 4
+
+
+def _ray(camera, u: float, v: float, z: float = 1.5) -> list[float]:
+    """The 3D point (camera frame, m) at depth z whose pinhole projection K @ X / z is (u, v)."""
+    return [(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z]
+
+
+def _raw_ray(camera, u: float, v: float, z: float = 1.5) -> list[float]:
+    """The 3D point at depth z that the distorted camera images at raw pixel (u, v)."""
+    xy = cv2.undistortPoints(np.array([[[u, v]]], float), camera.K, camera.dist, None, None, None,
+                             (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)).reshape(2)
+    return [xy[0] * z, xy[1] * z, z]
+
+
+@pytest.fixture
+def kinect_dir(tmp_path: Path) -> Path:
+    """One Kinect-v2 frame: base and six joints placed where undistortion matters, a disk of mask and of
+    colour drawn around each in-frame point at its distorted (raw) projection."""
+    from labeler.camera import in_image, preset, project_points
+
+    cam = preset("kinect_v2")
+    assert cam.has_distortion
+    points = [_ray(cam, 300, 250),             # base, near the centre
+              _ray(cam, 120, 330),              # mid: in frame both ways
+              _raw_ray(cam, 6, 6),              # corner: in the raw image, off the undistorted one
+              _ray(cam, 256, 0),                # top edge: on the undistorted image, off the raw one
+              [0.1, 0.1, -1.0],                 # behind the camera
+              _ray(cam, 400, 100),              # occluded
+              _ray(cam, 20, 20)]                # near the corner: in frame both ways, ~14 px displaced
+    xyz = np.array(points)
+    px = project_points(cam, xyz)
+    inside = in_image(cam, px) & (xyz[:, 2] > 0)
+    vis = ["visible" if ok else "out_of_frame" for ok in inside]
+    vis[5] = "occluded"
+    assert vis == ["visible", "visible", "visible", "out_of_frame", "out_of_frame", "occluded", "visible"]
+    mask = np.zeros((cam.height, cam.width), np.uint8)
+    u, v = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
+    rgb = np.stack([u % 256, v % 256, (u + v) % 256], axis=2).astype(np.uint8)
+    for (pu, pv), ok in zip(px, inside):
+        if ok:
+            centre = (int(round(pu)), int(round(pv)))
+            cv2.circle(mask, centre, DISK_R, 1, thickness=-1)
+            cv2.circle(rgb, centre, DISK_R, DISK_BGR, thickness=-1)
+    root = tmp_path / "kinect"
+    uv = [None if np.isnan(p[0]) else [float(c) for c in p] for p in px]
+    sample = Sample(id="k/0", robot="armK", rgb="rgb/k/0.png", depth=None, mask="mask/k/0.png",
+                    q=[0.1] * 6, joints_camera_m=[list(map(float, p)) for p in xyz[1:]],
+                    base_camera_m=list(map(float, xyz[0])), joints_px=uv[1:], joint_visibility=vis[1:],
+                    session="k", frame=0, base_px=uv[0], base_visibility=vis[0])
+    write_mask(root / sample.mask, mask.astype(bool))
+    (root / sample.rgb).parent.mkdir(parents=True)
+    cv2.imwrite(str(root / sample.rgb), rgb)
+    write_dataset_files(root, {"robots": {"armK": {"joints": KINECT_JOINTS}}, "camera": cam.to_json()}, [sample])
+    return root
+
+
+def _pinhole_deviation_px(folder: Path) -> tuple[float, list[dict]]:
+    """Read a DREAM folder as DREAM's loaders do (K from ``intrinsic_settings``; per frame ``objects[0]``
+    ``keypoints`` ``location`` and ``projected_location``); the largest |projected_location - K @ location / z|
+    (px, either axis) over keypoints in front of the camera, and the frames."""
+    cam = json.loads((folder / "_camera_settings.json").read_text())["camera_settings"][0]
+    k = cam["intrinsic_settings"]
+    K = np.array([[k["fx"], 0.0, k["cx"]], [0.0, k["fy"], k["cy"]], [0.0, 0.0, 1.0]])
+    worst, frames = 0.0, []
+    for path in sorted(folder.glob("[0-9]*.json")):
+        frames.append(json.loads(path.read_text()))
+        for kp in frames[-1]["objects"][0]["keypoints"]:
+            xyz = np.array(kp["location"], float)
+            if xyz[2] <= 0:
+                assert kp["projected_location"] == [-999.99, -999.99]
+                continue
+            uv = (K @ xyz)[:2] / xyz[2]
+            worst = max(worst, float(np.abs(uv - np.array(kp["projected_location"])).max()))
+    return worst, frames
+
+
+def test_dream_undistorts_distorted_camera(kinect_dir: Path, tmp_path: Path) -> None:
+    from labeler.camera import preset
+
+    cam = preset("kinect_v2")
+    out = export_dataset(kinect_dir, "dream", tmp_path / "dream")           # undistort is the default
+    settings = json.loads((out / "_camera_settings.json").read_text())["camera_settings"][0]
+    k = settings["intrinsic_settings"]
+    assert (k["fx"], k["fy"], k["cx"], k["cy"]) == (cam.fx, cam.fy, cam.cx, cam.cy)    # K_new = K
+    assert settings["captured_image_size"] == {"width": cam.width, "height": cam.height}
+    assert settings["armsight"]["distortion"] == [0.0] * 5 and settings["armsight"]["undistorted"] is True
+    assert settings["armsight"]["source_camera"]["distortion"] == list(cam.distortion)
+    worst, (frame,) = _pinhole_deviation_px(out)
+    assert worst < 0.01
+    kps = frame["objects"][0]["keypoints"]
+    assert [kp["name"] for kp in kps] == ["base"] + KINECT_JOINTS
+    assert [kp["visibility"] for kp in kps] == ["visible", "visible", "out_of_frame", "out_of_frame",
+                                               "out_of_frame", "occluded", "visible"]
+    assert frame["objects"][0]["visibility"] == 1
+    mask = cv2.imread(str(out / "000000.cs.png"), cv2.IMREAD_UNCHANGED)
+    rgb = cv2.imread(str(out / "000000.rgb.png"), cv2.IMREAD_COLOR)
+    assert mask.shape == (cam.height, cam.width) and set(np.unique(mask)) <= {0, 255}      # nearest
+    dist = cv2.distanceTransform((mask <= 127).astype(np.uint8), cv2.DIST_L2, 5)
+    for kp in kps:
+        u, v = kp["projected_location"]
+        on_image = -0.5 <= u < cam.width - 0.5 and -0.5 <= v < cam.height - 0.5
+        assert on_image == (kp["visibility"] != "out_of_frame") or kp["name"] == "top_edge"  # no source data
+        if kp["visibility"] != "out_of_frame":
+            iu, iv = int(round(u)), int(round(v))
+            assert dist[iv, iu] <= 2.0, kp["name"]                      # on (or by) the undistorted mask
+            assert tuple(rgb[iv, iu]) == DISK_BGR, kp["name"]           # and the disk of colour
+    by_name = {kp["name"]: kp for kp in kps}
+    assert by_name["top_edge"]["projected_location"] == pytest.approx([256.0, 0.0])   # on the image, no data
+    assert mask[0, 250:263].max() == 0                          # (the thin border band has no source)
+    u, v = by_name["corner"]["projected_location"]
+    assert u < -0.5 and v < -0.5
+    source = json.loads((kinect_dir / "samples.jsonl").read_text())
+    assert frame["armsight"]["joints_px"] == source["joints_px"]        # the source sample, as labelled
+
+
+def test_dream_keep_distortion(kinect_dir: Path, tmp_path: Path) -> None:
+    out = export_dataset(kinect_dir, "dream", tmp_path / "raw", undistort=False)
+    worst, (frame,) = _pinhole_deviation_px(out)
+    assert worst > 5.0                                      # the near-corner joint is ~14 px off the pinhole
+    ds = read_dataset(kinect_dir)
+    (s,) = ds.samples
+    assert filecmp.cmp(out / "000000.rgb.png", ds.image_path(s.rgb), shallow=False)
+    assert filecmp.cmp(out / "000000.cs.png", ds.image_path(s.mask), shallow=False)
+    kps = frame["objects"][0]["keypoints"]
+    assert [kp["projected_location"] for kp in kps] == [s.base_px] + [p or [-999.99, -999.99] for p in s.joints_px]
+    assert [kp["visibility"] for kp in kps] == [s.base_visibility] + s.joint_visibility
+    settings = json.loads((out / "_camera_settings.json").read_text())["camera_settings"][0]
+    assert settings["armsight"]["distortion"] == list(ds.meta["camera"]["distortion"])
+    # the undistorted export moves that joint onto its pinhole projection; the raw mask is not there
+    u, v = kps[-1]["location"][:2] / np.float64(kps[-1]["location"][2])
+    K = ds.meta["camera"]
+    iu, iv = int(round(K["fx"] * u + K["cx"])), int(round(K["fy"] * v + K["cy"]))
+    assert not ds.load_mask(s)[iv, iu]

@@ -22,7 +22,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 import os
 import shutil
 import time
@@ -662,8 +661,3 @@ def mean_log_gamma(dataset: ArmDataset, indices: list[int]) -> float:
         values.append(float(log_gamma_from_depth(z, torch.tensor(cam.fx), torch.tensor(cam.fy),
                                                  dataset.reach_m[s.robot])))
     return float(np.mean(values)) if values else 0.0
-
-
-def lr_at(step: int, total_steps: int, lr: float, lr_final: float) -> float:
-    """The cosine schedule's learning rate after ``step`` of ``total_steps`` (for docs and tests)."""
-    return lr_final + (lr - lr_final) * (1 + math.cos(math.pi * step / total_steps)) / 2

@@ -53,6 +53,7 @@ class RobotModel:
         self.collision = collision
         self._joint_ids = order
         self._idx_q = np.array([model.joints[jid].idx_q for jid in order])
+        self._idx_v = np.array([model.joints[jid].idx_v for jid in order])
         if not model.existFrame(spec.flange_frame):
             raise InputError(f"flange frame '{spec.flange_frame}' not in the model", path=spec.urdf)
         self._flange_id = model.getFrameId(spec.flange_frame)
@@ -97,6 +98,14 @@ class RobotModel:
         joints = np.array([self.data.oMi[jid].translation for jid in self._joint_ids])
         T_geoms = np.array([g.homogeneous for g in gdata.oMg])
         return FkResult(joints, self.data.oMf[self._flange_id].homogeneous.copy(), T_geoms)
+
+    def flange_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """(6, dof) Jacobian of the flange frame in Pinocchio's LOCAL frame: rows [v; omega] (linear then
+        angular velocity, both in flange axes), columns in registry order, so that to first order
+        ``T_base_flange(q + dq) = T_base_flange(q) @ Exp(J dq)`` (SE(3) exponential of the twist [v; omega])."""
+        J = pin.computeFrameJacobian(self.model, self.data, self.q_full(q), self._flange_id,
+                                     pin.ReferenceFrame.LOCAL)
+        return J[:, self._idx_v]
 
     def joint_position_jacobians(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Joint origins (dof, 3) in the base frame and their derivatives d p / d q, (dof, 3, dof).

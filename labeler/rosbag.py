@@ -565,28 +565,27 @@ def interpolate_joints(t_ns: np.ndarray, q: np.ndarray, stamps_ns: np.ndarray, t
     ``t_ns`` is sorted and unique, ``q`` is (len(t_ns), dof). The reason is None where a value was found,
     else why the frame is dropped (then its row is NaN).
     """
-    out = np.full((len(stamps_ns), q.shape[1]), np.nan)
-    reasons: list[str | None] = []
-    for k, t in enumerate(int(s) for s in stamps_ns):
-        i = int(np.searchsorted(t_ns, t, side="left"))
-        if i < len(t_ns) and t_ns[i] == t:
-            out[k] = q[i]
-            reasons.append(None)
-        elif i == 0 or i == len(t_ns):
-            end = 0 if i == 0 else len(t_ns) - 1
-            if abs(int(t_ns[end]) - t) <= tolerance_ns:
-                out[k] = q[end]
-                reasons.append(None)
-            else:
-                reasons.append(DROP_JOINT_SPAN)
-        else:
-            t0, t1 = int(t_ns[i - 1]), int(t_ns[i])
-            if t - t0 > tolerance_ns or t1 - t > tolerance_ns:
-                reasons.append(DROP_JOINT_GAP)
-                continue
-            w = (t - t0) / (t1 - t0)
-            out[k] = (1.0 - w) * q[i - 1] + w * q[i]
-            reasons.append(None)
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    stamps = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+    q = np.asarray(q, dtype=float)
+    i = np.searchsorted(t_ns, stamps, side="left")
+    exact = (i < len(t_ns)) & (t_ns[np.minimum(i, len(t_ns) - 1)] == stamps)
+    # outside the span: the end reading within the tolerance
+    before, after = (i == 0) & ~exact, i == len(t_ns)
+    outside = before | after
+    end_gap = np.where(before, t_ns[0] - stamps, stamps - t_ns[-1])
+    span_bad = outside & (end_gap > tolerance_ns)
+    # inside: a reading within the tolerance on both sides (integer nanoseconds, compared exactly)
+    inside = ~exact & ~outside
+    lo, hi = np.clip(i - 1, 0, len(t_ns) - 1), np.clip(i, 0, len(t_ns) - 1)
+    gap_bad = inside & ((stamps - t_ns[lo] > tolerance_ns) | (t_ns[hi] - stamps > tolerance_ns))
+    # numpy.interp: linear inside, the end reading outside, the reading itself at its stamp; stamps relative
+    # to the first reading so float64 keeps them to the nanosecond
+    x, xp = (stamps - t_ns[0]).astype(float), (t_ns - t_ns[0]).astype(float)
+    out = np.column_stack([np.interp(x, xp, q[:, j]) for j in range(q.shape[1])])
+    out[span_bad | gap_bad] = np.nan
+    reasons: list[str | None] = [DROP_JOINT_SPAN if s else DROP_JOINT_GAP if g else None
+                                 for s, g in zip(span_bad, gap_bad)]
     return out, reasons
 
 

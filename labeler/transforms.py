@@ -1,6 +1,6 @@
 """Rigid transforms as 4x4 numpy arrays.
 
-``T_a_b`` maps points in frame b to frame a: ``p_a = T_a_b @ p_b``. Quaternions are ``quat_wxyz``.
+``T_a_b`` maps points in frame b to frame a: ``p_a = T_a_b @ p_b``.
 """
 
 from __future__ import annotations
@@ -40,17 +40,14 @@ def rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(R).as_rotvec()
 
 
-def matrix_from_quat_wxyz(quat_wxyz: np.ndarray) -> np.ndarray:
-    """3x3 rotation from a unit quaternion in (w, x, y, z) order."""
-    w, x, y, z = quat_wxyz
-    return Rotation.from_quat([x, y, z, w]).as_matrix()
+def nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotation closest to a 3x3 matrix in Frobenius norm: ``U @ diag(1, 1, det(U Vt)) @ Vt`` from the SVD
+    ``M = U S Vt`` (the sign fix keeps det +1 instead of returning a reflection).
 
-
-def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) from a 3x3 rotation, with w >= 0."""
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    q = np.array([w, x, y, z])
-    return q if q[0] >= 0 else -q
+    Re-orthonormalises a nearly-orthogonal rotation, and projects a sum of rotations onto SO(3) (their
+    chordal L2 mean)."""
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=float))
+    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
 
 
 def matrix_from_rpy(rpy: np.ndarray) -> np.ndarray:

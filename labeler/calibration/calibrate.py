@@ -17,7 +17,6 @@ from ..dataset import write_image
 from ..errors import InputError
 from ..kinematics import RobotModel
 from ..session import Session, load_session, read_rgb
-from ..transforms import invert, rotvec_from_matrix
 from .handeye import HandEye, closed_form_starts, pnp_pose
 from .refine import FrameObservation, RefineError, RefineOptions, RefineResult, information_matrix, refine
 from .report import Targets, Verdict, judge
@@ -59,18 +58,13 @@ class CalibrationRun:
     model: RobotModel | None = None
 
 
-def flange_jacobian(model: RobotModel, q: np.ndarray, step: float = 1e-6) -> np.ndarray:
-    """(6, dof) body-frame [rot, trans] derivative of ``T_base_flange`` w.r.t. the joints (finite differences)."""
-    T0 = model.fk(q).T_base_flange
-    J = np.zeros((6, model.dof))
-    for j in range(model.dof):
-        dq = np.zeros(model.dof)
-        dq[j] = step
-        T1 = model.fk(q + dq).T_base_flange
-        dT = invert(T0) @ T1
-        J[:3, j] = rotvec_from_matrix(dT[:3, :3]) / step
-        J[3:, j] = dT[:3, 3] / step
-    return J
+def flange_jacobian(model: RobotModel, q: np.ndarray) -> np.ndarray:
+    """(6, dof) body-frame [rot, trans] derivative of ``T_base_flange`` w.r.t. the joints (gtsam's Pose3
+    tangent order: ``T_base_flange(q + dq) ~ T_base_flange(q) @ Exp(J dq)``).
+
+    Pinocchio's analytic frame Jacobian in the LOCAL frame (flange axes) with its [v; omega] rows swapped."""
+    J = model.flange_jacobian(q)
+    return np.vstack([J[3:], J[:3]])
 
 
 def marker_spec_of(session: Session) -> MarkerSpec:

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from ..camera import CameraIntrinsics
-from ..transforms import invert, make_transform
+from ..transforms import invert, make_transform, nearest_rotation
 from .targets import MarkerSpec
 
 HAND_EYE_METHODS = {"tsai": cv2.CALIB_HAND_EYE_TSAI, "park": cv2.CALIB_HAND_EYE_PARK,
@@ -55,18 +55,12 @@ def pnp_pose(spec: MarkerSpec, ids: np.ndarray, uv_px: np.ndarray, camera: Camer
     return T if T[2, 3] > 0 else None
 
 
-def _rotation_mean(Rs: np.ndarray) -> np.ndarray:
-    """Chordal L2 mean of rotations (projection of the summed matrices onto SO(3))."""
-    U, _, Vt = np.linalg.svd(np.sum(Rs, axis=0))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
 def flange_marker_from(T_camera_base: np.ndarray, T_base_flanges: np.ndarray, T_camera_markers: np.ndarray
                        ) -> np.ndarray:
     """``T_flange_marker`` averaged over frames, given ``T_camera_base``."""
     Ts = np.array([invert(Tbf) @ invert(T_camera_base) @ Tcm for Tbf, Tcm in zip(T_base_flanges, T_camera_markers)])
-    return make_transform(_rotation_mean(Ts[:, :3, :3]), Ts[:, :3, 3].mean(axis=0))
+    # rotation: the chordal L2 mean (the summed matrices projected onto SO(3))
+    return make_transform(nearest_rotation(np.sum(Ts[:, :3, :3], axis=0)), Ts[:, :3, 3].mean(axis=0))
 
 
 def solve_closed_form(method: str, T_base_flanges: np.ndarray, T_camera_markers: np.ndarray) -> HandEye:
@@ -95,12 +89,7 @@ def solve_closed_form(method: str, T_base_flanges: np.ndarray, T_camera_markers:
     if not (np.all(np.isfinite(T_camera_base)) and np.all(np.isfinite(T_flange_marker))):
         raise ValueError(f"OpenCV {method} returned a non-finite result")
     # re-orthonormalise (some methods return slightly non-orthogonal rotations)
-    return HandEye(_clean(T_camera_base), _clean(T_flange_marker))
-
-
-def _clean(T: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    return make_transform(U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt, T[:3, 3])
+    return HandEye(*(make_transform(nearest_rotation(T[:3, :3]), T[:3, 3]) for T in (T_camera_base, T_flange_marker)))
 
 
 def closed_form_starts(T_base_flanges: np.ndarray, T_camera_markers: np.ndarray,

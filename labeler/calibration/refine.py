@@ -82,15 +82,6 @@ class RefineResult:
     covariance_error: str = ""
 
 
-def skew(v: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) cross-product matrices of (..., 3) vectors."""
-    v = np.asarray(v, dtype=float)
-    S = np.zeros(v.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    return S
-
-
 def _pose_tangent_jacobian(Jp: np.ndarray, R: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(N, 2, 6): ``Jp @ d(R (p + w x p + v) + t)/d[w, v]`` at 0, for points p in the pose's child frame
     (``-Jp R [p]x`` row by row is ``p x (Jp R)_row``)."""
@@ -282,7 +273,11 @@ def _robust_cost(obs, object_points, X, Y, camera, sigma_px, k) -> float:
 def polish(obs, object_points, camera, start: HandEye, sigma_px: float, k: float, iterations: int = 15
            ) -> tuple[HandEye, float]:
     """A few vectorised Levenberg-Marquardt steps (Huber IRLS) on X, Y from a closed-form start: cheap
-    screening of the starts, so gtsam's solve runs once from the best basin."""
+    screening of the starts, so gtsam's solve runs once from the best basin.
+
+    Kept beside gtsam on purpose (benchmarks/polish.py): ranking the raw starts instead sends gtsam into a
+    wrong minimum (1.6-2.5 m off) on 4 of 56 few-pose captures where this finds the right one, and running
+    gtsam from every start instead gives the same results at about 5.7x the time (1.59 vs 0.28 s each)."""
     X, Y = start.T_camera_base.copy(), start.T_flange_marker.copy()
     cost = _robust_cost(obs, object_points, X, Y, camera, sigma_px, k)
     lam = 1e-3

@@ -16,7 +16,8 @@ import cv2
 import numpy as np
 
 from ..camera import CameraIntrinsics
-from ..transforms import invert, make_transform, matrix_from_rotvec, rotvec_from_matrix, transform_points
+from ..transforms import (invert, make_transform, matrix_from_rotvec, nearest_rotation, rotvec_from_matrix,
+                          transform_points)
 from .refine import information_matrix
 
 DIRECTIONS = ([f"rotation of T_camera_base about the camera's {a} axis" for a in "xyz"]
@@ -88,8 +89,7 @@ def rotation_spread_deg(T_base_flanges: np.ndarray) -> np.ndarray:
     """Singular values (RMS over frames, deg) of the flange rotations relative to their mean: how much
     and about how many independent axes the flange turns."""
     Rs = np.asarray(T_base_flanges)[:, :3, :3]
-    U, _, Vt = np.linalg.svd(Rs.sum(axis=0))
-    R_mean = U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    R_mean = nearest_rotation(Rs.sum(axis=0))       # chordal L2 mean
     rv = np.array([rotvec_from_matrix(R_mean.T @ R) for R in Rs])
     return np.degrees(np.linalg.svd(rv, compute_uv=False) / np.sqrt(len(rv)))
 

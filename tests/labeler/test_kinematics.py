@@ -100,3 +100,27 @@ def test_user_urdf_gives_same_fk_as_registry():
 def test_fk_rejects_wrong_joint_count():
     with pytest.raises(ValueError, match="ur5 has 6 joints, got 7"):
         RobotModel(robot_spec("ur5")).fk(np.zeros(7))
+
+
+@pytest.mark.parametrize("name", ["ur5", "iiwa"])
+def test_flange_jacobian_matches_finite_differences_of_fk(name):
+    """calibrate's analytic flange Jacobian (Pinocchio, LOCAL frame, rows reordered to [rot, trans]) against
+    central differences of FK in the same body-frame convention: T(q + dq) ~ T(q) @ Exp(J dq)."""
+    from labeler.calibration.calibrate import flange_jacobian
+    from labeler.transforms import invert, rotvec_from_matrix
+
+    model = RobotModel(robot_spec(name))
+    rng = np.random.default_rng(7)
+    h = 1e-5
+    for _ in range(4):
+        q = rng.uniform(model.lower_limits, model.upper_limits)
+        T0_inv = invert(model.fk(q).T_base_flange)
+
+        def body_log(dq):
+            dT = T0_inv @ model.fk(q + dq).T_base_flange
+            return np.concatenate([rotvec_from_matrix(dT[:3, :3]), dT[:3, 3]])
+
+        fd = np.column_stack([(body_log(h * e) - body_log(-h * e)) / (2 * h) for e in np.eye(model.dof)])
+        J = flange_jacobian(model, q)
+        assert J.shape == (6, model.dof)
+        np.testing.assert_allclose(J, fd, rtol=0, atol=1e-6)

@@ -156,3 +156,12 @@ def test_joint_noise_option_absorbs_small_joint_errors(charuco_scene, ur5_model)
     with pytest.raises(InputError, match="joint-noise-deg"):
         calibrate_observations(obs[:4], charuco_scene.spec, charuco_scene.camera, cfg, ur5_model,
                                {i: q for i, q in enumerate(read)})
+
+
+def test_polished_starts_find_the_basin_the_raw_starts_miss(aruco_scene):
+    """Few poses: the closed-form start with the lowest raw cost leads gtsam to a wrong minimum (2.5 m off,
+    RMS 11.5 px); ranking the starts after refine's polish picks the right one (benchmarks/polish.py)."""
+    obs = observations(aruco_scene, poses(aruco_scene, 4, seed=104)[1], 1.0, seed=204)
+    run = calibrate(aruco_scene, obs)
+    assert run.calibration.extra["reprojection_rms_px"] < 1.5
+    assert pose_error(run.calibration.T_camera_base, aruco_scene.T_camera_base)[0] < 0.05

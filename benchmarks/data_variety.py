@@ -62,7 +62,7 @@ def simulator_code_key() -> str:
 
 
 def corpus_stage(out: Path, placements: int, frames: int, seed: int) -> Path:
-    from labeler.simulate.corpus import CorpusConfig, make_corpus
+    from armsight.labeler.simulate.corpus import CorpusConfig, make_corpus
 
     settings = {"placements": placements, "frames": frames, "seed": seed, "family": "ur",
                 "code": simulator_code_key()}
@@ -71,7 +71,7 @@ def corpus_stage(out: Path, placements: int, frames: int, seed: int) -> Path:
 
 
 def kinect_stage(root: Path) -> list[Path]:
-    from cli.experiment import build_recording, experiment_recordings
+    from armsight.cli.experiment import build_recording, experiment_recordings
 
     specs = [s for s in experiment_recordings("paper") if s.split == "test" and s.robot in ("ur3", "ur5", "ur10")]
 
@@ -85,7 +85,7 @@ def kinect_stage(root: Path) -> list[Path]:
 
 
 def train_stage(root: Path, corpus: Path, epochs: int) -> Path:
-    from cli.experiment import train_run
+    from armsight.cli.experiment import train_run
 
     def build(folder: Path) -> None:
         folder.mkdir(parents=True)
@@ -140,7 +140,7 @@ def report(results: dict) -> str:
 
 
 def main() -> None:
-    from cli.experiment import evaluate_summary
+    from armsight.cli.experiment import evaluate_summary
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--root", type=Path, default=REPO / "out" / "data_variety")

@@ -51,7 +51,7 @@ ROWS = [("mask IoU", ("across_recordings", "mask_iou"), True),
 
 def corpus(root: Path, name: str, placements: int, seed: int, cameras: tuple[str, ...]) -> Path:
     """A corpus under ROOT/name, made unless it exists."""
-    from labeler.simulate.corpus import FAMILIES, CorpusConfig, make_corpus
+    from armsight.labeler.simulate.corpus import FAMILIES, CorpusConfig, make_corpus
 
     folder = root / name
     if not (folder / "dataset.json").is_file():
@@ -103,7 +103,7 @@ def _same_config(run: Path, expected: dict) -> bool:
 
 
 def train_run(dataset: Path, run: Path, arch: str, epochs: int) -> dict:
-    from estimator.train import TrainConfig, train
+    from armsight.estimator.train import TrainConfig, train
 
     config = TrainConfig([str(dataset)], str(run), arch=arch, epochs=epochs, batch_size=16)
     expected = {"datasets": config.datasets, "arch": arch, "epochs": epochs, "batch_size": 16, "seed": 0}
@@ -118,7 +118,7 @@ def train_run(dataset: Path, run: Path, arch: str, epochs: int) -> dict:
 
 
 def evaluate(run: Path, dataset: Path, report: Path) -> dict:
-    from estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
 
     if (report / "metrics.json").is_file() and (report / "metrics.json").stat().st_mtime > \
             (run / "checkpoint.pt").stat().st_mtime:

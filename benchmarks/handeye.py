@@ -26,16 +26,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from labeler.calibration.handeye import METHODS, closed_form_starts, pnp_pose  # noqa: E402
-from labeler.calibration.refine import FrameObservation, RefineOptions, information_matrix, refine  # noqa: E402
-from labeler.calibration.report import readable_covariance  # noqa: E402
-from labeler.calibration.synthetic import (asymmetric_scene, project_corners, render_marker_image,  # noqa: E402
-                                           sample_configs)
-from labeler.calibration.targets import MarkerDetector, MarkerSpec, shipped_spec  # noqa: E402
-from labeler.camera import preset  # noqa: E402
-from labeler.kinematics import RobotModel  # noqa: E402
-from labeler.robots import robot_spec  # noqa: E402
-from labeler.transforms import invert, pose_error, rotvec_from_matrix  # noqa: E402
+from armsight.labeler.calibration.handeye import METHODS, closed_form_starts, pnp_pose  # noqa: E402
+from armsight.labeler.calibration.refine import (FrameObservation, RefineOptions, information_matrix,  # noqa: E402
+                                                 refine)
+from armsight.labeler.calibration.report import readable_covariance  # noqa: E402
+from armsight.labeler.calibration.synthetic import (asymmetric_scene, project_corners,  # noqa: E402
+                                                    render_marker_image, sample_configs)
+from armsight.labeler.calibration.targets import MarkerDetector, MarkerSpec, shipped_spec  # noqa: E402
+from armsight.labeler.camera import preset  # noqa: E402
+from armsight.labeler.kinematics import RobotModel  # noqa: E402
+from armsight.labeler.robots import robot_spec  # noqa: E402
+from armsight.labeler.transforms import invert, pose_error, rotvec_from_matrix  # noqa: E402
 
 FAIL_MM, FAIL_DEG = 100.0, 10.0
 ARMSIGHT = "armsight"

@@ -25,8 +25,8 @@ def run_one(session: Path, calib: Path, backend: str, mesh_set: str, workers: in
     code = f"""
 import json, sys, tempfile, numpy as np
 from pathlib import Path
-from labeler.labelling import LabelConfig, label_sessions
-from labeler.calibration.result import load_calibration
+from armsight.labeler.labelling import LabelConfig, label_sessions
+from armsight.labeler.calibration.result import load_calibration
 T = load_calibration({str(calib)!r}).T_camera_base
 with tempfile.TemporaryDirectory() as d:
     st = label_sessions([Path({str(session)!r})], [T], Path(d) / "ds",
@@ -48,7 +48,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
-    from labeler.simulate.recorder import SimulateConfig, simulate_session
+    from armsight.labeler.simulate.recorder import SimulateConfig, simulate_session
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

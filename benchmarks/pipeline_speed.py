@@ -27,11 +27,11 @@ GOAL_MS = 25.0
 
 
 def main() -> None:
-    from estimator.checkpoint import load_run
-    from estimator.data import load_datasets
-    from estimator.onnx import export_onnx, onnx_session
-    from estimator.pipeline import lift, network_keypoints, stage_crop, stage_whole
-    from labeler.camera import CameraIntrinsics
+    from armsight.estimator.checkpoint import load_run
+    from armsight.estimator.data import load_datasets
+    from armsight.estimator.onnx import export_onnx, onnx_session
+    from armsight.estimator.pipeline import lift, network_keypoints, stage_crop, stage_whole
+    from armsight.labeler.camera import CameraIntrinsics
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("run", type=Path)

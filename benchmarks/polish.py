@@ -33,13 +33,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import labeler.calibration.refine as refine_module  # noqa: E402
-from labeler.calibration.calibrate import CalibrateConfig, calibrate_observations  # noqa: E402
-from labeler.calibration.synthetic import asymmetric_scene  # noqa: E402
-from labeler.calibration.targets import shipped_spec  # noqa: E402
-from labeler.kinematics import RobotModel  # noqa: E402
-from labeler.robots import robot_spec  # noqa: E402
-from labeler.transforms import pose_error  # noqa: E402
+import armsight.labeler.calibration.refine as refine_module  # noqa: E402
+from armsight.labeler.calibration.calibrate import CalibrateConfig, calibrate_observations  # noqa: E402
+from armsight.labeler.calibration.synthetic import asymmetric_scene  # noqa: E402
+from armsight.labeler.calibration.targets import shipped_spec  # noqa: E402
+from armsight.labeler.kinematics import RobotModel  # noqa: E402
+from armsight.labeler.robots import robot_spec  # noqa: E402
+from armsight.labeler.transforms import pose_error  # noqa: E402
 from tests.labeler.calibration.conftest import BIG_CHARUCO, CAMERA, observations, poses  # noqa: E402
 
 VARIANTS = ("polish", "raw", "gtsam-all")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 
 def recording_rows(args, tmp: Path) -> list[tuple]:
-    from labeler.simulate.recorder import SimulateConfig, simulate
+    from armsight.labeler.simulate.recorder import SimulateConfig, simulate
 
     rows = []
     for w in args.workers:
@@ -35,7 +35,7 @@ def recording_rows(args, tmp: Path) -> list[tuple]:
 
 
 def corpus_row(args, tmp: Path) -> dict:
-    from labeler.simulate.corpus import CorpusConfig, make_corpus
+    from armsight.labeler.simulate.corpus import CorpusConfig, make_corpus
 
     stamps = []
     config = CorpusConfig(placements=args.placements, frames=args.corpus_frames, seed=args.seed, workers=2)

@@ -28,7 +28,7 @@ CAMERAS = ("kinect_v2", "realsense_d435", "azure_kinect", "random")
 
 
 def corpus(folder: Path, placements: int, seed: int) -> Path:
-    from labeler.simulate.corpus import FAMILIES, CorpusConfig, make_corpus
+    from armsight.labeler.simulate.corpus import FAMILIES, CorpusConfig, make_corpus
 
     if not (folder / "dataset.json").is_file():
         make_corpus(CorpusConfig(robots=FAMILIES["iiwa"], placements=placements, frames=10, seed=seed,
@@ -37,7 +37,7 @@ def corpus(folder: Path, placements: int, seed: int) -> Path:
 
 
 def run(name: str, config) -> dict:
-    from estimator.train import train
+    from armsight.estimator.train import train
 
     t = time.perf_counter()
     log = Path(config.out) / "log.csv"
@@ -51,8 +51,8 @@ def run(name: str, config) -> dict:
 
 
 def main() -> None:
-    from estimator.evaluate import EvaluateConfig, evaluate_run
-    from estimator.train import TrainConfig
+    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.train import TrainConfig
 
     import sys
 

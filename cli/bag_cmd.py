@@ -37,7 +37,7 @@ def import_bag_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing output"),
 ) -> None:
     """Import a ROS1/ROS2 bag (colour, depth, camera info, joint states) as a session folder."""
-    from labeler.rosbag import import_bag
+    from armsight.labeler.rosbag import import_bag
 
     with _progress() as bar:
         task = bar.add_task("importing", total=None)

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from labeler.errors import InputError
+from armsight.labeler.errors import InputError
 
 from .app import _progress, app, console, handles_input_errors, out_console  # noqa: F401
 
@@ -45,8 +45,8 @@ def calibrate(
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing calibration.json"),
 ) -> None:
     """Hand-eye calibration (eye-to-hand): T_camera_base and T_flange_marker with their uncertainty."""
-    from labeler.calibration.calibrate import CalibrateConfig, calibrate_capture, write_overlays
-    from labeler.calibration.result import save_calibration
+    from armsight.labeler.calibration.calibrate import CalibrateConfig, calibrate_capture, write_overlays
+    from armsight.labeler.calibration.result import save_calibration
 
     if joint_noise_deg < 0:
         raise InputError(f"--joint-noise-deg must be >= 0, got {joint_noise_deg:g}")
@@ -67,7 +67,7 @@ def calibrate(
 
 
 def _print_summary(run) -> None:
-    from labeler.transforms import rotvec_from_matrix
+    from armsight.labeler.transforms import rotvec_from_matrix
 
     ex = run.calibration.extra
     X, Y = run.calibration.T_camera_base, run.calibration.T_flange_marker
@@ -104,7 +104,7 @@ def make_target(
     marker_id: Optional[int] = typer.Option(None, "--id", help="ArUco: marker id"),
 ) -> None:
     """Write a printable target at true size (PDF) and its spec (JSON for session.json's 'marker')."""
-    from labeler.calibration.targets import MarkerSpec, load_marker_spec, shipped_spec, write_target_pdf
+    from armsight.labeler.calibration.targets import MarkerSpec, load_marker_spec, shipped_spec, write_target_pdf
 
     if marker in ("aruco", "charuco"):
         spec = shipped_spec(marker)
@@ -139,7 +139,7 @@ def plan_poses(
     out: Path = typer.Option(..., "--out", "-o", help="poses.csv to write (joints.csv format)"),
 ) -> None:
     """Suggest joint configurations that keep the marker in view and most reduce the predicted uncertainty."""
-    from labeler.calibration.planning import PlanConfig, plan_poses as plan
+    from armsight.labeler.calibration.planning import PlanConfig, plan_poses as plan
 
     if count < 3:
         raise InputError(f"--count must be >= 3, got {count}")
@@ -162,8 +162,8 @@ def calibrate_check(
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="corrected calibration.json (with --refine)"),
 ) -> None:
     """Markerless check: ICP of the rendered robot surface against the measured depth."""
-    from labeler.calibration.depth_check import check_calibration
-    from labeler.calibration.result import Calibration, load_calibration, save_calibration
+    from armsight.labeler.calibration.depth_check import check_calibration
+    from armsight.labeler.calibration.result import Calibration, load_calibration, save_calibration
 
     if refine and out is None:
         raise InputError("--refine needs --out FILE to write the depth-corrected calibration to (the "

@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from labeler.errors import InputError
+from armsight.labeler.errors import InputError
 
 from .app import Backend, _progress, app, backend_option, choice_value, handles_input_errors, out_console
 
@@ -51,8 +51,8 @@ def simulate_corpus(
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing output"),
 ) -> None:
     """Simulate a training corpus (labels from the simulation's truth) as a contract dataset."""
-    from labeler.simulate.cameras import CAMERA_MODELS
-    from labeler.simulate.corpus import FAMILIES, CorpusConfig, make_corpus
+    from armsight.labeler.simulate.cameras import CAMERA_MODELS
+    from armsight.labeler.simulate.corpus import FAMILIES, CorpusConfig, make_corpus
 
     if family is not None and robot:
         raise InputError("give --family or --robot, not both")
@@ -89,8 +89,8 @@ def write_contact_sheet(dataset: Path, png: Path, count: int = 64, seed: int = 0
     """A PNG grid of ``count`` random frames of ``dataset`` (mask outlined, joints dotted)."""
     import cv2
 
-    from labeler.contact_sheet import contact_sheet
-    from labeler.dataset import atomic_file
+    from armsight.labeler.contact_sheet import contact_sheet
+    from armsight.labeler.dataset import atomic_file
 
     sheet = contact_sheet(dataset, count, seed)
     with atomic_file(png) as tmp:

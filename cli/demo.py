@@ -16,7 +16,7 @@ import shutil
 import time
 from pathlib import Path
 
-from labeler.errors import InputError
+from armsight.labeler.errors import InputError
 
 from .experiment import PAPER_TABLE_II, RecordingSpec, build_recording, evaluate_summary, fmt_figure, train_run
 from .shipped_model import BASE_MODEL
@@ -47,7 +47,7 @@ def check_demo_folder(out: Path, overwrite: bool = False) -> None:
 
 def base_arch(base_model: Path) -> str:
     """The architecture of a base run folder or checkpoint file ("keypoint" or "m18")."""
-    from estimator.checkpoint import load_checkpoint
+    from armsight.estimator.checkpoint import load_checkpoint
 
     state = load_checkpoint(base_model if base_model.is_file() else base_model / "checkpoint.pt")
     return (state.get("config") or {}).get("arch", "m18")
@@ -78,7 +78,7 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
              capture_frames: int | None = None, workers: int = 2, progress_bar=None, overwrite: bool = False) -> dict:
     """Run every stage into ``out`` (replacing an earlier demo there, refusing a folder that holds anything
     else unless ``overwrite``); returns the report dict."""
-    from labeler.export import export_dataset
+    from armsight.labeler.export import export_dataset
 
     out = Path(out)
     base_model = Path(base_model) if base_model else BASE_MODEL
@@ -146,7 +146,7 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
 
 
 def with_atomic_text(path: Path, text: str) -> None:
-    from labeler.dataset import atomic_file
+    from armsight.labeler.dataset import atomic_file
 
     with atomic_file(path) as tmp:
         tmp.write_text(text)

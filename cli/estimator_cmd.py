@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from labeler.errors import InputError
+from armsight.labeler.errors import InputError
 
 from .app import _fail, _progress, app, console, handles_input_errors, out_console
 
@@ -132,10 +132,10 @@ def train_cmd(
                                       "several machines use torchrun (README)"),
 ) -> None:
     """Train the estimator on labelled datasets, transfer it to a new robot, or resume a run."""
-    from estimator.distributed import dist_from_env, spawn_train, train_from_env
-    from estimator.losses import LossWeights
-    from estimator.report import fmt_value
-    from estimator.train import TrainConfig, TrainingInterrupted, resume_config
+    from armsight.estimator.distributed import dist_from_env, spawn_train, train_from_env
+    from armsight.estimator.losses import LossWeights
+    from armsight.estimator.report import fmt_value
+    from armsight.estimator.train import TrainConfig, TrainingInterrupted, resume_config
 
     if resume:
         config = resume_config(out, epochs=epochs, device=device if device != "auto" else None,
@@ -221,7 +221,7 @@ def evaluate_cmd(
 ) -> None:
     """Mask IoU/accuracy, type accuracy, 3D joint and base errors (depth, lateral), ADD/AUC, 2D px error/PCK,
     per recording and across recordings beside the predict-the-training-mean baseline; report and overlays."""
-    from estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
 
     config = EvaluateConfig(str(run), [str(d) for d in datasets], str(out), batch_size=batch_size,
                             overlays=overlays, device=device)
@@ -229,8 +229,8 @@ def evaluate_cmd(
         task = bar.add_task("evaluating", total=None)
         m = evaluate_run(config, overwrite=overwrite, warn=_warn,
                          progress=lambda d, t: bar.update(task, completed=d, total=t))
-    from estimator.metrics import FIGURES
-    from estimator.report import fmt_value
+    from armsight.estimator.metrics import FIGURES
+    from armsight.estimator.report import fmt_value
 
     across = m["across_recordings"]
     table = Table(title=f"armsight evaluate: {m['images']} images, {across['recordings']} recording(s); "
@@ -271,8 +271,8 @@ def predict_cmd(
 ) -> None:
     """Mask, robot type, base and joint positions (camera frame) for each image, with an overlay; the keypoint
     arch also gives joint angles and T_camera_base, and says which mode produced each prediction."""
-    from labeler.camera import load_camera
-    from estimator.predict import predict_images
+    from armsight.labeler.camera import load_camera
+    from armsight.estimator.predict import predict_images
 
     cam = None
     if camera is not None:
@@ -303,7 +303,7 @@ def export_model_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing file"),
 ) -> None:
     """Export the model to ONNX and check onnxruntime reproduces PyTorch's outputs."""
-    from estimator.onnx import export_run
+    from armsight.estimator.onnx import export_run
 
     diffs = export_run(run, out, overwrite=overwrite)
     typer.echo(f"wrote {out}; onnxruntime vs PyTorch max abs difference {max(diffs.values()):.2e}")

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from labeler.dataset import atomic_file
-from labeler.errors import InputError
+from armsight.labeler.dataset import atomic_file
+from armsight.labeler.errors import InputError
 
 from .shipped_model import SEEN_CAMERAS, UNSEEN_CAMERA, CorpusSpec, ShipConfig
 from .stages import is_current, mark_stage, stage_key, stage_record
@@ -74,13 +74,13 @@ def experiment_recordings(scale: str = "paper") -> list[RecordingSpec]:
 def build_recording(spec: RecordingSpec, root: Path, workers: int = 2, capture_frames: int | None = None,
                     progress=None) -> dict:
     """Simulate, calibrate from the capture, label with that calibration; returns the recording's record."""
-    from labeler.calibration.calibrate import calibrate_capture
-    from labeler.camera import preset
-    from labeler.calibration.result import load_calibration, save_calibration
-    from labeler.truth import compare_to_truth
-    from labeler.labelling import LabelConfig, label_sessions
-    from labeler.simulate.recorder import SimulateConfig, simulate_session
-    from labeler.transforms import pose_error
+    from armsight.labeler.calibration.calibrate import calibrate_capture
+    from armsight.labeler.camera import preset
+    from armsight.labeler.calibration.result import load_calibration, save_calibration
+    from armsight.labeler.truth import compare_to_truth
+    from armsight.labeler.labelling import LabelConfig, label_sessions
+    from armsight.labeler.simulate.recorder import SimulateConfig, simulate_session
+    from armsight.labeler.transforms import pose_error
 
     rec = root / "recordings" / spec.name
     dataset = root / "datasets" / spec.name
@@ -179,7 +179,7 @@ def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = 
               progress=None, arch: str = "m18") -> dict:
     """One training run (the paper's network unless ``arch`` says otherwise: this is its reproduction);
     returns its final log row plus wall time, the split and its protocol. ``input_size`` None: the arch's."""
-    from estimator.train import TrainConfig, train
+    from armsight.estimator.train import TrainConfig, train
 
     w, h = input_size or (None, None)
     config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), epochs=epochs, arch=arch,
@@ -201,8 +201,8 @@ SUMMARY_KEYS = ("images", "mask_iou", "mask_pixel_accuracy", "empty_mask_pixel_a
 
 def evaluate_summary(run: Path, datasets: list[Path], report: Path, overlays: int = 12) -> dict:
     """The evaluation's main figures, its protocol, the figures across recordings and the baseline's."""
-    from estimator.evaluate import EvaluateConfig, evaluate_run
-    from estimator.metrics import FIGURES
+    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.metrics import FIGURES
 
     m = evaluate_run(EvaluateConfig(run=str(run), datasets=[str(d) for d in datasets], report=str(report),
                                     overlays=overlays, timing_repeats=10), overwrite=True)
@@ -269,7 +269,7 @@ def file_key(path: Path) -> str:
 def transfer_run(root: Path, sweep: SweepConfig, base: Path, base_key: str, corpus_key: str, count: int, seed: int,
                  mode: str, progress=None) -> dict:
     """One run of the sweep (keyed: a changed config, base model or corpus re-runs it); its training row."""
-    from estimator.train import train
+    from armsight.estimator.train import train
 
     from .shipped_model import train_config
 

@@ -15,7 +15,7 @@ from rich.table import Table
 # are these classes, which typer does not re-export
 from typer._click.exceptions import NoArgsIsHelpError, UsageError
 
-from labeler.errors import InputError
+from armsight.labeler.errors import InputError
 
 from .app import (Backend, _fail, _progress, app, backend_option, choice_value, console,  # noqa: F401
                   handles_input_errors, out_console)
@@ -43,7 +43,7 @@ OVERWRITE_HELP = "replace an existing output"
 
 def _robot_override(robot: Optional[str], urdf: Optional[Path], package_dir: Optional[list[Path]],
                     flange: Optional[str]):
-    from labeler.robots import robot_spec, user_robot_spec
+    from armsight.labeler.robots import robot_spec, user_robot_spec
 
     if urdf is not None:
         return user_robot_spec(urdf, package_dir, flange, robot)
@@ -72,8 +72,8 @@ def label(
     flange: Optional[str] = typer.Option(None, help="flange frame of --urdf"),
 ) -> None:
     """Label RGB-D sessions with a calibration into one training dataset (masks, joints, base, visibility)."""
-    from labeler.calibration.result import load_calibration
-    from labeler.labelling import LabelConfig, label_sessions
+    from armsight.labeler.calibration.result import load_calibration
+    from armsight.labeler.labelling import LabelConfig, label_sessions
 
     if len(calibration) not in (1, len(sessions)):
         raise InputError(f"give --calibration once or once per session ({len(sessions)}), got {len(calibration)}")
@@ -109,7 +109,7 @@ def export(
                                               "distortion included) instead of undistorting to a pinhole camera"),
 ) -> None:
     """Export a dataset to COCO (RLE masks + keypoints) or DREAM/NDDS per-frame JSON."""
-    from labeler.export import export_dataset
+    from armsight.labeler.export import export_dataset
 
     path = export_dataset(dataset, format.value, out, overwrite=overwrite, undistort=not keep_distortion)
     typer.echo(f"wrote {path}")
@@ -135,8 +135,8 @@ def simulate(
     """Write synthetic Kinect v2 recordings of a robot with their truth (and a calibration capture)."""
     import os
 
-    from labeler.robots import robot_spec
-    from labeler.simulate.recorder import SimulateConfig, simulate as run_simulation
+    from armsight.labeler.robots import robot_spec
+    from armsight.labeler.simulate.recorder import SimulateConfig, simulate as run_simulation
 
     if frames <= 0:
         raise InputError(f"--frames must be a positive integer, got {frames}")
@@ -193,7 +193,7 @@ def demo(
                                                               "(the demo's subfolders there are replaced)"),
 ) -> None:
     """The main job on the built-in synthetic default: simulate -> calibrate -> label -> transfer -> evaluate."""
-    from labeler.robots import robot_spec
+    from armsight.labeler.robots import robot_spec
 
     from .demo import demo_table, run_demo
 
@@ -213,7 +213,7 @@ def demo(
 @app.command("robots")
 def robots_cmd() -> None:
     """List the registry's robots, their joints and frames."""
-    from labeler.robots import registry_names, robot_spec
+    from armsight.labeler.robots import registry_names, robot_spec
 
     for name in registry_names():
         s = robot_spec(name)

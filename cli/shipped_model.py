@@ -14,13 +14,14 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import asdict, dataclass, field
+from importlib import resources
 from pathlib import Path
 
-from labeler.dataset import atomic_file, atomic_folder
+from armsight.labeler.dataset import atomic_file, atomic_folder
 
 from .stages import is_current, mark_stage, stage_key, stage_record
 
-MODELS = Path(__file__).resolve().parent.parent / "calibration_data" / "models"
+MODELS = Path(str(resources.files("armsight.calibration_data") / "models"))   # the repo folder when editable
 BASE_MODEL = MODELS / "base_ur.pt"
 SEEN_CAMERAS = ("kinect_v2", "realsense_d435", "azure_kinect", "random")
 UNSEEN_CAMERA = "realsense_d455"
@@ -62,7 +63,7 @@ SCALES = {"paper": ShipConfig(),
 
 def make_corpus_stage(spec: CorpusSpec, folder: Path, workers: int = 2, progress=None) -> str:
     """The corpus of ``spec`` in ``folder`` (remade when its key changed); returns its key."""
-    from labeler.simulate.corpus import FAMILIES, CorpusConfig, make_corpus
+    from armsight.labeler.simulate.corpus import FAMILIES, CorpusConfig, make_corpus
 
     config = CorpusConfig(robots=FAMILIES[spec.family], placements=spec.placements, frames=spec.frames, seed=spec.seed,
                           cameras=spec.cameras, max_side_px=spec.max_side_px, workers=workers)
@@ -76,7 +77,7 @@ def make_corpus_stage(spec: CorpusSpec, folder: Path, workers: int = 2, progress
 
 def train_config(ship: ShipConfig, dataset: Path, run: Path, input_size: tuple[int, int] | None = None):
     """The TrainConfig of the shipped model (keypoint arch; 20 % of the recordings held out for validation)."""
-    from estimator.train import TrainConfig
+    from armsight.estimator.train import TrainConfig
 
     w, h = input_size or (None, None)
     return TrainConfig([str(dataset)], str(run), arch="keypoint", epochs=ship.epochs, batch_size=ship.batch_size,
@@ -86,7 +87,7 @@ def train_config(ship: ShipConfig, dataset: Path, run: Path, input_size: tuple[i
 def train_stage(ship: ShipConfig, dataset: Path, corpus_key: str, run: Path, progress=None,
                 input_size: tuple[int, int] | None = None) -> str:
     """Train (or resume an interrupted run with the same key) into ``run``; returns the run's key."""
-    from estimator.train import train
+    from armsight.estimator.train import train
 
     config = train_config(ship, dataset, run, input_size)
     cfg = {k: v for k, v in config.to_json().items() if k not in ("out", "datasets", "device", "workers")}
@@ -106,7 +107,7 @@ def train_stage(ship: ShipConfig, dataset: Path, corpus_key: str, run: Path, pro
 
 def evaluate_stage(run: Path, run_key: str, dataset: Path, corpus_key: str, report: Path) -> dict:
     """``armsight evaluate`` of the run on one test corpus (re-run when either key changed)."""
-    from estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
 
     key = stage_key({"stage": "evaluate", "run": run_key, "corpus": corpus_key})
     if not is_current(report, key):
@@ -170,7 +171,7 @@ def ship_base_model(run: Path, dest: Path | None = None, card: dict | None = Non
     ``card`` (how it was made, what it measured) as JSON beside it."""
     import torch
 
-    from estimator.checkpoint import load_checkpoint, save_checkpoint
+    from armsight.estimator.checkpoint import load_checkpoint, save_checkpoint
 
     state = load_checkpoint(run)
     dest = Path(dest) if dest else BASE_MODEL

@@ -9,7 +9,7 @@ import hashlib
 import json
 from pathlib import Path
 
-from labeler.dataset import atomic_file
+from armsight.labeler.dataset import atomic_file
 
 
 def stage_key(config: dict) -> str:

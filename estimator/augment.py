@@ -32,7 +32,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from labeler.camera import CameraIntrinsics, in_image
+from armsight.labeler.camera import CameraIntrinsics, in_image
 
 VISIBLE, OCCLUDED, OUT_OF_FRAME = "visible", "occluded", "out_of_frame"
 BACKGROUND_KINDS = ("noise", "stripes", "tiles", "blobs")

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import torch
 
-from labeler.dataset import atomic_file
-from labeler.errors import InputError
+from armsight.labeler.dataset import atomic_file
+from armsight.labeler.errors import InputError
 
 from .keypoint_model import KeypointEstimator, KeypointNetConfig
 from .model import ModelConfig, MultiObjectiveNet

@@ -23,9 +23,9 @@ import cv2
 import numpy as np
 import torch
 
-from labeler.camera import CameraIntrinsics, in_image, project_points
-from labeler.dataset import Dataset, Sample, read_dataset
-from labeler.errors import InputError
+from armsight.labeler.camera import CameraIntrinsics, in_image, project_points
+from armsight.labeler.dataset import Dataset, Sample, read_dataset
+from armsight.labeler.errors import InputError
 
 from .metrics import FRAME_SPLIT, HELD_OUT, Baseline, ImageContext, mean_baseline
 

@@ -2,9 +2,9 @@
 
 Several GPUs or machines (one process per GPU, NCCL), or CPU processes (gloo):
 
-    torchrun --nproc_per_node=2 -m cli train DATASET --out RUN_DIR            # this machine
+    torchrun --nproc_per_node=2 -m armsight.cli train DATASET --out RUN_DIR   # this machine
     torchrun --nnodes=2 --node_rank=R --master_addr=HOST --master_port=29500 \\
-             --nproc_per_node=4 -m cli train DATASET --out RUN_DIR            # each of two machines
+             --nproc_per_node=4 -m armsight.cli train DATASET --out RUN_DIR   # each of two machines
 
 torchrun sets RANK, WORLD_SIZE and LOCAL_RANK; ``train`` then shares every global batch (``--batch-size``)
 equally between the processes and only rank 0 writes RUN_DIR. ``armsight train --nproc N`` spawns N local
@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 import torch.distributed as tdist
 
-from labeler.errors import InputError
+from armsight.labeler.errors import InputError
 
 from .train import DistInfo, TrainConfig, TrainingInterrupted, train
 

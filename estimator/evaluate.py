@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from labeler.camera import CameraIntrinsics
-from labeler.dataset import atomic_folder
-from labeler.errors import InputError
+from armsight.labeler.camera import CameraIntrinsics
+from armsight.labeler.dataset import atomic_folder
+from armsight.labeler.errors import InputError
 
 from .checkpoint import load_run
 from .data import (ArmDataset, LoadedData, WarnOnce, baseline_from_items, image_contexts, load_datasets,

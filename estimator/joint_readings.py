@@ -13,9 +13,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from labeler.camera import project_points
-from labeler.kinematics import RobotModel
-from labeler.robots import registry_names, robot_spec
+from armsight.labeler.camera import project_points
+from armsight.labeler.kinematics import RobotModel
+from armsight.labeler.robots import registry_names, robot_spec
 
 from .lifting import MODE_PNP, pnp_with_joints
 from .metrics import ImageContext, ImageScores, score_image

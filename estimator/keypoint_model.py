@@ -34,7 +34,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from labeler.camera import CameraIntrinsics
+from armsight.labeler.camera import CameraIntrinsics
 
 # Reference apparent size (px) of the gamma depth term; any constant works, this keeps log_gamma near 0..3.
 DEPTH_REF_PX = 100.0

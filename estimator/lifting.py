@@ -30,10 +30,10 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from labeler.camera import CameraIntrinsics
-from labeler.errors import InputError
-from labeler.kinematics import RobotModel
-from labeler.transforms import as_matrix, make_transform, rotvec_from_matrix, transform_points
+from armsight.labeler.camera import CameraIntrinsics
+from armsight.labeler.errors import InputError
+from armsight.labeler.kinematics import RobotModel
+from armsight.labeler.transforms import as_matrix, make_transform, rotvec_from_matrix, transform_points
 
 MODE_PNP = "pnp+joints"
 MODE_FIT = "kinematic fit"

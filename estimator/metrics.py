@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 import torch
 
-from labeler.camera import CameraIntrinsics, project_points
+from armsight.labeler.camera import CameraIntrinsics, project_points
 
 from .losses import TERMS, LossWeights, multi_objective_loss
 

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from labeler.dataset import atomic_file
-from labeler.errors import InputError
+from armsight.labeler.dataset import atomic_file
+from armsight.labeler.errors import InputError
 
 from .checkpoint import load_run
 from .keypoint_model import KeypointEstimator, camera_for_input
@@ -48,7 +48,7 @@ def _graph(model):
     cfg = model.config
     x = torch.rand(2, 3, cfg.input_height, cfg.input_width, generator=torch.Generator().manual_seed(0))
     if isinstance(model, KeypointEstimator):
-        from labeler.camera import preset
+        from armsight.labeler.camera import preset
 
         K = torch.as_tensor(camera_for_input(preset("kinect_v2"), (cfg.input_width, cfg.input_height)).K,
                             dtype=torch.float32)

@@ -25,10 +25,10 @@ import cv2
 import numpy as np
 import torch
 
-from labeler.camera import CameraIntrinsics, project_points
-from labeler.kinematics import RobotModel
-from labeler.robots import registry_names, robot_spec
-from labeler.transforms import transform_points
+from armsight.labeler.camera import CameraIntrinsics, project_points
+from armsight.labeler.kinematics import RobotModel
+from armsight.labeler.robots import registry_names, robot_spec
+from armsight.labeler.transforms import transform_points
 
 from .augment import crop_warp, warp_image, warp_points_px
 from .keypoint_model import KeypointEstimator, KeypointOutput, camera_for_input, depths_from_output

@@ -24,9 +24,9 @@ import cv2
 import numpy as np
 import torch
 
-from labeler.camera import CameraIntrinsics
-from labeler.dataset import atomic_folder, write_image
-from labeler.errors import InputError
+from armsight.labeler.camera import CameraIntrinsics
+from armsight.labeler.dataset import atomic_folder, write_image
+from armsight.labeler.errors import InputError
 
 from .checkpoint import load_run
 from .data import WarnOnce, image_tensor, warn_sizes
@@ -151,7 +151,7 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
 
 def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: CameraIntrinsics, overwrite: bool,
                       warn_once, progress, joints, refine: bool, fit: bool, readings_lift: str) -> list[dict]:
-    from labeler.session import joints_csv_columns, read_joint_readings
+    from armsight.labeler.session import joints_csv_columns, read_joint_readings
 
     from .pipeline import MODE_PNP, MODE_READINGS, estimate
 

@@ -15,8 +15,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from labeler.camera import CameraIntrinsics, project_points  # noqa: E402
-from labeler.dataset import atomic_file, write_image  # noqa: E402
+from armsight.labeler.camera import CameraIntrinsics, project_points  # noqa: E402
+from armsight.labeler.dataset import atomic_file, write_image  # noqa: E402
 
 from .losses import TERMS  # noqa: E402
 from .metrics import FIGURES, PERCENT_FIGURES  # noqa: E402

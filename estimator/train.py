@@ -32,8 +32,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from labeler.dataset import atomic_file
-from labeler.errors import InputError
+from armsight.labeler.dataset import atomic_file
+from armsight.labeler.errors import InputError
 
 from .augment import AugmentConfig, GeometricAugment
 from .checkpoint import ARCHS, CHECKPOINT, load_checkpoint, model_from_checkpoint, save_checkpoint
@@ -637,8 +637,8 @@ def keypoint_augment(crop_probability: float = 0.3) -> AugmentConfig:
 def robot_sizes_m(data: LoadedData) -> dict[str, float]:
     """Each robot's size constant of the keypoint arch (m): a registry robot's reach (labeler.kinematics),
     else the largest base-to-joint distance in the data."""
-    from labeler.kinematics import RobotModel, robot_reach_m
-    from labeler.robots import registry_names, robot_spec
+    from armsight.labeler.kinematics import RobotModel, robot_reach_m
+    from armsight.labeler.robots import registry_names, robot_spec
 
     out = {}
     for robot in data.robots:

@@ -76,7 +76,7 @@ class CameraIntrinsics:
 
 def preset(name: str) -> CameraIntrinsics:
     """A shipped camera preset from ``calibration_data/cameras`` (e.g. ``kinect_v2``)."""
-    folder = resources.files("calibration_data") / "cameras"
+    folder = resources.files("armsight.calibration_data") / "cameras"
     names = sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".json"))
     if name not in names:
         raise ValueError(f"unknown camera preset '{name}'; valid: {', '.join(names)}")

@@ -16,7 +16,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 def sim_ur5(tmp_path_factory) -> Path:
     """A 6-frame UR5 recording (session/, calibration_capture/ of 16 ArUco poses, truth/, truth.json,
     calibration_true.json) with people walking by and a second robot."""
-    from labeler.simulate.recorder import SimulateConfig, simulate_session
+    from armsight.labeler.simulate.recorder import SimulateConfig, simulate_session
 
     out = tmp_path_factory.mktemp("sim") / "ur5"
     simulate_session(SimulateConfig("ur5", frames=6, seed=3, occluder_probability=1.0,
@@ -26,8 +26,8 @@ def sim_ur5(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def ur5_model():
-    from labeler.kinematics import RobotModel
-    from labeler.robots import robot_spec
+    from armsight.labeler.kinematics import RobotModel
+    from armsight.labeler.robots import robot_spec
 
     return RobotModel(robot_spec("ur5"))
 

@@ -121,7 +121,8 @@ def shipped_spec(kind: str) -> MarkerSpec:
     name = {"aruco": "aruco_5x5_100_id7.json", "charuco": "charuco_5x7.json"}.get(kind)
     if name is None:
         raise ValueError(f"marker must be one of {KINDS}, got '{kind}'")
-    return MarkerSpec.from_json(json.loads((resources.files("calibration_data") / "markers" / name).read_text()))
+    folder = resources.files("armsight.calibration_data") / "markers"
+    return MarkerSpec.from_json(json.loads((folder / name).read_text()))
 
 
 def dictionary(name: str):

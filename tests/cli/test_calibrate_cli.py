@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
-from labeler.calibration.synthetic import asymmetric_scene, sample_configs, write_capture
-from labeler.calibration.targets import MarkerSpec, shipped_spec
-from labeler.camera import CameraIntrinsics
-from labeler.transforms import pose_error
+from armsight.cli.main import app
+from armsight.labeler.calibration.synthetic import asymmetric_scene, sample_configs, write_capture
+from armsight.labeler.calibration.targets import MarkerSpec, shipped_spec
+from armsight.labeler.camera import CameraIntrinsics
+from armsight.labeler.transforms import pose_error
 from tests.conftest import assert_choice_refused, assert_clean_failure
 
 runner = CliRunner()
@@ -70,7 +70,7 @@ def test_calibrate_rendered_capture_matches_truth(captures, tmp_path, kind, tol_
     assert dt * 1000 < tol_mm and np.degrees(dr) < 0.2, (dt, dr)
     assert len(list((tmp_path / "over").glob("*.png"))) == len(list((capture / "rgb").glob("*.png")))
     # the label command reads the result
-    from labeler.calibration.result import load_calibration
+    from armsight.labeler.calibration.result import load_calibration
 
     assert np.allclose(load_calibration(out).T_camera_base, data["T_camera_base"])
 
@@ -137,8 +137,8 @@ def test_joints_that_do_not_match_the_images(aruco_copy, tmp_path):
 
 
 def test_refinement_that_does_not_converge(captures):
-    from labeler.calibration.calibrate import CalibrateConfig, calibrate_capture
-    from labeler.errors import InputError
+    from armsight.labeler.calibration.calibrate import CalibrateConfig, calibrate_capture
+    from armsight.labeler.errors import InputError
 
     with pytest.raises(InputError, match="did not converge"):
         calibrate_capture(captures["aruco"], CalibrateConfig(max_iterations=1))

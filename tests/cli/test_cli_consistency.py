@@ -11,8 +11,8 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from cli.main import app, main
-from labeler.errors import InputError
+from armsight.cli.main import app, main
+from armsight.labeler.errors import InputError
 from tests.conftest import assert_choice_refused
 
 runner = CliRunner()
@@ -87,7 +87,7 @@ def test_evaluate_writes_where_out_says(spelling, tmp_path, monkeypatch):
         seen["report"] = config.report
         raise InputError("stop here")
 
-    monkeypatch.setattr("estimator.evaluate.evaluate_run", evaluate_run)
+    monkeypatch.setattr("armsight.estimator.evaluate.evaluate_run", evaluate_run)
     result = runner.invoke(app, ["evaluate", str(tmp_path / "run"), str(tmp_path / "ds"), spelling,
                                  str(tmp_path / "rep")])
     assert result.exit_code == 2 and "stop here" in result.output
@@ -97,7 +97,8 @@ def test_evaluate_writes_where_out_says(spelling, tmp_path, monkeypatch):
 @pytest.mark.parametrize("spelling", ["--out", "-o", "--onnx"])
 def test_export_model_writes_where_out_says(spelling, tmp_path, monkeypatch):
     seen = []
-    monkeypatch.setattr("estimator.onnx.export_run", lambda run, out, overwrite: seen.append(out) or {"x": 0.0})
+    monkeypatch.setattr("armsight.estimator.onnx.export_run",
+                        lambda run, out, overwrite: seen.append(out) or {"x": 0.0})
     result = runner.invoke(app, ["export-model", str(tmp_path / "run"), spelling, str(tmp_path / "m.onnx")])
     assert result.exit_code == 0, result.output
     assert seen == [tmp_path / "m.onnx"]
@@ -113,18 +114,18 @@ def test_the_issue_choices_are_enums():
 
 
 def test_enums_match_the_library():
-    from cli.app import Backend
-    from cli.calibrate_cmd import Paper
-    from cli.corpus_cmd import CameraModel, Family
-    from cli.estimator_cmd import ValSplit
-    from cli.main import ExportFormat, SimMarker
-    from estimator.data import VAL_SPLITS
-    from labeler.calibration.targets import PAPERS_MM
-    from labeler.export import FORMATS
-    from labeler.render import BACKENDS
-    from labeler.simulate.cameras import CAMERA_MODELS
-    from labeler.simulate.corpus import FAMILIES
-    from labeler.simulate.recorder import MARKERS
+    from armsight.cli.app import Backend
+    from armsight.cli.calibrate_cmd import Paper
+    from armsight.cli.corpus_cmd import CameraModel, Family
+    from armsight.cli.estimator_cmd import ValSplit
+    from armsight.cli.main import ExportFormat, SimMarker
+    from armsight.estimator.data import VAL_SPLITS
+    from armsight.labeler.calibration.targets import PAPERS_MM
+    from armsight.labeler.export import FORMATS
+    from armsight.labeler.render import BACKENDS
+    from armsight.labeler.simulate.cameras import CAMERA_MODELS
+    from armsight.labeler.simulate.corpus import FAMILIES
+    from armsight.labeler.simulate.recorder import MARKERS
 
     for enum, values in ((Backend, BACKENDS), (Paper, PAPERS_MM), (CameraModel, CAMERA_MODELS), (Family, FAMILIES),
                          (ValSplit, VAL_SPLITS), (ExportFormat, FORMATS), (SimMarker, MARKERS)):
@@ -139,7 +140,7 @@ def test_enum_options_list_their_values_and_refuse_others(name, option, enum, mo
 
 
 def test_device_is_checked_like_a_choice(monkeypatch):
-    from cli.estimator_cmd import _device
+    from armsight.cli.estimator_cmd import _device
 
     assert [_device(v) for v in ("auto", "cpu", "cuda", "cuda:3")] == ["auto", "cpu", "cuda", "cuda:3"]
     for name in ("train", "evaluate", "predict"):
@@ -200,7 +201,7 @@ def test_train_loader_workers_reach_the_config(tmp_path, monkeypatch):
         seen["workers"] = config.workers
         raise InputError("stop here")
 
-    monkeypatch.setattr("estimator.distributed.train_from_env", train_from_env)
+    monkeypatch.setattr("armsight.estimator.distributed.train_from_env", train_from_env)
     result = runner.invoke(app, ["train", str(tmp_path), "--out", str(tmp_path / "run"), "--loader-workers", "3"])
     assert result.exit_code == 2 and "stop here" in result.output
     assert seen == {"workers": 3}
@@ -226,8 +227,8 @@ def test_train_epochs_default_is_30_and_resume_keeps_the_saved_total(tmp_path, m
         seen["resume_epochs"] = epochs
         raise InputError("stop here")
 
-    monkeypatch.setattr("estimator.distributed.train_from_env", train_from_env)
-    monkeypatch.setattr("estimator.train.resume_config", resume_config)
+    monkeypatch.setattr("armsight.estimator.distributed.train_from_env", train_from_env)
+    monkeypatch.setattr("armsight.estimator.train.resume_config", resume_config)
     assert runner.invoke(app, ["train", str(tmp_path), "--out", str(tmp_path / "run")]).exit_code == 2
     assert runner.invoke(app, ["train", "--out", str(tmp_path / "run"), "--resume"]).exit_code == 2
     assert seen == {"epochs": 30, "resume_epochs": None}

@@ -9,8 +9,8 @@ import math
 import numpy as np
 from typer.testing import CliRunner
 
-from cli.demo import BASE_MODEL
-from cli.main import app
+from armsight.cli.demo import BASE_MODEL
+from armsight.cli.main import app
 
 runner = CliRunner()
 
@@ -71,8 +71,8 @@ def test_demo_refuses_a_folder_holding_other_files(tmp_path):
 
 
 def test_demo_folder_check_accepts_its_own_output(tmp_path):
-    from cli.demo import DEMO_MARK, check_demo_folder
-    from labeler.errors import InputError
+    from armsight.cli.demo import DEMO_MARK, check_demo_folder
+    from armsight.labeler.errors import InputError
 
     check_demo_folder(tmp_path / "missing")
     (tmp_path / "empty").mkdir()

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app, main
-from labeler.errors import InputError
+from armsight.cli.main import app, main
+from armsight.labeler.errors import InputError
 
 runner = CliRunner()
 
@@ -39,7 +39,7 @@ def raising(exc: BaseException):
 @pytest.mark.parametrize("exc", [ValueError("operands could not be broadcast together with shapes (3,) (4,)"),
                                  np.linalg.LinAlgError("Singular matrix")], ids=["ValueError", "LinAlgError"])
 def test_a_bug_shows_its_traceback_and_exits_1(exc, export_args, monkeypatch, capsys):
-    monkeypatch.setattr("labeler.export.export_dataset", raising(exc))
+    monkeypatch.setattr("armsight.labeler.export.export_dataset", raising(exc))
     code, err = run_main(export_args, capsys, monkeypatch)
     assert code == 1, err
     assert "Traceback (most recent call last)" in err and f"{type(exc).__name__}: {exc}" in err
@@ -50,7 +50,7 @@ def test_a_bug_shows_its_traceback_and_exits_1(exc, export_args, monkeypatch, ca
 
 
 def test_input_error_is_one_line_and_exit_2(export_args, monkeypatch, capsys, tmp_path):
-    monkeypatch.setattr("labeler.export.export_dataset", raising(InputError("no good", path=tmp_path / "ds")))
+    monkeypatch.setattr("armsight.labeler.export.export_dataset", raising(InputError("no good", path=tmp_path / "ds")))
     code, err = run_main(export_args, capsys, monkeypatch)
     assert code == 2
     assert err.strip().splitlines() == [f"error: {tmp_path / 'ds'}: no good"]
@@ -58,7 +58,7 @@ def test_input_error_is_one_line_and_exit_2(export_args, monkeypatch, capsys, tm
 
 @pytest.mark.parametrize("how", ["env", "option"])
 def test_debug_shows_the_traceback_of_input_errors(how, export_args, monkeypatch, capsys, tmp_path):
-    monkeypatch.setattr("labeler.export.export_dataset", raising(InputError("no good", path=tmp_path / "ds")))
+    monkeypatch.setattr("armsight.labeler.export.export_dataset", raising(InputError("no good", path=tmp_path / "ds")))
     if how == "env":
         monkeypatch.setenv("ARMSIGHT_DEBUG", "1")
     code, err = run_main(["--debug", *export_args] if how == "option" else export_args, capsys, monkeypatch)
@@ -68,7 +68,7 @@ def test_debug_shows_the_traceback_of_input_errors(how, export_args, monkeypatch
 
 
 def test_debug_off_values(export_args, monkeypatch, capsys, tmp_path):
-    monkeypatch.setattr("labeler.export.export_dataset", raising(InputError("no good")))
+    monkeypatch.setattr("armsight.labeler.export.export_dataset", raising(InputError("no good")))
     monkeypatch.setenv("ARMSIGHT_DEBUG", "0")
     code, err = run_main(export_args, capsys, monkeypatch)
     assert code == 2 and "Traceback" not in err
@@ -80,7 +80,7 @@ def test_user_input_raised_deep_down_is_still_input(tmp_path, monkeypatch, capsy
     def armsight(*args: str) -> tuple[int, str]:
         return run_main([str(a) for a in args], capsys, monkeypatch)
 
-    from labeler.export import export_dataset
+    from armsight.labeler.export import export_dataset
 
     with pytest.raises(InputError, match=r"^unknown export format 'yolo'; valid: coco, dream$"):
         export_dataset(tmp_path, "yolo", tmp_path / "x")
@@ -94,7 +94,7 @@ def test_user_input_raised_deep_down_is_still_input(tmp_path, monkeypatch, capsy
 
 
 def test_unknown_robot_in_session_json_names_the_file(tmp_path):
-    from labeler.session import load_session
+    from armsight.labeler.session import load_session
 
     session = tmp_path / "session"
     session.mkdir()

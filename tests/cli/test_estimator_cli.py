@@ -11,7 +11,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from cli.main import app
+from armsight.cli.main import app
 from tests.conftest import assert_choice_refused
 from tests.estimator.conftest import _one_thread  # noqa: F401  (the autouse fixture: one torch thread)
 from tests.estimator.synthetic import write_synthetic_dataset
@@ -132,7 +132,7 @@ def _figures(joint: float, baseline: float, **extra) -> dict:
 
 
 def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
-    from cli.experiment import write_report
+    from armsight.cli.experiment import write_report
 
     base = {"command": "armsight experiment base --ship", "training_seconds": 600.0, "train_images": 100,
             "held_out": {"seen": _figures(20.0, 31.0), "unseen": _figures(25.0, 33.0), "trained": _figures(3.1, 25.0)}}
@@ -167,7 +167,7 @@ def test_resume_extends_a_finished_run(run, tmp_path):
 
 
 def test_ctrl_c_saves_a_checkpoint_first(data, tmp_path, monkeypatch):
-    import estimator.train as train_module
+    import armsight.estimator.train as train_module
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
-from labeler.labelling import LabelConfig, label_sessions
+from armsight.cli.main import app
+from armsight.labeler.labelling import LabelConfig, label_sessions
 from tests.conftest import assert_choice_refused, truth_T_camera_base
 
 runner = CliRunner()

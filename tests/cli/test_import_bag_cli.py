@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
-from labeler.session import load_session
+from armsight.cli.main import app
+from armsight.labeler.session import load_session
 from tests.labeler.test_rosbag import BagSpec, bag_path, write_bag
 from tests.conftest import assert_clean_failure
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from armsight.cli.main import app
 from tests.conftest import assert_clean_failure
 
 runner = CliRunner()

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from armsight.cli.main import app
 from tests.estimator.conftest import _one_thread  # noqa: F401  (the autouse fixture: one torch thread)
 
 runner = CliRunner()

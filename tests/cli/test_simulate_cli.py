@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from armsight.cli.main import app
 from tests.conftest import assert_choice_refused, assert_clean_failure
 
 runner = CliRunner()
@@ -59,7 +59,7 @@ def test_unknown_marker_is_refused_by_its_choices(tmp_path):
 def test_non_integer_option_is_one_line_through_the_entry_point(tmp_path):
     """Option types are checked by the CLI framework; the entry point still answers in one line."""
     out = tmp_path / "sim"
-    proc = subprocess.run([sys.executable, "-m", "cli", "simulate", "--out", str(out), "--frames", "abc"],
+    proc = subprocess.run([sys.executable, "-m", "armsight.cli", "simulate", "--out", str(out), "--frames", "abc"],
                           capture_output=True, text=True, cwd=Path(__file__).parents[2], timeout=120)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import json
 
-from cli.experiment import RecordingSpec, build_recording
-from cli.stages import is_current, mark_stage, record_path, stage_key, stage_record
+from armsight.cli.experiment import RecordingSpec, build_recording
+from armsight.cli.stages import is_current, mark_stage, record_path, stage_key, stage_record
 
 
 def test_keys_follow_the_config_and_only_complete_stages_count(tmp_path):

@@ -27,8 +27,8 @@ def _one_thread():
 @pytest.fixture(scope="session")
 def sim_ur5_dataset(tmp_path_factory) -> Path:
     """30 simulated UR5 frames (one recording, one camera), labelled with the true calibration."""
-    from labeler.labelling import LabelConfig, label_sessions
-    from labeler.simulate.recorder import SimulateConfig, simulate_session
+    from armsight.labeler.labelling import LabelConfig, label_sessions
+    from armsight.labeler.simulate.recorder import SimulateConfig, simulate_session
 
     root = tmp_path_factory.mktemp("est_sim")
     simulate_session(SimulateConfig(robot="ur5", frames=30, seed=1), root / "ur5")
@@ -41,7 +41,7 @@ def sim_ur5_dataset(tmp_path_factory) -> Path:
 def ur5_run(sim_ur5_dataset, tmp_path_factory):
     """The paper's network (m18) trained on the simulated UR5 frames (40 epochs of 6 steps at 64x53, seeded
     80/20 split)."""
-    from estimator.train import TrainConfig, train
+    from armsight.estimator.train import TrainConfig, train
 
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("est_runs") / "ur5_run"
@@ -52,7 +52,7 @@ def ur5_run(sim_ur5_dataset, tmp_path_factory):
 @pytest.fixture(scope="session")
 def ur5_keypoint_run(sim_ur5_dataset, tmp_path_factory):
     """The keypoint network (the default arch) trained on the simulated UR5 frames at 96x80."""
-    from estimator.train import TrainConfig, train
+    from armsight.estimator.train import TrainConfig, train
 
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("est_runs") / "ur5_keypoint_run"
@@ -79,7 +79,7 @@ def synthetic_multi(tmp_path_factory) -> Path:
 
 def small_config(dataset: Path, out: Path, **kw):
     """A tiny m18 run (pass arch="keypoint" for the keypoint network)."""
-    from estimator.train import TrainConfig
+    from armsight.estimator.train import TrainConfig
 
     base = dict(arch="m18", input_width=SIZE[0], input_height=SIZE[1], epochs=2, batch_size=4, seed=0)
     base.update(kw)

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from labeler.dataset import Sample, write_dataset_files, write_mask
+from armsight.labeler.dataset import Sample, write_dataset_files, write_mask
 
 COLOURS = {"ur5": (60, 140, 230), "ur3": (90, 170, 240), "ur10": (40, 110, 200), "iiwa": (240, 130, 30)}
 

@@ -8,11 +8,11 @@ import cv2
 import numpy as np
 import pytest
 
-from estimator.augment import (NO_PHOTOMETRIC, AugmentConfig, GeometricAugment, OccluderConfig, TrainingSample,
-                               apply_camera_warp, augment_sample, camera_warp, crop_warp, cutout_occluders,
-                               feather_alpha, photometric, random_background, replace_background,
-                               rotated_distortion, training_sample_of, warp_image)
-from labeler.camera import CameraIntrinsics, in_image, preset, project_points
+from armsight.estimator.augment import (NO_PHOTOMETRIC, AugmentConfig, GeometricAugment, OccluderConfig, TrainingSample,
+                                        apply_camera_warp, augment_sample, camera_warp, crop_warp, cutout_occluders,
+                                        feather_alpha, photometric, random_background, replace_background,
+                                        rotated_distortion, training_sample_of, warp_image)
+from armsight.labeler.camera import CameraIntrinsics, in_image, preset, project_points
 
 PINHOLE = CameraIntrinsics(640, 480, 615.0, 615.0, 320.0, 240.0)
 ALL_ON = GeometricAugment(output_size=(320, 256), scale_range=(0.6, 1.6), scale_probability=1.0,
@@ -230,7 +230,7 @@ def test_augment_sample_is_reproducible_and_keeps_labels_true():
 
 
 def test_training_sample_of_a_dataset_sample():
-    from labeler.dataset import Sample
+    from armsight.labeler.dataset import Sample
 
     sample = Sample("s/000001", "ur3", "rgb/s/000001.png", None, "mask/s/000001.png", [0.0] * 2,
                     [[0.1, 0.0, 2.0], [0.2, 0.1, 2.0]], [0.0, 0.0, 2.0], [[350.0, 240.0], [None, None]],

@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 import torch
 
-from estimator.checkpoint import load_checkpoint, load_run, save_checkpoint
-from estimator.data import image_contexts, image_tensor, load_datasets
-from estimator.evaluate import EvaluateConfig, evaluate_run, evaluation_protocol
-from estimator.metrics import add_auc, keypoint_errors_px
-from estimator.onnx import INPUT_NAME, OUTPUT_NAMES, export_run, onnx_session
-from estimator.predict import predict_images
-from estimator.report import BASE_BGR, PRED_JOINT_BGR, TRUE_JOINT_BGR, draw_overlay
-from labeler.camera import CameraIntrinsics, project_points
-from labeler.dataset import read_dataset
+from armsight.estimator.checkpoint import load_checkpoint, load_run, save_checkpoint
+from armsight.estimator.data import image_contexts, image_tensor, load_datasets
+from armsight.estimator.evaluate import EvaluateConfig, evaluate_run, evaluation_protocol
+from armsight.estimator.metrics import add_auc, keypoint_errors_px
+from armsight.estimator.onnx import INPUT_NAME, OUTPUT_NAMES, export_run, onnx_session
+from armsight.estimator.predict import predict_images
+from armsight.estimator.report import BASE_BGR, PRED_JOINT_BGR, TRUE_JOINT_BGR, draw_overlay
+from armsight.labeler.camera import CameraIntrinsics, project_points
+from armsight.labeler.dataset import read_dataset
 
-from estimator.train import train
+from armsight.estimator.train import train
 
 from .conftest import SIZE, small_config
 from .synthetic import write_synthetic_dataset

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from estimator.joint_readings import MODE_NETWORK, lifted_scores
-from estimator.lifting import MODE_PNP
-from estimator.metrics import ImageContext, score_image
-from labeler.camera import CameraIntrinsics, project_points
-from labeler.dataset import Sample
-from labeler.kinematics import RobotModel
-from labeler.robots import robot_spec
-from labeler.transforms import invert, look_at, transform_points
+from armsight.estimator.joint_readings import MODE_NETWORK, lifted_scores
+from armsight.estimator.lifting import MODE_PNP
+from armsight.estimator.metrics import ImageContext, score_image
+from armsight.labeler.camera import CameraIntrinsics, project_points
+from armsight.labeler.dataset import Sample
+from armsight.labeler.kinematics import RobotModel
+from armsight.labeler.robots import robot_spec
+from armsight.labeler.transforms import invert, look_at, transform_points
 
 CAMERA = CameraIntrinsics(640, 480, 615.0, 615.0, 320.0, 240.0)
 

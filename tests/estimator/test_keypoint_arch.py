@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 import torch
 
-from estimator.checkpoint import load_run
-from estimator.data import ArmDataset, collate, load_datasets
-from estimator.keypoint_model import KeypointEstimator, camera_for_input
-from estimator.pipeline import crop_box, full_from_input_px
-from estimator.predict import frame_number, predict_images
-from estimator.train import keypoint_augment, model_outputs, train
-from estimator.transfer import FeatureCache, HeadsOnly, freeze_for_transfer, is_trainable_in_transfer, \
+from armsight.estimator.checkpoint import load_run
+from armsight.estimator.data import ArmDataset, collate, load_datasets
+from armsight.estimator.keypoint_model import KeypointEstimator, camera_for_input
+from armsight.estimator.pipeline import crop_box, full_from_input_px
+from armsight.estimator.predict import frame_number, predict_images
+from armsight.estimator.train import keypoint_augment, model_outputs, train
+from armsight.estimator.transfer import FeatureCache, HeadsOnly, freeze_for_transfer, is_trainable_in_transfer, \
     trainable_prefixes, transfer_model
-from labeler.camera import CameraIntrinsics, preset, project_points
-from labeler.errors import InputError
-from labeler.session import read_joint_readings
+from armsight.labeler.camera import CameraIntrinsics, preset, project_points
+from armsight.labeler.errors import InputError
+from armsight.labeler.session import read_joint_readings
 
 from .conftest import small_config
 
@@ -100,7 +100,7 @@ def test_transfer_of_the_keypoint_arch_adds_keypoints_and_trains_only_the_heads(
 
 
 def test_cached_and_uncached_keypoint_transfer_give_the_same_loss(ur5_keypoint_run, synthetic_iiwa, tmp_path):
-    from estimator.keypoint_losses import keypoint_loss
+    from armsight.estimator.keypoint_losses import keypoint_loss
 
     base, _ = load_run(ur5_keypoint_run.run_dir)
     model = transfer_model(base, {"iiwa": [f"j{i}" for i in range(7)]}, reach_m={"iiwa": 1.2}).eval()
@@ -160,8 +160,8 @@ def two_camera_scene(tmp_path_factory):
     the Kinect's through augment.crop_warp of the whole frame, which is exactly what that camera sees)."""
     import cv2
 
-    from estimator.augment import crop_warp, warp_image
-    from labeler.simulate.recorder import SimulateConfig, simulate_session
+    from armsight.estimator.augment import crop_warp, warp_image
+    from armsight.labeler.simulate.recorder import SimulateConfig, simulate_session
 
     root = tmp_path_factory.mktemp("two_cams")
     cam = preset("kinect_v2")
@@ -228,9 +228,9 @@ def test_predict_with_joint_readings_lifts_by_pnp(ur5_keypoint_run, sim_ur5_data
     saved = json.loads((tmp_path / "out" / f"{images[0].stem}.json").read_text())
     assert saved["mode"] == records[0]["mode"]
     # the joints keep the robot's geometry: FK(q) moved by T_camera_base
-    from labeler.kinematics import RobotModel
-    from labeler.robots import robot_spec
-    from labeler.transforms import transform_points
+    from armsight.labeler.kinematics import RobotModel
+    from armsight.labeler.robots import robot_spec
+    from armsight.labeler.transforms import transform_points
 
     kin = RobotModel(robot_spec("ur5"))
     for r in lifted:

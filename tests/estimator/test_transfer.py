@@ -6,12 +6,12 @@ from __future__ import annotations
 import pytest
 import torch
 
-from estimator.checkpoint import load_run
-from estimator.data import ArmDataset, collate, load_datasets
-from estimator.losses import multi_objective_loss
-from estimator.transfer import FeatureCache, freeze_for_transfer, is_trainable_in_transfer, transfer_model
-from estimator.train import train
-from labeler.errors import InputError
+from armsight.estimator.checkpoint import load_run
+from armsight.estimator.data import ArmDataset, collate, load_datasets
+from armsight.estimator.losses import multi_objective_loss
+from armsight.estimator.transfer import FeatureCache, freeze_for_transfer, is_trainable_in_transfer, transfer_model
+from armsight.estimator.train import train
+from armsight.labeler.errors import InputError
 
 from .conftest import SIZE, small_config
 
@@ -123,7 +123,7 @@ def _cache_race_worker(rank: int, config, init_file: str, seen: str) -> None:
 
     import torch.distributed as tdist
 
-    from estimator.train import DistInfo
+    from armsight.estimator.train import DistInfo
 
     torch.set_num_threads(1)
     run = pathlib.Path(config.out)

@@ -7,7 +7,7 @@ import stat
 
 import pytest
 
-from labeler.dataset import atomic_file, atomic_folder
+from armsight.labeler.dataset import atomic_file, atomic_folder
 
 
 @pytest.fixture()
@@ -47,7 +47,7 @@ def test_overwriting_a_folder_replaces_it_whole_and_leaves_nothing_aside(tmp_pat
 
 
 def test_a_failed_swap_keeps_the_old_output(tmp_path, monkeypatch, umask_022):
-    import labeler.dataset as ds
+    import armsight.labeler.dataset as ds
 
     out = tmp_path / "run"
     with atomic_folder(out) as tmp:
@@ -79,8 +79,8 @@ def test_an_error_inside_leaves_no_file(tmp_path):
 def test_an_image_that_cannot_be_written_is_named(tmp_path):
     import numpy as np
 
-    from labeler.dataset import write_image
-    from labeler.errors import InputError
+    from armsight.labeler.dataset import write_image
+    from armsight.labeler.errors import InputError
 
     with pytest.raises(InputError, match="cannot write image") as info:
         write_image(tmp_path / "missing_folder" / "a.png", np.zeros((4, 4), np.uint8))

@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from labeler.camera import CameraIntrinsics, in_image, preset, project_points
-from labeler.simulate.cameras import CAMERA_MODELS, corpus_camera, fit_to_side, random_camera
-from labeler.simulate.corpus import CorpusConfig, CorpusRenderer, keypoint_labels, make_corpus, plan_placement
+from armsight.labeler.camera import CameraIntrinsics, in_image, preset, project_points
+from armsight.labeler.simulate.cameras import CAMERA_MODELS, corpus_camera, fit_to_side, random_camera
+from armsight.labeler.simulate.corpus import CorpusConfig, CorpusRenderer, keypoint_labels, make_corpus, plan_placement
 
 SMALL = dict(placements=3, frames=2, seed=5, workers=0)
 
@@ -30,8 +30,8 @@ def renderer():
 
 
 def test_corpus_is_a_dataset_with_truth_labels(corpus):
-    from estimator.data import load_datasets
-    from labeler.dataset import read_dataset
+    from armsight.estimator.data import load_datasets
+    from armsight.labeler.dataset import read_dataset
 
     out, summary = corpus
     ds = read_dataset(out)

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
-from labeler.dataset import Sample, read_dataset, write_dataset_files, write_mask
-from labeler.errors import InputError
-from labeler.export import FORMATS, export_dataset
-from labeler.export.coco import export_coco
-from labeler.export.dream import export_dream
+from armsight.labeler.dataset import Sample, read_dataset, write_dataset_files, write_mask
+from armsight.labeler.errors import InputError
+from armsight.labeler.export import FORMATS, export_dataset
+from armsight.labeler.export.coco import export_coco
+from armsight.labeler.export.dream import export_dream
 
 W, H = 40, 30
 JOINTS = {"armA": ["j1", "j2", "j3"], "armB": ["k1", "k2"]}
@@ -188,7 +188,7 @@ def _raw_ray(camera, u: float, v: float, z: float = 1.5) -> list[float]:
 def kinect_dir(tmp_path: Path) -> Path:
     """One Kinect-v2 frame: base and six joints placed where undistortion matters, a disk of mask and of
     colour drawn around each in-frame point at its distorted (raw) projection."""
-    from labeler.camera import in_image, preset, project_points
+    from armsight.labeler.camera import in_image, preset, project_points
 
     cam = preset("kinect_v2")
     assert cam.has_distortion
@@ -247,7 +247,7 @@ def _pinhole_deviation_px(folder: Path) -> tuple[float, list[dict]]:
 
 
 def test_dream_undistorts_distorted_camera(kinect_dir: Path, tmp_path: Path) -> None:
-    from labeler.camera import preset
+    from armsight.labeler.camera import preset
 
     cam = preset("kinect_v2")
     out = export_dataset(kinect_dir, "dream", tmp_path / "dream")           # undistort is the default

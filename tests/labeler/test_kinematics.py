@@ -7,9 +7,9 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from labeler.kinematics import RobotModel
-from labeler.robots import registry_names, robot_spec, user_robot_spec
-from labeler.transforms import make_transform, matrix_from_rotvec, matrix_from_rpy
+from armsight.labeler.kinematics import RobotModel
+from armsight.labeler.robots import registry_names, robot_spec, user_robot_spec
+from armsight.labeler.transforms import make_transform, matrix_from_rotvec, matrix_from_rpy
 
 
 def urdf_joint_positions(urdf, joint_names, q) -> np.ndarray:
@@ -106,8 +106,8 @@ def test_fk_rejects_wrong_joint_count():
 def test_flange_jacobian_matches_finite_differences_of_fk(name):
     """calibrate's analytic flange Jacobian (Pinocchio, LOCAL frame, rows reordered to [rot, trans]) against
     central differences of FK in the same body-frame convention: T(q + dq) ~ T(q) @ Exp(J dq)."""
-    from labeler.calibration.calibrate import flange_jacobian
-    from labeler.transforms import invert, rotvec_from_matrix
+    from armsight.labeler.calibration.calibrate import flange_jacobian
+    from armsight.labeler.transforms import invert, rotvec_from_matrix
 
     model = RobotModel(robot_spec(name))
     rng = np.random.default_rng(7)

@@ -13,13 +13,13 @@ import open3d as o3d
 import pytest
 import trimesh
 
-from labeler.camera import CameraIntrinsics, project_points
-from labeler.dataset import read_dataset
-from labeler.label import label_frame
-from labeler.labelling import LabelConfig, label_sessions
-from labeler.render import RobotRenderer
-from labeler.robots import robot_spec
-from labeler.transforms import invert, look_at, transform_points
+from armsight.labeler.camera import CameraIntrinsics, project_points
+from armsight.labeler.dataset import read_dataset
+from armsight.labeler.label import label_frame
+from armsight.labeler.labelling import LabelConfig, label_sessions
+from armsight.labeler.render import RobotRenderer
+from armsight.labeler.robots import robot_spec
+from armsight.labeler.transforms import invert, look_at, transform_points
 from tests.conftest import truth_T_camera_base
 
 CAM = CameraIntrinsics(512, 424, 365.0, 365.0, 256.0, 212.0)

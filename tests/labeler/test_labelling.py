@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from labeler import labelling
-from labeler.errors import InputError
-from labeler.labelling import LabelConfig, label_sessions
+from armsight.labeler import labelling
+from armsight.labeler.errors import InputError
+from armsight.labeler.labelling import LabelConfig, label_sessions
 from tests.conftest import truth_T_camera_base
 
 

@@ -8,10 +8,10 @@ import open3d as o3d
 import pytest
 import trimesh
 
-from labeler.camera import CameraIntrinsics, preset, undistorted_rays
-from labeler.meshes import geometry_meshes
-from labeler.render import Renderer, RobotRenderer
-from labeler.transforms import invert, look_at, make_transform
+from armsight.labeler.camera import CameraIntrinsics, preset, undistorted_rays
+from armsight.labeler.meshes import geometry_meshes
+from armsight.labeler.render import Renderer, RobotRenderer
+from armsight.labeler.transforms import invert, look_at, make_transform
 
 PINHOLE = CameraIntrinsics(512, 424, 365.0, 365.0, 256.0, 212.0)
 

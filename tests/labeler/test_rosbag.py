@@ -16,11 +16,11 @@ import cv2
 import numpy as np
 import pytest
 
-from labeler.errors import InputError
-from labeler.robots import robot_spec
-from labeler.rosbag import (DROP_JOINT_GAP, DROP_JOINT_SPAN, DROP_NO_DEPTH, import_bag, interpolate_joints,
-                            pair_nearest)
-from labeler.session import load_session, read_depth, read_rgb
+from armsight.labeler.errors import InputError
+from armsight.labeler.robots import robot_spec
+from armsight.labeler.rosbag import (DROP_JOINT_GAP, DROP_JOINT_SPAN, DROP_NO_DEPTH, import_bag, interpolate_joints,
+                                     pair_nearest)
+from armsight.labeler.session import load_session, read_depth, read_rgb
 
 W, H = 64, 48
 T0_NS = 1_700_000_000_123_456_789  # an epoch-sized start: stamps must survive as integers

@@ -10,13 +10,13 @@ import cv2
 import numpy as np
 import pytest
 
-from labeler.camera import CameraIntrinsics, preset
-from labeler.collision import SelfCollision
-from labeler.kinematics import RobotModel
-from labeler.robots import robot_spec
-from labeler.session import load_session
-from labeler.simulate.kinect import KinectModel, axial_noise_std_m, kinect_depth
-from labeler.transforms import invert, make_transform, pose_error
+from armsight.labeler.camera import CameraIntrinsics, preset
+from armsight.labeler.collision import SelfCollision
+from armsight.labeler.kinematics import RobotModel
+from armsight.labeler.robots import robot_spec
+from armsight.labeler.session import load_session
+from armsight.labeler.simulate.kinect import KinectModel, axial_noise_std_m, kinect_depth
+from armsight.labeler.transforms import invert, make_transform, pose_error
 
 
 def _truth(sim: Path) -> dict:
@@ -97,7 +97,7 @@ def test_aruco_capture_detected_and_pnp_agrees_with_truth(sim_ur5):
 
 
 def test_charuco_capture_detected_and_matches_truth(tmp_path):
-    from labeler.simulate.recorder import SimulateConfig, simulate_session
+    from armsight.labeler.simulate.recorder import SimulateConfig, simulate_session
 
     sim = simulate_session(SimulateConfig("ur5", frames=1, seed=7, marker="charuco", capture_frames=10,
                                           occluder_probability=0.0, second_robot_probability=0.0), tmp_path / "c")
@@ -134,7 +134,7 @@ def _tree(root: Path) -> list[str]:
 
 
 def test_same_seed_same_files_whatever_the_workers_and_different_seeds_differ(tmp_path):
-    from labeler.simulate.recorder import SimulateConfig, simulate
+    from armsight.labeler.simulate.recorder import SimulateConfig, simulate
 
     base = dict(robot="ur3", frames=3, capture_frames=3, recordings=2, occluder_probability=1.0)
     simulate(SimulateConfig(seed=11, workers=1, **base), tmp_path / "a")
@@ -156,7 +156,7 @@ def _wall_depth(camera: CameraIntrinsics, z_m: float) -> np.ndarray:
     """Rendered depth of a fronto-parallel wall at ``z_m``, through the project's renderer."""
     import trimesh
 
-    from labeler.render import Renderer
+    from armsight.labeler.render import Renderer
 
     wall = trimesh.creation.box(extents=[20.0, 20.0, 0.01])
     with Renderer(camera) as r:

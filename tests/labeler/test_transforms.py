@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from labeler.transforms import nearest_rotation
+from armsight.labeler.transforms import nearest_rotation
 
 
 def test_nearest_rotation_of_a_noisy_rotation_is_the_closest_proper_rotation():

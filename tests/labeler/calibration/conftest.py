@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from labeler.calibration.calibrate import CalibrateConfig, calibrate_observations
-from labeler.calibration.handeye import pnp_pose
-from labeler.calibration.refine import FrameObservation
-from labeler.calibration.synthetic import Scene, asymmetric_scene, project_corners, sample_configs
-from labeler.calibration.targets import MarkerSpec, shipped_spec
-from labeler.camera import CameraIntrinsics
+from armsight.labeler.calibration.calibrate import CalibrateConfig, calibrate_observations
+from armsight.labeler.calibration.handeye import pnp_pose
+from armsight.labeler.calibration.refine import FrameObservation
+from armsight.labeler.calibration.synthetic import Scene, asymmetric_scene, project_corners, sample_configs
+from armsight.labeler.calibration.targets import MarkerSpec, shipped_spec
+from armsight.labeler.camera import CameraIntrinsics
 
 CAMERA = CameraIntrinsics(640, 480, 600.0, 610.0, 322.3, 236.9)
 BIG_CHARUCO = MarkerSpec("charuco", "DICT_5X5_100", squares_x=5, squares_y=7, square_m=0.04, marker_m=0.03)

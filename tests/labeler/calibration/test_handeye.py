@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from labeler.calibration.handeye import METHODS, closed_form_starts, pnp_pose, solve_closed_form
-from labeler.transforms import invert, pose_error
+from armsight.labeler.calibration.handeye import METHODS, closed_form_starts, pnp_pose, solve_closed_form
+from armsight.labeler.transforms import invert, pose_error
 
 from .conftest import observations, poses
 

@@ -6,13 +6,13 @@ import json
 
 import numpy as np
 
-from labeler.calibration.depth_check import check_calibration
-from labeler.calibration.planning import PlanConfig, plan_poses, select_poses
-from labeler.calibration.refine import information_matrix
-from labeler.calibration.report import Targets, normalized_camera_base_covariance
-from labeler.calibration.synthetic import marker_view_ok, sample_configs
-from labeler.collision import SelfCollision
-from labeler.transforms import make_transform, matrix_from_rotvec, pose_error
+from armsight.labeler.calibration.depth_check import check_calibration
+from armsight.labeler.calibration.planning import PlanConfig, plan_poses, select_poses
+from armsight.labeler.calibration.refine import information_matrix
+from armsight.labeler.calibration.report import Targets, normalized_camera_base_covariance
+from armsight.labeler.calibration.synthetic import marker_view_ok, sample_configs
+from armsight.labeler.collision import SelfCollision
+from armsight.labeler.transforms import make_transform, matrix_from_rotvec, pose_error
 
 
 def test_selected_poses_beat_random_ones(aruco_scene):
@@ -41,10 +41,10 @@ def test_plan_poses_writes_valid_configurations(tmp_path, ur5_model):
     qs = np.array([[float(v) for v in line.split(",")[1:]] for line in lines[1:]])
     assert np.allclose(qs, res.qs, atol=1e-6)
     assert np.all(ur5_model.within_limits(qs))
-    from labeler.calibration.planning import default_T_camera_base, default_T_flange_marker
-    from labeler.calibration.synthetic import Scene
-    from labeler.calibration.targets import shipped_spec
-    from labeler.camera import load_camera
+    from armsight.labeler.calibration.planning import default_T_camera_base, default_T_flange_marker
+    from armsight.labeler.calibration.synthetic import Scene
+    from armsight.labeler.calibration.targets import shipped_spec
+    from armsight.labeler.camera import load_camera
 
     scene = Scene(ur5_model, load_camera(cam), shipped_spec("aruco"), default_T_camera_base(),
                   default_T_flange_marker(shipped_spec("aruco")))

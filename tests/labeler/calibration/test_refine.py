@@ -7,11 +7,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from labeler.calibration.calibrate import CalibrateConfig, calibrate_observations
-from labeler.calibration.refine import information_matrix
-from labeler.calibration.report import readable_covariance
-from labeler.errors import InputError
-from labeler.transforms import pose_error
+from armsight.labeler.calibration.calibrate import CalibrateConfig, calibrate_observations
+from armsight.labeler.calibration.refine import information_matrix
+from armsight.labeler.calibration.report import readable_covariance
+from armsight.labeler.errors import InputError
+from armsight.labeler.transforms import pose_error
 
 from .conftest import calibrate, observations, poses
 

@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from armsight.labeler.calibration.handeye import METHODS, closed_form_starts, pnp_pose  # noqa: E402
 from armsight.labeler.calibration.refine import (FrameObservation, RefineOptions, information_matrix,  # noqa: E402
                                                  refine)
-from armsight.labeler.calibration.report import readable_covariance  # noqa: E402
+from armsight.labeler.calibration.quality import readable_covariance  # noqa: E402
 from armsight.labeler.calibration.synthetic import (asymmetric_scene, project_corners,  # noqa: E402
                                                     render_marker_image, sample_configs)
 from armsight.labeler.calibration.targets import MarkerDetector, MarkerSpec, shipped_spec  # noqa: E402

@@ -134,7 +134,7 @@ def train_cmd(
     """Train the estimator on labelled datasets, transfer it to a new robot, or resume a run."""
     from armsight.estimator.distributed import dist_from_env, spawn_train, train_from_env
     from armsight.estimator.losses import LossWeights
-    from armsight.estimator.report import fmt_value
+    from armsight.estimator.evaluation_report import fmt_value
     from armsight.estimator.train import TrainConfig, TrainingInterrupted, resume_config
 
     if resume:
@@ -230,7 +230,7 @@ def evaluate_cmd(
         m = evaluate_run(config, overwrite=overwrite, warn=_warn,
                          progress=lambda d, t: bar.update(task, completed=d, total=t))
     from armsight.estimator.metrics import FIGURES
-    from armsight.estimator.report import fmt_value
+    from armsight.estimator.evaluation_report import fmt_value
 
     across = m["across_recordings"]
     table = Table(title=f"armsight evaluate: {m['images']} images, {across['recordings']} recording(s); "

@@ -7,6 +7,6 @@ data.py (datasets as tensors, keypoint targets), augment.py (augmentation that k
 train.py (loop, checkpoints, resume, data parallel), distributed.py, transfer.py (freezing, head resizing,
 feature cache), checkpoint.py, pipeline.py (the keypoint arch per image: whole-image stage, crop stage,
 kinematic lifting), lifting.py (PnP with joint readings, kinematic fit), joint_readings.py, metrics.py,
-evaluate.py, report.py (plots, overlays), predict.py, onnx.py. Reads only labelled datasets
+evaluate.py, evaluation_report.py (plots, overlays, report.md), predict.py, onnx.py. Reads only labelled datasets
 (``labeler.dataset``) and uses ``labeler.camera``, ``labeler.kinematics`` and ``labeler.robots``.
 """

@@ -30,7 +30,7 @@ from .joint_readings import lifted_scores
 from .metrics import (DISTANCE_BINS, HELD_OUT, NOT_HELD_OUT, TEST_SET_MEAN, UNKNOWN, Baseline, across_recordings,
                       figures_of, grouped, summarise)
 from .model import MultiObjectiveNet
-from .report import draw_overlay, markdown_report, plot_error_cdf, plot_per_joint_errors, write_png
+from .evaluation_report import draw_overlay, markdown_report, plot_error_cdf, plot_per_joint_errors, write_png
 from .keypoint_model import KeypointEstimator
 from .train import _Batches, model_outputs, resolve_device, validate
 

@@ -30,7 +30,7 @@ from armsight.labeler.errors import InputError
 
 from .checkpoint import load_run
 from .data import WarnOnce, image_tensor, warn_sizes
-from .report import draw_overlay, project_to_image, write_png
+from .evaluation_report import draw_overlay, project_to_image, write_png
 from .train import resolve_device
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")

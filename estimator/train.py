@@ -1,5 +1,8 @@
-"""Training: a plain loop (``train_one_epoch``, ``validate``, ``train``) in the manner of torchvision's
-reference scripts, with checkpoints every epoch, resume, data parallelism and transfer learning.
+"""Training: a plain loop in the manner of torchvision's reference scripts, with checkpoints every epoch,
+resume, data parallelism and transfer learning. ``train`` sets up (``build_model``, ``build_data``,
+``make_optimizer``, ``load_resume_state``) and runs the epochs (``run_epoch``: ``train_one_epoch``, then
+``validate_and_log``, which validates (``evaluate_epoch``) and saves (``save_checkpoint_state``)); the
+loop's fixed parts travel in ``Loop``, what changes from epoch to epoch in ``RunState``.
 
 - Data: validation holds out whole recordings (``val_split="recording"``, the default): round(0.2 x the
   recordings), seeded, so no validation figure comes from a recording the model trains on. ``"frame"`` is
@@ -25,7 +28,9 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -297,6 +302,375 @@ def resume_config(run_dir: str | Path, **overrides) -> TrainConfig:
     return cfg
 
 
+@dataclass(frozen=True)
+class Progress:
+    """Sends ``train``'s progress events to ``callback`` (None: nowhere; only rank 0 gets one)."""
+
+    callback: Callable[[dict], None] | None = None
+
+    def __call__(self, **event) -> None:
+        if self.callback is not None:
+            self.callback(event)
+
+    def cache(self, done: int, total: int) -> None:
+        self(phase="cache", step=done, steps=total)
+
+
+@dataclass
+class BuiltModel:
+    """The network ``build_model`` made, and the base run it came from (--from; not on resume)."""
+
+    model: nn.Module
+    base_state: dict | None = None
+    base_config: ModelConfig | None = None
+
+
+@dataclass
+class TrainData:
+    """The split and its datasets: ``train_set`` augments (when asked), ``plain_set`` never does (validation,
+    the feature cache, the output initialisation)."""
+
+    split: Split
+    train_set: ArmDataset
+    plain_set: ArmDataset
+    use_cache: bool                 # transfer with the feature cache
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class RunState:
+    """What the epoch loop carries along: where the run starts (``start_epoch``, ``start_step`` within it,
+    from a resumed checkpoint), the current epoch's running loss sums, the log rows and the meta (all saved
+    in the checkpoint), the last epoch whose end was checkpointed and when the loss curves were drawn."""
+
+    start_epoch: int = 0
+    start_step: int = 0
+    sums: dict = field(default_factory=dict)
+    log: list[dict] = field(default_factory=list)
+    meta: dict = field(default_factory=dict)
+    saved_epoch: int | None = None
+    plot_t: float = -float("inf")
+
+
+@dataclass
+class Loop:
+    """What the epoch loop works with, fixed once ``train`` has set it up."""
+
+    config: TrainConfig
+    run: Path
+    dist: DistInfo
+    device: torch.device
+    model: nn.Module
+    module: nn.Module              # what is trained: the network, its heads (feature cache), or DDP of either
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    baseline: Baseline
+    train_set: ArmDataset
+    split: Split
+    batches: _Batches              # training batches (images or cached features)
+    val_batches: _Batches          # validation batches, never augmented
+    progress: Progress
+    on_step: Callable[[int, int], None] | None = None
+
+
+def check_options(config: TrainConfig) -> None:
+    if config.arch not in ARCHS:
+        raise InputError(f"--arch must be one of {', '.join(ARCHS)}, got '{config.arch}'")
+    in_w, in_h = config.input_size()
+    if in_w < 32 or in_h < 32:
+        raise InputError(f"input size must be at least 32x32, got {in_w}x{in_h}")
+    if config.epochs < 1 or config.batch_size < 1:
+        raise InputError("--epochs and --batch-size must be positive")
+
+
+def new_model(config: TrainConfig, data: LoadedData) -> nn.Module:
+    """A new network of ``config.arch`` for the data's robots, initialised from ``config.seed``."""
+    torch.manual_seed(config.seed)
+    in_w, in_h = config.input_size()
+    robots = dict(data.robots)
+    if config.arch == "keypoint":
+        return KeypointEstimator(KeypointNetConfig(
+            robots=sorted(robots), joint_names=robots, reach_m=robot_sizes_m(data),
+            input_width=in_w, input_height=in_h, stride=config.stride, width=config.width))
+    return MultiObjectiveNet(ModelConfig(robots=sorted(robots), joint_names=robots,
+                                         input_width=in_w, input_height=in_h, width=config.width))
+
+
+def build_model(config: TrainConfig, data: LoadedData, state: dict | None, run: Path) -> BuiltModel:
+    """The network: as saved (resume: its robots, joints and input size), the base run's (--from),
+    transferred from it (--from --transfer) or new. ``config.arch`` becomes the network's."""
+    base_state = load_checkpoint(config.base_run) if config.base_run and state is None else None
+    base_model = None
+    if base_state is not None:
+        base_model = model_from_checkpoint(base_state, config.base_run)
+        config.arch = base_model.arch          # --from: the base run's architecture
+        if not config.transfer:
+            _check_against_base(base_model.config, data, config.base_run)
+    elif config.transfer and state is None:
+        raise InputError("--transfer needs --from BASE_RUN")
+    if state is not None:
+        model = model_from_checkpoint(state, run / CHECKPOINT)
+        _check_against_base(model.config, data, str(run))
+        if config.transfer:
+            freeze_for_transfer(model)
+        config.arch = model.arch
+    elif base_model is not None and config.transfer:
+        model = transfer_model(base_model, dict(data.robots), seed=config.seed, reach_m=robot_sizes_m(data))
+        freeze_for_transfer(model)
+    elif base_model is not None:
+        model = base_model
+    else:
+        model = new_model(config, data)
+    return BuiltModel(model, base_state, base_model.config if base_model is not None else None)
+
+
+def size_notes(config: TrainConfig, data: LoadedData, built: BuiltModel, warn_once) -> list[str]:
+    """Warnings about the image sizes (against the base run's, and mixed sizes); the note that the input size
+    is the base model's."""
+    mcfg, notes = built.model.config, []
+    size = (mcfg.input_width, mcfg.input_height)
+    if built.base_state is not None:
+        warn_sizes(built.base_state["meta"], data.image_sizes, warn_once)
+        if (config.input_width or size[0], config.input_height or size[1]) != size:
+            notes.append(f"input size is the base model's {size[0]}x{size[1]}")
+    if len(data.image_sizes) > 1:
+        warn_once("sizes", f"datasets have images of sizes {sorted(data.image_sizes)}; all are resized to "
+                           f"{size[0]}x{size[1]}")
+    return notes
+
+
+def build_data(config: TrainConfig, data: LoadedData, mcfg: ModelConfig, state: dict | None,
+               warn_once) -> TrainData:
+    """The seeded split (the saved one on resume; by recording unless asked for the paper's frame split) and
+    the datasets at the network's input size."""
+    split = saved_split(data, state["meta"], warn_once) if state is not None else None
+    if split is None:
+        split = make_split(data, config.val_split, config.val_fraction, config.seed)
+    if split.warning:
+        warn_once("split", split.warning)
+    keypoint = config.arch == "keypoint"
+    augment = (keypoint_augment(config.crop_probability) if keypoint else Augment()) if config.augment else None
+    use_cache, notes = config.transfer and config.feature_cache, []
+    if use_cache and augment is not None:
+        notes.append("augmentation is off with the feature cache (frozen features are computed once)")
+        augment = None
+    size, reach = (mcfg.input_width, mcfg.input_height), mcfg.reach_m if keypoint else None
+    train_set = ArmDataset(data.items, mcfg.robots, mcfg.n_joints, size, augment, config.seed, config.image_cache_mb,
+                           reach)
+    plain_set = ArmDataset(data.items, mcfg.robots, mcfg.n_joints, size, None, config.seed, config.image_cache_mb,
+                           reach)
+    return TrainData(split, train_set, plain_set, use_cache, notes)
+
+
+def init_outputs(config: TrainConfig, built: BuiltModel, dataset: ArmDataset, train_idx: list[int]) -> None:
+    """A new (or transferred) network's outputs start at the training data's means: the keypoint arch's root
+    depth term, m18's output biases (transfer: the new joints' rows)."""
+    model = built.model
+    if config.arch == "keypoint":
+        if built.base_state is None or config.transfer:
+            model.net.init_log_gamma(mean_log_gamma(dataset, train_idx))
+        return
+    joints_mean, base_mean = target_means(dataset, train_idx)
+    if built.base_state is None:
+        model.init_output_bias(joints_mean, base_mean)
+    elif config.transfer:
+        rows = new_joint_rows(built.base_config, model)
+        with torch.no_grad():
+            model.joints_fc[2].bias.view(-1, 3)[rows] = joints_mean[rows]
+
+
+def make_optimizer(config: TrainConfig, model: nn.Module, train_idx: list[int], world_size: int):
+    """Adam over the trainable parameters, its learning rate on a cosine from ``lr`` to ``lr_final`` over
+    all steps: (optimizer, scheduler)."""
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=config.lr)
+    steps_per_epoch = len(epoch_batches(train_idx, config.batch_size, config.seed, 0, world_size))
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=config.epochs * steps_per_epoch,
+                                                           eta_min=config.lr_final)
+    return optimizer, scheduler
+
+
+def load_resume_state(state: dict | None, model: nn.Module, optimizer, scheduler) -> RunState:
+    """On resume, the saved weights, optimizer and scheduler, and where the run stands; else a new RunState."""
+    if state is None:
+        return RunState()
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    t_max = scheduler.T_max
+    scheduler.load_state_dict(state["scheduler"])
+    scheduler.T_max = t_max   # a longer --epochs on resume stretches the schedule from here on
+    return RunState(int(state["epoch"]), int(state["step"]), dict(state.get("partial") or {}),
+                    list(state.get("log") or []))
+
+
+def run_baseline(state: dict | None, data: LoadedData, split: Split, mcfg: ModelConfig) -> Baseline:
+    """The predict-the-training-mean baseline: as saved, else from the training samples."""
+    if state is not None and state["meta"].get("baseline"):
+        return Baseline.from_state(state["meta"]["baseline"])
+    return baseline_from_items([data.items[i] for i in split.train], mcfg.robots, mcfg.n_joints,
+                               (mcfg.input_width, mcfg.input_height), TRAINING_MEAN)
+
+
+def run_meta(config: TrainConfig, data: LoadedData, split: Split, model: nn.Module, baseline: Baseline,
+             state: dict | None, warn_once) -> dict:
+    """The checkpoint's meta: the network's robots and sizes, the data, the split, the baseline."""
+    mcfg, previous = model.config, state["meta"] if state is not None else None
+    meta = {"robots": mcfg.robots, "joint_names": mcfg.joint_names, "n_joints": mcfg.n_joints,
+            "input_size": [mcfg.input_width, mcfg.input_height],
+            "source_sizes": sorted(map(list, data.image_sizes)),
+            "camera": data.items[0].camera(), "datasets": [str(p) for p in data.paths],
+            **split_meta(data, split, previous, warn_once),
+            "arch": model.arch, "transfer": config.transfer, "base_run": config.base_run,
+            "trainable_parameters": count_parameters(model, trainable_only=True),
+            "parameters": count_parameters(model), "baseline": baseline.to_state()}
+    if previous is not None and "val_baseline" in previous:
+        meta["val_baseline"] = previous["val_baseline"]
+    return meta
+
+
+def training_module(config: TrainConfig, model: nn.Module, use_cache: bool, dist: DistInfo,
+                    device: torch.device) -> nn.Module:
+    """What the optimizer's steps run: the heads on cached features, else the network; wrapped in
+    DistributedDataParallel in a data-parallel run."""
+    module = HeadsOnly(model) if use_cache else (model.net if config.arch == "keypoint" else model)
+    if dist.world_size > 1:
+        module = nn.parallel.DistributedDataParallel(module,
+                                                     device_ids=[device.index] if device.type == "cuda" else None)
+    return module
+
+
+def open_run_dir(run: Path, create: bool, dist: DistInfo) -> tuple[bool, Path | None]:
+    """Rank 0 creates RUN_DIR when it must: (created now, the replaced old run set aside (--overwrite))."""
+    if not (dist.is_main and create):
+        return False, None
+    replaced = None
+    if run.exists():
+        # --overwrite: the old run stays aside until the new one has its first checkpoint
+        replaced = run.with_name(f".{run.name}.replaced-{os.getpid()}")
+        os.replace(run, replaced)
+    run.mkdir(parents=True)
+    return True, replaced
+
+
+def discard_failed_run(run: Path, created_now: bool, replaced: Path | None) -> Path | None:
+    """A run created now that failed before its first checkpoint is removed and the replaced one put back;
+    returns the replaced run still set aside."""
+    if created_now and not (run / CHECKPOINT).exists():
+        shutil.rmtree(run, ignore_errors=True)
+        if replaced is not None:
+            os.replace(replaced, run)
+            return None
+    return replaced
+
+
+def build_feature_cache(model: nn.Module, dataset: ArmDataset, device: torch.device, config: TrainConfig,
+                        folder: Path, progress: Progress) -> tuple[FeatureCache, dict, str]:
+    """Transfer: the frozen features of every image, once: (cache, its meta entry, a note)."""
+    t0 = time.perf_counter()
+    n = len(dataset.items)
+    progress(phase="cache", step=0, steps=n)
+    cache = FeatureCache(model, dataset, device, config.cache_mb, folder, progress=progress.cache)
+    info = {"images": n, "mb": cache.nbytes / 2**20, "on_disk": cache.on_disk, "build_s": time.perf_counter() - t0}
+    note = (f"feature cache: {n} images, {cache.nbytes / 2**20:.0f} MB "
+            f"{'on disk' if cache.on_disk else 'in memory'}, built in {info['build_s']:.1f} s")
+    return cache, info, note
+
+
+def save_checkpoint_state(loop: Loop, rs: RunState, epoch: int, step: int, partial: dict,
+                          finished: bool = False) -> Path:
+    """RUN_DIR/checkpoint.pt (rank 0 writes it): a resume starts at ``epoch``, ``step`` with the loss sums
+    ``partial``."""
+    path = loop.run / CHECKPOINT
+    if loop.dist.is_main:
+        save_checkpoint(path, {"model": loop.model.state_dict(), "model_config": loop.model.config.to_json(),
+                               "optimizer": loop.optimizer.state_dict(), "scheduler": loop.scheduler.state_dict(),
+                               "epoch": epoch, "step": step, "partial": partial, "log": rs.log,
+                               "config": loop.config.to_json(), "meta": rs.meta, "finished": finished})
+    return path
+
+
+def evaluate_epoch(loop: Loop, rs: RunState) -> dict:
+    """The validation columns of the epoch's log row; the first time, the baseline's figures go into the
+    meta (and config.json)."""
+    val_idx, bs = loop.split.val, loop.config.batch_size
+    if not val_idx:
+        return {}
+    first = "val_baseline" not in rs.meta   # the baseline's figures are the same every epoch: once
+    acc = validate(loop.model, loop.val_batches([val_idx[i:i + bs] for i in range(0, len(val_idx), bs)]),
+                   loop.model.config.robots, loop.config.weights, baseline=loop.baseline if first else None)
+    summary = acc.summary()
+    row = {**loss_row("val", summary["losses"]),
+           "val_joint_error_median_cm": summary["joint_error_median_cm"],
+           "val_base_error_median_cm": summary["base_error_median_cm"],
+           "val_mask_iou": summary["mask_iou"],
+           "val_mask_accuracy": summary["mask_pixel_accuracy"],
+           "val_type_accuracy": summary["type_accuracy"]}
+    if first:
+        rs.meta["val_baseline"] = {"source": TRAINING_MEAN, "protocol": rs.meta["val_protocol"],
+                                   **figures_of(acc.baseline_summary())}
+        write_config_json(loop.run, loop.config, loop.model.config, rs.meta, loop.baseline)
+    return row
+
+
+def validate_and_log(loop: Loop, rs: RunState, epoch: int, train_seconds: float, t_epoch: float) -> None:
+    """The epoch's end: its log row (training losses over all processes); on rank 0 validation, the
+    checkpoint (epoch + 1 is where a resume starts), log.csv and now and then the loss curves."""
+    config, dist = loop.config, loop.dist
+    row = {"epoch": epoch + 1, "lr": loop.optimizer.param_groups[0]["lr"]}
+    row.update(_reduce_losses(rs.sums, dist, loop.device, config.terms()))
+    row["images_per_s"] = rs.sums.get("images", 0) * dist.world_size / max(train_seconds, 1e-9)
+    if not dist.is_main:
+        return
+    loop.progress(phase="validate", epoch=epoch, epochs=config.epochs, step=0, steps=1)
+    row.update(evaluate_epoch(loop, rs))
+    loop.progress(phase="validate", epoch=epoch, epochs=config.epochs, step=1, steps=1)
+    row["seconds"] = time.perf_counter() - t_epoch
+    rs.log.append(row)
+    save_checkpoint_state(loop, rs, epoch + 1, 0, {}, finished=epoch + 1 == config.epochs)
+    rs.saved_epoch = epoch
+    _write_log(loop.run, rs.log)
+    if epoch + 1 == config.epochs or time.perf_counter() - rs.plot_t >= PLOT_EVERY_S:
+        from .evaluation_report import plot_loss_curves
+        plot_loss_curves(rs.log, loop.run / "loss_curves.png")
+        rs.plot_t = time.perf_counter()
+
+
+def report_step(progress: Progress, on_step, epoch: int, epochs: int, steps: int, terms: tuple[str, ...],
+                sums: dict) -> None:
+    """After every step: the progress event and the ``on_step(epoch, step)`` hook."""
+    done = sums["steps"]  # steps of this epoch, including those before a resume
+    progress(phase="train", epoch=epoch, epochs=epochs, step=done, steps=steps,
+             losses={k: sums[k] / sums["images"] for k in ("total", *terms)})
+    if on_step is not None:
+        on_step(epoch, done)
+
+
+def run_epoch(loop: Loop, rs: RunState, epoch: int) -> None:
+    """One epoch (the rest of it, resumed mid-epoch): train, validate, log, checkpoint. Ctrl-C saves where
+    the run is first (mid-epoch: the steps done and their loss sums) and raises TrainingInterrupted."""
+    config, dist = loop.config, loop.dist
+    loop.train_set.set_epoch(epoch)
+    index_batches = epoch_batches(loop.split.train, config.batch_size, config.seed, epoch, dist.world_size)
+    step0 = rs.start_step if epoch == rs.start_epoch else 0
+    if step0 == 0:
+        rs.sums = {}
+    t_epoch = time.perf_counter() - rs.sums.get("seconds", 0.0)
+    my_batches = [_share(b, dist) for b in index_batches[step0:]]
+    after_step = partial(report_step, loop.progress, loop.on_step, epoch, config.epochs, len(index_batches),
+                         config.terms())
+    try:
+        train_one_epoch(loop.module, loop.batches(my_batches), loop.optimizer, loop.scheduler, config.loss,
+                        rs.sums, after_step)
+        validate_and_log(loop, rs, epoch, time.perf_counter() - t_epoch, t_epoch)
+    except KeyboardInterrupt:
+        if rs.saved_epoch == epoch:
+            raise TrainingInterrupted(loop.run / CHECKPOINT, epoch + 1, 0) from None
+        done = rs.sums.get("steps", 0)
+        rs.sums["seconds"] = time.perf_counter() - t_epoch
+        path = save_checkpoint_state(loop, rs, epoch, done, rs.sums)
+        raise TrainingInterrupted(path, epoch, done) from None
+    rs.sums = {}
+
+
 def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False, dist: DistInfo | None = None,
           progress=None, on_step=None, warn=None) -> TrainResult:
     """Train (or transfer, or resume) into ``config.out``; see the module docstring.
@@ -307,257 +681,57 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
     """
     dist = dist or DistInfo()
     warn_once = WarnOnce(warn)
-    notes: list[str] = []
     run = Path(config.out)
     create = prepare_run_dir(run, resume, overwrite)
     if dist.world_size > 1:
         torch.distributed.barrier()  # every process has checked RUN_DIR before rank 0 creates it
     state = load_checkpoint(run / CHECKPOINT) if resume else None
-    if config.arch not in ARCHS:
-        raise InputError(f"--arch must be one of {', '.join(ARCHS)}, got '{config.arch}'")
-    in_w, in_h = config.input_size()
-    if in_w < 32 or in_h < 32:
-        raise InputError(f"input size must be at least 32x32, got {in_w}x{in_h}")
-    if config.epochs < 1 or config.batch_size < 1:
-        raise InputError("--epochs and --batch-size must be positive")
+    check_options(config)
     data = load_datasets(config.datasets)
     device = resolve_device(config.device, dist.local_rank)
 
-    # ---- the model: new, from a base run, or transferred from one
-    base_state = load_checkpoint(config.base_run) if config.base_run and state is None else None
-    if base_state is not None:
-        base_model = model_from_checkpoint(base_state, config.base_run)
-        config.arch = base_model.arch          # --from: the base run's architecture
-        if not config.transfer:
-            _check_against_base(base_model.config, data, config.base_run)
-    elif config.transfer and state is None:
-        raise InputError("--transfer needs --from BASE_RUN")
-    robots_new = {r: j for r, j in data.robots.items()}
-    if state is not None:
-        # resuming: the network as saved (its robots, joints and input size)
-        model = model_from_checkpoint(state, run / CHECKPOINT)
-        _check_against_base(model.config, data, str(run))
-        if config.transfer:
-            freeze_for_transfer(model)
-    elif base_state is not None and config.transfer:
-        model = transfer_model(base_model, robots_new, seed=config.seed, reach_m=robot_sizes_m(data))
-        freeze_for_transfer(model)
-    elif base_state is not None:
-        model = base_model
-    else:
-        torch.manual_seed(config.seed)
-        if config.arch == "keypoint":
-            model = KeypointEstimator(KeypointNetConfig(
-                robots=sorted(robots_new), joint_names=robots_new, reach_m=robot_sizes_m(data),
-                input_width=in_w, input_height=in_h, stride=config.stride, width=config.width))
-        else:
-            model = MultiObjectiveNet(ModelConfig(robots=sorted(robots_new), joint_names=robots_new,
-                                                  input_width=in_w, input_height=in_h, width=config.width))
-    if state is not None:
-        config.arch = model.arch
-    mcfg = model.config
-    size = (mcfg.input_width, mcfg.input_height)
-    if base_state is not None:
-        warn_sizes(base_state["meta"], data.image_sizes, warn_once)
-        if (config.input_width or size[0], config.input_height or size[1]) != size:
-            notes.append(f"input size is the base model's {size[0]}x{size[1]}")
-    if len(data.image_sizes) > 1:
-        warn_once("sizes", f"datasets have images of sizes {sorted(data.image_sizes)}; all are resized to "
-                           f"{size[0]}x{size[1]}")
-
-    # ---- data: the seeded split (by recording unless asked for the paper's frame split)
-    split = saved_split(data, state["meta"], warn_once) if state is not None else None
-    if split is None:
-        split = make_split(data, config.val_split, config.val_fraction, config.seed)
-    if split.warning:
-        warn_once("split", split.warning)
-    train_idx, val_idx = split.train, split.val
-    keypoint = config.arch == "keypoint"
-    augment = (keypoint_augment(config.crop_probability) if keypoint else Augment()) if config.augment else None
-    use_cache = config.transfer and config.feature_cache
-    if use_cache and augment is not None:
-        notes.append("augmentation is off with the feature cache (frozen features are computed once)")
-        augment = None
-    reach = mcfg.reach_m if keypoint else None
-    train_set = ArmDataset(data.items, mcfg.robots, mcfg.n_joints, size, augment, config.seed, config.image_cache_mb,
-                           reach)
-    plain_set = ArmDataset(data.items, mcfg.robots, mcfg.n_joints, size, None, config.seed, config.image_cache_mb,
-                           reach)
-
-    if state is None and keypoint:
-        if base_state is None or config.transfer:   # the root depth term starts at the (new) data's mean
-            model.net.init_log_gamma(mean_log_gamma(plain_set, train_idx))
-    elif state is None:
-        joints_mean, base_mean = target_means(plain_set, train_idx)
-        if base_state is None:
-            model.init_output_bias(joints_mean, base_mean)
-        elif config.transfer:
-            rows = new_joint_rows(base_model.config, model)
-            with torch.no_grad():
-                model.joints_fc[2].bias.view(-1, 3)[rows] = joints_mean[rows]
+    built = build_model(config, data, state, run)
+    model = built.model
+    notes = size_notes(config, data, built, warn_once)
+    td = build_data(config, data, model.config, state, warn_once)
+    notes += td.notes
+    if state is None:
+        init_outputs(config, built, td.plain_set, td.split.train)
     model.to(device)
-    params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.Adam(params, lr=config.lr)
-    steps_per_epoch = len(epoch_batches(train_idx, config.batch_size, config.seed, 0, dist.world_size))
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=config.epochs * steps_per_epoch,
-                                                           eta_min=config.lr_final)
-    start_epoch, start_step, sums, log = 0, 0, {}, []
-    if state is not None:
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        # a longer --epochs on resume stretches the schedule from here on
-        scheduler.T_max = config.epochs * steps_per_epoch
-        start_epoch, start_step = int(state["epoch"]), int(state["step"])
-        sums, log = dict(state.get("partial") or {}), list(state.get("log") or [])
+    optimizer, scheduler = make_optimizer(config, model, td.split.train, dist.world_size)
+    rs = load_resume_state(state, model, optimizer, scheduler)
+    baseline = run_baseline(state, data, td.split, model.config)
+    rs.meta = run_meta(config, data, td.split, model, baseline, state, warn_once)
+    module = training_module(config, model, td.use_cache, dist, device)
 
-    if state is not None and state["meta"].get("baseline"):
-        baseline = Baseline.from_state(state["meta"]["baseline"])
-    else:
-        baseline = baseline_from_items([data.items[i] for i in train_idx], mcfg.robots, mcfg.n_joints, size,
-                                       TRAINING_MEAN)
-    meta = {"robots": mcfg.robots, "joint_names": mcfg.joint_names, "n_joints": mcfg.n_joints,
-            "input_size": list(size), "source_sizes": sorted(map(list, data.image_sizes)),
-            "camera": data.items[0].camera(), "datasets": [str(p) for p in data.paths],
-            **split_meta(data, split, state["meta"] if state is not None else None, warn_once),
-            "arch": model.arch, "transfer": config.transfer, "base_run": config.base_run,
-            "trainable_parameters": count_parameters(model, trainable_only=True),
-            "parameters": count_parameters(model), "baseline": baseline.to_state()}
-    if state is not None and "val_baseline" in state["meta"]:
-        meta["val_baseline"] = state["meta"]["val_baseline"]
-
-    # ---- data parallel
-    module: nn.Module = HeadsOnly(model) if use_cache else (model.net if keypoint else model)
-    if dist.world_size > 1:
-        module = nn.parallel.DistributedDataParallel(module,
-                                                     device_ids=[device.index] if device.type == "cuda" else None)
-
-    created_now, replaced = False, None
+    created_now, replaced = open_run_dir(run, create, dist)
     if dist.is_main:
-        if create:
-            if run.exists():
-                # --overwrite: the old run stays aside until the new one has its first checkpoint
-                replaced = run.with_name(f".{run.name}.replaced-{os.getpid()}")
-                os.replace(run, replaced)
-            run.mkdir(parents=True)
-            created_now = True
-        write_config_json(run, config, mcfg, meta, baseline)
-
-    def checkpoint(epoch: int, step: int, partial: dict, finished: bool = False) -> Path:
-        path = run / CHECKPOINT
-        if dist.is_main:
-            save_checkpoint(path, {"model": model.state_dict(), "model_config": mcfg.to_json(),
-                                   "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-                                   "epoch": epoch, "step": step, "partial": partial, "log": log,
-                                   "config": config.to_json(), "meta": meta, "finished": finished})
-        return path
-
-    def emit(**event):
-        if progress is not None and dist.is_main:
-            progress(event)
-
-    cache_train = cache_val = None
-    epoch, result_model = start_epoch, model
-    saved = {"epoch": None, "plot_t": -float("inf")}
-
-    def end_epoch(epoch: int, sums: dict, train_seconds: float, t_epoch: float) -> None:
-        """Validate, log, checkpoint (epoch + 1 is where a resume starts), plot."""
-        row = {"epoch": epoch + 1, "lr": optimizer.param_groups[0]["lr"]}
-        row.update(_reduce_losses(sums, dist, device, config.terms()))
-        row["images_per_s"] = sums.get("images", 0) * dist.world_size / max(train_seconds, 1e-9)
-        if not dist.is_main:
-            return
-        emit(phase="validate", epoch=epoch, epochs=config.epochs, step=0, steps=1)
-        if val_idx:
-            val_batches = [val_idx[i:i + config.batch_size] for i in range(0, len(val_idx), config.batch_size)]
-            first = "val_baseline" not in meta   # the baseline's figures are the same every epoch: once
-            acc = validate(model, val_batches_of(val_batches), mcfg.robots, config.weights,
-                           baseline=baseline if first else None)
-            summary = acc.summary()
-            row.update(loss_row("val", summary["losses"]))
-            row.update({"val_joint_error_median_cm": summary["joint_error_median_cm"],
-                        "val_base_error_median_cm": summary["base_error_median_cm"],
-                        "val_mask_iou": summary["mask_iou"],
-                        "val_mask_accuracy": summary["mask_pixel_accuracy"],
-                        "val_type_accuracy": summary["type_accuracy"]})
-            if first:
-                meta["val_baseline"] = {"source": TRAINING_MEAN, "protocol": meta["val_protocol"],
-                                        **figures_of(acc.baseline_summary())}
-                write_config_json(run, config, mcfg, meta, baseline)
-        emit(phase="validate", epoch=epoch, epochs=config.epochs, step=1, steps=1)
-        row["seconds"] = time.perf_counter() - t_epoch
-        log.append(row)
-        checkpoint(epoch + 1, 0, {}, finished=epoch + 1 == config.epochs)
-        saved["epoch"] = epoch
-        _write_log(run, log)
-        if epoch + 1 == config.epochs or time.perf_counter() - saved["plot_t"] >= PLOT_EVERY_S:
-            from .report import plot_loss_curves
-            plot_loss_curves(log, run / "loss_curves.png")
-            saved["plot_t"] = time.perf_counter()
-
+        write_config_json(run, config, model.config, rs.meta, baseline)
+    emit = Progress(progress if dist.is_main else None)
+    cache = None
     try:
-        if use_cache:
-            t0 = time.perf_counter()
-            emit(phase="cache", step=0, steps=len(data.items))
-            cache_folder = run / f".feature_cache-{dist.rank}"
-            cache_train = FeatureCache(model, plain_set, device, config.cache_mb, cache_folder, progress=lambda d, t:
-                                       emit(phase="cache", step=d, steps=t))
-            cache_val = cache_train
-            meta["feature_cache"] = {"images": len(data.items), "mb": cache_train.nbytes / 2**20,
-                                     "on_disk": cache_train.on_disk, "build_s": time.perf_counter() - t0}
-            notes.append(f"feature cache: {len(data.items)} images, {cache_train.nbytes / 2**20:.0f} MB "
-                         f"{'on disk' if cache_train.on_disk else 'in memory'}, built in "
-                         f"{meta['feature_cache']['build_s']:.1f} s")
-        if start_epoch >= config.epochs:
-            notes.append(f"the run had already finished {start_epoch} epochs; pass a larger --epochs to go on")
-        batches_of = _Batches(train_set, device, config.workers, cache_train)
-        val_batches_of = _Batches(plain_set, device, config.workers, cache_val)
-        for epoch in range(start_epoch, config.epochs):
-            train_set.set_epoch(epoch)
-            index_batches = epoch_batches(train_idx, config.batch_size, config.seed, epoch, dist.world_size)
-            step0 = start_step if epoch == start_epoch else 0
-            if step0 == 0:
-                sums = {}
-            t_epoch = time.perf_counter() - sums.get("seconds", 0.0)
-            my_batches = [_share(b, dist) for b in index_batches[step0:]]
-            steps = len(index_batches)
-
-            def after_step(s, epoch=epoch):
-                done = s["steps"]  # steps of this epoch, including those before a resume
-                emit(phase="train", epoch=epoch, epochs=config.epochs, step=done, steps=steps,
-                     losses={k: s[k] / s["images"] for k in ("total", *config.terms())})
-                if on_step is not None:
-                    on_step(epoch, done)
-
-            try:
-                train_one_epoch(module, batches_of(my_batches), optimizer, scheduler, config.loss, sums,
-                                after_step)
-                end_epoch(epoch, sums, time.perf_counter() - t_epoch, t_epoch)
-            except KeyboardInterrupt:
-                # Ctrl-C: save where we are first (mid-epoch: the steps done and their loss sums)
-                if saved["epoch"] == epoch:
-                    raise TrainingInterrupted(run / CHECKPOINT, epoch + 1, 0) from None
-                done = sums.get("steps", 0)
-                sums["seconds"] = time.perf_counter() - t_epoch
-                path = checkpoint(epoch, done, sums)
-                raise TrainingInterrupted(path, epoch, done) from None
-            sums = {}
+        if td.use_cache:
+            cache, rs.meta["feature_cache"], note = build_feature_cache(
+                model, td.plain_set, device, config, run / f".feature_cache-{dist.rank}", emit)
+            notes.append(note)
+        if rs.start_epoch >= config.epochs:
+            notes.append(f"the run had already finished {rs.start_epoch} epochs; pass a larger --epochs to go on")
+        loop = Loop(config, run, dist, device, model, module, optimizer, scheduler, baseline, td.train_set,
+                    td.split, _Batches(td.train_set, device, config.workers, cache),
+                    _Batches(td.plain_set, device, config.workers, cache), emit, on_step)
+        for epoch in range(rs.start_epoch, config.epochs):
+            run_epoch(loop, rs, epoch)
             if dist.world_size > 1:
                 torch.distributed.barrier()
-        epoch = config.epochs
     except BaseException:
-        if created_now and not (run / CHECKPOINT).exists():
-            shutil.rmtree(run, ignore_errors=True)
-            if replaced is not None:
-                os.replace(replaced, run)
-                replaced = None
+        replaced = discard_failed_run(run, created_now, replaced)
         raise
     finally:
-        if cache_train is not None:
-            cache_train.close()
+        if cache is not None:
+            cache.close()
         if replaced is not None:
             shutil.rmtree(replaced, ignore_errors=True)
-    return TrainResult(run, epoch, log, result_model, notes, meta)
+    return TrainResult(run, config.epochs, rs.log, model, notes, rs.meta)
 
 
 def saved_split(data: LoadedData, meta: dict, warn_once=None) -> Split | None:

@@ -23,7 +23,7 @@ import numpy as np
 from .camera import CameraIntrinsics
 from .dataset import Sample, atomic_folder, link_or_copy, write_dataset_files, write_image, write_mask
 from .errors import InputError
-from .label import DEFAULT_OCCLUSION_MARGIN_M, label_frame, point_visibility
+from .frame_labels import DEFAULT_OCCLUSION_MARGIN_M, label_frame, point_visibility
 from .robots import RobotSpec
 from .session import Frame, Session, load_session, read_depth, read_rgb
 
@@ -120,7 +120,7 @@ def label_chunk(job: _Job, context: _Context, stop=None
 
     Returns early, before the next frame, once the Event ``stop`` is set, and at the first bad frame unless
     bad frames are skipped."""
-    from .overlay import draw_label_overlay
+    from .label_overlays import draw_label_overlay
 
     cfg = job.config
     times = {"kinematics": 0.0, "render": 0.0, "occlusion": 0.0, "io": 0.0}

@@ -19,7 +19,7 @@ from ..kinematics import RobotModel
 from ..session import Session, load_session, read_rgb
 from .handeye import HandEye, closed_form_starts, pnp_pose
 from .refine import FrameObservation, RefineError, RefineOptions, RefineResult, information_matrix, refine
-from .report import Targets, Verdict, judge
+from .quality import Targets, Verdict, judge
 from .result import Calibration
 from .targets import Detection, MarkerDetector, MarkerSpec
 
@@ -260,7 +260,7 @@ def write_overlays(run: CalibrationRun, out: str | Path, overwrite: bool = True)
 
     from ..dataset import atomic_folder
     from .refine import corner_model
-    from .report import draw_overlay
+    from .quality import draw_overlay
 
     if run.session is None or run.model is None:
         raise ValueError("overlays need the capture's images and robot")

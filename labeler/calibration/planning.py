@@ -1,7 +1,7 @@
 """Pose planning for a calibration capture: joint configurations that keep the marker in view, stay within
 limits and free of self-collision, and most reduce the predicted uncertainty of ``T_camera_base``.
 
-Greedy A-optimal design on the same Fisher information the verdict uses (report.py): from random
+Greedy A-optimal design on the same Fisher information the verdict uses (quality.py): from random
 candidates in view, repeatedly add the one that most lowers the trace of T_camera_base's covariance
 (normalised by the targets). Self-collision: labeler.collision (the URDF's collision meshes).
 """
@@ -21,7 +21,7 @@ from ..kinematics import RobotModel
 from ..robots import robot_spec
 from ..transforms import invert, look_at, make_transform
 from .refine import information_matrix
-from .report import Targets, normalized_camera_base_covariance, readable_covariance
+from .quality import Targets, normalized_camera_base_covariance, readable_covariance
 from .synthetic import Scene, marker_view_ok
 from .targets import MarkerSpec, load_marker_spec, shipped_spec
 

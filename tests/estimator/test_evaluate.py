@@ -16,7 +16,7 @@ from armsight.estimator.evaluate import EvaluateConfig, evaluate_run, evaluation
 from armsight.estimator.metrics import add_auc, keypoint_errors_px
 from armsight.estimator.onnx import INPUT_NAME, OUTPUT_NAMES, export_run, onnx_session
 from armsight.estimator.predict import predict_images
-from armsight.estimator.report import BASE_BGR, PRED_JOINT_BGR, TRUE_JOINT_BGR, draw_overlay
+from armsight.estimator.evaluation_report import BASE_BGR, PRED_JOINT_BGR, TRUE_JOINT_BGR, draw_overlay
 from armsight.labeler.camera import CameraIntrinsics, project_points
 from armsight.labeler.dataset import read_dataset
 

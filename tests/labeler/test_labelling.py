@@ -1,6 +1,6 @@
 """The labelling job's worker pool: the first failure or Ctrl-C stops it at once and leaves no output.
 
-Kept apart from test_label.py: the spawned workers import this module (for ``_recording_worker``), so it
+Kept apart from test_frame_labels.py: the spawned workers import this module (for ``_recording_worker``), so it
 imports little."""
 
 from __future__ import annotations

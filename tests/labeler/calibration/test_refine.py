@@ -9,7 +9,7 @@ import pytest
 
 from armsight.labeler.calibration.calibrate import CalibrateConfig, calibrate_observations
 from armsight.labeler.calibration.refine import information_matrix
-from armsight.labeler.calibration.report import readable_covariance
+from armsight.labeler.calibration.quality import readable_covariance
 from armsight.labeler.errors import InputError
 from armsight.labeler.transforms import pose_error
 

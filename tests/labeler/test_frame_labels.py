@@ -15,7 +15,7 @@ import trimesh
 
 from armsight.labeler.camera import CameraIntrinsics, project_points
 from armsight.labeler.dataset import read_dataset
-from armsight.labeler.label import label_frame
+from armsight.labeler.frame_labels import label_frame
 from armsight.labeler.labelling import LabelConfig, label_sessions
 from armsight.labeler.render import RobotRenderer
 from armsight.labeler.robots import robot_spec

@@ -11,6 +11,7 @@ demo: setup
 	.venv/bin/armsight demo
 
 test: setup
+	.venv/bin/ruff check .
 	$(PY) -m pytest -q tests
 
 bench: setup

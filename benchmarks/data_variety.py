@@ -54,7 +54,8 @@ def simulator_code_key() -> str:
     """A hash of the code that makes corpus pixels and labels: a changed simulator re-runs the stages."""
     files = sorted((REPO / "labeler" / "simulate").glob("*.py")) + [
         REPO / "labeler" / name for name in ("render.py", "meshes.py", "camera.py", "kinematics.py", "robots.py")]
-    files += sorted((REPO / "labeler" / "shaders").glob("*")) + sorted((REPO / "calibration_data" / "cameras").glob("*"))
+    files += (sorted((REPO / "labeler" / "shaders").glob("*"))
+              + sorted((REPO / "calibration_data" / "cameras").glob("*")))
     h = hashlib.sha256()
     for f in files:
         h.update(f.name.encode() + f.read_bytes())
@@ -128,14 +129,16 @@ def report(results: dict) -> str:
                   + ", ".join(f"{r}: {results['eval'][rk][tkey]['protocol']}" for r, rk in runs), "",
                   "| figure | " + " | ".join(r for r, _ in runs) + " |", "|---|" + "---|" * len(runs)]
         for key, label, pct in FIGURES:
-            lines.append(f"| {label} | " + " | ".join(_cell(results["eval"][rk][tkey], key, pct) for _, rk in runs) + " |")
+            lines.append(f"| {label} | " + " | ".join(_cell(results["eval"][rk][tkey], key, pct) for _, rk in runs)
+                         + " |")
         for key, label, pct in FIGURES[3:7] + FIGURES[8:]:
             cells = [_cell(results["eval"][rk][tkey].get("with_joint_readings") or {}, key, pct) for _, rk in runs]
             lines.append(f"| with joint readings (PnP against FK): {label.strip()} | " + " | ".join(cells) + " |")
         lines.append("")
     t = results.get("corpus_train", {})
     lines += ["## Training", "", f"corpus model: {t.get('epochs')} epochs, {t.get('wall_s', 0) / 60:.1f} min on this "
-              f"machine; validation ({t.get('val_protocol')}): joint median {t.get('val_joint_error_median_cm', float('nan')):.2f} cm.", ""]
+              f"machine; validation ({t.get('val_protocol')}): joint median "
+              f"{t.get('val_joint_error_median_cm', float('nan')):.2f} cm.", ""]
     return "\n".join(lines) + "\n"
 
 

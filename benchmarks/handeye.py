@@ -27,11 +27,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from armsight.labeler.calibration.handeye import METHODS, closed_form_starts, pnp_pose  # noqa: E402
-from armsight.labeler.calibration.refine import (FrameObservation, RefineOptions, information_matrix,  # noqa: E402
-                                                 refine)
 from armsight.labeler.calibration.quality import readable_covariance  # noqa: E402
-from armsight.labeler.calibration.synthetic import (asymmetric_scene, project_corners,  # noqa: E402
-                                                    render_marker_image, sample_configs)
+from armsight.labeler.calibration.refine import FrameObservation, RefineOptions, information_matrix, refine  # noqa: E402
+from armsight.labeler.calibration.synthetic import (  # noqa: E402
+    asymmetric_scene,
+    project_corners,
+    render_marker_image,
+    sample_configs,
+)
 from armsight.labeler.calibration.targets import MarkerDetector, MarkerSpec, shipped_spec  # noqa: E402
 from armsight.labeler.camera import preset  # noqa: E402
 from armsight.labeler.kinematics import RobotModel  # noqa: E402
@@ -154,7 +157,8 @@ def main(argv=None) -> int:
         for pi, n in enumerate(pose_counts):
             results = [run_trial(scene, n, noise, seed=10000 * ni + 100 * pi + k) for k in range(trials)]
             cells[f"{noise}px_{n}poses"] = {"noise_px": noise, "poses": n, **summarise(results)}
-            print(f"  {noise:4.2f} px {n:2d} poses: armsight median {cells[f'{noise}px_{n}poses'][ARMSIGHT]['median_mm']:.3f} mm "
+            print(f"  {noise:4.2f} px {n:2d} poses: armsight median "
+                  f"{cells[f'{noise}px_{n}poses'][ARMSIGHT]['median_mm']:.3f} mm "
                   f"({time.time() - t_start:.0f} s)", file=sys.stderr)
     # rendered captures: the marker warped into Kinect-size images and detected (a ChArUco board and ArUco)
     rendered = {}

@@ -33,7 +33,8 @@ with tempfile.TemporaryDirectory() as d:
                         LabelConfig(mesh_set={mesh_set!r}, backend={backend!r}, workers={workers}))
 print(json.dumps({{"frames": st.frames, "wall_s": st.wall_s, "seconds": st.seconds}}))
 """
-    env = {"PYOPENGL_PLATFORM": backend, "PATH": "/usr/bin:/bin", **({"LP_NUM_THREADS": os.environ["LP_NUM_THREADS"]} if "LP_NUM_THREADS" in os.environ else {})}
+    env = {"PYOPENGL_PLATFORM": backend, "PATH": "/usr/bin:/bin",
+           **({"LP_NUM_THREADS": os.environ["LP_NUM_THREADS"]} if "LP_NUM_THREADS" in os.environ else {})}
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env=env)
     if res.returncode != 0:
         raise SystemExit(f"{backend}/{mesh_set} failed:\n{res.stderr[-2000:]}")

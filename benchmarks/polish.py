@@ -89,7 +89,8 @@ def test_captures(scenes: dict, model: RobotModel) -> list[tuple[str, str, list]
                 observations(charuco, np.array([model.fk(q).T_base_flange for q in read]), 0.1, seed=72,
                              corners_from=Ts)))
     q0 = poses(aruco, 1, seed=30)[0][0]
-    one_axis = [model.fk(q0 + np.array([0, 0, 0, 0, 0, d])).T_base_flange for d in np.radians([-40, -25, -10, 5, 20, 35])]
+    one_axis = [model.fk(q0 + np.array([0, 0, 0, 0, 0, d])).T_base_flange
+                for d in np.radians([-40, -25, -10, 5, 20, 35])]
     out.append(("rotation about one axis", "aruco", observations(aruco, np.array(one_axis), 0.2, seed=1)))
     q0 = poses(aruco, 1, seed=31)[0][0]
     rng = np.random.default_rng(2)

@@ -51,10 +51,10 @@ def run(name: str, config) -> dict:
 
 
 def main() -> None:
+    import sys
+
     from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
     from armsight.estimator.train import TrainConfig
-
-    import sys
 
     sys_argv = sys.argv[1:]
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -105,7 +105,7 @@ def main() -> None:
 
 
 def report(results: dict) -> str:
-    from generalization import ROWS, cell   # benchmarks/ is on sys.path when run as a script
+    from generalization import ROWS, cell  # benchmarks/ is on sys.path when run as a script
 
     rows = results["runs"]
     lines = ["# Transfer of the keypoint arch to the iiwa (7 joints) vs training from scratch", "",

@@ -81,7 +81,8 @@ def _print_summary(run) -> None:
     table.add_row("  std rotation x y z (deg, camera)", _fmt3(ex["std_rotation_deg"], 4))
     table.add_row("T_flange_marker translation (m)", _fmt3(Y[:3, 3], 4))
     table.add_row("  std translation x y z (mm, flange)", _fmt3(ex["std_flange_marker_translation_mm"]))
-    table.add_row("reprojection RMS (px)", f"{ex['reprojection_rms_px']:.3f} (corner noise {ex['corner_sigma_px']:.3f})")
+    table.add_row("reprojection RMS (px)",
+                  f"{ex['reprojection_rms_px']:.3f} (corner noise {ex['corner_sigma_px']:.3f})")
     worst = sorted(ex["frame_rms_px"].items(), key=lambda kv: -kv[1])[:3]
     table.add_row("worst frames (px)", ", ".join(f"{f}: {v:.2f}" for f, v in worst))
     table.add_row("frames used", str(ex["frames_used"]))
@@ -139,7 +140,8 @@ def plan_poses(
     out: Path = typer.Option(..., "--out", "-o", help="poses.csv to write (joints.csv format)"),
 ) -> None:
     """Suggest joint configurations that keep the marker in view and most reduce the predicted uncertainty."""
-    from armsight.labeler.calibration.planning import PlanConfig, plan_poses as plan
+    from armsight.labeler.calibration.planning import PlanConfig
+    from armsight.labeler.calibration.planning import plan_poses as plan
 
     if count < 3:
         raise InputError(f"--count must be >= 3, got {count}")

@@ -238,7 +238,8 @@ def report_lines(report: dict) -> list[str]:
         rd = readings.get(r["recording"], {}).get("model", {})
         lines.append(f"| {r['recording']} | {r.get('camera_model', '-')} | {r['images']} | "
                      f"{fmt_figure(r['model'].get('joint_error_median_cm'))} | "
-                     f"{fmt_figure(rd.get('joint_error_median_cm'))} | {fmt_figure(r['model'].get('mask_iou'), True)} | "
+                     f"{fmt_figure(rd.get('joint_error_median_cm'))} | "
+                     f"{fmt_figure(r['model'].get('mask_iou'), True)} | "
                      f"{fmt_figure(r['baseline'].get('joint_error_median_cm'))} |")
     lines += ["", "| recording | camera | calibration error (mm / deg) | verdict | label mask IoU vs truth | "
               "joint label error max (mm) |", "|---|---|---|---|---|---|"]
@@ -246,8 +247,10 @@ def report_lines(report: dict) -> list[str]:
         lt = c["labels_vs_truth"]
         lines.append(f"| {name} | {c['camera']} | {c['error_mm']:.2f} / {c['error_deg']:.3f} | {c['verdict']} | "
                      f"{lt['mask_iou_mean']:.4f} | {lt['joint_error_max_mm']:.2f} |")
-    lines += ["", "| stage | seconds |", "|---|---|"] + [f"| {k} | {v:.1f} |" for k, v in report["stage_seconds"].items()]
-    lines += ["", "Files: `reports/held_out/` (metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/), "
+    lines += (["", "| stage | seconds |", "|---|---|"]
+              + [f"| {k} | {v:.1f} |" for k, v in report["stage_seconds"].items()])
+    lines += ["", "Files: `reports/held_out/` (metrics.json, report.md, per_joint_error.png, error_cdf.png, "
+              "overlays/), "
               "`runs/transfer/` (checkpoint, log.csv, loss_curves.png), `recordings/` (simulation, truth, calibration),"
               " `datasets/`, `coco.json`, `dream/`."]
     return lines

@@ -133,8 +133,8 @@ def train_cmd(
 ) -> None:
     """Train the estimator on labelled datasets, transfer it to a new robot, or resume a run."""
     from armsight.estimator.distributed import dist_from_env, spawn_train, train_from_env
-    from armsight.estimator.losses import LossWeights
     from armsight.estimator.evaluation_report import fmt_value
+    from armsight.estimator.losses import LossWeights
     from armsight.estimator.train import TrainConfig, TrainingInterrupted, resume_config
 
     if resume:
@@ -151,7 +151,8 @@ def train_cmd(
             raise InputError(f"--crop-probability must be within 0..1, got {crop_probability:g}")
         w, h = _parse_size(input_size) if input_size else (None, None)
         config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), arch=arch.value, input_width=w,
-                             input_height=h, width=width, crop_probability=crop_probability, epochs=30 if epochs is None else epochs, batch_size=batch_size, lr=lr,
+                             input_height=h, width=width, crop_probability=crop_probability,
+                             epochs=30 if epochs is None else epochs, batch_size=batch_size, lr=lr,
                              lr_final=lr_final, val_fraction=val_fraction, val_split=val_split.value, seed=seed,
                              augment=augment,
                              weights=LossWeights(w_mask, w_joints, w_base, w_type), device=device,
@@ -229,8 +230,8 @@ def evaluate_cmd(
         task = bar.add_task("evaluating", total=None)
         m = evaluate_run(config, overwrite=overwrite, warn=_warn,
                          progress=lambda d, t: bar.update(task, completed=d, total=t))
-    from armsight.estimator.metrics import FIGURES
     from armsight.estimator.evaluation_report import fmt_value
+    from armsight.estimator.metrics import FIGURES
 
     across = m["across_recordings"]
     table = Table(title=f"armsight evaluate: {m['images']} images, {across['recordings']} recording(s); "
@@ -271,8 +272,8 @@ def predict_cmd(
 ) -> None:
     """Mask, robot type, base and joint positions (camera frame) for each image, with an overlay; the keypoint
     arch also gives joint angles and T_camera_base, and says which mode produced each prediction."""
-    from armsight.labeler.camera import load_camera
     from armsight.estimator.predict import predict_images
+    from armsight.labeler.camera import load_camera
 
     cam = None
     if camera is not None:

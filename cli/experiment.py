@@ -75,12 +75,12 @@ def build_recording(spec: RecordingSpec, root: Path, workers: int = 2, capture_f
                     progress=None) -> dict:
     """Simulate, calibrate from the capture, label with that calibration; returns the recording's record."""
     from armsight.labeler.calibration.calibrate import calibrate_capture
-    from armsight.labeler.camera import preset
     from armsight.labeler.calibration.result import load_calibration, save_calibration
-    from armsight.labeler.truth import compare_to_truth
+    from armsight.labeler.camera import preset
     from armsight.labeler.labelling import LabelConfig, label_sessions
     from armsight.labeler.simulate.recorder import SimulateConfig, simulate_session
     from armsight.labeler.transforms import pose_error
+    from armsight.labeler.truth import compare_to_truth
 
     rec = root / "recordings" / spec.name
     dataset = root / "datasets" / spec.name
@@ -175,7 +175,8 @@ def subset_datasets(sources: list[Path], count: int | None, out: Path, seed: int
 
 
 def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = None, transfer: bool = False,
-              feature_cache: bool = True, input_size: tuple[int, int] | None = (128, 106), seed: int = 0, val_split: str = "recording",
+              feature_cache: bool = True, input_size: tuple[int, int] | None = (128, 106), seed: int = 0,
+              val_split: str = "recording",
               progress=None, arch: str = "m18") -> dict:
     """One training run (the paper's network unless ``arch`` says otherwise: this is its reproduction);
     returns its final log row plus wall time, the split and its protocol. ``input_size`` None: the arch's."""

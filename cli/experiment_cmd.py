@@ -81,7 +81,8 @@ def transfer_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS
 @experiment_app.command("report")
 @handles_input_errors
 def report_cmd(root: Path = ROOT, out: Optional[Path] = typer.Option(None, "--out", "-o",
-                                                                     help="report folder (default ROOT/report)")) -> None:
+                                                                     help="report folder (default ROOT/report)")
+               ) -> None:
     """Write the report (Table II beside the paper's, the goals, Fig. 5c) from the stages' results."""
     from .experiment import write_report
 

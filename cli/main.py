@@ -11,14 +11,24 @@ from typing import Optional
 
 import typer
 from rich.table import Table
+
 # typer 0.29 vendors click as typer._click (not the click package, whose classes are others): its usage errors
 # are these classes, which typer does not re-export
 from typer._click.exceptions import NoArgsIsHelpError, UsageError
 
 from armsight.labeler.errors import InputError
 
-from .app import (Backend, _fail, _progress, app, backend_option, choice_value, console,  # noqa: F401
-                  handles_input_errors, out_console)
+from .app import (  # noqa: F401
+    Backend,
+    _fail,
+    _progress,
+    app,
+    backend_option,
+    choice_value,
+    console,
+    handles_input_errors,
+    out_console,
+)
 
 
 class MeshSet(str, Enum):
@@ -136,7 +146,8 @@ def simulate(
     import os
 
     from armsight.labeler.robots import robot_spec
-    from armsight.labeler.simulate.recorder import SimulateConfig, simulate as run_simulation
+    from armsight.labeler.simulate.recorder import SimulateConfig
+    from armsight.labeler.simulate.recorder import simulate as run_simulation
 
     if frames <= 0:
         raise InputError(f"--frames must be a positive integer, got {frames}")
@@ -245,7 +256,6 @@ def main() -> None:
 
 # Commands registered by their own modules (one per capability).
 from . import bag_cmd, calibrate_cmd, corpus_cmd, estimator_cmd, experiment_cmd  # noqa: E402,F401
-
 
 if __name__ == "__main__":
     main()

@@ -23,15 +23,33 @@ from armsight.labeler.dataset import atomic_folder
 from armsight.labeler.errors import InputError
 
 from .checkpoint import load_run
-from .data import (ArmDataset, LoadedData, WarnOnce, baseline_from_items, image_contexts, load_datasets,
-                   same_recording, warn_sizes)
-from .losses import LossWeights
-from .joint_readings import lifted_scores
-from .metrics import (DISTANCE_BINS, HELD_OUT, NOT_HELD_OUT, TEST_SET_MEAN, UNKNOWN, Baseline, across_recordings,
-                      figures_of, grouped, summarise)
-from .model import MultiObjectiveNet
+from .data import (
+    ArmDataset,
+    LoadedData,
+    WarnOnce,
+    baseline_from_items,
+    image_contexts,
+    load_datasets,
+    same_recording,
+    warn_sizes,
+)
 from .evaluation_report import draw_overlay, markdown_report, plot_error_cdf, plot_per_joint_errors, write_png
+from .joint_readings import lifted_scores
 from .keypoint_model import KeypointEstimator
+from .losses import LossWeights
+from .metrics import (
+    DISTANCE_BINS,
+    HELD_OUT,
+    NOT_HELD_OUT,
+    TEST_SET_MEAN,
+    UNKNOWN,
+    Baseline,
+    across_recordings,
+    figures_of,
+    grouped,
+    summarise,
+)
+from .model import MultiObjectiveNet
 from .train import _Batches, model_outputs, resolve_device, validate
 
 

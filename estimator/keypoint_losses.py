@@ -4,7 +4,8 @@ Targets are a dict of tensors (B images, K keypoints, base first):
 ``keypoints_px`` (B, K, 2) input pixels; ``keypoint_valid`` (B, K) in frame and not padding;
 ``points_camera_m`` (B, K, 3); ``K_input`` (B, 3, 3) intrinsics of the input image; ``mask`` (B, H, W);
 ``type`` (B,) class index; ``reach_m`` (B,) the robot's reach; optional ``keypoint_present`` (B, K) not
-padding (default ``keypoint_valid``) and ``undistort_offset_px`` (B, K, 2) (data.keypoint_targets): depths are defined for out-of-frame keypoints too, 2D and 3D terms
+padding (default ``keypoint_valid``) and ``undistort_offset_px`` (B, K, 2) (data.keypoint_targets): depths are
+defined for out-of-frame keypoints too, 2D and 3D terms
 (which back-project the 2D estimate) are not.
 
 Every term is a batch mean of per-image values, normalised by its own keypoint count.

@@ -10,7 +10,8 @@
 3. **Lifting** with the robot's kinematics (``lifting.py``): with joint readings ``q``, RANSAC PnP against
    FK(q) placed on the network's 3D keypoints by a weighted rigid fit (``MODE_READINGS``; RANSAC PnP
    against FK(q), ``MODE_PNP``, on request); without, joint angles and ``T_camera_base`` fitted to the
-   keypoints and depths (``MODE_FIT``), which also gives the joint angles. Where lifting fails or is off, the network's own
+   keypoints and depths (``MODE_FIT``), which also gives the joint angles. Where lifting fails or is off, the
+   network's own
    back-projected keypoints stand (``MODE_NETWORK``). ``Estimate.mode`` says which produced the figures.
 
 Pixels are full-frame pixels of the image as given (OpenCV convention); 3D is the camera's optical frame (m).
@@ -32,8 +33,15 @@ from armsight.labeler.transforms import transform_points
 
 from .augment import crop_warp, warp_image, warp_points_px
 from .keypoint_model import KeypointEstimator, KeypointOutput, camera_for_input, depths_from_output
-from .lifting import (MODE_FIT, MODE_PNP, fit_kinematics, initial_pose_from_points,  # noqa: F401 (modes re-exported)
-                      keypoints_base_m, pnp_with_joints, points_from_depths)
+from .lifting import (  # noqa: F401 (modes re-exported)
+    MODE_FIT,
+    MODE_PNP,
+    fit_kinematics,
+    initial_pose_from_points,
+    keypoints_base_m,
+    pnp_with_joints,
+    points_from_depths,
+)
 
 MODE_NETWORK = "network"
 MODE_READINGS = "joint readings (rigid fit)"   # FK(q) placed on the network's 3D keypoints (weighted Kabsch)

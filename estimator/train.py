@@ -42,8 +42,19 @@ from armsight.labeler.errors import InputError
 
 from .augment import AugmentConfig, GeometricAugment
 from .checkpoint import ARCHS, CHECKPOINT, load_checkpoint, model_from_checkpoint, save_checkpoint
-from .data import (ArmDataset, Augment, LoadedData, Split, WarnOnce, baseline_from_items, collate, load_datasets,
-                   make_split, same_recording, warn_sizes)
+from .data import (
+    ArmDataset,
+    Augment,
+    LoadedData,
+    Split,
+    WarnOnce,
+    baseline_from_items,
+    collate,
+    load_datasets,
+    make_split,
+    same_recording,
+    warn_sizes,
+)
 from .keypoint_losses import TERMS as KEYPOINT_TERMS
 from .keypoint_losses import KeypointLossWeights, keypoint_loss
 from .keypoint_model import KeypointEstimator, KeypointNetConfig, log_gamma_from_depth
@@ -51,7 +62,6 @@ from .losses import TERMS, LossWeights, multi_objective_loss
 from .metrics import NOT_HELD_OUT, TRAINING_MEAN, Accumulator, Baseline, figures_of, loss_row
 from .model import ModelConfig, MultiObjectiveNet, count_parameters
 from .transfer import FeatureCache, HeadsOnly, freeze_for_transfer, new_joint_rows, transfer_model
-
 
 PLOT_EVERY_S = 30.0  # loss_curves.png is redrawn after an epoch at most this often, and after the last
 

@@ -115,7 +115,8 @@ class RobotModel:
         pin.computeJointJacobians(self.model, self.data, self.q_full(q))
         idx_v = [self.model.joints[jid].idx_v for jid in self._joint_ids]
         points = np.array([self.data.oMi[jid].translation for jid in self._joint_ids])
-        J = np.array([pin.getJointJacobian(self.model, self.data, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3, idx_v]
+        J = np.array([pin.getJointJacobian(self.model, self.data, jid,
+                                           pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3, idx_v]
                       for jid in self._joint_ids])
         return points, J
 

@@ -18,8 +18,8 @@ from ..errors import InputError
 from ..kinematics import RobotModel
 from ..session import Session, load_session, read_rgb
 from .handeye import HandEye, closed_form_starts, pnp_pose
-from .refine import FrameObservation, RefineError, RefineOptions, RefineResult, information_matrix, refine
 from .quality import Targets, Verdict, judge
+from .refine import FrameObservation, RefineError, RefineOptions, RefineResult, information_matrix, refine
 from .result import Calibration
 from .targets import Detection, MarkerDetector, MarkerSpec
 
@@ -70,7 +70,8 @@ def flange_jacobian(model: RobotModel, q: np.ndarray) -> np.ndarray:
 def marker_spec_of(session: Session) -> MarkerSpec:
     if session.marker is None:
         raise InputError("session.json has no 'marker': a calibration capture needs the target's spec "
-                         "(see calibration_data/markers/ or `armsight make-target`)", path=session.path / "session.json")
+                         "(see calibration_data/markers/ or `armsight make-target`)",
+                         path=session.path / "session.json")
     try:
         return MarkerSpec.from_json(session.marker)
     except ValueError as exc:
@@ -213,7 +214,8 @@ def _check_intrinsics_constrained(result: RefineResult, obs, points, camera: Cam
     if not np.all(std <= limits):
         raise InputError(f"--refine-intrinsics: these {len(used)} poses cannot constrain the intrinsics "
                          f"(predicted std fx {std[0]:.1f} px, fy {std[1]:.1f} px, cx {std[2]:.1f} px, "
-                         f"cy {std[3]:.1f} px; need < 0.25 % of f, 0.5 % of the image size); add poses nearer and farther and tilted more, "
+                         f"cy {std[3]:.1f} px; need < 0.25 % of f, 0.5 % of the image size); "
+                         "add poses nearer and farther and tilted more, "
                          "or calibrate the intrinsics separately")
 
 
@@ -259,8 +261,8 @@ def write_overlays(run: CalibrationRun, out: str | Path, overwrite: bool = True)
     import cv2
 
     from ..dataset import atomic_folder
-    from .refine import corner_model
     from .quality import draw_overlay
+    from .refine import corner_model
 
     if run.session is None or run.model is None:
         raise ValueError("overlays need the capture's images and robot")

@@ -20,8 +20,8 @@ from ..errors import InputError
 from ..kinematics import RobotModel
 from ..robots import robot_spec
 from ..transforms import invert, look_at, make_transform
-from .refine import information_matrix
 from .quality import Targets, normalized_camera_base_covariance, readable_covariance
+from .refine import information_matrix
 from .synthetic import Scene, marker_view_ok
 from .targets import MarkerSpec, load_marker_spec, shipped_spec
 

@@ -16,8 +16,14 @@ import cv2
 import numpy as np
 
 from ..camera import CameraIntrinsics
-from ..transforms import (invert, make_transform, matrix_from_rotvec, nearest_rotation, rotvec_from_matrix,
-                          transform_points)
+from ..transforms import (
+    invert,
+    make_transform,
+    matrix_from_rotvec,
+    nearest_rotation,
+    rotvec_from_matrix,
+    transform_points,
+)
 from .refine import information_matrix
 
 DIRECTIONS = ([f"rotation of T_camera_base about the camera's {a} axis" for a in "xyz"]
@@ -187,7 +193,8 @@ def judge(cov: np.ndarray | None, X: np.ndarray, Y: np.ndarray, T_base_flanges: 
         return Verdict("degenerate", f"even 1000 more poses of any kind would not reach the targets for the "
                        f"{weakest} (std {worst:.1f}x the target); " + _variety_advice(spread, moved_m),
                        0, weakest, **stds)
-    return Verdict("needs more poses", f"about {best_m} more pose{'s' if best_m != 1 else ''} with {best_kind} (now {n} poses; the weakest "
+    return Verdict("needs more poses", f"about {best_m} more pose{'s' if best_m != 1 else ''} with {best_kind} "
+                   f"(now {n} poses; the weakest "
                    f"direction is the {weakest}, std {worst:.1f}x the target)", best_m, weakest, **stds)
 
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..dataset import write_image
 from ..camera import CameraIntrinsics, in_image, project_points, undistorted_rays
+from ..dataset import write_image
 from ..kinematics import RobotModel
 from ..transforms import look_at, make_transform, matrix_from_rotvec, transform_points
 from .targets import MarkerSpec, marker_texture

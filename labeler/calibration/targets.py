@@ -173,7 +173,8 @@ class MarkerDetector:
             hits = np.flatnonzero(ids == self.spec.id)
             others = tuple(sorted(int(i) for i in set(ids.tolist()) - {self.spec.id}))
             if hits.size == 0:
-                why = "marker not detected" if not others else f"marker id {self.spec.id} not found (saw ids {list(others)})"
+                why = ("marker not detected" if not others
+                       else f"marker id {self.spec.id} not found (saw ids {list(others)})")
                 return Detection(*empty, why, others)
             if hits.size > 1:
                 return Detection(*empty, f"marker id {self.spec.id} seen {hits.size} times", others)
@@ -182,7 +183,8 @@ class MarkerDetector:
         cc, cids, _, mids = self._charuco.detectBoard(gray)
         if cids is None or len(cids) == 0:
             n = 0 if mids is None else len(mids)
-            return Detection(*empty, "board not detected" if n == 0 else f"board not detected ({n} markers, no corners)")
+            return Detection(*empty,
+                             "board not detected" if n == 0 else f"board not detected ({n} markers, no corners)")
         cids = np.asarray(cids).reshape(-1).astype(int)
         uv = np.asarray(cc, dtype=float).reshape(-1, 2)
         if len(cids) < self.spec.min_corners:
@@ -242,7 +244,8 @@ def write_target_pdf(spec: MarkerSpec, path: str | Path, paper: str = "a4") -> P
     fig = plt.figure(figsize=(pw / 25.4, ph / 25.4))
     left, top = (pw - w_mm) / 2, 25.0
     ax = fig.add_axes([left / pw, 1 - (top + h_mm) / ph, w_mm / pw, h_mm / ph])
-    ax.imshow(image, cmap="gray", vmin=0, vmax=255, interpolation="none", aspect="auto")  # "none": embedded unresampled, placed exactly
+    # "none": embedded unresampled, placed exactly
+    ax.imshow(image, cmap="gray", vmin=0, vmax=255, interpolation="none", aspect="auto")
     ax.set_axis_off()
     fig.text(0.5, 1 - 12 / ph, spec.describe(), ha="center", va="center", fontsize=10)
     fig.text(0.5, 1 - 18 / ph, "print at 100 % (no 'fit to page'); the bar below must measure 50 mm",

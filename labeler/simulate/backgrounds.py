@@ -94,7 +94,8 @@ def image_texture(path: Path, rng: np.random.Generator, size: int = 512) -> np.n
     return cv2.cvtColor(crop, cv2.COLOR_BGR2RGB)
 
 
-def random_texture(rng: np.random.Generator, image_probability: float = 0.35, size: int = 512) -> tuple[str, np.ndarray]:
+def random_texture(rng: np.random.Generator, image_probability: float = 0.35,
+                   size: int = 512) -> tuple[str, np.ndarray]:
     """(description, texture): a package photograph with ``image_probability``, else a procedural texture."""
     images = package_images()
     if images and rng.random() < image_probability:

@@ -172,7 +172,8 @@ def test_make_target_writes_true_size_pdf_and_spec(tmp_path):
             content = zlib.decompress(m.group(1))
         except zlib.error:
             continue
-        for a, b, c, d in re.findall(rb"([-\d.]+)\s+([-\d.]+)\s+([-\d.]+)\s+([-\d.]+)\s+[-\d.]+\s+[-\d.]+\s+cm\s*/I\w+ Do",
+        for a, b, c, d in re.findall(rb"([-\d.]+)\s+([-\d.]+)\s+([-\d.]+)\s+([-\d.]+)\s+"
+                                     rb"[-\d.]+\s+[-\d.]+\s+cm\s*/I\w+ Do",
                                      content):
             sizes.append((abs(float(a)), abs(float(d))))
     assert sizes and np.allclose(sizes[0], 120 / 25.4 * 72, atol=0.01), sizes

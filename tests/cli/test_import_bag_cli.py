@@ -9,8 +9,8 @@ from typer.testing import CliRunner
 
 from armsight.cli.main import app
 from armsight.labeler.session import load_session
-from tests.labeler.test_rosbag import BagSpec, bag_path, write_bag
 from tests.conftest import assert_clean_failure
+from tests.labeler.test_rosbag import BagSpec, bag_path, write_bag
 
 runner = CliRunner()
 

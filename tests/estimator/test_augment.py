@@ -8,10 +8,25 @@ import cv2
 import numpy as np
 import pytest
 
-from armsight.estimator.augment import (NO_PHOTOMETRIC, AugmentConfig, GeometricAugment, OccluderConfig, TrainingSample,
-                                        apply_camera_warp, augment_sample, camera_warp, crop_warp, cutout_occluders,
-                                        feather_alpha, photometric, random_background, replace_background,
-                                        rotated_distortion, training_sample_of, warp_image)
+from armsight.estimator.augment import (
+    NO_PHOTOMETRIC,
+    AugmentConfig,
+    GeometricAugment,
+    OccluderConfig,
+    TrainingSample,
+    apply_camera_warp,
+    augment_sample,
+    camera_warp,
+    crop_warp,
+    cutout_occluders,
+    feather_alpha,
+    photometric,
+    random_background,
+    replace_background,
+    rotated_distortion,
+    training_sample_of,
+    warp_image,
+)
 from armsight.labeler.camera import CameraIntrinsics, in_image, preset, project_points
 
 PINHOLE = CameraIntrinsics(640, 480, 615.0, 615.0, 320.0, 240.0)

@@ -13,14 +13,13 @@ import torch
 from armsight.estimator.checkpoint import load_checkpoint, load_run, save_checkpoint
 from armsight.estimator.data import image_contexts, image_tensor, load_datasets
 from armsight.estimator.evaluate import EvaluateConfig, evaluate_run, evaluation_protocol
+from armsight.estimator.evaluation_report import BASE_BGR, PRED_JOINT_BGR, TRUE_JOINT_BGR, draw_overlay
 from armsight.estimator.metrics import add_auc, keypoint_errors_px
 from armsight.estimator.onnx import INPUT_NAME, OUTPUT_NAMES, export_run, onnx_session
 from armsight.estimator.predict import predict_images
-from armsight.estimator.evaluation_report import BASE_BGR, PRED_JOINT_BGR, TRUE_JOINT_BGR, draw_overlay
+from armsight.estimator.train import train
 from armsight.labeler.camera import CameraIntrinsics, project_points
 from armsight.labeler.dataset import read_dataset
-
-from armsight.estimator.train import train
 
 from .conftest import SIZE, small_config
 from .synthetic import write_synthetic_dataset
@@ -58,7 +57,8 @@ def test_evaluate_writes_every_figure(evaluation):
 def test_evaluated_model_beats_the_training_mean_baseline_with_a_margin(evaluation):
     """The figures above would pass for a model that predicts the mean pose and a nearly empty mask (joint
     median ~22 cm, pixel accuracy ~0.92): the trained run must beat the training-mean baseline, scored on the
-    same images, by a wide margin. Measured (ur5_run on its 30 frames): joint median 1.56 cm vs 22.45 cm, keypoint median
+    same images, by a wide margin. Measured (ur5_run on its 30 frames): joint median 1.56 cm vs 22.45 cm, keypoint
+    median
     2.7 px vs 52.3 px, PCK@10px 0.81 vs 0.29, mask IoU 0.55 vs 0.40, mask pixel accuracy 0.938 vs 0.922 for
     an empty mask (the mean mask's 0.950 is not beaten: that figure is left unasserted)."""
     metrics, report = evaluation

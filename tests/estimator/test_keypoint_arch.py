@@ -16,8 +16,14 @@ from armsight.estimator.keypoint_model import KeypointEstimator, camera_for_inpu
 from armsight.estimator.pipeline import crop_box, full_from_input_px
 from armsight.estimator.predict import frame_number, predict_images
 from armsight.estimator.train import keypoint_augment, model_outputs, train
-from armsight.estimator.transfer import FeatureCache, HeadsOnly, freeze_for_transfer, is_trainable_in_transfer, \
-    trainable_prefixes, transfer_model
+from armsight.estimator.transfer import (
+    FeatureCache,
+    HeadsOnly,
+    freeze_for_transfer,
+    is_trainable_in_transfer,
+    trainable_prefixes,
+    transfer_model,
+)
 from armsight.labeler.camera import CameraIntrinsics, preset, project_points
 from armsight.labeler.errors import InputError
 from armsight.labeler.session import read_joint_readings

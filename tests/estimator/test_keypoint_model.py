@@ -11,10 +11,19 @@ import pytest
 import torch
 
 from armsight.estimator.keypoint_losses import TERMS, heatmap_target_log, keypoint_loss
-from armsight.estimator.keypoint_model import (KeypointNet, KeypointNetConfig, KeypointOutput, backproject,
-                                               camera_for_input, depths_from_output,
-                                               keypoints_3d, log_gamma_from_depth, project,
-                                               relative_depth_from_depths, soft_argmax_2d)
+from armsight.estimator.keypoint_model import (
+    KeypointNet,
+    KeypointNetConfig,
+    KeypointOutput,
+    backproject,
+    camera_for_input,
+    depths_from_output,
+    keypoints_3d,
+    log_gamma_from_depth,
+    project,
+    relative_depth_from_depths,
+    soft_argmax_2d,
+)
 from armsight.labeler.camera import CameraIntrinsics
 
 ROBOTS = {"ur5": (6, 0.85), "iiwa": (7, 0.80)}

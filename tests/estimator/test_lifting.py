@@ -9,15 +9,31 @@ import cv2
 import numpy as np
 import pytest
 
-from armsight.estimator.lifting import (MODE_FIT, MODE_PNP, LiftResult, _FitProblem, _residuals_and_jacobian,
-                                        fit_kinematics, initial_pose_from_points, keypoints_base_m, pnp_with_joints,
-                                        points_from_depths)
+from armsight.estimator.lifting import (
+    MODE_FIT,
+    MODE_PNP,
+    LiftResult,
+    _FitProblem,
+    _residuals_and_jacobian,
+    fit_kinematics,
+    initial_pose_from_points,
+    keypoints_base_m,
+    pnp_with_joints,
+    points_from_depths,
+)
 from armsight.labeler.camera import CameraIntrinsics, in_image, preset, project_points
 from armsight.labeler.errors import InputError
 from armsight.labeler.kinematics import RobotModel
 from armsight.labeler.robots import robot_spec
-from armsight.labeler.transforms import (invert, look_at, make_transform, matrix_from_rotvec, pose_error,
-                                         rotvec_from_matrix, transform_points)
+from armsight.labeler.transforms import (
+    invert,
+    look_at,
+    make_transform,
+    matrix_from_rotvec,
+    pose_error,
+    rotvec_from_matrix,
+    transform_points,
+)
 
 PLAIN = CameraIntrinsics(640, 480, 615.0, 615.0, 320.0, 240.0)
 CAMERAS = {"plain": PLAIN, "kinect": preset("kinect_v2")}    # the Kinect preset has radial distortion

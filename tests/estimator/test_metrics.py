@@ -6,9 +6,22 @@ import numpy as np
 import pytest
 import torch
 
-from armsight.estimator.metrics import (TRAINING_MEAN, Accumulator, Baseline, ImageContext, across_recordings, add_auc,
-                                        bootstrap_median_ci, depth_lateral_errors, distance_bin, keypoint_auc,
-                                        keypoint_errors_px, mask_scores, mean_baseline, pck)
+from armsight.estimator.metrics import (
+    TRAINING_MEAN,
+    Accumulator,
+    Baseline,
+    ImageContext,
+    across_recordings,
+    add_auc,
+    bootstrap_median_ci,
+    depth_lateral_errors,
+    distance_bin,
+    keypoint_auc,
+    keypoint_errors_px,
+    mask_scores,
+    mean_baseline,
+    pck,
+)
 from armsight.labeler.camera import CameraIntrinsics
 
 

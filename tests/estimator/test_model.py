@@ -5,8 +5,13 @@ from __future__ import annotations
 import pytest
 import torch
 
-from armsight.estimator.model import (CPU_INPUT_SIZE, PAPER_INPUT_SIZE, TRAINABLE_IN_TRANSFER, ModelConfig,
-                                     MultiObjectiveNet)
+from armsight.estimator.model import (
+    CPU_INPUT_SIZE,
+    PAPER_INPUT_SIZE,
+    TRAINABLE_IN_TRANSFER,
+    ModelConfig,
+    MultiObjectiveNet,
+)
 
 
 def config(size, robots=("ur3", "ur5", "iiwa")):

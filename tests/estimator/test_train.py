@@ -1,5 +1,6 @@
 """Training: it learns (fits its recording, and beats predicting the training mean on a recording it never saw),
-resumes exactly, trains several robots at once, two gloo processes reach the single-process weights; validation holds out whole
+resumes exactly, trains several robots at once, two gloo processes reach the single-process weights; validation holds
+out whole
 recordings, and the checkpoint keeps the split and the predict-the-training-mean baseline."""
 
 from __future__ import annotations
@@ -11,9 +12,9 @@ import pytest
 import torch
 
 from armsight.estimator.checkpoint import load_checkpoint, load_run
-from armsight.estimator.model import MultiObjectiveNet
 from armsight.estimator.data import ArmDataset, Augment, load_datasets, make_split, split_by_recording, split_indices
 from armsight.estimator.metrics import FRAME_SPLIT, HELD_OUT, Baseline
+from armsight.estimator.model import MultiObjectiveNet
 from armsight.estimator.train import TrainingInterrupted, resolve_device, resume_config, train
 from armsight.labeler.errors import InputError
 

@@ -9,8 +9,8 @@ import torch
 from armsight.estimator.checkpoint import load_run
 from armsight.estimator.data import ArmDataset, collate, load_datasets
 from armsight.estimator.losses import multi_objective_loss
-from armsight.estimator.transfer import FeatureCache, freeze_for_transfer, is_trainable_in_transfer, transfer_model
 from armsight.estimator.train import train
+from armsight.estimator.transfer import FeatureCache, freeze_for_transfer, is_trainable_in_transfer, transfer_model
 from armsight.labeler.errors import InputError
 
 from .conftest import SIZE, small_config

@@ -80,7 +80,8 @@ def test_registry_entries_and_frames():
         model = RobotModel(spec)
         assert model.dof == dof and spec.flange_frame == flange
         fk = model.fk(np.zeros(dof))
-        assert fk.T_base_geometries.shape[1:] == (4, 4) and len(fk.T_base_geometries) == len(model.visual.geometryObjects)
+        assert (fk.T_base_geometries.shape[1:] == (4, 4)
+                and len(fk.T_base_geometries) == len(model.visual.geometryObjects))
     assert robot_spec("ur5").base_frame == "world" and robot_spec("iiwa").base_frame == "lbr_iiwa_link_0"
 
 

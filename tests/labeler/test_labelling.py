@@ -18,7 +18,6 @@ from armsight.labeler.errors import InputError
 from armsight.labeler.labelling import LabelConfig, label_sessions
 from tests.conftest import truth_T_camera_base
 
-
 _CHUNK_LOG = "ARMSIGHT_TEST_CHUNK_LOG"
 _REAL_WORKER = labelling._label_chunk_in_worker
 

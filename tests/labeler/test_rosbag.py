@@ -18,8 +18,14 @@ import pytest
 
 from armsight.labeler.errors import InputError
 from armsight.labeler.robots import robot_spec
-from armsight.labeler.rosbag import (DROP_JOINT_GAP, DROP_JOINT_SPAN, DROP_NO_DEPTH, import_bag, interpolate_joints,
-                                     pair_nearest)
+from armsight.labeler.rosbag import (
+    DROP_JOINT_GAP,
+    DROP_JOINT_SPAN,
+    DROP_NO_DEPTH,
+    import_bag,
+    interpolate_joints,
+    pair_nearest,
+)
 from armsight.labeler.session import load_session, read_depth, read_rgb
 
 W, H = 64, 48

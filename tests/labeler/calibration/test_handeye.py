@@ -16,7 +16,8 @@ def test_every_opencv_method_recovers_both_transforms_without_noise(aruco_scene,
     _, Ts = poses(aruco_scene, 8, seed=11)
     T_cm = np.array([aruco_scene.T_camera_marker(T) for T in Ts])
     est = solve_closed_form(method, Ts, T_cm)
-    for got, true in ((est.T_camera_base, aruco_scene.T_camera_base), (est.T_flange_marker, aruco_scene.T_flange_marker)):
+    for got, true in ((est.T_camera_base, aruco_scene.T_camera_base),
+                      (est.T_flange_marker, aruco_scene.T_flange_marker)):
         dt, dr = pose_error(got, true)
         assert dt < 1e-5 and dr < 1e-5, (method, dt, dr)
 
@@ -37,7 +38,8 @@ def test_pnp_returns_the_marker_pose(charuco_scene, aruco_scene):
     for scene in (aruco_scene, charuco_scene):
         obs = observations(scene, poses(scene, 3, seed=5)[1], 0.0, seed=0)
         for o in obs:
-            dt, dr = pose_error(pnp_pose(scene.spec, o.ids, o.uv_px, scene.camera), scene.T_camera_marker(o.T_base_flange))
+            dt, dr = pose_error(pnp_pose(scene.spec, o.ids, o.uv_px, scene.camera),
+                                scene.T_camera_marker(o.T_base_flange))
             assert dt < 1e-6 and dr < 1e-6
 
 

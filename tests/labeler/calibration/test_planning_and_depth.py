@@ -8,8 +8,8 @@ import numpy as np
 
 from armsight.labeler.calibration.depth_check import check_calibration
 from armsight.labeler.calibration.planning import PlanConfig, plan_poses, select_poses
-from armsight.labeler.calibration.refine import information_matrix
 from armsight.labeler.calibration.quality import Targets, normalized_camera_base_covariance
+from armsight.labeler.calibration.refine import information_matrix
 from armsight.labeler.calibration.synthetic import marker_view_ok, sample_configs
 from armsight.labeler.collision import SelfCollision
 from armsight.labeler.transforms import make_transform, matrix_from_rotvec, pose_error

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from armsight.labeler.calibration.calibrate import CalibrateConfig, calibrate_observations
-from armsight.labeler.calibration.refine import information_matrix
 from armsight.labeler.calibration.quality import readable_covariance
+from armsight.labeler.calibration.refine import information_matrix
 from armsight.labeler.errors import InputError
 from armsight.labeler.transforms import pose_error
 

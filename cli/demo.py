@@ -18,7 +18,7 @@ from pathlib import Path
 
 from armsight.labeler.errors import InputError
 
-from .experiment import PAPER_TABLE_II, RecordingSpec, build_recording, evaluate_summary, fmt_figure, train_run
+from .orchestration import PAPER_TABLE_II, RecordingSpec, build_recording, evaluate_summary, fmt_figure, train_run
 from .shipped_model import BASE_MODEL
 
 DEMO_MARK = ".armsight-demo"   # the demo's own output folders carry this file

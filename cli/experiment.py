@@ -30,28 +30,11 @@ import numpy as np
 from armsight.labeler.dataset import atomic_file
 from armsight.labeler.errors import InputError
 
+from .orchestration import PAPER_TABLE_II, RecordingSpec, build_recording, fmt_figure, subset_datasets, write_json  # noqa: F401
 from .shipped_model import SEEN_CAMERAS, UNSEEN_CAMERA, CorpusSpec, ShipConfig
 from .stages import is_current, mark_stage, stage_key, stage_record
 
 UR_ROBOTS = ("ur3", "ur5", "ur10")
-
-
-@dataclass(frozen=True)
-class RecordingSpec:
-    """One simulated recording of the experiment."""
-
-    name: str
-    robot: str
-    frames: int
-    seed: int
-    split: str          # "train" or "test" (test scenes share no camera placement or room with train)
-    camera: str | None = None   # a camera preset (calibration_data/cameras); None: the Kinect v2
-
-
-def write_json(path: Path, data) -> None:
-    """A JSON file written atomically (labeler.dataset.atomic_file): a crash never leaves half of one."""
-    with atomic_file(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=1, default=str) + "\n")
 
 
 def experiment_recordings(scale: str = "paper") -> list[RecordingSpec]:
@@ -69,53 +52,6 @@ def experiment_recordings(scale: str = "paper") -> list[RecordingSpec]:
     specs += [RecordingSpec(f"iiwa_train_{k:02d}", "iiwa", ii_f, 2000 + k, "train") for k in range(ii_n)]
     specs += [RecordingSpec(f"iiwa_test_{k}", "iiwa", ii_tf, 6000 + k, "test") for k in range(ii_tn)]
     return specs
-
-
-def build_recording(spec: RecordingSpec, root: Path, workers: int = 2, capture_frames: int | None = None,
-                    progress=None) -> dict:
-    """Simulate, calibrate from the capture, label with that calibration; returns the recording's record."""
-    from armsight.labeler.calibration.calibrate import calibrate_capture
-    from armsight.labeler.calibration.result import load_calibration, save_calibration
-    from armsight.labeler.camera import preset
-    from armsight.labeler.labelling import LabelConfig, label_sessions
-    from armsight.labeler.simulate.recorder import SimulateConfig, simulate_session
-    from armsight.labeler.transforms import pose_error
-    from armsight.labeler.truth import compare_to_truth
-
-    rec = root / "recordings" / spec.name
-    dataset = root / "datasets" / spec.name
-    label_config = LabelConfig(workers=workers)
-    # each stage keyed by what went into it: a changed spec re-simulates, and so re-calibrates and re-labels
-    keys = {"simulate": stage_key({"stage": "simulate", **asdict(spec), "capture_frames": capture_frames})}
-    keys["calibrate"] = stage_key({"stage": "calibrate", "recording": keys["simulate"]})
-    keys["label"] = stage_key({"stage": "label", "calibration": keys["calibrate"],
-                               **{k: v for k, v in asdict(label_config).items() if k != "workers"}})
-    seconds = {}
-    t = time.perf_counter()
-    if not is_current(rec, keys["simulate"]):
-        simulate_session(SimulateConfig(spec.robot, spec.frames, spec.seed, workers=workers,
-                                        capture_frames=capture_frames,
-                                        camera=preset(spec.camera) if spec.camera else None),
-                         rec, overwrite=True, progress=progress)
-        mark_stage(rec, keys["simulate"], asdict(spec))
-    seconds["simulate"] = time.perf_counter() - t
-    t = time.perf_counter()
-    if not is_current(rec / "calibration.json", keys["calibrate"]):
-        save_calibration(rec / "calibration.json", calibrate_capture(rec / "calibration_capture").calibration)
-        mark_stage(rec / "calibration.json", keys["calibrate"], {"capture": str(rec / "calibration_capture")})
-    calib = load_calibration(rec / "calibration.json")
-    seconds["calibrate"] = time.perf_counter() - t
-    t = time.perf_counter()
-    if not is_current(dataset, keys["label"]):
-        label_sessions([rec / "session"], [calib.T_camera_base], dataset, label_config, overwrite=True)
-        mark_stage(dataset, keys["label"], {"recording": str(rec)})
-    seconds["label"] = time.perf_counter() - t
-    truth = json.loads((rec / "truth.json").read_text())
-    t_err, r_err = pose_error(calib.T_camera_base, np.array(truth["T_camera_base"]))
-    return {**asdict(spec), "calibration_error_mm": t_err * 1000, "calibration_error_deg": r_err,
-            "calibration_verdict": calib.extra.get("verdict"),
-            "calibration_std_mm": calib.extra.get("std_translation_mm"),
-            "labels_vs_truth": compare_to_truth(dataset, rec / "truth.json"), "seconds": seconds}
 
 
 def build_data(root: Path, scale: str = "paper", workers: int = 2, progress=None) -> dict:
@@ -136,86 +72,6 @@ def datasets_of(root: Path, robots: tuple[str, ...], split: str, scale: str = "p
     """Dataset folders of the given robots and split."""
     return [Path(root) / "datasets" / s.name for s in experiment_recordings(scale)
             if s.robot in robots and s.split == split]
-
-
-# ---------------------------------------------------------------- training and evaluation runs
-
-PAPER_TABLE_II = {  # Miseikis et al., Table II: full training on UR, transfer to the iiwa
-    "full": {"mask_pixel_accuracy": 0.98, "type_accuracy": 0.983, "joint_error_median_cm": 2.46,
-             "base_error_median_cm": 2.13, "forward_ms": 13.5},
-    "transfer": {"mask_pixel_accuracy": 0.973, "type_accuracy": None, "joint_error_median_cm": 2.87,
-                 "base_error_median_cm": 2.02, "forward_ms": 13.5},
-}
-
-
-def subset_datasets(sources: list[Path], count: int | None, out: Path, seed: int = 0) -> list[Path]:
-    """``count`` samples drawn (seeded) from the datasets ``sources``, as dataset folders under ``out`` that
-    share the sources' images (symlinked folders, a subset of samples.jsonl); all of them for None."""
-    rng = np.random.default_rng(seed)
-    rows = [(i, line) for i, src in enumerate(sources)
-            for line in (Path(src) / "samples.jsonl").read_text().splitlines() if line.strip()]
-    keep = sorted(rng.choice(len(rows), size=min(count, len(rows)), replace=False)) if count else range(len(rows))
-    by_source: dict[int, list[str]] = {}
-    for k in keep:
-        by_source.setdefault(rows[k][0], []).append(rows[k][1])
-    folders = []
-    for i, lines in sorted(by_source.items()):
-        src, dst = Path(sources[i]).resolve(), out / Path(sources[i]).name
-        dst.mkdir(parents=True, exist_ok=True)
-        meta = json.loads((src / "dataset.json").read_text())
-        meta["count"] = len(lines)
-        meta["subset_of"] = str(src)
-        (dst / "dataset.json").write_text(json.dumps(meta, indent=1) + "\n")
-        (dst / "samples.jsonl").write_text("\n".join(lines) + "\n")
-        for sub in ("rgb", "depth", "mask"):
-            if (src / sub).exists() and not (dst / sub).exists():
-                (dst / sub).symlink_to(src / sub, target_is_directory=True)
-        folders.append(dst)
-    return folders
-
-
-def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = None, transfer: bool = False,
-              feature_cache: bool = True, input_size: tuple[int, int] | None = (128, 106), seed: int = 0,
-              val_split: str = "recording",
-              progress=None, arch: str = "m18") -> dict:
-    """One training run (the paper's network unless ``arch`` says otherwise: this is its reproduction);
-    returns its final log row plus wall time, the split and its protocol. ``input_size`` None: the arch's."""
-    from armsight.estimator.train import TrainConfig, train
-
-    w, h = input_size or (None, None)
-    config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), epochs=epochs, arch=arch,
-                         input_width=w, input_height=h, seed=seed, val_split=val_split,
-                         base_run=str(base) if base else None, transfer=transfer, feature_cache=feature_cache)
-    t = time.perf_counter()
-    result = train(config, overwrite=True, progress=progress)
-    return {**result.log[-1], "wall_s": time.perf_counter() - t, "epochs": epochs,
-            "val_split": result.meta.get("val_split"), "val_protocol": result.meta.get("val_protocol"),
-            "val_baseline": result.meta.get("val_baseline")}
-
-
-SUMMARY_KEYS = ("images", "mask_iou", "mask_pixel_accuracy", "empty_mask_pixel_accuracy", "type_accuracy",
-                "joint_error_median_cm", "joint_error_mean_cm", "joint_error_per_joint", "add_auc_0_10cm",
-                "add_auc_0_100mm", "base_error_median_cm", "keypoint_error_median_px", "pck_10px",
-                "forward_ms_per_image", "protocol", "across_recordings", "per_recording", "by_camera_model",
-                "with_joint_readings", "pipeline", "arch")
-
-
-def evaluate_summary(run: Path, datasets: list[Path], report: Path, overlays: int = 12) -> dict:
-    """The evaluation's main figures, its protocol, the figures across recordings and the baseline's."""
-    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
-    from armsight.estimator.metrics import FIGURES
-
-    m = evaluate_run(EvaluateConfig(run=str(run), datasets=[str(d) for d in datasets], report=str(report),
-                                    overlays=overlays, timing_repeats=10), overwrite=True)
-    out = {k: m[k] for k in SUMMARY_KEYS if k in m}
-    out["baseline"] = {k: m["baseline"][k] for k in ("source", *FIGURES) if k in m["baseline"]}
-    return out
-
-
-def fmt_figure(v, pct: bool = False) -> str:
-    if v is None or (isinstance(v, float) and not np.isfinite(v)):
-        return "-"
-    return f"{100 * v:.1f} %" if pct else f"{v:.2f}"
 
 
 PAPER_PROTOCOL = "paper's protocol: frames of the training recordings (not held-out)"

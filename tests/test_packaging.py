@@ -102,7 +102,10 @@ def test_no_import_cycle_between_modules():
     graph = {name: {t for t in imports_of(name, path, set(modules), top_level_only=True)
                     if t in modules and t != name}
              for name, path in modules.items()}
-    assert "armsight.cli.experiment" in graph["armsight.cli.demo"]   # the graph sees relative imports
+    # the graph sees relative imports: demo and experiment share cli/orchestration.py, neither imports the other
+    assert "armsight.cli.orchestration" in graph["armsight.cli.demo"]
+    assert "armsight.cli.orchestration" in graph["armsight.cli.experiment"]
+    assert "armsight.cli.experiment" not in graph["armsight.cli.demo"]
     state, cycles = {}, []
 
     def visit(node, stack):

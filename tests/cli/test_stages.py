@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from armsight.cli.experiment import RecordingSpec, build_recording
+from armsight.cli.orchestration import RecordingSpec, build_recording
 from armsight.cli.stages import is_current, mark_stage, record_path, stage_key, stage_record
 
 

@@ -324,7 +324,9 @@ def plot_fig5c(rows: list[dict], path: Path) -> None:
             line, = ax.plot(x, [s["median"] for _, s in keep], style, label=mode)
             ax.fill_between(x, [s["min"] for _, s in keep], [s["max"] for _, s in keep], alpha=0.2,
                             color=line.get_color())
+        counts = sorted({r["samples"] for r in rows})
         ax.set_xscale("log"), ax.set_xlabel("iiwa samples"), ax.set_title(title, fontsize=10)
+        ax.set_xticks(counts, [str(n) for n in counts]), ax.minorticks_off()
         ax.grid(alpha=0.3), ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

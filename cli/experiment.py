@@ -163,8 +163,7 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
     keys = {name: make_corpus_stage(spec, root / "corpus" / name, workers)
             for name, spec in (("iiwa_train", sweep.train), ("iiwa_test", sweep.test_seen),
                                ("iiwa_test_d455", sweep.test_unseen))}
-    total = len(json.loads((root / "corpus" / "iiwa_train" / "dataset.json").read_text()).get("sessions", {})) \
-        and sum(1 for line in (root / "corpus" / "iiwa_train" / "samples.jsonl").read_text().splitlines() if line)
+    total = sum(1 for line in (root / "corpus" / "iiwa_train" / "samples.jsonl").read_text().splitlines() if line)
     rows = []
     for count in sweep.counts:
         n = min(count, total)

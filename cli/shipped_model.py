@@ -46,7 +46,7 @@ class ShipConfig:
     train: CorpusSpec = field(default_factory=lambda: CorpusSpec(600, 0, SEEN_CAMERAS))
     test_seen: CorpusSpec = field(default_factory=lambda: CorpusSpec(30, 1, SEEN_CAMERAS))
     test_unseen: CorpusSpec = field(default_factory=lambda: CorpusSpec(15, 2, (UNSEEN_CAMERA,)))
-    epochs: int = 12
+    epochs: int = 30
     batch_size: int = 16
     width: int = 16
     seed: int = 0

@@ -35,7 +35,7 @@ class KeypointLossWeights:
     points_3d: float = 1.0         # mean Euclidean distance (m)
     visibility: float = 0.1        # BCE of the in-frame logit
     mask: float = 1.0
-    type: float = 0.3
+    type: float = 1.0              # CE; the predicted type's reach scales every depth, so it matters
 
 
 def _masked_mean(per_keypoint: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:

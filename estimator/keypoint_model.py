@@ -40,6 +40,7 @@ from armsight.labeler.camera import CameraIntrinsics
 DEPTH_REF_PX = 100.0
 _PAD_MULTIPLE = 16  # the trunk's coarsest stride
 _STRIDES = (2, 4, 8)
+POOLS = ("robot", "image")
 
 
 @dataclass
@@ -55,8 +56,13 @@ class KeypointNetConfig:
     width: int = 16                        # channels of the first layer; later layers are multiples
     norm: str = "group"                    # "group" (per image, as estimator/model.py) or "batch"
     arch: str = "keypoint"                 # the checkpoint's architecture tag (estimator/model.py: "m18")
+    pool: str = "robot"                    # global head input: "robot" (mask-weighted decoder features and the
+                                           # robot's apparent area beside the image mean) or "image" (the mean
+                                           # of the coarsest features only: checkpoints before 2026-12-16)
 
     def __post_init__(self) -> None:
+        if self.pool not in POOLS:
+            raise ValueError(f"pool {self.pool!r} is not one of {POOLS}")
         if self.stride not in _STRIDES:
             raise ValueError(f"stride {self.stride} is not one of {_STRIDES}")
         if self.norm not in ("group", "batch"):
@@ -99,6 +105,8 @@ class KeypointNetConfig:
 
     @classmethod
     def from_json(cls, data: dict) -> "KeypointNetConfig":
+        """The config of ``to_json``; one saved before ``pool`` existed is the "image" pool it was made with."""
+        data = {"pool": "image", **data}
         return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})
 
 
@@ -247,6 +255,17 @@ class _Up(nn.Module):
         return self.conv(up + self.lateral(skip))
 
 
+def robot_pool(features: torch.Tensor, mask_logits: torch.Tensor, stride: int
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+    """((B, C) mean of (B, C, h, w) ``features`` weighted by the (B, 1, h, w) mask's probability, (B, 1) log
+    of the mask's area in thousands of input pixels). The mask enters detached: the global terms must not
+    bend the segmentation towards what helps them."""
+    weight = torch.sigmoid(mask_logits.detach())
+    area = weight.sum(dim=(2, 3))                                         # (B, 1) heatmap cells
+    pooled = (features * weight).sum(dim=(2, 3)) / (area + 1e-3)
+    return pooled, torch.log(area * stride**2 / 1000.0 + 1e-2)
+
+
 class KeypointNet(nn.Module):
     """Fully convolutional encoder-decoder; input (B, 3, H, W) RGB in 0..1 at the config's input size."""
 
@@ -264,8 +283,12 @@ class KeypointNet(nn.Module):
         self.heatmap_head = nn.Conv2d(d, k, 1)
         self.depth_head = nn.Conv2d(d, k, 1)
         self.mask_head = nn.Conv2d(d, 1, 1)
-        # global head: robot type, root depth term, per-keypoint visibility
-        self.global_head = nn.Sequential(nn.Linear(chans[3], 64), nn.ReLU(inplace=True),
+        # global head: robot type, root depth term, per-keypoint visibility. The robot fills a small part of
+        # the image: a mean over all of it drowns what tells a UR3 from a UR10 (link proportions) and how far
+        # it is (its apparent size), so the "robot" pool adds the decoder features weighted by the predicted
+        # mask and the log of the mask's area.
+        n_global = chans[3] + (d + 1 if config.pool == "robot" else 0)
+        self.global_head = nn.Sequential(nn.Linear(n_global, 64), nn.ReLU(inplace=True),
                                          nn.Linear(64, len(config.robots) + 1 + k))
 
     def features(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -295,8 +318,11 @@ class KeypointNet(nn.Module):
         keypoints_px, confidence = soft_argmax_2d(heatmap_logits, cfg.stride)
         relative = integral_readout(self.depth_head(y), heatmap_logits)
         relative = torch.cat([torch.zeros_like(relative[:, :1]), relative[:, 1:]], dim=1)  # base: 0
-        mask = F.interpolate(self.mask_head(y), scale_factor=float(cfg.stride), mode="bilinear",
+        mask_coarse = self.mask_head(y)
+        mask = F.interpolate(mask_coarse, scale_factor=float(cfg.stride), mode="bilinear",
                              align_corners=False)[:, 0, :height, :width]
+        if cfg.pool == "robot":
+            pooled = torch.cat([pooled, *robot_pool(y, mask_coarse, cfg.stride)], dim=1)
         g = self.global_head(pooled)
         n_types = len(cfg.robots)
         return KeypointOutput(heatmap_logits, keypoints_px, confidence, g[:, n_types + 1:], mask,

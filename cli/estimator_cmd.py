@@ -264,6 +264,9 @@ def predict_cmd(
     readings: Readings = typer.Option(Readings.rigid, help="with --joints: rigid (FK at the readings placed on the "
                                                           "network's 3D keypoints; default) or pnp (RANSAC PnP of "
                                                           "its 2D keypoints against FK)"),
+    robot: Optional[str] = typer.Option(None, help="keypoint arch: the robot in the images when known (as with "
+                                                   "--joints): its size sets the depths instead of the predicted "
+                                                   "type's"),
     refine: bool = typer.Option(True, help="keypoint arch: second stage on a full-resolution crop of the robot"),
     fit: bool = typer.Option(True, help="keypoint arch, images without readings: fit joint angles and pose to the "
                                         "keypoints (also gives the joint angles)"),
@@ -287,7 +290,7 @@ def predict_cmd(
         task = bar.add_task("predicting", total=None)
         records = predict_images(run, images, out, cam, overwrite=overwrite, device=device, warn=_warn,
                                  progress=lambda d, t: bar.update(task, completed=d, total=t), joints=joints,
-                                 refine=refine, fit=fit, readings=readings.value)
+                                 refine=refine, fit=fit, readings=readings.value, robot=robot)
     for r in records:
         mode = f", {r['mode']}" if "mode" in r else ""
         out_console.print(f"{Path(r['image']).name}: {r['robot']} ({r['type_probabilities'][r['robot']]:.2f}), "

@@ -215,7 +215,8 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
     """The keypoint arch's whole pipeline (pipeline.py) on every image at its full resolution: the network
     after its stages (``network``), the kinematic fit without readings (``kinematic_fit``) and, where the
     sample has joint readings, FK(q) placed on the network's 3D keypoints (``with_joint_readings``, the
-    default of predict --joints) and by RANSAC PnP of its 2D keypoints (``with_joint_readings_pnp``); each
+    default of predict --joints) and by RANSAC PnP of its 2D keypoints (``with_joint_readings_pnp``), the
+    robot then known (readings come from one: its size sets the depths, ``pipeline.as_robot``); each
     pooled and across
     recordings, with the modes that produced them and the time per image. Mask and type scores are the
     network's (stage 1, as in the main figures)."""
@@ -223,7 +224,7 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
 
     from .lifting import points_from_depths
     from .metrics import score_image
-    from .pipeline import lift, network_keypoints
+    from .pipeline import as_robot, lift, network_keypoints
 
     robots = model.config.robots
     by_index = {s.index: s for s in acc.scores}
@@ -244,10 +245,12 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
         t2 = time.perf_counter()
         variants.append(("kinematic_fit", lift(net, cam, None, fit=True), t1 - t0 + time.perf_counter() - t2))
         dof = len(s.joints_camera_m)
-        if s.q and len(s.q) == dof and net.dof == dof:
+        # joint readings come from a known robot: its size and kinematics, not the predicted type's
+        known = as_robot(net, s.robot, model.config) if s.robot in robots else net
+        if s.q and len(s.q) == dof and known.dof == dof:
             for key, how in (("with_joint_readings", "rigid"), ("with_joint_readings_pnp", "pnp")):
                 t3 = time.perf_counter()
-                variants.append((key, lift(net, cam, np.asarray(s.q, float), readings=how),
+                variants.append((key, lift(known, cam, np.asarray(s.q, float), readings=how),
                                  t1 - t0 + time.perf_counter() - t3))
         first = by_index[i]
         for key, est, seconds in variants:

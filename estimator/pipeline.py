@@ -20,7 +20,7 @@ Pixels are full-frame pixels of the image as given (OpenCV convention); 3D is th
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -32,7 +32,13 @@ from armsight.labeler.robots import registry_names, robot_spec
 from armsight.labeler.transforms import transform_points
 
 from .augment import crop_warp, warp_image, warp_points_px
-from .keypoint_model import KeypointEstimator, KeypointOutput, camera_for_input, depths_from_output
+from .keypoint_model import (
+    KeypointEstimator,
+    KeypointNetConfig,
+    KeypointOutput,
+    camera_for_input,
+    depths_from_output,
+)
 from .lifting import (  # noqa: F401 (modes re-exported)
     MODE_FIT,
     MODE_PNP,
@@ -191,11 +197,27 @@ class NetworkKeypoints:
         return self.used.keypoints_px[:n], depths, self.used.in_frame[:n]
 
 
+def as_robot(net: NetworkKeypoints, robot: str, config: KeypointNetConfig) -> NetworkKeypoints:
+    """The network's answer for an image known to show ``robot`` (one of the model's robots; joint readings
+    come from a known robot). Every depth is linear in the robot's size (``depths_from_output``), so the
+    predicted type's depths are rescaled by the ratio of the two reaches instead of running the network again."""
+    if robot not in config.robots:
+        raise ValueError(f"robot {robot!r} is not one of the model's robots {config.robots}")
+    if robot == net.robot:
+        return net
+    ratio = config.reach_m[robot] / config.reach_m[net.robot]
+    first = replace(net.first, depths_m=net.first.depths_m * ratio)
+    used = first if net.used is net.first else replace(net.used, depths_m=net.used.depths_m * ratio)
+    note = f"the robot is given as {robot} (predicted {net.robot}): depths scaled by {ratio:.3f}"
+    return replace(net, robot=robot, dof=config.dof(robot), first=first, used=used, notes=[*net.notes, note])
+
+
 def network_keypoints(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIntrinsics,
-                      refine: bool = True) -> NetworkKeypoints:
-    """Stage 1 and, with ``refine``, stage 2 on one image."""
+                      refine: bool = True, robot: str | None = None) -> NetworkKeypoints:
+    """Stage 1 and, with ``refine``, stage 2 on one image; ``robot``: the robot known to be in the image
+    (its size sets the depths, ``as_robot``), else the predicted type's."""
     first = stage_whole(model, image_rgb, camera)
-    robot = model.config.robots[int(first.type_probabilities.argmax())]
+    predicted = model.config.robots[int(first.type_probabilities.argmax())]
     used, stages, notes = first, 1, []
     if refine:
         second = stage_crop(model, image_rgb, camera, first)
@@ -203,7 +225,9 @@ def network_keypoints(model: KeypointEstimator, image_rgb: np.ndarray, camera: C
             used, stages = second, 2
         else:
             notes.append("no robot found for the crop stage: whole-image keypoints kept")
-    return NetworkKeypoints(list(model.config.robots), robot, model.config.dof(robot), first, used, stages, notes)
+    net = NetworkKeypoints(list(model.config.robots), predicted, model.config.dof(predicted), first, used, stages,
+                           notes)
+    return net if robot is None else as_robot(net, robot, model.config)
 
 
 def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None = None, fit: bool = True,
@@ -232,7 +256,7 @@ def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None =
             est.notes.append(f"'{robot}' is not a registry robot: no kinematic lifting")
         return est
     if q is not None and np.size(q) != dof:
-        est.notes.append(f"the joint readings have {np.size(q)} values, the predicted {robot} has {dof} joints: "
+        est.notes.append(f"the joint readings have {np.size(q)} values, the {robot} has {dof} joints: "
                          "readings not used")
         q = None
     if q is not None and readings == "rigid":
@@ -268,7 +292,9 @@ def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None =
 
 
 def estimate(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIntrinsics, q: np.ndarray | None = None,
-             refine: bool = True, fit: bool = True, readings: str = "rigid") -> Estimate:
+             refine: bool = True, fit: bool = True, readings: str = "rigid", robot: str | None = None) -> Estimate:
     """The whole pipeline on one RGB image (uint8, H x W x 3) taken with ``camera`` (intrinsics of that
-    image's size). ``q``: joint readings of the predicted robot (radians, registry order), if logged."""
-    return lift(network_keypoints(model, image_rgb, camera, refine), camera, q, fit, readings)
+    image's size). ``q``: joint readings (radians, registry order), if logged, of ``robot`` when given (the
+    robot known to be in the image: its size and kinematics replace the predicted type's), else of the
+    predicted robot."""
+    return lift(network_keypoints(model, image_rgb, camera, refine, robot), camera, q, fit, readings)

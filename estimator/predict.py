@@ -91,11 +91,12 @@ def camera_for_image(camera: CameraIntrinsics, size: tuple[int, int], warn_once,
 def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera: CameraIntrinsics | None = None,
                    overwrite: bool = False, device: str = "auto", warn=None, progress=None,
                    joints: str | Path | None = None, refine: bool = True, fit: bool = True,
-                   readings: str = "rigid") -> list[dict]:
+                   readings: str = "rigid", robot: str | None = None) -> list[dict]:
     """Run the model on every image; writes ``out`` atomically and returns the per-image records.
     ``joints``: a joints.csv of readings; ``refine``: the crop stage; ``fit``: the kinematic fit where an
-    image has no readings; ``readings``: how readings place the robot, "rigid" or "pnp" (pipeline.lift)
-    (keypoint arch)."""
+    image has no readings; ``readings``: how readings place the robot, "rigid" or "pnp" (pipeline.lift);
+    ``robot``: the robot known to be in the images (its size sets the depths, its kinematics the lifting;
+    default: the predicted type) (keypoint arch)."""
     warn_once = WarnOnce(warn)
     out = Path(out)
     if out.exists() and not overwrite:
@@ -105,10 +106,13 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
     images = list_images(inputs)
     camera = camera or CameraIntrinsics.from_json(meta["camera"])
     if getattr(model, "arch", "m18") == "keypoint":
+        if robot is not None and robot not in model.config.robots:
+            raise InputError(f"robot '{robot}' is not one of the model's robots {model.config.robots}", path=run)
         return _predict_keypoint(model, meta, images, out, camera, overwrite, warn_once, progress, joints, refine,
-                                 fit, readings)
-    if joints is not None:
-        raise InputError("--joints needs a keypoint-arch run (this run is the paper's m18 network)", path=run)
+                                 fit, readings, robot)
+    for given, flag in ((joints, "--joints"), (robot, "--robot")):
+        if given is not None:
+            raise InputError(f"{flag} needs a keypoint-arch run (this run is the paper's m18 network)", path=run)
     cfg = model.config
     size = (cfg.input_width, cfg.input_height)
     records = []
@@ -150,7 +154,8 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
 
 
 def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: CameraIntrinsics, overwrite: bool,
-                      warn_once, progress, joints, refine: bool, fit: bool, readings_lift: str) -> list[dict]:
+                      warn_once, progress, joints, refine: bool, fit: bool, readings_lift: str,
+                      robot: str | None = None) -> list[dict]:
     from armsight.labeler.session import joints_csv_columns, read_joint_readings
 
     from .pipeline import MODE_PNP, MODE_READINGS, estimate
@@ -174,7 +179,7 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
             notes = []
             if joints is not None and q is None:
                 notes.append(f"no joint readings for frame {frame} in {joints.name}: image only")
-            est = estimate(model, rgb, cam, q, refine=refine, fit=fit, readings=readings_lift)
+            est = estimate(model, rgb, cam, q, refine=refine, fit=fit, readings=readings_lift, robot=robot)
             if q is not None and est.mode not in (MODE_PNP, MODE_READINGS):
                 q = None                     # the readings were not used (see the notes)
             notes += est.notes

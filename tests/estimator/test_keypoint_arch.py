@@ -245,3 +245,38 @@ def test_predict_with_joint_readings_lifts_by_pnp(ur5_keypoint_run, sim_ur5_data
     pnp = predict_images(ur5_keypoint_run.run_dir, images[:2], tmp_path / "pnp", joints=tmp_path / "joints.csv",
                          readings="pnp")
     assert {r["mode"] for r in pnp} <= {"pnp+joints", "network", "kinematic fit"}
+
+
+def test_a_known_robot_rescales_every_depth_by_the_reach_ratio():
+    from armsight.estimator.keypoint_model import KeypointNetConfig
+    from armsight.estimator.pipeline import as_robot, network_keypoints
+
+    torch.manual_seed(0)
+    cfg = KeypointNetConfig(["ur5", "iiwa"], {"ur5": [f"j{i}" for i in range(6)], "iiwa": [f"j{i}" for i in range(7)]},
+                            {"ur5": 0.85, "iiwa": 0.5}, 96, 80, width=8)
+    model = KeypointEstimator(cfg).eval()
+    camera = CameraIntrinsics(192, 160, 200.0, 200.0, 95.5, 79.5)
+    image = (np.random.default_rng(0).uniform(0, 255, (160, 192, 3))).astype(np.uint8)
+    net = network_keypoints(model, image, camera, refine=True)
+    other = "iiwa" if net.robot == "ur5" else "ur5"
+    known = network_keypoints(model, image, camera, refine=True, robot=other)
+    ratio = cfg.reach_m[other] / cfg.reach_m[net.robot]
+    assert known.robot == other and known.dof == cfg.dof(other)
+    assert np.allclose(known.used.depths_m, net.used.depths_m * ratio)
+    assert np.allclose(known.first.depths_m, net.first.depths_m * ratio)
+    assert np.allclose(known.used.keypoints_px, net.used.keypoints_px)      # the pixels are the network's
+    assert any("given as" in n for n in known.notes)
+    assert as_robot(net, net.robot, cfg) is net
+    with pytest.raises(ValueError, match="ur10"):
+        as_robot(net, "ur10", cfg)
+
+
+def test_predict_refuses_a_robot_the_model_does_not_know(ur5_keypoint_run, sim_ur5_dataset, tmp_path):
+    session = next(p for p in (sim_ur5_dataset.parent / "ur5").iterdir() if (p / "joints.csv").is_file())
+    images = sorted((session / "rgb").glob("*.png"))[:1]
+    with pytest.raises(InputError, match="iiwa"):
+        predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "out", robot="iiwa")
+    assert not (tmp_path / "out").exists()
+    given = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "given", robot="ur5", fit=False)
+    plain = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "plain", fit=False)
+    assert np.allclose(given[0]["joints_camera_m"], plain[0]["joints_camera_m"])

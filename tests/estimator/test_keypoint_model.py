@@ -22,6 +22,7 @@ from armsight.estimator.keypoint_model import (
     log_gamma_from_depth,
     project,
     relative_depth_from_depths,
+    robot_pool,
     soft_argmax_2d,
 )
 from armsight.labeler.camera import CameraIntrinsics
@@ -177,6 +178,38 @@ def test_forward_shapes_with_padded_robots(size):
     K = K_matrix(180.0, 180.0, size[0] / 2, size[1] / 2, torch.float32).expand(2, 3, 3)
     points = keypoints_3d(out, K, cfg.reach_of_types(torch.tensor([0, 1])))
     assert points.shape == (2, 8, 3) and torch.isfinite(points).all()
+
+
+def test_robot_pool_reads_the_masked_region_and_its_area():
+    torch.manual_seed(0)
+    features = torch.rand(2, 5, 12, 16)
+    mask_logits = torch.full((2, 1, 12, 16), -30.0)
+    mask_logits[:, :, 3:7, 4:12] = 30.0                              # 4 x 8 cells
+    pooled, log_area = robot_pool(features, mask_logits, stride=4)
+    assert torch.allclose(pooled, features[:, :, 3:7, 4:12].mean(dim=(2, 3)), atol=1e-4)
+    assert torch.allclose(log_area, torch.log(torch.tensor(32 * 16 / 1000.0 + 1e-2)).expand(2, 1), atol=1e-4)
+    outside = features.clone()
+    outside[:, :, :3] = 100.0                                         # what lies outside the robot is ignored
+    assert torch.allclose(robot_pool(outside, mask_logits, 4)[0], pooled, atol=1e-4)
+
+
+def test_global_terms_do_not_train_the_mask():
+    torch.manual_seed(0)
+    model = KeypointNet(config((64, 53))).train()
+    out = model(torch.rand(2, 3, 53, 64))
+    (out.type_logits.sum() + out.log_gamma.sum()).backward()
+    assert model.mask_head.weight.grad is None or torch.all(model.mask_head.weight.grad == 0)
+    assert model.global_head[0].weight.grad.abs().sum() > 0
+
+
+def test_a_config_saved_before_the_robot_pool_loads_as_the_image_pool():
+    old = {k: v for k, v in config((64, 53)).to_json().items() if k != "pool"}
+    cfg = KeypointNetConfig.from_json(old)
+    assert cfg.pool == "image"
+    assert KeypointNet(cfg).global_head[0].in_features == 8 * cfg.width
+    assert KeypointNetConfig.from_json(config((64, 53)).to_json()).pool == "robot"
+    with pytest.raises(ValueError, match="pool"):
+        config((64, 53), pool="max")
 
 
 def test_batch_items_are_independent():

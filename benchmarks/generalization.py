@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import time
 from pathlib import Path
 
@@ -62,29 +61,15 @@ def corpus(root: Path, name: str, placements: int, seed: int, cameras: tuple[str
 
 def subset(corpus_folder: Path, n: int, root: Path) -> Path:
     """The first ``n`` recordings (sorted session names) of a corpus as a dataset folder (links to its images)."""
-    meta = json.loads((corpus_folder / "dataset.json").read_text())
-    sessions = sorted(meta["sessions"])
+    from armsight.labeler.dataset import recordings_subset
+
+    sessions = sorted(json.loads((corpus_folder / "dataset.json").read_text())["sessions"])
     if n >= len(sessions):
         return corpus_folder
-    keep = set(sessions[:n])
     folder = root / "subsets" / f"{corpus_folder.name}_{n}"
     if (folder / "samples.jsonl").is_file():
         return folder
-    tmp = folder.with_name(folder.name + ".tmp")
-    tmp.mkdir(parents=True, exist_ok=True)
-    lines = [line for line in (corpus_folder / "samples.jsonl").read_text().splitlines()
-             if line.strip() and json.loads(line)["id"].split("/")[0] in keep]
-    meta["sessions"] = {k: v for k, v in meta["sessions"].items() if k in keep}
-    if isinstance(meta.get("cameras"), dict):
-        meta["cameras"] = {k: v for k, v in meta["cameras"].items() if k in keep}
-    meta["subset_of"] = str(corpus_folder.resolve())
-    (tmp / "dataset.json").write_text(json.dumps(meta, indent=1) + "\n")
-    (tmp / "samples.jsonl").write_text("\n".join(lines) + "\n")
-    for sub in ("rgb", "mask"):
-        if not (tmp / sub).exists():
-            os.symlink((corpus_folder / sub).resolve(), tmp / sub)
-    os.replace(tmp, folder)
-    return folder
+    return recordings_subset(corpus_folder, folder, set(sessions[:n]))
 
 
 def epochs_for(n: int, n_max: int, epochs: int, max_epochs: int) -> int:

@@ -96,7 +96,9 @@ PAPER_TABLE_II = {  # Miseikis et al., Table II: full training on UR, transfer t
 
 def subset_datasets(sources: list[Path], count: int | None, out: Path, seed: int = 0) -> list[Path]:
     """``count`` samples drawn (seeded) from the datasets ``sources``, as dataset folders under ``out`` that
-    share the sources' images (symlinked folders, a subset of samples.jsonl); all of them for None."""
+    share the sources' images (``labeler.dataset.write_subset``); all of them for None."""
+    from armsight.labeler.dataset import write_subset
+
     rng = np.random.default_rng(seed)
     rows = [(i, line) for i, src in enumerate(sources)
             for line in (Path(src) / "samples.jsonl").read_text().splitlines() if line.strip()]
@@ -104,20 +106,7 @@ def subset_datasets(sources: list[Path], count: int | None, out: Path, seed: int
     by_source: dict[int, list[str]] = {}
     for k in keep:
         by_source.setdefault(rows[k][0], []).append(rows[k][1])
-    folders = []
-    for i, lines in sorted(by_source.items()):
-        src, dst = Path(sources[i]).resolve(), out / Path(sources[i]).name
-        dst.mkdir(parents=True, exist_ok=True)
-        meta = json.loads((src / "dataset.json").read_text())
-        meta["count"] = len(lines)
-        meta["subset_of"] = str(src)
-        (dst / "dataset.json").write_text(json.dumps(meta, indent=1) + "\n")
-        (dst / "samples.jsonl").write_text("\n".join(lines) + "\n")
-        for sub in ("rgb", "depth", "mask"):
-            if (src / sub).exists() and not (dst / sub).exists():
-                (dst / sub).symlink_to(src / sub, target_is_directory=True)
-        folders.append(dst)
-    return folders
+    return [write_subset(sources[i], out / Path(sources[i]).name, lines) for i, lines in sorted(by_source.items())]
 
 
 def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = None, transfer: bool = False,

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from armsight.labeler.dataset import atomic_file, atomic_folder
+from armsight.labeler.dataset import atomic_file, recordings_subset
 
 from .stages import is_current, mark_stage, stage_key, stage_record
 
@@ -149,21 +149,7 @@ def training_recordings_subset(corpus: Path, run: Path, folder: Path, recordings
     """The first ``recordings`` of the run's training recordings of ``corpus`` as a dataset folder (a subset of
     samples.jsonl; images linked): frames the model trained on, for the paper's protocol."""
     meta = json.loads((run / "config.json").read_text())["meta"]
-    keep = set(sorted(meta["train_sessions"])[:recordings])
-    data = json.loads((corpus / "dataset.json").read_text())
-    lines = [line for line in (corpus / "samples.jsonl").read_text().splitlines()
-             if line.strip() and json.loads(line)["id"].split("/")[0] in keep]
-    data["sessions"] = {k: v for k, v in data.get("sessions", {}).items() if k in keep}
-    if isinstance(data.get("cameras"), dict):
-        data["cameras"] = {k: v for k, v in data["cameras"].items() if k in keep}
-    data["subset_of"] = str(corpus.resolve())
-    with atomic_folder(folder, overwrite=True) as tmp:
-        (tmp / "dataset.json").write_text(json.dumps(data, indent=1) + "\n")
-        (tmp / "samples.jsonl").write_text("\n".join(lines) + "\n")
-        for sub in ("rgb", "mask", "depth"):
-            if (corpus / sub).exists():
-                (tmp / sub).symlink_to((corpus / sub).resolve(), target_is_directory=True)
-    return folder
+    return recordings_subset(corpus, folder, set(sorted(meta["train_sessions"])[:recordings]))
 
 
 def ship_base_model(run: Path, dest: Path | None = None, card: dict | None = None) -> Path:

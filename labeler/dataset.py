@@ -228,3 +228,39 @@ def write_dataset_files(folder: Path, meta: dict, samples: list[Sample]) -> None
     with open(folder / "samples.jsonl", "w") as fh:
         for s in samples:
             fh.write(json.dumps(s.to_json(), allow_nan=False) + "\n")
+
+
+IMAGE_FOLDERS = ("rgb", "mask", "depth")
+
+
+def sample_session(line: str) -> str:
+    """The recording (session) of one samples.jsonl line: its id's first part."""
+    return json.loads(line)["id"].split("/")[0]
+
+
+def write_subset(source: str | Path, folder: str | Path, lines: list[str]) -> Path:
+    """A dataset folder of some of ``source``'s samples (its samples.jsonl ``lines``) that shares its images
+    (linked folders), written atomically (replacing ``folder``). dataset.json keeps the sessions and cameras
+    of the kept samples and says what it is a subset of."""
+    source = Path(source).resolve()
+    meta = json.loads((source / "dataset.json").read_text())
+    keep = {sample_session(line) for line in lines}
+    for key in ("sessions", "cameras"):
+        if isinstance(meta.get(key), dict):
+            meta[key] = {k: v for k, v in meta[key].items() if k in keep}
+    meta["count"] = len(lines)
+    meta["subset_of"] = str(source)
+    with atomic_folder(folder, overwrite=True) as tmp:
+        (tmp / "dataset.json").write_text(json.dumps(meta, indent=1) + "\n")
+        (tmp / "samples.jsonl").write_text("".join(line + "\n" for line in lines))
+        for sub in IMAGE_FOLDERS:
+            if (source / sub).exists():
+                (tmp / sub).symlink_to(source / sub, target_is_directory=True)
+    return Path(folder)
+
+
+def recordings_subset(source: str | Path, folder: str | Path, sessions: set[str]) -> Path:
+    """``write_subset`` of the samples of the recordings ``sessions``."""
+    lines = [line for line in (Path(source) / "samples.jsonl").read_text().splitlines()
+             if line.strip() and sample_session(line) in sessions]
+    return write_subset(source, folder, lines)

@@ -18,7 +18,15 @@ from pathlib import Path
 
 from armsight.labeler.errors import InputError
 
-from .orchestration import PAPER_TABLE_II, RecordingSpec, build_recording, evaluate_summary, fmt_figure, train_run
+from .orchestration import (
+    PAPER_TABLE_II,
+    READINGS_GOAL_CM,
+    RecordingSpec,
+    build_recording,
+    evaluate_summary,
+    fmt_figure,
+    train_run,
+)
 from .shipped_model import BASE_MODEL
 
 DEMO_MARK = ".armsight-demo"   # the demo's own output folders carry this file
@@ -221,6 +229,16 @@ def report_lines(report: dict) -> list[str]:
     lines.append("Against the paper's transfer (held-out): " + "; ".join(
         f"{name} {v:.2f} cm vs {g:.2f} cm ({'met' if v <= g else f'{v / g:.1f}x the paper'})"
         for name, v, g in goals if v is not None) + ".")
+    readings = across(m.get("with_joint_readings"), "joint_error_median_cm")
+    if readings is not None:
+        verdict = "met" if readings <= READINGS_GOAL_CM else f"{readings / READINGS_GOAL_CM:.1f}x the goal"
+        lines.append(f"With joint readings: joint median {readings:.2f} cm against the goal of "
+                     f"{READINGS_GOAL_CM:.1f} cm ({verdict}).")
+    base_baseline = (row.get("val_baseline") or {}).get("base_error_median_cm")
+    if base_baseline is not None and base_baseline < 0.5:
+        lines.append(f"On the paper's protocol the base never moves (one recording, one fixed camera), so the "
+                     f"training mean predicts it exactly (baseline {base_baseline:.2f} cm): that protocol cannot "
+                     "measure base estimation; the held-out columns can.")
     card = report.get("shipped_model")
     if card:
         seen = card.get("held_out", {}).get("seen", {})

@@ -30,7 +30,15 @@ import numpy as np
 from armsight.labeler.dataset import atomic_file
 from armsight.labeler.errors import InputError
 
-from .orchestration import PAPER_TABLE_II, RecordingSpec, build_recording, fmt_figure, subset_datasets, write_json  # noqa: F401
+from .orchestration import (  # noqa: F401
+    GOALS,
+    PAPER_TABLE_II,
+    RecordingSpec,
+    build_recording,
+    fmt_figure,
+    subset_datasets,
+    write_json,
+)
 from .shipped_model import SEEN_CAMERAS, UNSEEN_CAMERA, CorpusSpec, ShipConfig
 from .stages import is_current, mark_stage, stage_key, stage_record
 
@@ -217,10 +225,6 @@ def _cell(entry: dict | None, pct: bool = False, baseline=None) -> str:
         text += f" (mean {fmt_figure(baseline, pct)})"
     return text
 
-
-GOALS = (("UR joint median, held-out (cm)", 2.46), ("iiwa transfer joint median, held-out (cm)", 2.87),
-         ("mask IoU, held-out", 0.90), ("robot type, held-out", 0.99), ("base median, held-out (cm)", 2.0),
-         ("joint median with joint readings, held-out (cm)", 1.0))
 
 ROWS = (("mask_iou", "mask IoU", True), ("mask_pixel_accuracy", "mask accuracy", True),
         ("type_accuracy", "robot type", True), ("joint_error_median_cm", "joint median (cm)", False),

@@ -93,6 +93,12 @@ PAPER_TABLE_II = {  # Miseikis et al., Table II: full training on UR, transfer t
                  "base_error_median_cm": 2.02, "forward_ms": 13.5},
 }
 
+# issue 12's goals (held-out protocol): the experiment's report and the demo say how far each is missed
+GOALS = (("UR joint median, held-out (cm)", 2.46), ("iiwa transfer joint median, held-out (cm)", 2.87),
+         ("mask IoU, held-out", 0.90), ("robot type, held-out", 0.99), ("base median, held-out (cm)", 2.0),
+         ("joint median with joint readings, held-out (cm)", 1.0))
+READINGS_GOAL_CM = GOALS[5][1]
+
 
 def subset_datasets(sources: list[Path], count: int | None, out: Path, seed: int = 0) -> list[Path]:
     """``count`` samples drawn (seeded) from the datasets ``sources``, as dataset folders under ``out`` that

@@ -40,6 +40,8 @@ def test_reduced_demo_end_to_end(tmp_path):
     text = (out / "report.md").read_text()
     assert "\"held-out\" columns: held-out recordings" in text and "predict-the-training-mean" in text
     assert "paper's protocol" in text and "with joint readings" in text
+    readings = m["with_joint_readings"]["across_recordings"]["model"]["joint_error_median_cm"]["median"]
+    assert f"With joint readings: joint median {readings:.2f} cm against the goal of 1.0 cm" in text
     # the second held-out recording has the camera model the transfer data lacks
     assert {r["camera"] for r in report["calibration"].values()} == {"kinect_v2", "realsense_d455"}
     cameras = {r["recording"].split("/")[0]: r["camera_model"] for r in m["per_recording"]}

@@ -174,7 +174,8 @@ class _Probe:
 def place_camera(rng: np.random.Generator, model: RobotModel, camera: CameraIntrinsics, q: np.ndarray,
                  config: SimulateConfig, probe: _Probe) -> tuple[np.ndarray, dict]:
     """``T_base_camera`` whose distance makes the robot cover a coverage drawn from ``config.coverage``
-    (measured on collision-mesh renders of a few frames), within ``config.distance_m``."""
+    (measured on collision-mesh renders of a few frames with the camera looking at it), within
+    ``config.distance_m``; an off-centre camera is then turned away by a yaw, at that distance."""
     reach = sc.robot_reach_m(model)
     target_cov = rng.uniform(*config.coverage)
     azimuth = rng.uniform(-np.pi, np.pi)
@@ -185,23 +186,25 @@ def place_camera(rng: np.random.Generator, model: RobotModel, camera: CameraIntr
     direction = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
                           np.sin(elevation)])
 
-    def pose(d: float) -> np.ndarray:
+    def pose(d: float, turn: float) -> np.ndarray:
         eye = direction * d
         eye[2] = max(eye[2], 0.25)
         T = look_at(eye, look)
-        return T @ make_transform(matrix_from_rpy([0.0, yaw, 0.0]), np.zeros(3))
+        return T @ make_transform(matrix_from_rpy([0.0, turn, 0.0]), np.zeros(3))
 
     sample = q[np.linspace(0, len(q) - 1, min(len(q), 6)).astype(int)]
     d = 2.0
     for _ in range(3):
-        T_camera_base = invert(pose(d))
+        # the coverage the robot would have centred: measured off centre, the part out of frame would read as
+        # "too small" and pull the camera closer, pushing more of the robot out of frame
+        T_camera_base = invert(pose(d, 0.0))
         measured = float(np.mean([probe.coverage(T_camera_base, qi) for qi in sample]))
         # whole millimetres: a one-pixel difference in the coverage render must not move the camera
         d_new = round(float(np.clip(d * np.sqrt(max(measured, 1e-4) / target_cov), *config.distance_m)), 3)
         if abs(d_new - d) < 0.01:
             break
         d = d_new
-    T = pose(d)
+    T = pose(d, yaw)
     return T, {"distance_m": float(np.linalg.norm(T[:3, 3])), "height_m": float(T[2, 3]),
                "target_coverage": float(target_cov), "off_centre": bool(off)}
 

@@ -213,3 +213,26 @@ def test_self_collision_check(ur5_model):
     assert checker.collides(folded) and checker.colliding_pairs(folded)
     iiwa = RobotModel(robot_spec("iiwa"))
     assert not SelfCollision(iiwa).collides(np.zeros(7))
+
+
+def test_an_off_centre_camera_keeps_the_distance_of_the_centred_one(ur5_model):
+    # the distance is set by the coverage the robot would have centred; turning the camera away afterwards
+    # must not move it (measured off centre, the part out of frame reads as too small a robot)
+    from armsight.labeler.simulate.recorder import SimulateConfig, _Probe, place_camera
+
+    camera = preset("kinect_v2").scaled(0.25)
+    probe = _Probe(ur5_model, camera, None, None)
+    q = np.zeros((6, 6))
+    q[:, 1] = -np.linspace(0.3, 1.2, 6)
+    for seed in range(1, 6):
+        poses = {}
+        for p in (0.0, 1.0):
+            config = SimulateConfig(off_centre_probability=p, camera=camera, distance_m=(0.3, 5.0),
+                                    coverage=(0.2, 0.3))
+            poses[p] = place_camera(np.random.default_rng(seed), ur5_model, camera, q, config, probe)
+        (T_centred, centred), (T_off, off) = poses[0.0], poses[1.0]
+        assert off["off_centre"] and not centred["off_centre"]
+        assert off["distance_m"] == pytest.approx(centred["distance_m"], abs=1e-9), seed
+        np.testing.assert_allclose(T_off[:3, 3], T_centred[:3, 3], atol=1e-9)
+        turn = np.degrees(np.arccos(np.clip(T_off[:3, 2] @ T_centred[:3, 2], -1, 1)))
+        assert 15 < turn < 40                      # turned by the off-centre yaw, 0.22-0.32 of width / fx

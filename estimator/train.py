@@ -479,6 +479,8 @@ def init_outputs(config: TrainConfig, built: BuiltModel, dataset: ArmDataset, tr
     if config.arch == "keypoint":
         if built.base_state is None or config.transfer:
             model.net.init_log_gamma(mean_log_gamma(dataset, train_idx))
+        if config.transfer and built.base_config is not None:
+            init_new_types(model, built.base_config.robots, dataset, train_idx)
         return
     joints_mean, base_mean = target_means(dataset, train_idx)
     if built.base_state is None:
@@ -833,6 +835,40 @@ def robot_sizes_m(data: LoadedData) -> dict[str, float]:
                                                          - np.asarray(it.sample.base_camera_m), axis=1)))
                              for it in data.items if it.sample.robot == robot)
     return out
+
+
+NEW_TYPE_MARGIN = 2.0   # logits: a new robot's class starts ~e^2 times as likely as the likeliest base robot
+
+
+@torch.no_grad()
+def init_new_types(model: KeypointEstimator, base_robots: list[str], dataset: ArmDataset, indices: list[int],
+                   margin: float = NEW_TYPE_MARGIN, max_images: int = 64) -> dict[str, float]:
+    """Start each robot the transfer adds with a type bias that makes it lead the base robots by ``margin``
+    (median over up to ``max_images`` of its training images); returns the shift per robot.
+
+    The base robots' rows are confident on any arm (the robot pool reads an arm well), and the predicted
+    type's reach scales every depth: left to Adam's ~lr-per-step bias updates, a short transfer kept
+    predicting a UR on iiwa images (12 % type, depths scaled by the UR's reach). The data decides the start,
+    as ``init_log_gamma`` does for the root depth."""
+    cfg = model.config
+    base = [cfg.robots.index(r) for r in base_robots if r in cfg.robots]
+    device = next(model.parameters()).device
+    shifts = {}
+    was_training = model.training
+    model.eval()
+    for robot in (r for r in cfg.robots if r not in base_robots):
+        rows = [i for i in indices if dataset.items[i].sample.robot == robot]
+        rows = rows[:: max(1, len(rows) // max_images)][:max_images]
+        if not base or not rows:
+            continue
+        images = torch.stack([torch.from_numpy(dataset.load(i)[0].astype(np.float32) / 255.0).permute(2, 0, 1)
+                              for i in rows]).to(device)
+        logits = model.raw(images).type_logits
+        k = cfg.robots.index(robot)
+        shifts[robot] = float((logits[:, base].max(1).values - logits[:, k]).median()) + margin
+        model.net.global_head[-1].bias[k] += shifts[robot]
+    model.train(was_training)
+    return shifts
 
 
 def mean_log_gamma(dataset: ArmDataset, indices: list[int]) -> float:

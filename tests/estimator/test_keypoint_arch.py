@@ -105,6 +105,31 @@ def test_transfer_of_the_keypoint_arch_adds_keypoints_and_trains_only_the_heads(
     assert result.meta["arch"] == "keypoint" and "feature cache" in " ".join(result.notes)
 
 
+def test_a_transferred_robot_starts_as_the_likeliest_type_on_its_images(ur5_keypoint_run, synthetic_iiwa):
+    from armsight.estimator.train import NEW_TYPE_MARGIN, init_new_types
+
+    base, _ = load_run(ur5_keypoint_run.run_dir)
+    model = transfer_model(base, {"iiwa": [f"j{i}" for i in range(7)]}, reach_m={"iiwa": 1.2})
+    data = load_datasets([synthetic_iiwa])
+    ds = ArmDataset(data.items, model.config.robots, 7, (96, 80), reach_m=model.config.reach_m)
+    indices = list(range(len(ds)))
+    images = torch.stack([ds[i]["image"] for i in indices])
+
+    def gap():
+        with torch.no_grad():
+            logits = model.eval().raw(images).type_logits
+        return logits[:, 1] - logits[:, 0]                                  # iiwa minus ur5
+
+    before = gap()
+    shifts = init_new_types(model, ["ur5"], ds, indices)
+    after = gap()
+    assert set(shifts) == {"iiwa"}
+    assert torch.allclose(after - before, torch.tensor(shifts["iiwa"]), atol=1e-5)   # one bias moved
+    assert float(after.median()) == pytest.approx(NEW_TYPE_MARGIN, abs=0.01)
+    assert (after > 0).float().mean() >= 0.5
+    assert init_new_types(model, ["ur5", "iiwa"], ds, indices) == {}      # nothing new: nothing moves
+
+
 def test_cached_and_uncached_keypoint_transfer_give_the_same_loss(ur5_keypoint_run, synthetic_iiwa, tmp_path):
     from armsight.estimator.keypoint_losses import keypoint_loss
 

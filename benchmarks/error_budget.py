@@ -1,0 +1,106 @@
+"""Where a keypoint model's 3D joint error comes from: the network's stage-1 outputs on a labelled dataset,
+with one term at a time replaced by the truth.
+
+    .venv/bin/python benchmarks/error_budget.py RUN_OR_CHECKPOINT DATASET [--json FILE]
+    .venv/bin/python benchmarks/error_budget.py calibration_data/models/base_ur.pt out/ship/corpus/ur_test
+
+The joint error is ``keypoints_3d``'s: each keypoint back-projected along its predicted pixel ray to the depth
+z_base(log gamma, reach) + relative depth x reach. Rows: the network as it is (the predicted type's reach);
+the true type's reach; the true root depth; the true 2D keypoints; the true relative depths. Each is the
+median over images of the per-image median joint error (cm), so a row far below the first names the term
+that costs the most. Also: 2D error (input px, in-frame keypoints), root depth error (ratio), relative depth
+error (cm) and the type confusion. Figures are per image, pooled over recordings (not evaluate's
+across-recordings medians).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def error_budget(run: str | Path, dataset: str | Path, batch_size: int = 32) -> dict:
+    from armsight.estimator.checkpoint import load_run
+    from armsight.estimator.data import ArmDataset, collate, load_datasets
+    from armsight.estimator.keypoint_model import backproject, depths_from_output, log_gamma_from_depth
+
+    model, _ = load_run(run)
+    cfg = model.config
+    if getattr(model, "arch", "m18") != "keypoint":
+        raise SystemExit(f"{run}: the error budget is for keypoint-arch runs")
+    data = load_datasets([dataset])
+    ds = ArmDataset(data.items, cfg.robots, cfg.n_joints, (cfg.input_width, cfg.input_height), reach_m=cfg.reach_m)
+    loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, collate_fn=collate)
+    rows: dict[str, list[float]] = {k: [] for k in ("network", "true type", "true root depth", "true 2D",
+                                                    "true relative depths")}
+    px, depth_ratio, relative_cm, types, predicted = [], [], [], [], []
+    with torch.no_grad():
+        for b in loader:
+            out = model.raw(b["image"])
+            K, truth = b["K_input"], b["points_camera_m"]
+            fx, fy = K[:, 0, 0], K[:, 1, 1]
+            present = b["keypoint_present"].bool()
+            pred_type = out.type_logits.argmax(1)
+            reach_pred, reach = cfg.reach_of_types(pred_type), b["reach_m"]
+            z_true = truth[..., 2]
+            variants = {
+                "network": backproject(out.keypoints_px, depths_from_output(out, fx, fy, reach_pred), K),
+                "true type": backproject(out.keypoints_px, depths_from_output(out, fx, fy, reach), K),
+                "true root depth": backproject(out.keypoints_px, z_true[:, :1] + out.relative_depth * reach[:, None],
+                                               K),
+                "true 2D": backproject(b["keypoints_px"], depths_from_output(out, fx, fy, reach), K),
+                "true relative depths": backproject(
+                    out.keypoints_px, depths_from_output(out, fx, fy, reach)[:, :1] + z_true - z_true[:, :1], K),
+            }
+            for name, points in variants.items():
+                err = (points - truth).norm(dim=-1)
+                for e, p in zip(err, present):
+                    rows[name].append(float(e[1:][p[1:]].median()))       # the joints (the base is row 0)
+            valid = present & (b["keypoint_valid"] > 0)
+            px += (out.keypoints_px - b["keypoints_px"]).norm(dim=-1)[valid].tolist()
+            depth_ratio += torch.exp((out.log_gamma - log_gamma_from_depth(z_true[:, 0], fx, fy, reach)).abs()).tolist()
+            rel_true = (z_true - z_true[:, :1]) / reach[:, None]
+            rel_err = ((out.relative_depth - rel_true) * reach[:, None]).abs()
+            relative_cm += (100 * rel_err[:, 1:][present[:, 1:]]).tolist()
+            types += b["type"].tolist()
+            predicted += pred_type.tolist()
+    n = len(cfg.robots)
+    confusion = np.zeros((n, n), int)
+    np.add.at(confusion, (np.array(types), np.array(predicted)), 1)
+    return {"run": str(run), "dataset": str(dataset), "images": len(ds),
+            "joint_median_cm": {k: 100 * float(np.median(v)) for k, v in rows.items()},
+            "keypoint_2d_median_px": float(np.median(px)), "keypoint_2d_p90_px": float(np.percentile(px, 90)),
+            "root_depth_error_ratio_median": float(np.median(depth_ratio)),
+            "relative_depth_error_median_cm": float(np.median(relative_cm)),
+            "type_accuracy": float(np.mean(np.array(types) == np.array(predicted))),
+            "type_confusion": {"robots": cfg.robots, "rows_true_cols_predicted": confusion.tolist()}}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run")
+    parser.add_argument("dataset")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    torch.set_num_threads(2)
+    result = error_budget(args.run, args.dataset)
+    print(f"{result['images']} images of {result['dataset']}, model {result['run']}")
+    base = result["joint_median_cm"]["network"]
+    for name, value in result["joint_median_cm"].items():
+        print(f"  joint median, {name:<22} {value:6.2f} cm  ({value / base:.2f}x the network's)")
+    print(f"  2D keypoints: median {result['keypoint_2d_median_px']:.2f} px, p90 {result['keypoint_2d_p90_px']:.1f} px "
+          "(input image)")
+    print(f"  root depth: median error ratio {result['root_depth_error_ratio_median']:.3f}")
+    print(f"  relative depths: median error {result['relative_depth_error_median_cm']:.2f} cm")
+    print(f"  type accuracy {100 * result['type_accuracy']:.1f} %; confusion (rows true, cols predicted, "
+          f"{result['type_confusion']['robots']}): {result['type_confusion']['rows_true_cols_predicted']}")
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -50,6 +50,7 @@ from .data import (
     WarnOnce,
     baseline_from_items,
     collate,
+    image_tensor,
     load_datasets,
     make_split,
     same_recording,
@@ -861,8 +862,7 @@ def init_new_types(model: KeypointEstimator, base_robots: list[str], dataset: Ar
         rows = rows[:: max(1, len(rows) // max_images)][:max_images]
         if not base or not rows:
             continue
-        images = torch.stack([torch.from_numpy(dataset.load(i)[0].astype(np.float32) / 255.0).permute(2, 0, 1)
-                              for i in rows]).to(device)
+        images = torch.stack([image_tensor(dataset.load(i)[0], dataset.size) for i in rows]).to(device)
         logits = model.raw(images).type_logits
         k = cfg.robots.index(robot)
         shifts[robot] = float((logits[:, base].max(1).values - logits[:, k]).median()) + margin

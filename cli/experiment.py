@@ -107,6 +107,10 @@ class SweepConfig:
 
 SWEEP_SCALES = {
     "paper": SweepConfig(),
+    # the paper's range of counts at the same compute per run (about 3600 samples shown, at least 2 epochs):
+    # about an hour on the 2-core CPU, where "paper" takes about 4 h
+    "medium": SweepConfig(train=CorpusSpec(180, 10, SEEN_CAMERAS, family="iiwa"), counts=(25, 100, 312, 1000, 1800),
+                          presentations=3600, min_epochs=2),
     "small": SweepConfig(train=CorpusSpec(60, 10, SEEN_CAMERAS, family="iiwa"), counts=(25, 100, 312),
                          presentations=3600),
     "tiny": SweepConfig(train=CorpusSpec(8, 10, SEEN_CAMERAS, frames=4, max_side_px=160, family="iiwa"),

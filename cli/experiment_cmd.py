@@ -20,6 +20,13 @@ class Scale(str, Enum):
     tiny = "tiny"
 
 
+class SweepScale(str, Enum):
+    paper = "paper"
+    medium = "medium"
+    small = "small"
+    tiny = "tiny"
+
+
 ROOT = typer.Option(Path("out/experiment"), "--root", help="experiment folder")
 SCALE = typer.Option(Scale.paper, help="paper (about the paper's sample counts), small (a quick look), tiny (tests)")
 WORKERS = typer.Option(2, help="rendering processes")
@@ -65,7 +72,11 @@ def base_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
 
 @experiment_app.command("transfer")
 @handles_input_errors
-def transfer_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
+def transfer_cmd(root: Path = ROOT,
+                 scale: SweepScale = typer.Option(SweepScale.paper, help="paper (25 ... 1800 samples, 7200 shown "
+                                                  "per run), medium (25 ... 1800, 3600 shown per run), small "
+                                                  "(25 ... 312), tiny (tests)"),
+                 workers: int = WORKERS,
                  base: Optional[Path] = typer.Option(None, help="base run or checkpoint (default: the shipped model)")
                  ) -> None:
     """Transfer to the iiwa for each sample count and seed (and from scratch); evaluate on held-out corpora."""

@@ -513,14 +513,15 @@ def photometric(image: np.ndarray, rng: np.random.Generator, config: Photometric
         hsv = cv2.cvtColor(x, cv2.COLOR_RGB2HSV)                 # float: H in degrees 0..360
         hsv[..., 0] = np.mod(hsv[..., 0] + hue, 360.0)
         x = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
-    x = np.clip(x, 0.0, 1.0) ** float(np.exp(rng.uniform(*np.log(c.gamma_range))))
+    x = cv2.pow(np.clip(x, 0.0, 1.0).astype(np.float32), float(np.exp(rng.uniform(*np.log(c.gamma_range)))))
     if rng.random() < c.blur_probability:
         x = cv2.GaussianBlur(x, (0, 0), float(rng.uniform(*c.blur_sigma_px_range)))
     if rng.random() < c.noise_probability:
         std = rng.uniform(0.0, c.noise_std_max)
-        read = rng.normal(0.0, std / 2, x.shape)
-        shot = rng.normal(0.0, 1.0, x.shape) * np.sqrt(np.clip(x, 0.0, 1.0)) * std / 2
-        x = x + (read + shot).astype(np.float32)
+        # read noise (std/2) plus shot noise (std/2 * sqrt(x)): one Gaussian of their summed variance,
+        # drawn in float32 (a float64 draw per component was most of a training step's augmentation)
+        sigma = np.sqrt(1.0 + np.clip(x, 0.0, 1.0)) * np.float32(std / 2)
+        x = x + rng.standard_normal(x.shape, dtype=np.float32) * sigma
     out = np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
     if rng.random() < c.jpeg_probability:
         out = jpeg_round_trip(out, int(rng.integers(c.jpeg_quality_range[0], c.jpeg_quality_range[1] + 1)))

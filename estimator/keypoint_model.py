@@ -390,5 +390,13 @@ class KeypointEstimator(nn.Module):
         points = self.lift(out, K_input, distortion)
         return out.mask_logits, points[:, 1:], points[:, 0], out.type_logits
 
+    def robot_mask_logits(self, out: KeypointOutput) -> torch.Tensor:
+        """(B, H, W) mask logits of raw outputs with the components off the predicted type's skeleton
+        dropped (robot_mask.py; evaluation and inference: numpy, not traceable, no gradient)."""
+        from .robot_mask import robot_mask_logits
+
+        n = torch.tensor([1 + self.config.dof(r) for r in self.config.robots])[out.type_logits.argmax(1).cpu()]
+        return robot_mask_logits(out.mask_logits, out.keypoints_px, torch.sigmoid(out.visibility_logits), n)
+
     def forward(self, image: torch.Tensor, K_input: torch.Tensor, distortion: torch.Tensor | None = None):
         return self.outputs_of(self.net(image), K_input, distortion)

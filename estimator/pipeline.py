@@ -1,7 +1,8 @@
 """The keypoint arch's inference pipeline for one image: whole-image stage, crop stage, kinematic lifting.
 
 1. **Stage 1** runs the network on the whole image resized to the input size (the paper's 256x212) with
-   that image's intrinsics (``keypoint_model.camera_for_input``).
+   that image's intrinsics (``keypoint_model.camera_for_input``). Its mask keeps the components the
+   predicted skeleton runs through (``robot_mask.py``).
 2. **Stage 2** (``refine``) crops the full-resolution frame around stage 1's robot (its mask and keypoints,
    padded by ``CROP_MARGIN`` and given the input's aspect ratio), resizes the crop to the input size with
    the intrinsics that crop has (``augment.crop_warp``: an exact new pinhole camera) and runs the same
@@ -148,7 +149,8 @@ def stage_whole(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraI
     small = cv2.resize(image_rgb, size, interpolation=cv2.INTER_AREA) if (w, h) != size else image_rgb
     out, depths, probs = _run(model, small, camera_for_input(camera, size), None)
     kp = full_from_input_px(out.keypoints_px[0].cpu().numpy(), (w, h), size)
-    mask = torch.sigmoid(out.mask_logits[0]).cpu().numpy()
+    # the components the predicted skeleton runs through (robot_mask.py): a wall or a second robot drops out
+    mask = torch.sigmoid(model.robot_mask_logits(out)[0]).cpu().numpy()
     mask_full = cv2.resize(mask, (w, h), interpolation=cv2.INTER_LINEAR) if (w, h) != size else mask
     return StageOutput(kp, depths, torch.sigmoid(out.visibility_logits[0]).cpu().numpy(), mask_full, probs)
 

@@ -235,10 +235,13 @@ def validate(model: MultiObjectiveNet, batches, robots: list[str], weights: Loss
 def model_outputs(model: nn.Module, inputs: tuple, targets: dict):
     """The common outputs (mask logits, joints (B, J, 3) m, base (B, 3) m, type logits) of either arch,
     from images (``inputs`` = (image,)) or from a transfer feature cache (the heads' inputs); the keypoint
-    arch back-projects with the batch's ``K_input`` and ``distortion``."""
+    arch back-projects with the batch's ``K_input`` and ``distortion`` and keeps the mask components its
+    skeleton runs through (``KeypointEstimator.robot_mask_logits``: validation and evaluation score the mask
+    the pipeline gives)."""
     if isinstance(model, KeypointEstimator):
         raw = model.raw(inputs[0]) if len(inputs) == 1 else model.heads(*inputs)
-        return model.outputs_of(raw, targets["K_input"], targets.get("distortion"))
+        _, joints, base, types = model.outputs_of(raw, targets["K_input"], targets.get("distortion"))
+        return model.robot_mask_logits(raw), joints, base, types
     return model(*inputs) if len(inputs) == 1 else model.heads(*inputs)
 
 

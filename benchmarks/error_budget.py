@@ -24,17 +24,12 @@ import torch
 
 
 def error_budget(run: str | Path, dataset: str | Path, batch_size: int = 32) -> dict:
-    from armsight.estimator.checkpoint import load_run
-    from armsight.estimator.data import ArmDataset, collate, load_datasets
+    from keypoint_batches import keypoint_batches
+
     from armsight.estimator.keypoint_model import backproject, depths_from_output, log_gamma_from_depth
 
-    model, _ = load_run(run)
-    cfg = model.config
-    if getattr(model, "arch", "m18") != "keypoint":
-        raise SystemExit(f"{run}: the error budget is for keypoint-arch runs")
-    data = load_datasets([dataset])
-    ds = ArmDataset(data.items, cfg.robots, cfg.n_joints, (cfg.input_width, cfg.input_height), reach_m=cfg.reach_m)
-    loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, collate_fn=collate)
+    model, loader = keypoint_batches(run, dataset, batch_size, "the error budget")
+    cfg, ds = model.config, loader.dataset
     rows: dict[str, list[float]] = {k: [] for k in ("network", "true type", "true root depth", "true 2D",
                                                     "true relative depths")}
     px, depth_ratio, relative_cm, types, predicted = [], [], [], [], []

@@ -20,17 +20,11 @@ import torch
 
 
 def mask_components(run: str | Path, dataset: str | Path, batch_size: int = 16) -> dict:
-    from armsight.estimator.checkpoint import load_run
-    from armsight.estimator.data import ArmDataset, collate, load_datasets
+    from keypoint_batches import keypoint_batches
+
     from armsight.estimator.metrics import mask_iou_accuracy
 
-    model, _ = load_run(run)
-    cfg = model.config
-    if getattr(model, "arch", "m18") != "keypoint":
-        raise SystemExit(f"{run}: the skeleton step is the keypoint arch's")
-    data = load_datasets([dataset])
-    ds = ArmDataset(data.items, cfg.robots, cfg.n_joints, (cfg.input_width, cfg.input_height), reach_m=cfg.reach_m)
-    loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, collate_fn=collate)
+    model, loader = keypoint_batches(run, dataset, batch_size, "the skeleton mask step")
     iou = {"raw": [], "kept": []}
     accuracy = {"raw": [], "kept": []}
     changed = []
@@ -46,7 +40,7 @@ def mask_components(run: str | Path, dataset: str | Path, batch_size: int = 16) 
                     accuracy[name].append(a)
             changed += [bool(np.any(r != k)) for r, k in zip(masks["raw"], masks["kept"])]
     raw, kept = np.array(iou["raw"]), np.array(iou["kept"])
-    return {"run": str(run), "dataset": str(dataset), "images": len(ds),
+    return {"run": str(run), "dataset": str(dataset), "images": len(loader.dataset),
             **{f"mask_iou_{k}": {"median": float(np.median(v)), "mean": float(np.mean(v))} for k, v in iou.items()},
             **{f"mask_accuracy_{k}": {"median": float(np.median(v)), "mean": float(np.mean(v))}
                for k, v in accuracy.items()},

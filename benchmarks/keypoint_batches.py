@@ -1,0 +1,22 @@
+"""Shared by the keypoint-arch benchmarks: a run's model and a labelled dataset's batches at its input size."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+
+def keypoint_batches(run: str | Path, dataset: str | Path, batch_size: int, what: str):
+    """(model, DataLoader of un-augmented batches with keypoint targets); exits naming ``what`` when the run is
+    not the keypoint arch."""
+    from armsight.estimator.checkpoint import load_run
+    from armsight.estimator.data import ArmDataset, collate, load_datasets
+
+    model, _ = load_run(run)
+    cfg = model.config
+    if getattr(model, "arch", "m18") != "keypoint":
+        raise SystemExit(f"{run}: {what} is for keypoint-arch runs")
+    data = load_datasets([dataset])
+    ds = ArmDataset(data.items, cfg.robots, cfg.n_joints, (cfg.input_width, cfg.input_height), reach_m=cfg.reach_m)
+    return model, torch.utils.data.DataLoader(ds, batch_size=batch_size, collate_fn=collate)

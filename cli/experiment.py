@@ -40,7 +40,7 @@ from .orchestration import (  # noqa: F401
     write_json,
 )
 from .shipped_model import SEEN_CAMERAS, UNSEEN_CAMERA, CorpusSpec, ShipConfig
-from .stages import is_current, mark_stage, stage_key, stage_record
+from .stages import file_key, is_current, mark_stage, stage_key, stage_record
 
 UR_ROBOTS = ("ur3", "ur5", "ur10")
 
@@ -124,15 +124,6 @@ PAPER_TRANSFER_SAMPLES = 312   # the paper's transfer set: Table II's transfer c
 def sweep_epochs(sweep: SweepConfig, n_train: int) -> int:
     """Epochs for a run on ``n_train`` samples: ``presentations`` samples shown, within the sweep's limits."""
     return int(np.clip(round(sweep.presentations / max(n_train, 1)), sweep.min_epochs, sweep.max_epochs))
-
-
-def file_key(path: Path) -> str:
-    """A content hash of a checkpoint (a run folder's checkpoint.pt) for stage keys."""
-    import hashlib
-
-    path = Path(path)
-    path = path / "checkpoint.pt" if path.is_dir() else path
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
 def transfer_run(root: Path, sweep: SweepConfig, base: Path, base_key: str, corpus_key: str, count: int, seed: int,

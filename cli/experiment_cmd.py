@@ -32,6 +32,27 @@ SCALE = typer.Option(Scale.paper, help="paper (about the paper's sample counts),
 WORKERS = typer.Option(2, help="rendering processes")
 
 
+def training_progress(bar, label: str, phase: str):
+    """A training progress callback (train's events) driving one task of ``bar``."""
+    task = bar.add_task(label, total=None)
+
+    def progress(event: dict):
+        if event.get("steps"):
+            bar.update(task, completed=event.get("epoch", 0) * event["steps"] + event.get("step", 0),
+                       total=event.get("epochs", 1) * event["steps"], description=f"{phase} ({event.get('phase')})")
+
+    return progress
+
+
+def print_held_out(card: dict) -> None:
+    """A model card's held-out headline figures, one line per set."""
+    from .shipped_model import HEADLINE
+
+    for part, figures in card["held_out"].items():
+        text = ", ".join(f"{name} {figures[key]['median']:.3g}" for key, name in HEADLINE if key in figures)
+        out_console.print(f"{part}: {text}")
+
+
 @experiment_app.command("data")
 @handles_input_errors
 def data_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS) -> None:
@@ -51,23 +72,34 @@ def base_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
              ship: bool = typer.Option(False, "--ship", help="also write the model and its card to "
                                                              "calibration_data/models/base_ur.{pt,json}")) -> None:
     """The UR base model: simulate its corpora, train the keypoint arch, evaluate on held-out corpora."""
-    from .shipped_model import BASE_MODEL, HEADLINE, SCALES, make_shipped_model
+    from .shipped_model import BASE_MODEL, SCALES, make_shipped_model
 
     with _progress() as bar:
-        task = bar.add_task("base model", total=None)
-
-        def progress(event: dict):
-            if event.get("steps"):
-                bar.update(task, completed=event.get("epoch", 0) * event["steps"] + event.get("step", 0),
-                           total=event.get("epochs", 1) * event["steps"], description=f"train ({event.get('phase')})")
-
         card = make_shipped_model(root, SCALES[scale.value], dest=BASE_MODEL if ship else None, workers=workers,
-                                  progress=progress, log=lambda m: bar.console.print(m))
-    for part, figures in card["held_out"].items():
-        text = ", ".join(f"{name} {figures[key]['median']:.3g}" for key, name in HEADLINE if key in figures)
-        out_console.print(f"{part}: {text}")
+                                  progress=training_progress(bar, "base model", "train"),
+                                  log=lambda m: bar.console.print(m))
+    print_held_out(card)
     if ship:
         out_console.print(f"wrote {BASE_MODEL} and {BASE_MODEL.with_suffix('.json')}")
+
+
+@experiment_app.command("panda")
+@handles_input_errors
+def panda_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
+              base: Optional[Path] = typer.Option(None, help="base run or checkpoint (default: the shipped model)"),
+              ship: bool = typer.Option(False, "--ship", help="also write the model and its card to "
+                                                              "calibration_data/models/panda.{pt,json}")) -> None:
+    """The Franka Panda model: simulate Panda corpora, transfer the base model, evaluate on held-out corpora."""
+    from .shipped_transfer import PANDA_MODEL, TRANSFER_SCALES, make_transferred_model
+
+    with _progress() as bar:
+        card = make_transferred_model(root, TRANSFER_SCALES[scale.value], base=base,
+                                      dest=PANDA_MODEL if ship else None, workers=workers,
+                                      progress=training_progress(bar, "panda model", "transfer"),
+                                      log=lambda m: bar.console.print(m))
+    print_held_out(card)
+    if ship:
+        out_console.print(f"wrote {PANDA_MODEL} and {PANDA_MODEL.with_suffix('.json')}")
 
 
 @experiment_app.command("transfer")

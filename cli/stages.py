@@ -18,6 +18,13 @@ def stage_key(config: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def file_key(path: Path) -> str:
+    """A content hash of a checkpoint file (or a run folder's checkpoint.pt) for stage keys."""
+    path = Path(path)
+    path = path / "checkpoint.pt" if path.is_dir() else path
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
 def record_path(folder: Path) -> Path:
     folder = Path(folder)
     return folder.with_name(folder.name + ".stage.json")

@@ -1,0 +1,34 @@
+"""`armsight experiment panda`: the Panda model made by transfer from the shipped base, end to end at the tiny
+scale; its stages are reused on a second call and the shipped checkpoint predicts the Panda."""
+
+import json
+
+from typer.testing import CliRunner
+
+from armsight.cli.main import app
+from armsight.cli.shipped_transfer import TRANSFER_SCALES, make_transferred_model
+from armsight.cli.stages import stage_record
+from armsight.estimator.checkpoint import load_run
+
+
+def test_panda_model_end_to_end(tmp_path):
+    root, dest = tmp_path / "root", tmp_path / "models" / "panda.pt"
+    card = make_transferred_model(root, TRANSFER_SCALES["tiny"], dest=dest, workers=1, log=lambda m: None)
+    assert card["command"].startswith("armsight experiment panda --ship")
+    for part in ("seen", "unseen"):
+        figures = card["held_out"][part]
+        assert 0.0 <= figures["mask_iou"]["median"] <= 1.0
+        assert figures["joint_error_median_cm"]["median"] > 0 and figures["joint_error_median_cm"]["baseline"] > 0
+    assert card["train_images"] > 0 and card["training_seconds"] > 0
+    shipped = json.loads(dest.with_suffix(".json").read_text())
+    assert shipped["size_bytes"] == dest.stat().st_size and shipped["base_key"] == card["base_key"]
+    model, _ = load_run(dest)
+    assert "panda" in model.config.robots and model.config.dof("panda") == 7
+
+    # a second call reuses every stage: the run is not trained again
+    trained_at = (root / "runs" / "panda" / "checkpoint.pt").stat().st_mtime_ns
+    result = CliRunner().invoke(app, ["experiment", "panda", "--scale", "tiny", "--root", str(root), "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    assert "seen: mask IoU" in result.output
+    assert (root / "runs" / "panda" / "checkpoint.pt").stat().st_mtime_ns == trained_at
+    assert stage_record(root / "runs" / "panda")["complete"]

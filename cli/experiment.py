@@ -299,6 +299,18 @@ def sweep_table(rows: list[dict]) -> list[str]:
     return lines
 
 
+def sweep_line(sweep: dict) -> str:
+    """What the sweep ran: its training corpus, counts, seeds and the compute per run."""
+    if not sweep:
+        return "The sweep's config is not in transfer.json."
+    train = sweep.get("train") or {}
+    return (f"Training corpus: {train.get('placements')} placements x {train.get('frames')} frames (seed "
+            f"{train.get('seed')}); counts {', '.join(str(n) for n in sweep.get('counts', []))}; seeds "
+            f"{', '.join(str(n) for n in sweep.get('seeds', []))}; about {sweep.get('presentations')} samples "
+            f"shown per run (epochs from it, {sweep.get('min_epochs')} to {sweep.get('max_epochs')}), so every "
+            "count gets about the same compute.")
+
+
 def plot_fig5c(rows: list[dict], path: Path) -> None:
     """Fig. 5c: fixed held-out loss, held-out joint median and training time against the sample count,
     transfer vs scratch, median over seeds with the seeds' range."""
@@ -362,7 +374,8 @@ def write_report(root: Path, out: Path | None = None) -> Path:
              "## Goals", "", *goals_lines(base, t312), "",
              f"## Fig. 5c: sample-count sweep ({seeds} seeds; the same held-out iiwa recordings for every count)", "",
              "Loss: the multi-objective loss (mask, joints, base, type) on the fixed held-out iiwa set. Cells: "
-             "median over seeds [range].", "", *sweep_table(rows), "", "![fig5c](fig5c.png)", ""]
+             "median over seeds [range].", "", sweep_line(sweep.get("sweep") or {}), "", *sweep_table(rows), "",
+             "![fig5c](fig5c.png)", ""]
     if (root / "data.json").is_file():
         recs = json.loads((root / "data.json").read_text())["recordings"]
         if recs:

@@ -143,8 +143,11 @@ def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
              "test": {"seen": _figures(10.0 + seed + (5 if mode == "scratch" else 0), 50.0),
                       "unseen": _figures(12.0 + seed, 50.0)}}
             for n in (25, 300) for seed in (0, 1, 2) for mode in ("transfer", "scratch")]
-    (tmp_path / "transfer.json").write_text(json.dumps({"runs": runs}))
+    sweep = {"train": {"placements": 7, "frames": 10, "seed": 10}, "counts": [25, 300], "seeds": [0, 1, 2],
+             "presentations": 3600, "min_epochs": 2, "max_epochs": 60}
+    (tmp_path / "transfer.json").write_text(json.dumps({"runs": runs, "sweep": sweep}))
     text = write_report(tmp_path).read_text()
+    assert "7 placements x 10 frames (seed 10); counts 25, 300; seeds 0, 1, 2; about 3600 samples shown" in text
     header = text.split("## Table II")[1].split("\n\n")[1].splitlines()[0]
     for column in ("ours full, held-out", "ours full, held-out, unseen camera", "ours full, frames seen in training",
                    "ours transfer, held-out", "ours transfer, paper's protocol"):

@@ -15,7 +15,6 @@ across-recordings medians).
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -76,12 +75,9 @@ def error_budget(run: str | Path, dataset: str | Path, batch_size: int = 32) -> 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run")
-    parser.add_argument("dataset")
-    parser.add_argument("--json", type=Path)
-    args = parser.parse_args()
-    torch.set_num_threads(2)
+    from keypoint_batches import run_dataset_args
+
+    args = run_dataset_args(__doc__)
     result = error_budget(args.run, args.dataset)
     print(f"{result['images']} images of {result['dataset']}, model {result['run']}")
     base = result["joint_median_cm"]["network"]

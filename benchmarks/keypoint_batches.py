@@ -20,3 +20,16 @@ def keypoint_batches(run: str | Path, dataset: str | Path, batch_size: int, what
     data = load_datasets([dataset])
     ds = ArmDataset(data.items, cfg.robots, cfg.n_joints, (cfg.input_width, cfg.input_height), reach_m=cfg.reach_m)
     return model, torch.utils.data.DataLoader(ds, batch_size=batch_size, collate_fn=collate)
+
+
+def run_dataset_args(doc: str):
+    """Parsed ``RUN DATASET [--json FILE]`` of a keypoint benchmark (``doc``: its module docstring); torch on
+    both cores."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("run")
+    parser.add_argument("dataset")
+    parser.add_argument("--json", type=Path)
+    torch.set_num_threads(2)
+    return parser.parse_args()

@@ -11,7 +11,6 @@ where the step removed pixels, and how often it made IoU worse.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -49,12 +48,9 @@ def mask_components(run: str | Path, dataset: str | Path, batch_size: int = 16) 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run")
-    parser.add_argument("dataset")
-    parser.add_argument("--json", type=Path)
-    args = parser.parse_args()
-    torch.set_num_threads(2)
+    from keypoint_batches import run_dataset_args
+
+    args = run_dataset_args(__doc__)
     r = mask_components(args.run, args.dataset)
     print(f"{r['images']} images of {r['dataset']}, model {r['run']}")
     for name in ("raw", "kept"):

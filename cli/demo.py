@@ -200,6 +200,12 @@ def demo_rows(report: dict) -> list[tuple[str, str, str, str, str, str]]:
     rows.append(("joint median, with joint readings (cm)", "-",
                  fmt_figure(across(readings, "joint_error_median_cm")),
                  fmt_figure((readings_unseen or {}).get("model", {}).get("joint_error_median_cm")), "-", "-"))
+    recording = (m.get("pipeline") or {}).get("with_joint_readings_recording") or {}
+    if recording:
+        rec_unseen = next((r for r in recording.get("per_recording", []) if UNSEEN_CAMERA in r["recording"]), None)
+        rows.append(("joint median, with joint readings, one pose per recording (cm)", "-",
+                     fmt_figure(across(recording, "joint_error_median_cm")),
+                     fmt_figure((rec_unseen or {}).get("model", {}).get("joint_error_median_cm")), "-", "-"))
     return rows
 
 
@@ -234,6 +240,11 @@ def report_lines(report: dict) -> list[str]:
         verdict = "met" if readings <= READINGS_GOAL_CM else f"{readings / READINGS_GOAL_CM:.1f}x the goal"
         lines.append(f"With joint readings: joint median {readings:.2f} cm against the goal of "
                      f"{READINGS_GOAL_CM:.1f} cm ({verdict}).")
+    recording = across((m.get("pipeline") or {}).get("with_joint_readings_recording"), "joint_error_median_cm")
+    if recording is not None:
+        verdict = "met" if recording <= READINGS_GOAL_CM else f"{recording / READINGS_GOAL_CM:.1f}x the goal"
+        lines.append(f"With joint readings and one `T_camera_base` fitted to each recording's frames (the camera is "
+                     f"fixed; `armsight locate-camera`): joint median {recording:.2f} cm ({verdict}).")
     base_baseline = (row.get("val_baseline") or {}).get("base_error_median_cm")
     if base_baseline is not None and base_baseline < 0.5:
         lines.append(f"On the paper's protocol the base never moves (one recording, one fixed camera), so the "

@@ -35,6 +35,7 @@ class Arch(str, Enum):
 class Readings(str, Enum):
     rigid = "rigid"
     pnp = "pnp"
+    recording = "recording"
 
 
 class ValSplit(str, Enum):
@@ -246,6 +247,15 @@ def evaluate_cmd(
     table.add_row("forward batch 1 / 32 (ms/image)", f"{m['forward_ms_per_image']['batch_1']:.2f} / "
                                                      f"{m['forward_ms_per_image']['batch_32']:.2f}", "")
     out_console.print(table)
+    for key, how in (("with_joint_readings_recording", "fitted to the keypoints"),
+                     ("with_joint_readings_silhouette", "then aligned to the masks")):
+        rec = (m.get("pipeline") or {}).get(key)
+        if rec:
+            joint = rec["across_recordings"]["model"].get("joint_error_median_cm", {}).get("median")
+            pose = rec.get("recording_pose_errors", {}).get("translation_error_cm", {}).get("median")
+            if joint is not None and pose is not None:
+                typer.echo(f"with joint readings, one T_camera_base per recording {how}: joint median {joint:.1f} "
+                           f"cm, T_camera_base translation error {pose:.1f} cm (median over recordings)")
     typer.echo(f"wrote {out}/metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/")
 
 
@@ -263,7 +273,9 @@ def predict_cmd(
                                                      "lifted by PnP against the robot's kinematics"),
     readings: Readings = typer.Option(Readings.rigid, help="with --joints: rigid (FK at the readings placed on the "
                                                           "network's 3D keypoints; default) or pnp (RANSAC PnP of "
-                                                          "its 2D keypoints against FK)"),
+                                                          "its 2D keypoints against FK), per image; recording: "
+                                                          "the images are of one fixed camera, one T_camera_base "
+                                                          "fitted to all of them (much better: see README)"),
     robot: Optional[str] = typer.Option(None, help="keypoint arch: the robot in the images when known (as with "
                                                    "--joints): its size sets the depths instead of the predicted "
                                                    "type's"),

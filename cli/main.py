@@ -255,7 +255,7 @@ def main() -> None:
 
 
 # Commands registered by their own modules (one per capability).
-from . import bag_cmd, calibrate_cmd, corpus_cmd, estimator_cmd, experiment_cmd  # noqa: E402,F401
+from . import bag_cmd, calibrate_cmd, corpus_cmd, estimator_cmd, experiment_cmd, markerless_cmd  # noqa: E402,F401
 
 if __name__ == "__main__":
     main()

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from armsight.labeler.dataset import atomic_file, recordings_subset
 
-from .stages import is_current, mark_stage, stage_key, stage_record
+from .stages import file_key, is_current, mark_stage, stage_key, stage_record
 
 MODELS = Path(str(resources.files("armsight.calibration_data") / "models"))   # the repo folder when editable
 BASE_MODEL = MODELS / "base_ur.pt"
@@ -133,10 +133,15 @@ def headline(metrics: dict) -> dict:
         if m:
             out[key] = {"median": m["median"], "ci95": m["ci95"], "baseline": b["median"] if b else None}
     pipeline = {**metrics.get("pipeline", {}), "with_joint_readings": metrics.get("with_joint_readings")}
-    for name in ("network", "with_joint_readings", "with_joint_readings_pnp", "kinematic_fit"):
+    for name in ("network", "with_joint_readings", "with_joint_readings_pnp", "with_joint_readings_recording",
+                 "with_joint_readings_silhouette", "kinematic_fit"):
         block = (pipeline.get(name) or {}).get("across_recordings", {}).get("model", {}).get("joint_error_median_cm")
         if block:
             out[f"joint_error_median_cm_{name}"] = {"median": block["median"], "ci95": block["ci95"]}
+    for name in ("recording", "silhouette"):
+        errors = (pipeline.get(f"with_joint_readings_{name}") or {}).get("recording_pose_errors") or {}
+        if "translation_error_cm" in errors:
+            out[f"{name}_pose_translation_error_cm"] = errors["translation_error_cm"]
     out["protocol"] = metrics.get("protocol")
     out["images"] = metrics.get("images")
     out["recordings"] = len(metrics.get("per_recording", []))
@@ -219,4 +224,48 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
         tmp.write_text(json.dumps(card, indent=1, default=str) + "\n")
     if dest is not None:
         ship_base_model(run, dest, card)
+    return card
+
+
+def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], note: str, workers: int = 2,
+                     trained_from: CorpusSpec | None = None, log=print) -> dict:
+    """Re-measure a shipped model's held-out figures with today's inference, same weights (no training): the
+    test corpora of ``specs`` (label -> spec; made in ROOT/corpus/ when missing or stale), plus, with
+    ``trained_from``, the first recordings it trained on of that corpus. Updates the card beside ``weights``
+    (``held_out`` replaced, the old figures kept under ``held_out_before``, ``re_evaluated`` = ``note``)."""
+    import torch
+
+    weights, root = Path(weights), Path(root)
+    card_path = weights.with_suffix(".json")
+    card = json.loads(card_path.read_text())
+    weights_key = file_key(weights)
+    folders = {}
+    for label, spec in specs.items():
+        name = f"{spec.family}_test" if spec.cameras != (UNSEEN_CAMERA,) else f"{spec.family}_test_d455"
+        folders[label] = (root / "corpus" / name, make_corpus_stage(spec, root / "corpus" / name, workers))
+    if trained_from is not None:
+        corpus = root / "corpus" / f"{trained_from.family}_train"
+        corpus_key = make_corpus_stage(trained_from, corpus, workers)
+        sessions = torch.load(weights, map_location="cpu", weights_only=False)["meta"]["train_sessions"]
+        n = specs["seen"].placements
+        folder = recordings_subset(corpus, root / "corpus" / f"{trained_from.family}_trained_frames",
+                                   set(sorted(sessions)[:n]))
+        folders["trained"] = (folder, stage_key({"subset of": corpus_key, "weights": weights_key, "recordings": n}))
+    tests, seconds = {}, {}
+    stem = weights.stem
+    for label, (folder, key) in folders.items():
+        t = time.perf_counter()
+        tests[label] = headline(evaluate_stage(weights, weights_key, folder, key, root / "reports" /
+                                               f"{stem}_shipped_{label}"))
+        seconds[f"re-evaluate {label}"] = time.perf_counter() - t
+        log(f"re-evaluate {label}: {seconds[f're-evaluate {label}']:.0f} s")
+    for label, figures in card.get("held_out", {}).items():
+        # forward time: the original build's, measured without a job beside it
+        if label in tests and figures.get("forward_ms_batch_1") is not None:
+            tests[label]["forward_ms_batch_1"] = figures["forward_ms_batch_1"]
+    # re-running with the same note (e.g. after the weights' readout changed) keeps the figures from before it
+    before = card.get("held_out_before") if card.get("re_evaluated") == note else card.get("held_out")
+    card.update(held_out=tests, held_out_before=before, re_evaluated=note, re_evaluate_seconds=seconds)
+    with atomic_file(card_path) as tmp:
+        tmp.write_text(json.dumps(card, indent=1, default=str) + "\n")
     return card

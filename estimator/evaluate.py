@@ -50,6 +50,7 @@ from .metrics import (
     summarise,
 )
 from .model import MultiObjectiveNet
+from .recording_pose import FrameKeypoints
 from .train import _Batches, model_outputs, resolve_device, validate
 
 
@@ -216,9 +217,10 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
     after its stages (``network``), the kinematic fit without readings (``kinematic_fit``) and, where the
     sample has joint readings, FK(q) placed on the network's 3D keypoints (``with_joint_readings``, the
     default of predict --joints) and by RANSAC PnP of its 2D keypoints (``with_joint_readings_pnp``), the
-    robot then known (readings come from one: its size sets the depths, ``pipeline.as_robot``); each
-    pooled and across
-    recordings, with the modes that produced them and the time per image. Mask and type scores are the
+    robot then known (readings come from one: its size sets the depths, ``pipeline.as_robot``), and one
+    ``T_camera_base`` per recording fitted to all its frames (``with_joint_readings_recording``,
+    recording_pose.py: the camera is fixed; with each recording's pose error against the truth); each pooled
+    and across recordings, with the modes that produced them and the time per image. Mask and type scores are the
     network's (stage 1, as in the main figures)."""
     from dataclasses import replace as dc_replace
 
@@ -229,7 +231,9 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
     robots = model.config.robots
     by_index = {s.index: s for s in acc.scores}
     out: dict[str, list] = {"network": [], "kinematic_fit": [], "with_joint_readings": [],
-                            "with_joint_readings_pnp": []}
+                            "with_joint_readings_pnp": [], "with_joint_readings_recording": [],
+                            "with_joint_readings_silhouette": []}
+    recording_frames: dict[str, list] = {}
     modes: dict[str, dict[str, int]] = {k: {} for k in out}
     times = {f"{k}_ms": [] for k in out}
     empty = np.zeros((1, 1), bool)
@@ -252,6 +256,10 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
                 t3 = time.perf_counter()
                 variants.append((key, lift(known, cam, np.asarray(s.q, float), readings=how),
                                  t1 - t0 + time.perf_counter() - t3))
+            if known.robot == s.robot:
+                recording_frames.setdefault(data.recordings[i], []).append(
+                    (i, FrameKeypoints(i, np.asarray(s.q, float), *known.keypoints()), t1 - t0,
+                     known.first.mask_prob >= 0.5))
         first = by_index[i]
         for key, est, seconds in variants:
             joints = est.joints_camera_m[:dof]
@@ -268,6 +276,15 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
             times[f"{key}_ms"].append(seconds * 1000.0)
         if progress:
             progress(i + 1, n)
+    recording_poses: dict[str, list] = {"with_joint_readings_recording": [], "with_joint_readings_silhouette": []}
+    for name, frames in recording_frames.items():
+        for key, variant in _recording_pose_scores(frames, data, contexts, by_index).items():
+            scored, modes_of, seconds, summary = variant
+            recording_poses[key].append({"recording": name, **summary})
+            out[key] += scored
+            for mode, count in modes_of.items():
+                modes[key][mode] = modes[key].get(mode, 0) + count
+            times[f"{key}_ms"] += seconds
     result = {"refine": refine, "stages_note": "network keypoints after the crop stage" if refine else
               "network keypoints of the whole image"}
     for key, scores in out.items():
@@ -276,7 +293,97 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
                            **_figures_with_recordings(scores, robots)}
         else:
             result[key] = None
+    for key, poses in recording_poses.items():
+        if result[key] is not None:
+            result[key]["recording_poses"] = poses
+            result[key]["recording_pose_errors"] = _pose_error_summary(poses)
     return result
+
+
+MODE_RECORDING = "recording pose (hybrid)"
+
+
+def _true_T_camera_base(model, q: np.ndarray, base_m, joints_m) -> np.ndarray:
+    """The sample's true ``T_camera_base``: FK(q) fitted onto its true camera-frame keypoints (exact labels)."""
+    from .lifting import initial_pose_from_points
+
+    return initial_pose_from_points(model, np.vstack([base_m, joints_m]), q)
+
+
+def _recording_pose_scores(frames: list, data: LoadedData, contexts, by_index: dict) -> dict:
+    """One recording's frames scored with the recording's ``T_camera_base`` applied to FK at each frame's
+    readings: fitted to the keypoints (``with_joint_readings_recording``: recording_pose.py, hybrid) and then
+    aligned to the network's masks (``with_joint_readings_silhouette``: silhouette.py); a recording whose fit
+    fails keeps the network's 3D keypoints. Per variant: (scores, modes, per-frame ms, summary: the pose's
+    error against the truth, spread, verdict)."""
+    from dataclasses import replace as dc_replace
+
+    from armsight.labeler.transforms import pose_error, transform_points
+
+    from .lifting import keypoints_base_m, points_from_depths
+    from .metrics import score_image
+    from .pipeline import robot_model
+    from .recording_pose import camera_base_from_recording
+    from .silhouette import refine_by_silhouette
+
+    first = data.items[frames[0][0]].sample
+    kin, cam = robot_model(first.robot), contexts[frames[0][0]].camera
+    t = time.perf_counter()
+    pose = camera_base_from_recording(kin, [f for _, f, _, _ in frames], cam)
+    fit_ms = (time.perf_counter() - t) * 1000.0 / len(frames)
+    truth = _true_T_camera_base(kin, np.asarray(first.q, float), first.base_camera_m, first.joints_camera_m)
+    variants = {"with_joint_readings_recording": (pose.T_camera_base if pose.ok else None, fit_ms, {})}
+    if pose.ok:
+        t = time.perf_counter()
+        sil = refine_by_silhouette(kin, [f.q for _, f, _, _ in frames], [m for _, _, _, m in frames], cam,
+                                   pose.T_camera_base)
+        extra = {"silhouette_kept": sil.kept, "iou_before": sil.iou_before, "iou_after": sil.iou_after,
+                 "evaluations": sil.evaluations}
+        variants["with_joint_readings_silhouette"] = (
+            sil.T_camera_base, fit_ms + (time.perf_counter() - t) * 1000.0 / len(frames), extra)
+    else:
+        variants["with_joint_readings_silhouette"] = (None, fit_ms, {})
+    empty = np.zeros((1, 1), bool)
+    out = {}
+    for key, (T, ms, extra) in variants.items():
+        scores, modes = [], {}
+        for i, f, _, _ in frames:
+            s = data.items[i].sample
+            if T is not None:
+                points = transform_points(T, keypoints_base_m(kin, f.q))
+                mode = "silhouette" if key.endswith("silhouette") else MODE_RECORDING
+            else:
+                points, mode = points_from_depths(cam, f.keypoints_px, f.depths_m), "network (recording pose failed)"
+            scored = score_image(points[1:], points[0], empty, s.robot, np.asarray(s.joints_camera_m),
+                                 np.asarray(s.base_camera_m), empty, s.robot, contexts[i], i)
+            net = by_index[i]
+            scores.append(dc_replace(scored, mask_iou=net.mask_iou, mask_accuracy=net.mask_accuracy,
+                                     empty_mask_accuracy=net.empty_mask_accuracy, type_correct=net.type_correct))
+            modes[mode] = modes.get(mode, 0) + 1
+        summary = {"ok": T is not None, "frames": len(frames), "reason": pose.reason, **extra}
+        if T is not None:
+            t_m, r_rad = pose_error(T, truth)
+            summary.update(translation_error_cm=100.0 * t_m, rotation_error_deg=float(np.degrees(r_rad)),
+                           std_translation_mm=pose.std_translation_mm, std_rotation_deg=pose.std_rotation_deg,
+                           reprojection_median_px=pose.reprojection_median_px, verdict=pose.verdict)
+        out[key] = (scores, modes, [net_s * 1000.0 + ms for _, _, net_s, _ in frames], summary)
+    return out
+
+
+def _pose_error_summary(poses: list[dict]) -> dict:
+    """Median (and 75th percentile) over recordings of the recording pose's errors; how many failed."""
+    ok = [p for p in poses if p["ok"]]
+    out = {"recordings": len(poses), "failed": len(poses) - len(ok)}
+    if any("silhouette_kept" in p for p in ok):
+        out["silhouette_kept"] = sum(bool(p.get("silhouette_kept")) for p in ok)
+    for key in ("translation_error_cm", "rotation_error_deg"):
+        if ok:
+            v = np.array([p[key] for p in ok])
+            out[key] = {"median": float(np.median(v)), "p75": float(np.percentile(v, 75)), "max": float(v.max())}
+    if ok:
+        out["std_translation_mm_median"] = float(np.median([np.linalg.norm(p["std_translation_mm"]) for p in ok
+                                                            if p["std_translation_mm"]] or [np.nan]))
+    return out
 
 
 def recording_figures(acc, baseline: Baseline) -> dict:

@@ -256,6 +256,33 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
         for k, label in FIGURES.items():
             if k in lifted and k not in ("mask_iou", "mask_pixel_accuracy", "type_accuracy"):
                 lines.append(f"| {label} | {fmt_value(k, lifted[k])} | {_with_ci(k, ar.get(k))} |")
+    recs = [(label, (pipe or {}).get(key)) for key, label in
+            (("with_joint_readings_recording", "keypoints"), ("with_joint_readings_silhouette", "+ silhouette"))]
+    recs = [(label, r) for label, r in recs if r]
+    if recs:
+        lines += ["", "## With joint readings, one pose per recording", "",
+                  "The camera is fixed during a recording, so one `T_camera_base` is fitted to all its frames: to "
+                  "the 2D keypoints and depths together (`keypoints`, `estimator/recording_pose.py`), then aligned "
+                  "to the network's masks by rendering the robot at FK(q) (`+ silhouette`, "
+                  "`estimator/silhouette.py`); what `armsight locate-camera` does. FK at each frame's readings is "
+                  "placed with it. Cells: median over recordings [95 % interval].", "",
+                  "| figure | " + " | ".join(label for label, _ in recs) + " |", "|---|" + "---|" * len(recs)]
+        for k, label in FIGURES.items():
+            if k in ("mask_iou", "mask_pixel_accuracy", "type_accuracy"):
+                continue
+            if any(k in r["across_recordings"]["model"] for _, r in recs):
+                lines.append(f"| {label} | " + " | ".join(_with_ci(k, r["across_recordings"]["model"].get(k))
+                                                         for _, r in recs) + " |")
+        for k, label in (("translation_error_cm", "T_camera_base translation error (cm)"),
+                         ("rotation_error_deg", "T_camera_base rotation error (deg)")):
+            cells = []
+            for _, r in recs:
+                e = r.get("recording_pose_errors", {}).get(k)
+                cells.append(f"{e['median']:.1f} / {e['p75']:.1f} / {e['max']:.1f}" if e else "-")
+            lines.append(f"| {label}: median / p75 / max | " + " | ".join(cells) + " |")
+        lines.append("| recordings whose fit failed | " + " | ".join(
+            f"{r.get('recording_pose_errors', {}).get('failed', 0)} of "
+            f"{r.get('recording_pose_errors', {}).get('recordings', 0)}" for _, r in recs) + " |")
     if m.get("by_camera_model"):
         lines += ["", "## Per camera model (images pooled; cells: model / baseline)", ""]
         lines += _group_table(m["by_camera_model"], [("camera model", "camera_model"), ("recordings", "recordings"),

@@ -4,7 +4,9 @@ The network sees pixels only. It predicts what pixels determine, whatever the ca
 
 - per keypoint (base first, then the joints) a heatmap; its spatial softmax's expectation (soft-argmax, the
   integral regression of Sun et al.) is the keypoint in input-image pixels, OpenCV convention (the centre of
-  pixel (u, v) at integer (u, v));
+  pixel (u, v) at integer (u, v)); at inference the expectation runs over a window around the peak
+  (``keypoint_window_cells``): on held-out images the whole-heatmap one shrank the skeleton towards its centre
+  (predicted/true spread 0.82, so PnP put the robot too far away);
 - the root (base) depth as a scale-free term ``log_gamma`` with
   ``z_base_m = gamma * sqrt(fx * fy) * reach_m / DEPTH_REF_PX``: gamma is DEPTH_REF_PX over the robot's
   apparent size in pixels (``reach_m * f / z``), a quantity of the image alone;
@@ -59,12 +61,18 @@ class KeypointNetConfig:
     pool: str = "robot"                    # global head input: "robot" (mask-weighted decoder features and the
                                            # robot's apparent area beside the image mean) or "image" (the mean
                                            # of the coarsest features only: checkpoints before 2026-12-16)
+    keypoint_window_cells: int = 2         # at inference, the 2D keypoint is the soft-argmax over the
+                                           # (2w+1)^2 cells around the heatmap's peak (0: the whole heatmap,
+                                           # which training always uses): the whole-heatmap expectation is
+                                           # pulled towards the mass an unsure heatmap spreads elsewhere
 
     def __post_init__(self) -> None:
         if self.pool not in POOLS:
             raise ValueError(f"pool {self.pool!r} is not one of {POOLS}")
         if self.stride not in _STRIDES:
             raise ValueError(f"stride {self.stride} is not one of {_STRIDES}")
+        if self.keypoint_window_cells < 0:
+            raise ValueError(f"keypoint_window_cells must be >= 0, got {self.keypoint_window_cells}")
         if self.norm not in ("group", "batch"):
             raise ValueError(f"norm {self.norm!r} is not 'group' or 'batch'")
         missing = [r for r in self.robots if r not in self.joint_names or r not in self.reach_m]
@@ -130,13 +138,29 @@ def cell_centres_px(n_cells: int, stride: int, device=None, dtype=torch.float32)
     return torch.arange(n_cells, device=device, dtype=dtype) * stride + (stride - 1) / 2.0
 
 
-def soft_argmax_2d(logits: torch.Tensor, stride: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Integral 2D keypoints of (B, K, h, w) heatmap logits: ((B, K, 2) (u, v) input px, (B, K) peak prob)."""
+def peak_window(logits: torch.Tensor, window_cells: int) -> torch.Tensor:
+    """(B, K, h, w) bool: the cells within ``window_cells`` (Chebyshev distance) of each heatmap's peak."""
     b, k, h, w = logits.shape
+    peak = logits.flatten(2).argmax(-1)
+    rows = torch.arange(h, device=logits.device)
+    cols = torch.arange(w, device=logits.device)
+    near_row = (rows[None, None, :] - torch.div(peak, w, rounding_mode="floor")[..., None]).abs() <= window_cells
+    near_col = (cols[None, None, :] - (peak % w)[..., None]).abs() <= window_cells
+    return near_row[..., :, None] & near_col[..., None, :]
+
+
+def soft_argmax_2d(logits: torch.Tensor, stride: int, window_cells: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """2D keypoints of (B, K, h, w) heatmap logits: ((B, K, 2) (u, v) input px, (B, K) peak prob of the whole
+    heatmap's softmax). ``window_cells`` 0: the expectation over the whole heatmap (integral regression);
+    w > 0: over the (2w+1)^2 cells around the peak (local soft-argmax, still sub-cell)."""
+    b, k, h, w = logits.shape
+    peak_prob = torch.softmax(logits.reshape(b, k, h * w), dim=-1).amax(-1)
+    if window_cells > 0:
+        logits = logits.masked_fill(~peak_window(logits, window_cells), float("-inf"))
     prob = torch.softmax(logits.reshape(b, k, h * w), dim=-1).reshape(b, k, h, w)
     u = (prob.sum(2) * cell_centres_px(w, stride, logits.device, logits.dtype)).sum(-1)
     v = (prob.sum(3) * cell_centres_px(h, stride, logits.device, logits.dtype)).sum(-1)
-    return torch.stack([u, v], dim=-1), prob.flatten(2).amax(-1)
+    return torch.stack([u, v], dim=-1), peak_prob
 
 
 def integral_readout(maps: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
@@ -315,7 +339,9 @@ class KeypointNet(nn.Module):
         h, w = (height + cfg.stride - 1) // cfg.stride, (width + cfg.stride - 1) // cfg.stride
         y = y[..., :h, :w]
         heatmap_logits = self.heatmap_head(y)
-        keypoints_px, confidence = soft_argmax_2d(heatmap_logits, cfg.stride)
+        # training: the whole heatmap (its loss terms are built on it); inference: around the peak
+        keypoints_px, confidence = soft_argmax_2d(heatmap_logits, cfg.stride,
+                                                  0 if self.training else cfg.keypoint_window_cells)
         relative = integral_readout(self.depth_head(y), heatmap_logits)
         relative = torch.cat([torch.zeros_like(relative[:, :1]), relative[:, 1:]], dim=1)  # base: 0
         mask_coarse = self.mask_head(y)

@@ -10,8 +10,9 @@ The keypoint arch back-projects with ``camera`` (``--camera``, default: the trai
 calibrated camera works; an image of another size than the camera's is accepted when the aspect ratio is
 the same (the camera is scaled, with a warning). With ``joints`` (a joints.csv, contract.md), an image's
 frame number is the last number in its file name, and the robot's kinematics at that row's readings is
-placed on the keypoints (pipeline.lift: a rigid fit, or RANSAC PnP); images without a row are predicted
-from the image alone.
+placed on the keypoints (pipeline.lift: a rigid fit, or RANSAC PnP; or, ``readings="recording"``, one
+``T_camera_base`` fitted to all the images with readings, for images of one fixed camera:
+recording_pose.py); images without a row are predicted from the image alone.
 """
 
 from __future__ import annotations
@@ -94,7 +95,8 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
                    readings: str = "rigid", robot: str | None = None) -> list[dict]:
     """Run the model on every image; writes ``out`` atomically and returns the per-image records.
     ``joints``: a joints.csv of readings; ``refine``: the crop stage; ``fit``: the kinematic fit where an
-    image has no readings; ``readings``: how readings place the robot, "rigid" or "pnp" (pipeline.lift);
+    image has no readings; ``readings``: how readings place the robot, "rigid" or "pnp" per image
+    (pipeline.lift) or "recording" (one pose for all images: a fixed camera);
     ``robot``: the robot known to be in the images (its size sets the depths, its kinematics the lifting;
     default: the predicted type) (keypoint arch)."""
     warn_once = WarnOnce(warn)
@@ -153,12 +155,56 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
     return records
 
 
+MODE_RECORDING = "joint readings (recording pose)"
+READINGS_RECORDING = "recording"
+
+
+def _place_by_recording_pose(results: list[list]) -> None:
+    """``--readings recording``: one ``T_camera_base`` fitted to every image with readings (the images are of
+    one fixed camera: recording_pose.py, hybrid, then aligned to the masks: silhouette.py), then FK at each
+    image's readings placed with it. Images of
+    other sizes or robots than the first one with readings are refused (InputError); where the fit fails the
+    per-image rigid fits stay, with a note."""
+    from .pipeline import robot_model
+    from .recording_pose import FrameKeypoints, camera_base_from_recording, with_silhouette
+
+    used = [r for r in results if r[3] is not None]
+    if not used:
+        return
+    cam, robot = used[0][2], used[0][5].robot
+    for path, _, c, _, _, est, _ in used:
+        if (c.width, c.height) != (cam.width, cam.height) or est.robot != robot:
+            raise InputError(f"--readings recording fits one camera to all images: this one is "
+                             f"{c.width}x{c.height} showing a {est.robot}, the first {cam.width}x{cam.height} "
+                             f"showing a {robot} (give --robot, or predict the recordings separately)", path=path)
+    kin = robot_model(robot)
+    frames = [FrameKeypoints(r[1] if r[1] is not None else i, np.asarray(r[3], float), *r[4].keypoints())
+              for i, r in enumerate(used)]
+    pose = with_silhouette(camera_base_from_recording(kin, frames, cam), kin, frames, cam,
+                           [r[5].mask_prob >= 0.5 for r in used])
+    if not pose.ok:
+        for r in used:
+            r[6].append(f"recording pose failed ({pose.reason}): per-image rigid fit kept")
+        return
+    for r, f in zip(used, frames):
+        est = r[5]
+        points = pose.joints_camera_m(kin, f.q)
+        est.joints_camera_m, est.base_camera_m = points[1:], points[0]
+        est.mode, est.q, est.T_camera_base = MODE_RECORDING, f.q, pose.T_camera_base
+        est.reprojection_rms_px = pose.per_frame_median_px.get(f.frame)
+        sil = pose.silhouette or {}
+        r[6].append(f"T_camera_base fitted to {len(used)} images (keypoint fit std "
+                    f"{np.round(pose.std_translation_mm or [], 1)} mm, verdict {pose.verdict}; mask IoU "
+                    f"{sil.get('iou_before', float('nan')):.3f} -> {sil.get('iou_after', float('nan')):.3f}); "
+                    "reprojection_rms_px is this image's median")
+
+
 def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: CameraIntrinsics, overwrite: bool,
                       warn_once, progress, joints, refine: bool, fit: bool, readings_lift: str,
                       robot: str | None = None) -> list[dict]:
     from armsight.labeler.session import joints_csv_columns, read_joint_readings
 
-    from .pipeline import MODE_PNP, MODE_READINGS, estimate
+    from .pipeline import MODE_PNP, MODE_READINGS, lift, network_keypoints
 
     cfg = model.config
     readings: dict[int, np.ndarray] = {}
@@ -168,21 +214,33 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
             raise InputError("joints file not found", path=joints)
         n_q = joints_csv_columns(joints)
         readings = read_joint_readings(joints, n_q, f"a {n_q}-joint robot")
+    recording = readings_lift == READINGS_RECORDING
+    if recording and joints is None:
+        raise InputError("--readings recording needs --joints (joint readings of the images)")
+    results = []
+    for k, path in enumerate(images):
+        rgb = read_image_rgb(path)
+        h, w = rgb.shape[:2]
+        cam = camera_for_image(camera, (w, h), warn_once, path)
+        frame = frame_number(path)
+        q = readings.get(frame) if frame is not None else None
+        notes = []
+        if joints is not None and q is None:
+            notes.append(f"no joint readings for frame {frame} in {joints.name}: image only")
+        net = network_keypoints(model, rgb, cam, refine, robot)
+        est = lift(net, cam, q, fit, "rigid" if recording else readings_lift)
+        if q is not None and est.mode not in (MODE_PNP, MODE_READINGS):
+            q = None                     # the readings were not used (see the notes)
+        results.append([path, frame, cam, q, net, est, notes + est.notes])
+        if progress:
+            progress(k + 1, len(images))
+    if recording:
+        _place_by_recording_pose(results)
     records = []
     with atomic_folder(out, overwrite=overwrite) as tmp:
-        for k, path in enumerate(images):
+        for path, frame, cam, q, net, est, notes in results:
             rgb = read_image_rgb(path)
             h, w = rgb.shape[:2]
-            cam = camera_for_image(camera, (w, h), warn_once, path)
-            frame = frame_number(path)
-            q = readings.get(frame) if frame is not None else None
-            notes = []
-            if joints is not None and q is None:
-                notes.append(f"no joint readings for frame {frame} in {joints.name}: image only")
-            est = estimate(model, rgb, cam, q, refine=refine, fit=fit, readings=readings_lift, robot=robot)
-            if q is not None and est.mode not in (MODE_PNP, MODE_READINGS):
-                q = None                     # the readings were not used (see the notes)
-            notes += est.notes
             name = path.stem
             mask_full = est.mask_prob >= 0.5
             write_image(tmp / f"{name}_mask.png", mask_full.astype(np.uint8) * 255)
@@ -211,6 +269,4 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
             }
             (tmp / f"{name}.json").write_text(json.dumps(record, indent=2) + "\n")
             records.append(record)
-            if progress:
-                progress(k + 1, len(images))
     return records

@@ -627,6 +627,26 @@ def evaluate_epoch(loop: Loop, rs: RunState) -> dict:
     return row
 
 
+READOUT_WINDOWS = (0, 2)   # keypoint_window_cells tried at the end of training: the whole heatmap, 5x5 cells
+
+
+def choose_keypoint_readout(loop: Loop) -> dict:
+    """The keypoint arch's 2D readout (``keypoint_window_cells``) with the lower validation joint median, set in
+    the model's config (so the checkpoint keeps it); returns {"chosen", "val_joint_error_median_cm": {w: cm}}.
+    The windowed readout helps a model whose heatmaps are unsure but unimodal and hurts one whose heatmaps
+    split between parts of the arm (measured: the UR base model gains, the Panda transfer loses)."""
+    val_idx, bs = loop.split.val, loop.config.batch_size
+    batches = [val_idx[i:i + bs] for i in range(0, len(val_idx), bs)]
+    cfg = loop.model.config
+    figures = {}
+    for window in READOUT_WINDOWS:
+        cfg.keypoint_window_cells = window
+        acc = validate(loop.model, loop.val_batches(batches), cfg.robots, loop.config.weights)
+        figures[window] = float(acc.summary()["joint_error_median_cm"])
+    cfg.keypoint_window_cells = min(figures, key=lambda w: (figures[w], w))
+    return {"chosen": cfg.keypoint_window_cells, "val_joint_error_median_cm": {str(w): v for w, v in figures.items()}}
+
+
 def validate_and_log(loop: Loop, rs: RunState, epoch: int, train_seconds: float, t_epoch: float) -> None:
     """The epoch's end: its log row (training losses over all processes); on rank 0 validation, the
     checkpoint (epoch + 1 is where a resume starts), log.csv and now and then the loss curves."""
@@ -639,6 +659,9 @@ def validate_and_log(loop: Loop, rs: RunState, epoch: int, train_seconds: float,
     loop.progress(phase="validate", epoch=epoch, epochs=config.epochs, step=0, steps=1)
     row.update(evaluate_epoch(loop, rs))
     loop.progress(phase="validate", epoch=epoch, epochs=config.epochs, step=1, steps=1)
+    if epoch + 1 == config.epochs and getattr(loop.model, "arch", "m18") == "keypoint" and loop.split.val:
+        rs.meta["keypoint_readout"] = choose_keypoint_readout(loop)
+        write_config_json(loop.run, loop.config, loop.model.config, rs.meta, loop.baseline)
     row["seconds"] = time.perf_counter() - t_epoch
     rs.log.append(row)
     save_checkpoint_state(loop, rs, epoch + 1, 0, {}, finished=epoch + 1 == config.epochs)

@@ -12,6 +12,18 @@ import pytest
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 
+@pytest.fixture
+def one_torch_thread():
+    """Deterministic, and fair to the other processes on a shared 2-core machine (two torch threads there are
+    several times slower when another job runs)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="session")
 def sim_ur5(tmp_path_factory) -> Path:
     """A 6-frame UR5 recording (session/, calibration_capture/ of 16 ArUco poses, truth/, truth.json,

@@ -42,6 +42,11 @@ def test_reduced_demo_end_to_end(tmp_path):
     assert "paper's protocol" in text and "with joint readings" in text
     readings = m["with_joint_readings"]["across_recordings"]["model"]["joint_error_median_cm"]["median"]
     assert f"With joint readings: joint median {readings:.2f} cm against the goal of 1.0 cm" in text
+    # one T_camera_base per held-out recording, each scored against the truth
+    rec = m["pipeline"]["with_joint_readings_recording"]
+    assert {p["recording"] for p in rec["recording_poses"]} == {r["recording"] for r in m["per_recording"]}
+    assert all(p["ok"] and math.isfinite(p["translation_error_cm"]) for p in rec["recording_poses"])
+    assert "one pose per recording" in text
     # the second held-out recording has the camera model the transfer data lacks
     assert {r["camera"] for r in report["calibration"].values()} == {"kinect_v2", "realsense_d455"}
     cameras = {r["recording"].split("/")[0]: r["camera_model"] for r in m["per_recording"]}

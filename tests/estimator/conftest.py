@@ -16,12 +16,9 @@ SIZE = (64, 53)          # tiny input size: every test trains in seconds on two 
 
 
 @pytest.fixture(autouse=True)
-def _one_thread():
-    """Deterministic, and fair to the other processes on a shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+def _one_thread(one_torch_thread):
+    """Every estimator test on one torch thread (tests/conftest.py)."""
     yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="session")

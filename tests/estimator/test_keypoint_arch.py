@@ -75,6 +75,11 @@ def test_keypoint_run_trains_and_reloads(ur5_keypoint_run):
     b = model_outputs(result.model.eval(), (x,), {"K_input": K})
     for u, v in zip(a, b):
         assert torch.allclose(u, v, atol=1e-5)
+    # the 2D readout was chosen on the validation frames at the end, and the checkpoint keeps the choice
+    readout = meta["keypoint_readout"]
+    figures = {int(w): v for w, v in readout["val_joint_error_median_cm"].items()}
+    assert set(figures) == {0, 2} and readout["chosen"] == min(figures, key=figures.get)
+    assert model.config.keypoint_window_cells == readout["chosen"]
 
 
 def test_validation_of_the_keypoint_run_beats_the_training_mean_on_its_frames(ur5_keypoint_run):
@@ -206,14 +211,23 @@ def two_camera_scene(tmp_path_factory):
     return {"kinect": (root / "kinect", cam), "small": (root / "small", cw.camera)}
 
 
-def test_predict_with_two_cameras_gives_the_same_3d(ur5_keypoint_run, two_camera_scene, tmp_path):
+@pytest.mark.parametrize("window_cells, base_tol_m, joint_tol_m", [(0, 0.03, 0.05), (2, 0.08, 0.12)])
+def test_predict_with_two_cameras_gives_the_same_3d(ur5_keypoint_run, two_camera_scene, tmp_path, monkeypatch,
+                                                    window_cells, base_tol_m, joint_tol_m):
+    """The network sees pixels only, so two cameras of one scene give one 3D answer. The default decoding
+    (soft-argmax around the peak) is looser for this barely trained model: its flat heatmaps' peak cell can
+    differ between the two images by a cell or two, which the whole-heatmap expectation smooths over."""
+    import armsight.estimator.keypoint_model as km
+
+    whole = km.soft_argmax_2d
+    monkeypatch.setattr(km, "soft_argmax_2d", lambda logits, stride, _w=0: whole(logits, stride, window_cells))
     records = {}
     for name, (folder, cam) in two_camera_scene.items():
         records[name] = predict_images(ur5_keypoint_run.run_dir, [folder / "session" / "rgb"], tmp_path / name, cam,
                                        fit=False)
     for a, b in zip(records["kinect"], records["small"]):
-        assert np.linalg.norm(np.subtract(a["base_camera_m"], b["base_camera_m"])) < 0.03
-        assert np.max(np.linalg.norm(np.subtract(a["joints_camera_m"], b["joints_camera_m"]), axis=1)) < 0.05
+        assert np.linalg.norm(np.subtract(a["base_camera_m"], b["base_camera_m"])) < base_tol_m
+        assert np.max(np.linalg.norm(np.subtract(a["joints_camera_m"], b["joints_camera_m"]), axis=1)) < joint_tol_m
         # and the wrong camera (the Kinect's for the small images) is refused or scaled, never silently used
     wrong = predict_images(ur5_keypoint_run.run_dir, [two_camera_scene["small"][0] / "session" / "rgb"],
                            tmp_path / "wrong", two_camera_scene["kinect"][1], fit=False)
@@ -270,6 +284,26 @@ def test_predict_with_joint_readings_lifts_by_pnp(ur5_keypoint_run, sim_ur5_data
     pnp = predict_images(ur5_keypoint_run.run_dir, images[:2], tmp_path / "pnp", joints=tmp_path / "joints.csv",
                          readings="pnp")
     assert {r["mode"] for r in pnp} <= {"pnp+joints", "network", "kinematic fit"}
+
+
+def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_run, sim_ur5_dataset, tmp_path):
+    from armsight.labeler.transforms import pose_error
+
+    session = next(p for p in (sim_ur5_dataset.parent / "ur5").iterdir() if (p / "joints.csv").is_file())
+    images = sorted((session / "rgb").glob("*.png"))[:8]
+    truth = np.array(json.loads((sim_ur5_dataset.parent / "ur5" / "truth.json").read_text())["T_camera_base"])
+    joints = session / "joints.csv"
+    one = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "rec", joints=joints, readings="recording")
+    assert {r["mode"] for r in one} == {"joint readings (recording pose)"}
+    T = np.asarray(one[0]["T_camera_base"])
+    assert all(np.allclose(r["T_camera_base"], T) for r in one)
+    each = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "each", joints=joints)
+    err_one = pose_error(T, truth)[0]
+    err_each = np.median([pose_error(np.asarray(r["T_camera_base"]), truth)[0] for r in each])
+    print(f"recording pose {err_one * 100:.1f} cm, per image {err_each * 100:.1f} cm")
+    assert err_one < 0.10 and err_one < err_each
+    with pytest.raises(InputError, match="needs --joints"):
+        predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "nope", readings="recording")
 
 
 def test_a_known_robot_rescales_every_depth_by_the_reach_ratio():

@@ -20,6 +20,7 @@ from armsight.estimator.keypoint_model import (
     depths_from_output,
     keypoints_3d,
     log_gamma_from_depth,
+    peak_window,
     project,
     relative_depth_from_depths,
     robot_pool,
@@ -70,6 +71,49 @@ def test_soft_argmax_finds_a_sub_pixel_peak():
                + (centres_v[None, :, None] - truth[:, 1, None, None]) ** 2) / (2 * sigma_px ** 2)
     uv, _ = soft_argmax_2d(logits[None], stride)
     assert (uv[0] - truth).abs().max() < 0.05
+
+
+def test_windowed_soft_argmax_ignores_mass_far_from_the_peak():
+    """An unsure heatmap: a clear peak plus a faint floor over every cell. The whole-heatmap expectation is
+    pulled towards the heatmap's centre; the window around the peak is not, and keeps sub-cell precision."""
+    stride, h, w = 4, 40, 50
+    centres_u = torch.arange(w, dtype=torch.float64) * stride + (stride - 1) / 2
+    centres_v = torch.arange(h, dtype=torch.float64) * stride + (stride - 1) / 2
+    truth = torch.tensor([[21.3, 17.8]])
+    logits = -((centres_u[None, None, :] - truth[:, 0, None, None]) ** 2
+               + (centres_v[None, :, None] - truth[:, 1, None, None]) ** 2) / (2 * stride ** 2)
+    floor = torch.log(torch.exp(logits).sum() * 0.3 / (h * w))    # 30 % of the mass spread evenly
+    logits = torch.logaddexp(logits, floor)
+    whole, p_whole = soft_argmax_2d(logits[None], stride)
+    local, p_local = soft_argmax_2d(logits[None], stride, window_cells=2)
+    assert (whole[0] - truth).abs().max() > 10.0                   # pulled ~30 % of the way to (100, 80)
+    assert (local[0] - truth).abs().max() < 0.5
+    assert torch.allclose(p_whole, p_local)                        # confidence: the whole softmax's peak
+
+
+def test_peak_window_is_the_cells_around_the_argmax():
+    logits = torch.zeros((1, 2, 6, 7))
+    logits[0, 0, 0, 0] = 5.0                                       # a corner: the window is clipped
+    logits[0, 1, 3, 4] = 5.0
+    window = peak_window(logits, 1)
+    assert window[0, 0].sum() == 4 and window[0, 0, :2, :2].all()
+    assert window[0, 1].sum() == 9 and window[0, 1, 2:5, 3:6].all()
+
+
+def test_the_network_decodes_the_whole_heatmap_in_training_and_the_window_at_inference():
+    cfg = KeypointNetConfig(["ur5"], {"ur5": [f"j{i}" for i in range(6)]}, {"ur5": 0.85}, input_width=64,
+                            input_height=48, width=8)
+    net = KeypointNet(cfg)
+    image = torch.rand(1, 3, 48, 64)
+    net.train()
+    trained = net(image)
+    net.eval()
+    inferred = net(image)
+    logits = inferred.heatmap_logits
+    assert torch.allclose(trained.keypoints_px, soft_argmax_2d(trained.heatmap_logits, cfg.stride)[0])
+    assert torch.allclose(inferred.keypoints_px, soft_argmax_2d(logits, cfg.stride, cfg.keypoint_window_cells)[0])
+    with pytest.raises(ValueError, match="keypoint_window_cells"):
+        KeypointNetConfig(["ur5"], cfg.joint_names, cfg.reach_m, keypoint_window_cells=-1)
 
 
 # ---------------------------------------------------------------------------------------------- geometry

@@ -1,0 +1,63 @@
+"""silhouette.py: the rendered robot aligned to masks, against synthetic truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from armsight.estimator.silhouette import mask_iou, refine_by_silhouette, spread_frames
+from armsight.labeler.camera import CameraIntrinsics
+from armsight.labeler.kinematics import RobotModel
+from armsight.labeler.render import RobotRenderer
+from armsight.labeler.robots import robot_spec
+from armsight.labeler.transforms import invert, look_at, make_transform, pose_error
+
+CAMERA = CameraIntrinsics(256, 212, 180.0, 180.0, 127.5, 105.5)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A UR5 seen from 1.8 m in 4 configurations, and its true masks (collision meshes, as the refinement)."""
+    model = RobotModel(robot_spec("ur5"))
+    rng = np.random.default_rng(0)
+    T_true = invert(look_at([1.3, -1.0, 0.9], [0.0, 0.0, 0.4]))
+    qs = [rng.uniform(-1.5, 1.5, model.dof) for _ in range(4)]
+    renderer = RobotRenderer(model, CAMERA, mesh_set="collision")
+    masks = [renderer.render(T_true, model.fk(q, "collision").T_base_geometries)[1] for q in qs]
+    renderer.close()
+    return model, T_true, qs, masks
+
+
+def test_the_silhouette_pulls_a_pose_that_is_too_far_back_onto_the_masks(scene):
+    model, T_true, qs, masks = scene
+    # the keypoint fits' typical error: too far along the camera's z, a little off laterally and in rotation
+    T_start = make_transform(np.eye(3), [0.02, -0.01, 0.08]) @ T_true
+    T_start[:3, :3] = T_start[:3, :3] @ np.array([[1, 0, 0], [0, np.cos(0.02), -np.sin(0.02)],
+                                                    [0, np.sin(0.02), np.cos(0.02)]])
+    found = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=300)
+    before, after = pose_error(T_start, T_true)[0], pose_error(found.T_camera_base, T_true)[0]
+    assert found.kept and found.iou_after > found.iou_before
+    assert found.iou_after > 0.9
+    assert after < 0.3 * before and after < 0.025
+    assert found.frames == (0, 1, 2, 3) and 0 < found.evaluations <= 301
+
+
+def test_a_worse_answer_is_not_kept(scene):
+    model, T_true, qs, masks = scene
+    found = refine_by_silhouette(model, qs, masks, CAMERA, T_true, scale=1.0, max_evaluations=20)
+    assert found.iou_before > 0.97
+    assert found.iou_after >= found.iou_before
+    if not found.kept:
+        assert np.array_equal(found.T_camera_base, T_true)
+
+
+def test_frames_are_spread_and_inputs_checked(scene):
+    model, T_true, qs, masks = scene
+    assert spread_frames(4, 10) == [0, 1, 2, 3]
+    assert spread_frames(100, 5) == [0, 25, 50, 74, 99]
+    assert mask_iou(np.zeros((2, 2), bool), np.zeros((2, 2), bool)) == 0.0
+    assert mask_iou(np.eye(2, dtype=bool), np.ones((2, 2), bool)) == 0.5
+    with pytest.raises(ValueError, match="3 joint readings for 4 masks"):
+        refine_by_silhouette(model, qs[:3], masks, CAMERA, T_true)
+    with pytest.raises(ValueError, match="mask 0 is 10x10"):
+        refine_by_silhouette(model, qs, [np.zeros((10, 10), bool)] * 4, CAMERA, T_true)

@@ -200,12 +200,16 @@ def demo_rows(report: dict) -> list[tuple[str, str, str, str, str, str]]:
     rows.append(("joint median, with joint readings (cm)", "-",
                  fmt_figure(across(readings, "joint_error_median_cm")),
                  fmt_figure((readings_unseen or {}).get("model", {}).get("joint_error_median_cm")), "-", "-"))
-    recording = (m.get("pipeline") or {}).get("with_joint_readings_recording") or {}
-    if recording:
-        rec_unseen = next((r for r in recording.get("per_recording", []) if UNSEEN_CAMERA in r["recording"]), None)
-        rows.append(("joint median, with joint readings, one pose per recording (cm)", "-",
-                     fmt_figure(across(recording, "joint_error_median_cm")),
-                     fmt_figure((rec_unseen or {}).get("model", {}).get("joint_error_median_cm")), "-", "-"))
+    for key, label in (("with_joint_readings_recording", "joint median, with joint readings, one pose per recording "
+                                                          "(cm)"),
+                       ("with_joint_readings_silhouette", "joint median, with joint readings, one pose per recording "
+                                                          "aligned to the masks (cm)")):
+        recording = (m.get("pipeline") or {}).get(key) or {}
+        if recording:
+            rec_unseen = next((r for r in recording.get("per_recording", []) if UNSEEN_CAMERA in r["recording"]),
+                              None)
+            rows.append((label, "-", fmt_figure(across(recording, "joint_error_median_cm")),
+                         fmt_figure((rec_unseen or {}).get("model", {}).get("joint_error_median_cm")), "-", "-"))
     return rows
 
 
@@ -241,10 +245,14 @@ def report_lines(report: dict) -> list[str]:
         lines.append(f"With joint readings: joint median {readings:.2f} cm against the goal of "
                      f"{READINGS_GOAL_CM:.1f} cm ({verdict}).")
     recording = across((m.get("pipeline") or {}).get("with_joint_readings_recording"), "joint_error_median_cm")
+    aligned = across((m.get("pipeline") or {}).get("with_joint_readings_silhouette"), "joint_error_median_cm")
     if recording is not None:
-        verdict = "met" if recording <= READINGS_GOAL_CM else f"{recording / READINGS_GOAL_CM:.1f}x the goal"
-        lines.append(f"With joint readings and one `T_camera_base` fitted to each recording's frames (the camera is "
-                     f"fixed; `armsight locate-camera`): joint median {recording:.2f} cm ({verdict}).")
+        line = (f"With joint readings and one `T_camera_base` fitted to each recording's frames (the camera is "
+                f"fixed; `armsight locate-camera`): joint median {recording:.2f} cm")
+        if aligned is not None:
+            verdict = "met" if aligned <= READINGS_GOAL_CM else f"{aligned / READINGS_GOAL_CM:.1f}x the goal"
+            line += f", {aligned:.2f} cm after aligning the rendered robot to the masks ({verdict})"
+        lines.append(line + ".")
     base_baseline = (row.get("val_baseline") or {}).get("base_error_median_cm")
     if base_baseline is not None and base_baseline < 0.5:
         lines.append(f"On the paper's protocol the base never moves (one recording, one fixed camera), so the "

@@ -337,8 +337,11 @@ def _recording_pose_scores(frames: list, data: LoadedData, contexts, by_index: d
         t = time.perf_counter()
         sil = refine_by_silhouette(kin, [f.q for _, f, _, _ in frames], [m for _, _, _, m in frames], cam,
                                    pose.T_camera_base)
+        t_found, r_found = pose_error(sil.T_found, truth)
         extra = {"silhouette_kept": sil.kept, "iou_before": sil.iou_before, "iou_after": sil.iou_after,
-                 "evaluations": sil.evaluations}
+                 "iou_found": sil.iou_found, "evaluations": sil.evaluations,
+                 # the optimum whether kept or not: what the refinement would give without its IoU gate
+                 "found_translation_error_cm": 100.0 * t_found, "found_rotation_error_deg": float(np.degrees(r_found))}
         variants["with_joint_readings_silhouette"] = (
             sil.T_camera_base, fit_ms + (time.perf_counter() - t) * 1000.0 / len(frames), extra)
     else:
@@ -376,6 +379,9 @@ def _pose_error_summary(poses: list[dict]) -> dict:
     out = {"recordings": len(poses), "failed": len(poses) - len(ok)}
     if any("silhouette_kept" in p for p in ok):
         out["silhouette_kept"] = sum(bool(p.get("silhouette_kept")) for p in ok)
+        found = np.array([p["found_translation_error_cm"] for p in ok])
+        out["found_translation_error_cm"] = {"median": float(np.median(found)), "p75": float(np.percentile(found, 75)),
+                                             "max": float(found.max())}
     for key in ("translation_error_cm", "rotation_error_deg"):
         if ok:
             v = np.array([p[key] for p in ok])

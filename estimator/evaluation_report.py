@@ -187,6 +187,18 @@ def _group_table(rows: list[dict], first: list[tuple[str, str]]) -> list[str]:
     return lines
 
 
+def _pose_figure_rows(parts: list[tuple[str, dict]]) -> list[str]:
+    """A table of the joint/base figures (not mask or type) across recordings, one column per (label, block)."""
+    lines = ["| figure | " + " | ".join(label for label, _ in parts) + " |", "|---|" + "---|" * len(parts)]
+    for k, label in FIGURES.items():
+        if k in ("mask_iou", "mask_pixel_accuracy", "type_accuracy"):
+            continue
+        if any(k in p["across_recordings"]["model"] for _, p in parts):
+            lines.append(f"| {label} | " + " | ".join(_with_ci(k, p["across_recordings"]["model"].get(k))
+                                                     for _, p in parts) + " |")
+    return lines
+
+
 def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
     """The markdown summary of ``metrics`` (evaluate's metrics.json): protocol, the across-recordings table
     (model vs baseline, mask IoU first), per camera model, per distance bin, per recording, all images."""
@@ -227,14 +239,7 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
                   "type are the first stage's.", ""]
         parts = [(k, pipe.get(k)) for k in ("network", "kinematic_fit")]
         parts = [(k, p) for k, p in parts if p]
-        lines += ["| figure | " + " | ".join(k.replace("_", " ") for k, _ in parts) + " |",
-                  "|---|" + "---|" * len(parts)]
-        for k, label in FIGURES.items():
-            if k in ("mask_iou", "mask_pixel_accuracy", "type_accuracy"):
-                continue
-            if any(k in p["across_recordings"]["model"] for _, p in parts):
-                lines.append(f"| {label} | " + " | ".join(_with_ci(k, p["across_recordings"]["model"].get(k))
-                                                         for _, p in parts) + " |")
+        lines += _pose_figure_rows([(k.replace("_", " "), p) for k, p in parts])
         lines.append("| time per image (median, ms) | " + " | ".join(f"{p['ms_per_image_median']:.1f}"
                                                                     for _, p in parts) + " |")
         lines.append("| modes | " + " | ".join(", ".join(f"{a}: {b}" for a, b in p["modes"].items())
@@ -265,14 +270,8 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
                   "the 2D keypoints and depths together (`keypoints`, `estimator/recording_pose.py`), then aligned "
                   "to the network's masks by rendering the robot at FK(q) (`+ silhouette`, "
                   "`estimator/silhouette.py`); what `armsight locate-camera` does. FK at each frame's readings is "
-                  "placed with it. Cells: median over recordings [95 % interval].", "",
-                  "| figure | " + " | ".join(label for label, _ in recs) + " |", "|---|" + "---|" * len(recs)]
-        for k, label in FIGURES.items():
-            if k in ("mask_iou", "mask_pixel_accuracy", "type_accuracy"):
-                continue
-            if any(k in r["across_recordings"]["model"] for _, r in recs):
-                lines.append(f"| {label} | " + " | ".join(_with_ci(k, r["across_recordings"]["model"].get(k))
-                                                         for _, r in recs) + " |")
+                  "placed with it. Cells: median over recordings [95 % interval].", ""]
+        lines += _pose_figure_rows(recs)
         for k, label in (("translation_error_cm", "T_camera_base translation error (cm)"),
                          ("rotation_error_deg", "T_camera_base rotation error (deg)")):
             cells = []

@@ -100,8 +100,9 @@ class RecordingPose:
 def with_silhouette(pose: RecordingPose, model: RobotModel, frames: list[FrameKeypoints], camera: CameraIntrinsics,
                     masks: list[np.ndarray], min_confidence: float = 0.5, **options) -> RecordingPose:
     """``pose`` refined by aligning the rendered robot to the network's ``masks`` (one per frame, at the
-    camera's resolution; silhouette.py), with its reprojection figures re-measured at the new pose. The
-    bootstrap std stays the keypoint fit's (the silhouette step has none of its own)."""
+    camera's resolution; silhouette.py; kept when the IoU rises to at least ``silhouette.MIN_IOU``), with its
+    reprojection figures re-measured at the new pose. The bootstrap std stays the keypoint fit's (the
+    silhouette step has none of its own)."""
     from dataclasses import replace
 
     from .silhouette import refine_by_silhouette
@@ -117,6 +118,7 @@ def with_silhouette(pose: RecordingPose, model: RobotModel, frames: list[FrameKe
     return replace(pose, T_camera_base=found.T_camera_base, reprojection_rms_px=float(np.sqrt(np.mean(
         err[usable] ** 2))), reprojection_median_px=float(np.median(err[usable])), per_frame_median_px=per_frame,
         silhouette={"kept": found.kept, "iou_before": found.iou_before, "iou_after": found.iou_after,
+                    "iou_found": found.iou_found,
                     "evaluations": found.evaluations, "frames": [frames[i].frame for i in found.frames]})
 
 

@@ -61,3 +61,12 @@ def test_frames_are_spread_and_inputs_checked(scene):
         refine_by_silhouette(model, qs[:3], masks, CAMERA, T_true)
     with pytest.raises(ValueError, match="mask 0 is 10x10"):
         refine_by_silhouette(model, qs, [np.zeros((10, 10), bool)] * 4, CAMERA, T_true)
+
+
+def test_an_optimum_that_overlaps_the_masks_poorly_is_not_kept(scene):
+    model, T_true, qs, masks = scene
+    T_start = make_transform(np.eye(3), [0.0, 0.0, 0.06]) @ T_true
+    found = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=60, min_iou=0.999)
+    assert not found.kept and np.array_equal(found.T_camera_base, T_start)
+    assert found.iou_after == found.iou_before < found.iou_found < 0.999
+    assert pose_error(found.T_found, T_true)[0] < pose_error(T_start, T_true)[0]

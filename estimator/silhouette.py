@@ -8,7 +8,7 @@ frames between the rendered and the predicted masks; Nelder-Mead over a 6-DoF co
 (rotation vector, then translation, in the camera frame) maximises it. It cannot tell a wrong predicted mask
 from a wrong pose: where the best rendered robot still overlaps the masks poorly (mean IoU under
 ``MIN_IOU``), the masks are what is wrong and the refinement made poses worse (on held-out recordings, 6 of
-30 moved from 5-20 cm off to 25-50 cm off, every one with a final IoU under 0.65), so the refinement is kept
+30 moved from 5-20 cm off to 25-52 cm off, every one with a final IoU under 0.65), so the refinement is kept
 only when the IoU rises and ends at ``MIN_IOU`` or more. That threshold was read off those held-out
 recordings (``ur_test``; README says which figures it flatters).
 

@@ -657,11 +657,12 @@ def validate_and_log(loop: Loop, rs: RunState, epoch: int, train_seconds: float,
     if not dist.is_main:
         return
     loop.progress(phase="validate", epoch=epoch, epochs=config.epochs, step=0, steps=1)
-    row.update(evaluate_epoch(loop, rs))
-    loop.progress(phase="validate", epoch=epoch, epochs=config.epochs, step=1, steps=1)
     if epoch + 1 == config.epochs and getattr(loop.model, "arch", "m18") == "keypoint" and loop.split.val:
+        # before the last row's validation, so the log's final figures are those of the readout kept
         rs.meta["keypoint_readout"] = choose_keypoint_readout(loop)
         write_config_json(loop.run, loop.config, loop.model.config, rs.meta, loop.baseline)
+    row.update(evaluate_epoch(loop, rs))
+    loop.progress(phase="validate", epoch=epoch, epochs=config.epochs, step=1, steps=1)
     row["seconds"] = time.perf_counter() - t_epoch
     rs.log.append(row)
     save_checkpoint_state(loop, rs, epoch + 1, 0, {}, finished=epoch + 1 == config.epochs)

@@ -102,6 +102,39 @@ def panda_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
         out_console.print(f"wrote {PANDA_MODEL} and {PANDA_MODEL.with_suffix('.json')}")
 
 
+class ShippedModel(str, Enum):
+    """The shipped models whose cards ``experiment re-evaluate`` re-measures."""
+    base = "base"
+    panda = "panda"
+
+
+@experiment_app.command("re-evaluate")
+@handles_input_errors
+def re_evaluate_cmd(root: Path = ROOT, workers: int = WORKERS,
+                    model: ShippedModel = typer.Option(ShippedModel.base, help="base (base_ur.pt: its two held-out "
+                                                       "sets and frames it trained on) or panda (panda.pt)"),
+                    note: str = typer.Option(..., help="what changed since the card's figures (kept in its "
+                                                       "re_evaluated field)")) -> None:
+    """Re-measure a shipped model's held-out figures with today's inference, same weights (no training): its
+    test corpora are made in ROOT/corpus/ when missing, the card beside the weights is updated (the previous
+    figures under held_out_before)."""
+    from .shipped_model import BASE_MODEL, SCALES, re_evaluate_card
+    from .shipped_transfer import PANDA_MODEL, TRANSFER_SCALES
+
+    if model is ShippedModel.base:
+        ship = SCALES["paper"]
+        card = re_evaluate_card(BASE_MODEL, root, {"seen": ship.test_seen, "unseen": ship.test_unseen}, note,
+                                workers, trained_from=ship.train, log=out_console.print)
+        path = BASE_MODEL
+    else:
+        config = TRANSFER_SCALES["paper"]
+        card = re_evaluate_card(PANDA_MODEL, root, {"seen": config.test_seen, "unseen": config.test_unseen}, note,
+                                workers, log=out_console.print)
+        path = PANDA_MODEL
+    print_held_out(card)
+    out_console.print(f"updated {path.with_suffix('.json')}")
+
+
 @experiment_app.command("transfer")
 @handles_input_errors
 def transfer_cmd(root: Path = ROOT,

@@ -28,7 +28,8 @@ def _commands(group, prefix: tuple[str, ...] = ()):
 
 COMMANDS = {" ".join(path): command for path, command in _commands(typer.main.get_command(app))}
 # commands without an output to name: they print, or write into the experiment's --root folder
-NO_OUTPUT = {"robots", "experiment data", "experiment base", "experiment panda", "experiment transfer"}
+NO_OUTPUT = {"robots", "experiment data", "experiment base", "experiment panda", "experiment transfer",
+             "experiment re-evaluate"}
 
 
 def _options(command):

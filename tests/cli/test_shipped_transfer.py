@@ -32,3 +32,18 @@ def test_panda_model_end_to_end(tmp_path):
     assert "seen: mask IoU" in result.output
     assert (root / "runs" / "panda" / "checkpoint.pt").stat().st_mtime_ns == trained_at
     assert stage_record(root / "runs" / "panda")["complete"]
+
+    # re-measuring the shipped weights keeps the figures from before and evaluates the shipped file itself
+    from armsight.cli.shipped_model import re_evaluate_card
+
+    tiny = TRANSFER_SCALES["tiny"]
+    again = re_evaluate_card(dest, root, {"seen": tiny.test_seen, "unseen": tiny.test_unseen}, "a test",
+                             workers=1, log=lambda m: None)
+    assert again["re_evaluated"] == "a test" and again["held_out_before"] == shipped["held_out"]
+    assert set(again["held_out"]) == {"seen", "unseen"}
+    assert (root / "reports" / "panda_shipped_seen" / "metrics.json").is_file()
+    assert json.loads(dest.with_suffix(".json").read_text())["held_out"] == json.loads(json.dumps(again["held_out"]))
+    # a second re-evaluation with the same note keeps the first one's "before"
+    third = re_evaluate_card(dest, root, {"seen": tiny.test_seen, "unseen": tiny.test_unseen}, "a test",
+                             workers=1, log=lambda m: None)
+    assert third["held_out_before"] == shipped["held_out"]

@@ -197,6 +197,13 @@ def demo_rows(report: dict) -> list[tuple[str, str, str, str, str, str]]:
         rows.append((label, fmt_figure(paper, pct), fmt_figure(across(m, key), pct),
                      fmt_figure((unseen or {}).get("model", {}).get(key), pct), fmt_figure(base, pct),
                      f"{fmt_figure(val.get(val_key), pct)} ({fmt_figure(val_base.get(key), pct)})" if val_key else "-"))
+    network = (m.get("pipeline") or {}).get("network") or {}
+    net_unseen = next((r for r in network.get("per_recording", []) if UNSEEN_CAMERA in r["recording"]), None)
+    for key, label in (("mask_iou", "mask IoU, the pipeline's (crop stage, full resolution)"),
+                       ("type_accuracy", "robot type, the pipeline's (both stages)")):
+        if across(network, key) is not None:
+            rows.append((label, "-", fmt_figure(across(network, key), True),
+                         fmt_figure((net_unseen or {}).get("model", {}).get(key), True), "-", "-"))
     rows.append(("joint median, with joint readings (cm)", "-",
                  fmt_figure(across(readings, "joint_error_median_cm")),
                  fmt_figure((readings_unseen or {}).get("model", {}).get("joint_error_median_cm")), "-", "-"))

@@ -261,9 +261,13 @@ def goals_lines(base: dict, transfer_rows: list[dict]) -> list[str]:
     seen = base["held_out"].get("seen", {})
     tr = over_seeds(transfer_rows, lambda r: held(r["test"].get("seen"), "joint_error_median_cm"))
     ours = {GOALS[0][0]: held(seen, "joint_error_median_cm"), GOALS[1][0]: tr and tr["median"],
-            GOALS[2][0]: held(seen, "mask_iou"), GOALS[3][0]: held(seen, "type_accuracy"),
+            # what the whole pipeline gives where the card has it (crop-stage mask, both stages' type, one
+            # pose per recording aligned to the masks), else stage 1's / the per-image rigid fit's
+            GOALS[2][0]: held(seen, "pipeline_mask_iou") or held(seen, "mask_iou"),
+            GOALS[3][0]: held(seen, "pipeline_type_accuracy") or held(seen, "type_accuracy"),
             GOALS[4][0]: held(seen, "base_error_median_cm"),
-            GOALS[5][0]: held(seen, "joint_error_median_cm_with_joint_readings")}
+            GOALS[5][0]: (held(seen, "joint_error_median_cm_with_joint_readings_silhouette")
+                          or held(seen, "joint_error_median_cm_with_joint_readings"))}
     lines = ["| goal (held-out protocol) | target | ours | verdict |", "|---|---|---|---|"]
     for name, target in GOALS:
         v = ours[name]

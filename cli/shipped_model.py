@@ -138,6 +138,10 @@ def headline(metrics: dict) -> dict:
         block = (pipeline.get(name) or {}).get("across_recordings", {}).get("model", {}).get("joint_error_median_cm")
         if block:
             out[f"joint_error_median_cm_{name}"] = {"median": block["median"], "ci95": block["ci95"]}
+    network = (pipeline.get("network") or {}).get("across_recordings", {}).get("model", {})
+    for key in ("mask_iou", "type_accuracy"):       # the pipeline's: crop-stage mask, both stages' type
+        if network.get(key):
+            out[f"pipeline_{key}"] = {"median": network[key]["median"], "ci95": network[key]["ci95"]}
     for name in ("recording", "silhouette"):
         errors = (pipeline.get(f"with_joint_readings_{name}") or {}).get("recording_pose_errors") or {}
         if "translation_error_cm" in errors:

@@ -159,7 +159,7 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
     metrics = acc.summary()
     metrics.update(recording_figures(acc, baseline))
     if keypoint:
-        metrics["pipeline"] = pipeline_figures(model, data, contexts, acc, config.refine,
+        metrics["pipeline"] = pipeline_figures(model, data, contexts, config.refine,
                                                progress=progress)
         metrics["with_joint_readings"] = metrics["pipeline"].pop("with_joint_readings", None)
     else:
@@ -212,7 +212,7 @@ def _figures_with_recordings(scores: list, robots: list[str]) -> dict:
             "across_recordings": across_recordings(per_recording)}
 
 
-def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True, progress=None) -> dict:
+def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, progress=None) -> dict:
     """The keypoint arch's whole pipeline (pipeline.py) on every image at its full resolution: the network
     after its stages (``network``), the kinematic fit without readings (``kinematic_fit``) and, where the
     sample has joint readings, FK(q) placed on the network's 3D keypoints (``with_joint_readings``, the
@@ -221,15 +221,15 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
     ``T_camera_base`` per recording fitted to all its frames (``with_joint_readings_recording``,
     recording_pose.py: the camera is fixed; with each recording's pose error against the truth); each pooled
     and across recordings, with the modes that produced them and the time per image. Mask and type scores are the
-    network's (stage 1, as in the main figures)."""
+    pipeline's (``NetworkKeypoints.mask_prob`` against the label at the image's full resolution, and its type:
+    both stages), not the main figures' (stage 1 at the input size)."""
     from dataclasses import replace as dc_replace
 
     from .lifting import points_from_depths
-    from .metrics import score_image
+    from .metrics import mask_iou_accuracy, score_image
     from .pipeline import as_robot, lift, network_keypoints
 
     robots = model.config.robots
-    by_index = {s.index: s for s in acc.scores}
     out: dict[str, list] = {"network": [], "kinematic_fit": [], "with_joint_readings": [],
                             "with_joint_readings_pnp": [], "with_joint_readings_recording": [],
                             "with_joint_readings_silhouette": []}
@@ -237,6 +237,7 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
     modes: dict[str, dict[str, int]] = {k: {} for k in out}
     times = {f"{k}_ms": [] for k in out}
     empty = np.zeros((1, 1), bool)
+    seg: dict[int, dict] = {}
     n = len(data.items)
     for i, it in enumerate(data.items):
         s = it.sample
@@ -245,6 +246,11 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
         t0 = time.perf_counter()
         net = network_keypoints(model, rgb, cam, refine)
         t1 = time.perf_counter()
+        # the pipeline's own mask (crop stage inside its box) and type, against the full-resolution label
+        true_mask = it.dataset.load_mask(s)
+        iou, accuracy = mask_iou_accuracy(net.mask_prob >= 0.5, true_mask)
+        seg[i] = {"mask_iou": iou, "mask_accuracy": accuracy, "empty_mask_accuracy": float(np.mean(~true_mask)),
+                  "type_correct": net.robot == s.robot}
         variants = [("network", lift(net, cam, None, fit=False), t1 - t0)]
         t2 = time.perf_counter()
         variants.append(("kinematic_fit", lift(net, cam, None, fit=True), t1 - t0 + time.perf_counter() - t2))
@@ -259,8 +265,7 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
             if known.robot == s.robot:
                 recording_frames.setdefault(data.recordings[i], []).append(
                     (i, FrameKeypoints(i, np.asarray(s.q, float), *known.keypoints()), t1 - t0,
-                     known.first.mask_prob >= 0.5))
-        first = by_index[i]
+                     known.mask_prob >= 0.5))
         for key, est, seconds in variants:
             joints = est.joints_camera_m[:dof]
             if len(joints) < dof:      # a robot with fewer joints predicted: the network's own for the rest
@@ -269,16 +274,14 @@ def pipeline_figures(model, data: LoadedData, contexts, acc, refine: bool = True
                 joints = np.vstack([joints, extra])
             scored = score_image(joints, est.base_camera_m, empty, est.robot, np.asarray(s.joints_camera_m),
                                  np.asarray(s.base_camera_m), empty, s.robot, context, i)
-            out[key].append(dc_replace(scored, mask_iou=first.mask_iou, mask_accuracy=first.mask_accuracy,
-                                       empty_mask_accuracy=first.empty_mask_accuracy,
-                                       type_correct=first.type_correct))
+            out[key].append(dc_replace(scored, **seg[i]))
             modes[key][est.mode] = modes[key].get(est.mode, 0) + 1
             times[f"{key}_ms"].append(seconds * 1000.0)
         if progress:
             progress(i + 1, n)
     recording_poses: dict[str, list] = {"with_joint_readings_recording": [], "with_joint_readings_silhouette": []}
     for name, frames in recording_frames.items():
-        for key, variant in _recording_pose_scores(frames, data, contexts, by_index).items():
+        for key, variant in _recording_pose_scores(frames, data, contexts, seg).items():
             scored, modes_of, seconds, summary = variant
             recording_poses[key].append({"recording": name, **summary})
             out[key] += scored
@@ -310,7 +313,7 @@ def _true_T_camera_base(model, q: np.ndarray, base_m, joints_m) -> np.ndarray:
     return initial_pose_from_points(model, np.vstack([base_m, joints_m]), q)
 
 
-def _recording_pose_scores(frames: list, data: LoadedData, contexts, by_index: dict) -> dict:
+def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict) -> dict:
     """One recording's frames scored with the recording's ``T_camera_base`` applied to FK at each frame's
     readings: fitted to the keypoints (``with_joint_readings_recording``: recording_pose.py, hybrid) and then
     aligned to the network's masks (``with_joint_readings_silhouette``: silhouette.py); a recording whose fit
@@ -359,9 +362,7 @@ def _recording_pose_scores(frames: list, data: LoadedData, contexts, by_index: d
                 points, mode = points_from_depths(cam, f.keypoints_px, f.depths_m), "network (recording pose failed)"
             scored = score_image(points[1:], points[0], empty, s.robot, np.asarray(s.joints_camera_m),
                                  np.asarray(s.base_camera_m), empty, s.robot, contexts[i], i)
-            net = by_index[i]
-            scores.append(dc_replace(scored, mask_iou=net.mask_iou, mask_accuracy=net.mask_accuracy,
-                                     empty_mask_accuracy=net.empty_mask_accuracy, type_correct=net.type_correct))
+            scores.append(dc_replace(scored, **seg[i]))
             modes[mode] = modes.get(mode, 0) + 1
         summary = {"ok": T is not None, "frames": len(frames), "reason": pose.reason, **extra}
         if T is not None:

@@ -235,11 +235,17 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
         lines += ["", "## The whole pipeline (keypoint arch, full-resolution images)", "",
                   f"The figures above are the network's first stage, back-projected, as validation computes them. "
                   f"Here: {pipe['stages_note']} (`network`), then lifted without readings by fitting joint angles "
-                  "and pose to them (`kinematic fit`). Cells: median over recordings [95 % interval]; mask and "
-                  "type are the first stage's.", ""]
+                  "and pose to them (`kinematic fit`). Cells: median over recordings [95 % interval]. The mask "
+                  "and type rows are the pipeline's: its mask (the crop stage's inside its box) against the label "
+                  "at the image's full resolution, its type from both stages (the tables above: stage 1 at the "
+                  "input size).", ""]
         parts = [(k, pipe.get(k)) for k in ("network", "kinematic_fit")]
         parts = [(k, p) for k, p in parts if p]
         lines += _pose_figure_rows([(k.replace("_", " "), p) for k, p in parts])
+        for k in ("mask_iou", "mask_pixel_accuracy", "type_accuracy"):
+            if all(k in p["across_recordings"]["model"] for _, p in parts):
+                lines.append(f"| {FIGURES[k]}, the pipeline's | " + " | ".join(
+                    _with_ci(k, p["across_recordings"]["model"][k]) for _, p in parts) + " |")
         lines.append("| time per image (median, ms) | " + " | ".join(f"{p['ms_per_image_median']:.1f}"
                                                                     for _, p in parts) + " |")
         lines.append("| modes | " + " | ".join(", ".join(f"{a}: {b}" for a, b in p["modes"].items())
@@ -256,7 +262,7 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
                "The network's base and joints projected to 2D and lifted by RANSAC PnP against the forward "
                "kinematics at the sample's joint readings")
         lines += ["", f"## With joint readings ({lifted['images']} images; {modes})", "",
-                  how + " (mask and type are the network's).", "",
+                  how + " (mask and type: the pipeline's, above).", "",
                   "| figure | pooled | across recordings |", "|---|---|---|"]
         for k, label in FIGURES.items():
             if k in lifted and k not in ("mask_iou", "mask_pixel_accuracy", "type_accuracy"):

@@ -79,7 +79,7 @@ def locate_camera(run, session: Path, method: str = "hybrid", refine: bool = Tru
         net = network_keypoints(model, rgb, camera, refine, robot=name)
         kp, depths, conf = net.keypoints()
         keypoints.append(FrameKeypoints(frame.index, np.asarray(frame.q, float), kp, depths, conf))
-        masks.append(net.first.mask_prob >= 0.5)
+        masks.append(net.mask_prob >= 0.5)
         records.append({"frame": frame.index, "image": str(frame.rgb), "robot": name, "q": frame.q.tolist(),
                         "keypoints_px": kp.tolist(), "in_frame": conf.tolist(), "stages": net.stages,
                         "notes": net.notes})

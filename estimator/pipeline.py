@@ -7,7 +7,11 @@
    padded by ``CROP_MARGIN`` and given the input's aspect ratio), resizes the crop to the input size with
    the intrinsics that crop has (``augment.crop_warp``: an exact new pinhole camera) and runs the same
    network on it; training crops the same way (``train.keypoint_augment``'s crop share), so the one network
-   serves both stages. Its keypoints, mapped back to full-frame pixels, and its depths replace stage 1's.
+   serves both stages. Its keypoints, mapped back to full-frame pixels, and its depths replace stage 1's;
+   its mask (mapped back the same way) replaces stage 1's inside the crop, and the robot type is the mean of
+   the two stages' probabilities. Measured on 150 images of the shipped UR model's validation recordings:
+   mask IoU 0.77 -> 0.84 (median over images), type 72 % (stage 1) / 77 % (stage 2) / 79 % (mean); the
+   crop sees the thin links at up to a few times stage 1's resolution.
 3. **Lifting** with the robot's kinematics (``lifting.py``): with joint readings ``q``, RANSAC PnP against
    FK(q) placed on the network's 3D keypoints by a weighted rigid fit (``MODE_READINGS``; RANSAC PnP
    against FK(q), ``MODE_PNP``, on request); without, joint angles and ``T_camera_base`` fitted to the
@@ -166,9 +170,26 @@ def stage_crop(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIn
     cw = crop_warp(camera, box, size)
     crop = warp_image(image_rgb, cw.warp_px, size)
     out, depths, probs = _run(model, crop, cw.camera, int(first.type_probabilities.argmax()))
-    kp = warp_points_px(np.linalg.inv(cw.warp_px), out.keypoints_px[0].cpu().numpy())
-    return StageOutput(kp, depths, torch.sigmoid(out.visibility_logits[0]).cpu().numpy(), first.mask_prob,
-                       first.type_probabilities, box)
+    back = np.linalg.inv(cw.warp_px)
+    kp = warp_points_px(back, out.keypoints_px[0].cpu().numpy())
+    crop_mask = torch.sigmoid(model.robot_mask_logits(out)[0]).cpu().numpy()
+    return StageOutput(kp, depths, torch.sigmoid(out.visibility_logits[0]).cpu().numpy(),
+                       mask_from_crop(crop_mask, back, first.mask_prob, size), probs, box)
+
+
+def mask_from_crop(crop_prob: np.ndarray, crop_to_full_px: np.ndarray, outside_prob: np.ndarray,
+                   size: tuple[int, int]) -> np.ndarray:
+    """A crop's mask probability (any grid; resampled to the crop's ``size`` = (width, height)) mapped to the
+    full frame by the affine ``crop_to_full_px`` (3x3, crop px -> full px), ``outside_prob`` (H, W) where the
+    crop does not reach."""
+    crop = np.asarray(crop_prob, np.float32)
+    if crop.shape[::-1] != tuple(size):
+        crop = cv2.resize(crop, tuple(size), interpolation=cv2.INTER_LINEAR)
+    h, w = outside_prob.shape
+    # -1 marks the frame outside the crop (probabilities are >= 0)
+    full = cv2.warpAffine(crop, np.asarray(crop_to_full_px, float)[:2], (w, h), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
+    return np.where(full >= 0.0, full, outside_prob).astype(np.float32)
 
 
 @functools.lru_cache(maxsize=None)
@@ -190,6 +211,19 @@ class NetworkKeypoints:
     stages: int
     notes: list[str]
 
+    @property
+    def mask_prob(self) -> np.ndarray:
+        """(H, W) robot mask probability at the image's size: the crop stage's inside its box where it ran,
+        stage 1's elsewhere."""
+        return self.used.mask_prob
+
+    @property
+    def type_probabilities(self) -> np.ndarray:
+        """Robot type probabilities (in ``robots``' order): the mean of the stages that ran."""
+        if self.used is self.first:
+            return self.first.type_probabilities
+        return (self.first.type_probabilities + self.used.type_probabilities) / 2.0
+
     def keypoints(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(keypoints (1 + dof, 2) px, depths (1 + dof,) m, in-frame probability (1 + dof,)) of the robot."""
         n = 1 + self.dof
@@ -207,11 +241,17 @@ def as_robot(net: NetworkKeypoints, robot: str, config: KeypointNetConfig) -> Ne
         raise ValueError(f"robot {robot!r} is not one of the model's robots {config.robots}")
     if robot == net.robot:
         return net
+    note = (f"the robot is given as {robot} (predicted {net.robot}): depths scaled by "
+            f"{config.reach_m[robot] / config.reach_m[net.robot]:.3f}")
+    return replace(_sized_as(net, robot, config), notes=[*net.notes, note])
+
+
+def _sized_as(net: NetworkKeypoints, robot: str, config: KeypointNetConfig) -> NetworkKeypoints:
+    """``net`` with its depths rescaled from ``net.robot``'s reach to ``robot``'s, and ``robot`` its robot."""
     ratio = config.reach_m[robot] / config.reach_m[net.robot]
     first = replace(net.first, depths_m=net.first.depths_m * ratio)
     used = first if net.used is net.first else replace(net.used, depths_m=net.used.depths_m * ratio)
-    note = f"the robot is given as {robot} (predicted {net.robot}): depths scaled by {ratio:.3f}"
-    return replace(net, robot=robot, dof=config.dof(robot), first=first, used=used, notes=[*net.notes, note])
+    return replace(net, robot=robot, dof=config.dof(robot), first=first, used=used)
 
 
 def network_keypoints(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIntrinsics,
@@ -229,6 +269,9 @@ def network_keypoints(model: KeypointEstimator, image_rgb: np.ndarray, camera: C
             notes.append("no robot found for the crop stage: whole-image keypoints kept")
     net = NetworkKeypoints(list(model.config.robots), predicted, model.config.dof(predicted), first, used, stages,
                            notes)
+    both = model.config.robots[int(net.type_probabilities.argmax())]
+    if both != predicted:      # the stages together name another type: its reach sets the depths
+        net = _sized_as(net, both, model.config)
     return net if robot is None else as_robot(net, robot, model.config)
 
 
@@ -249,8 +292,8 @@ def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None =
     robot, dof = net.robot, net.dof
     kp, depths, in_frame = net.keypoints()
     points = points_from_depths(camera, kp, depths)
-    est = Estimate(robot, {r: float(p) for r, p in zip(net.robots, net.first.type_probabilities)},
-                   net.first.mask_prob, kp, points[1:], points[0], MODE_NETWORK, points[1:], points[0],
+    est = Estimate(robot, {r: float(p) for r, p in zip(net.robots, net.type_probabilities)},
+                   net.mask_prob, kp, points[1:], points[0], MODE_NETWORK, points[1:], points[0],
                    stages=net.stages, crop_box_px=net.used.box_px, notes=list(net.notes))
     kin = robot_model(robot)
     if kin is None:

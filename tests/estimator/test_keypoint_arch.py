@@ -13,7 +13,7 @@ import torch
 from armsight.estimator.checkpoint import load_run
 from armsight.estimator.data import ArmDataset, collate, load_datasets
 from armsight.estimator.keypoint_model import KeypointEstimator, camera_for_input
-from armsight.estimator.pipeline import crop_box, full_from_input_px
+from armsight.estimator.pipeline import crop_box, full_from_input_px, mask_from_crop
 from armsight.estimator.predict import frame_number, predict_images
 from armsight.estimator.train import keypoint_augment, model_outputs, train
 from armsight.estimator.transfer import (
@@ -171,6 +171,25 @@ def test_crop_box_holds_the_robot_with_the_input_aspect():
     assert abs(w / h - 256 / 212) < 0.02
     assert u0 <= 300 and v0 <= 90 and u0 + w >= 340 and v0 + h >= 210
     assert crop_box(np.zeros((10, 10)), np.full((2, 2), np.nan), np.zeros(2), 1.0) is None
+
+
+def test_the_crop_stage_mask_lands_where_the_crop_came_from():
+    from armsight.estimator.augment import crop_warp, warp_image
+
+    cam = CameraIntrinsics(512, 424, 365.0, 365.0, 256.0, 212.0)
+    truth = np.zeros((424, 512), np.float32)
+    truth[150:260, 300:316] = 1.0                 # a thin link, 16 px wide
+    outside = np.full((424, 512), 0.25, np.float32)
+    box, size = (260, 120, 121, 100), (256, 212)
+    cw = crop_warp(cam, box, size)
+    crop_prob = warp_image(truth, cw.warp_px, size)          # what a perfect crop stage would predict
+    full = mask_from_crop(crop_prob[::4, ::4], np.linalg.inv(cw.warp_px), outside, size)   # a stride-4 head
+    inside = np.zeros_like(truth, bool)
+    inside[121:219, 261:380] = True                # the box, less its border pixels
+    got, want = full[inside] >= 0.5, truth[inside] >= 0.5
+    assert (got & want).sum() / (got | want).sum() > 0.85   # the stride-4 grid blurs the 16 px link's edges
+    assert np.all(full[:, :255] == 0.25) and np.all(full[:115] == 0.25)    # outside the box: stage 1's
+    assert full.shape == truth.shape and full.dtype == np.float32
 
 
 def test_frame_number_is_the_last_number_in_the_name(tmp_path):
@@ -339,3 +358,31 @@ def test_predict_refuses_a_robot_the_model_does_not_know(ur5_keypoint_run, sim_u
     given = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "given", robot="ur5", fit=False)
     plain = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "plain", fit=False)
     assert np.allclose(given[0]["joints_camera_m"], plain[0]["joints_camera_m"])
+
+
+def test_the_pipeline_mask_and_type_come_from_both_stages(sim_ur5_dataset):
+    from armsight.cli.shipped_model import BASE_MODEL
+    from armsight.estimator.data import image_contexts
+    from armsight.estimator.pipeline import network_keypoints
+
+    torch.set_num_threads(1)
+    model, _ = load_run(BASE_MODEL)
+    data = load_datasets([sim_ur5_dataset])
+    contexts = image_contexts(data)
+    for i in range(0, 30, 10):
+        it = data.items[i]
+        rgb, truth = it.dataset.load_rgb(it.sample), it.dataset.load_mask(it.sample)
+        net = network_keypoints(model, rgb, contexts[i].camera, refine=True)
+        assert net.stages == 2 and net.mask_prob is net.used.mask_prob
+        u0, v0, w, h = net.used.box_px
+        outside = np.ones(truth.shape, bool)
+        outside[max(v0, 0):v0 + h, max(u0, 0):u0 + w] = False
+        assert np.array_equal(net.mask_prob[outside], net.first.mask_prob[outside])
+        mean = (net.first.type_probabilities + net.used.type_probabilities) / 2
+        assert np.allclose(net.type_probabilities, mean) and net.robot == model.config.robots[int(mean.argmax())]
+        assert not np.array_equal(net.mask_prob[~outside], net.first.mask_prob[~outside])   # the crop's own
+        one = network_keypoints(model, rgb, contexts[i].camera, refine=False)
+        assert one.mask_prob is one.first.mask_prob
+        assert np.array_equal(one.type_probabilities, one.first.type_probabilities)
+    # whether the crop's mask is the better one is measured, not asserted: benchmarks/crop_mask.py (on this
+    # simulated session, 1 m from a big robot, it is worse; on the corpus's held-out recordings better)

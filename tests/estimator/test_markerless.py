@@ -65,7 +65,7 @@ def test_locate_camera_matches_the_simulated_truth(recording, located):
 
 @pytest.mark.parametrize("method", ["pnp", "rigid"])
 def test_the_other_methods_also_find_the_camera(recording, method):
-    pose, _ = locate_camera(BASE_MODEL, recording / "session", method=method)
+    pose, _ = locate_camera(BASE_MODEL, recording / "session", method=method, refine=False)  # the keypoint fit
     assert pose.ok and pose.method == method, pose.reason
     t_err, r_err = pose_error(pose.T_camera_base, truth_T_camera_base(recording))
     assert t_err < MAX_TRANSLATION_M and np.degrees(r_err) < MAX_ROTATION_DEG, (t_err, np.degrees(r_err))

@@ -6,7 +6,9 @@
 robot known), one ``T_camera_base`` per recording (recording_pose.py, hybrid) and the silhouette refinement
 run without a gate; then, per gate, the pose kept (the refined one where its final IoU is at least the gate
 and above the start's, else the keypoint fit's) against the truth: median, 75th percentile and worst
-translation error over recordings. The chosen gate has the lowest median, then the lowest 75th percentile.
+translation error over recordings. The chosen gate has the lowest median, then the lowest 75th percentile,
+and of gates that tie, the strictest (a refinement that ends overlapping the masks poorly is not trusted
+where the validation recordings give no reason to).
 """
 
 from __future__ import annotations
@@ -92,7 +94,7 @@ def main() -> None:
     print("gate | kept | median (cm) | p75 (cm) | worst (cm)")
     for t in table:
         print(f"{t['gate']:.2f} | {t['kept']:4d} | {t['median_cm']:11.2f} | {t['p75_cm']:8.2f} | {t['max_cm']:.1f}")
-    best = min(table, key=lambda t: (round(t["median_cm"], 2), round(t["p75_cm"], 2)))
+    best = min(table, key=lambda t: (round(t["median_cm"], 2), round(t["p75_cm"], 2), -t["gate"]))
     print(f"chosen gate: {best['gate']:.2f}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -7,10 +7,12 @@ keypoint fits put the robot too far), and its outline pins the rotation. The cos
 frames between the rendered and the predicted masks; Nelder-Mead over a 6-DoF correction of the start pose
 (rotation vector, then translation, in the camera frame) maximises it. It cannot tell a wrong predicted mask
 from a wrong pose: where the best rendered robot still overlaps the masks poorly (mean IoU under
-``MIN_IOU``), the masks are what is wrong and the refinement made poses worse (on held-out recordings, 6 of
-30 moved from 5-20 cm off to 25-52 cm off, every one with a final IoU under 0.65), so the refinement is kept
-only when the IoU rises and ends at ``MIN_IOU`` or more. That threshold was read off those held-out
-recordings (``ur_test``; README says which figures it flatters).
+``MIN_IOU``), the masks are what is wrong and the refinement can make poses worse (with stage 1's masks, 6
+of 30 held-out recordings moved from 5-20 cm off to 25-52 cm off, every one with a final IoU under 0.65), so
+the refinement is kept only when the IoU rises and ends at ``MIN_IOU`` or more. The threshold is chosen on
+the shipped UR model's validation recordings (``benchmarks/silhouette_gate.py``: 30 of them; with the
+pipeline's crop-stage masks every gate from 0 to 0.65 gives the same 2.28 cm median, 0.70 loses two
+recordings, and the strictest of the tied gates is kept).
 
 Rendering runs at ``scale`` of the camera's resolution (masks resampled to it) on at most ``max_frames``
 frames spread over the recording, so a refinement costs ``max_evaluations x frames`` renders.

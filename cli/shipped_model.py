@@ -257,9 +257,12 @@ def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], no
         folders["trained"] = (folder, stage_key({"subset of": corpus_key, "weights": weights_key, "recordings": n}))
     tests, seconds = {}, {}
     stem = weights.stem
+    # the same weights, re-measured because the code changed: the note keys the evaluations, so a new note
+    # re-runs them and only an interrupted re-evaluation with the same note reuses what it finished
+    measured_key = stage_key({"weights": weights_key, "re-evaluation": note})
     for label, (folder, key) in folders.items():
         t = time.perf_counter()
-        tests[label] = headline(evaluate_stage(weights, weights_key, folder, key, root / "reports" /
+        tests[label] = headline(evaluate_stage(weights, measured_key, folder, key, root / "reports" /
                                                f"{stem}_shipped_{label}"))
         seconds[f"re-evaluate {label}"] = time.perf_counter() - t
         log(f"re-evaluate {label}: {seconds[f're-evaluate {label}']:.0f} s")

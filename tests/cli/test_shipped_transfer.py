@@ -43,7 +43,13 @@ def test_panda_model_end_to_end(tmp_path):
     assert set(again["held_out"]) == {"seen", "unseen"}
     assert (root / "reports" / "panda_shipped_seen" / "metrics.json").is_file()
     assert json.loads(dest.with_suffix(".json").read_text())["held_out"] == json.loads(json.dumps(again["held_out"]))
-    # a second re-evaluation with the same note keeps the first one's "before"
+    # a second re-evaluation with the same note keeps the first one's "before" and reuses its evaluations
+    measured = root / "reports" / "panda_shipped_seen" / "metrics.json"
+    measured_at = measured.stat().st_mtime_ns
     third = re_evaluate_card(dest, root, {"seen": tiny.test_seen, "unseen": tiny.test_unseen}, "a test",
                              workers=1, log=lambda m: None)
     assert third["held_out_before"] == shipped["held_out"]
+    assert measured.stat().st_mtime_ns == measured_at
+    # a new note (the code changed, the weights did not) measures again
+    re_evaluate_card(dest, root, {"seen": tiny.test_seen}, "another change", workers=1, log=lambda m: None)
+    assert measured.stat().st_mtime_ns != measured_at

@@ -18,13 +18,9 @@ import numpy as np
 import torch
 
 
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.count_nonzero(a | b)
-    return float(np.count_nonzero(a & b) / union) if union else 0.0
-
-
 def crop_mask_figures(model, data, contexts, indices: list[int]) -> dict:
     from armsight.estimator.pipeline import network_keypoints
+    from armsight.estimator.silhouette import mask_iou
 
     robots = list(model.config.robots)
     rows = []
@@ -34,8 +30,8 @@ def crop_mask_figures(model, data, contexts, indices: list[int]) -> dict:
         truth = it.dataset.load_mask(s)
         net = network_keypoints(model, it.dataset.load_rgb(s), contexts[i].camera, refine=True)
         crop_type = robots[int(net.used.type_probabilities.argmax())]
-        rows.append({"stage1_iou": _iou(net.first.mask_prob >= 0.5, truth),
-                     "pipeline_iou": _iou(net.mask_prob >= 0.5, truth),
+        rows.append({"stage1_iou": mask_iou(net.first.mask_prob >= 0.5, truth),
+                     "pipeline_iou": mask_iou(net.mask_prob >= 0.5, truth),
                      "stage1_type": robots[int(net.first.type_probabilities.argmax())] == s.robot,
                      "crop_type": crop_type == s.robot, "pipeline_type": net.robot == s.robot,
                      "stages": net.stages})

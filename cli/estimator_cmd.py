@@ -259,6 +259,37 @@ def evaluate_cmd(
     typer.echo(f"wrote {out}/metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/")
 
 
+@app.command("silhouette-gate")
+@handles_input_errors
+def silhouette_gate_cmd(
+    run: Path = typer.Argument(..., help="keypoint-arch run folder (or checkpoint.pt) to tune"),
+    dataset: Path = typer.Argument(..., help="the labelled dataset it trained on (its validation recordings "
+                                             "are used, never a test set)"),
+    recordings: int = typer.Option(30, min=1, help="validation recordings to choose on (the first, sorted)"),
+    write: bool = typer.Option(True, help="set the chosen gate in the checkpoint (atomically); --no-write only "
+                                          "prints the table"),
+) -> None:
+    """Choose the model's silhouette gate (the mask IoU a refined T_camera_base must reach to be kept) on its
+    validation recordings, and keep it in the checkpoint: predict --readings recording, locate-camera and
+    evaluate use it."""
+    from armsight.estimator.silhouette_gate import choose_silhouette_gate, write_gate
+
+    with _progress() as bar:
+        task = bar.add_task("validation recordings", total=None)
+        choice = choose_silhouette_gate(run, dataset, recordings,
+                                        progress=lambda d, t: bar.update(task, completed=d, total=t))
+    table = Table(title=f"silhouette gate: {len(choice.recordings)} validation recordings of {dataset}")
+    for column in ("gate", "refinements kept", "median (cm)", "p75 (cm)", "worst (cm)"):
+        table.add_column(column, justify="right")
+    for t in choice.table:
+        table.add_row(f"{t['gate']:.2f}", str(t["kept"]), f"{t['median_cm']:.2f}", f"{t['p75_cm']:.2f}",
+                      f"{t['max_cm']:.1f}")
+    out_console.print(table)
+    typer.echo(f"chosen gate: {choice.chosen:.2f} ({choice.rule})")
+    if write:
+        typer.echo(f"wrote silhouette_min_iou = {choice.chosen:.2f} into {write_gate(run, choice)}")
+
+
 @app.command("predict")
 @handles_input_errors
 def predict_cmd(

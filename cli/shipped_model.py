@@ -6,7 +6,8 @@ placements and rooms; one with a camera model no training recording has), then t
 
     ROOT/corpus/{ur_train,ur_test,ur_test_d455}/   each keyed by its CorpusConfig (cli/stages.py)
     ROOT/runs/base_ur/                             keyed by the TrainConfig and the corpus's key
-    ROOT/reports/base_ur_{seen,unseen}/            keyed by the run's key and the test corpus's key
+    ROOT/runs/base_ur/silhouette_gate.json         the gate chosen on its validation recordings (run's key)
+    ROOT/reports/base_ur_{seen,unseen,trained}/    keyed by the gate's key and the test corpus's key
 """
 
 from __future__ import annotations
@@ -105,6 +106,32 @@ def train_stage(ship: ShipConfig, dataset: Path, corpus_key: str, run: Path, pro
     return key
 
 
+def gate_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> tuple[str, dict]:
+    """The run's silhouette gate chosen on its validation recordings of ``dataset`` and written into its
+    checkpoint (estimator/silhouette_gate.py; the choice in ``run/silhouette_gate.json``); reused while the
+    run's key holds. Returns the key the evaluations build on and the choice (``chosen`` None, with the
+    reason, where no validation recording could be fitted: the checkpoint keeps its gate)."""
+    from armsight.estimator.silhouette_gate import choose_silhouette_gate, write_gate
+    from armsight.labeler.errors import InputError
+
+    record = Path(run) / "silhouette_gate.json"
+    key = stage_key({"stage": "silhouette gate", "run": run_key, "recordings": recordings})
+    if not is_current(record, key):
+        t = time.perf_counter()
+        try:
+            choice = choose_silhouette_gate(run, dataset, recordings)
+            write_gate(run, choice)
+            out = {"chosen": choice.chosen, "rule": choice.rule, "table": choice.table,
+                   "recordings": len(choice.recordings)}
+        except InputError as exc:
+            out = {"chosen": None, "reason": str(exc)}
+        with atomic_file(record) as tmp:
+            tmp.write_text(json.dumps(out, indent=1) + "\n")
+        mark_stage(record, key, {"run": str(run), "dataset": str(dataset), "recordings": recordings},
+                   seconds=time.perf_counter() - t)
+    return key, json.loads(record.read_text())
+
+
 def evaluate_stage(run: Path, run_key: str, dataset: Path, corpus_key: str, report: Path) -> dict:
     """``armsight evaluate`` of the run on one test corpus (re-run when either key changed)."""
     from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
@@ -198,6 +225,10 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
     run_key = train_stage(ship, root / "corpus" / "ur_train", keys["ur_train"], run, progress, input_size)
     seconds["train"] = time.perf_counter() - t
     log(f"train: {seconds['train']:.0f} s")
+    t = time.perf_counter()
+    eval_key, gate = gate_stage(run, run_key, root / "corpus" / "ur_train")
+    seconds["silhouette gate"] = time.perf_counter() - t
+    log(f"silhouette gate {gate['chosen']}: {seconds['silhouette gate']:.0f} s")
     trained = training_recordings_subset(root / "corpus" / "ur_train", run, root / "corpus" / "ur_trained_frames",
                                          ship.test_seen.placements)
     keys["ur_trained_frames"] = stage_key({"subset of": keys["ur_train"], "run": run_key,
@@ -206,14 +237,15 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
     for label, name in (("seen", "ur_test"), ("unseen", "ur_test_d455"), ("trained", "ur_trained_frames")):
         t = time.perf_counter()
         folder = trained if label == "trained" else root / "corpus" / name
-        m = evaluate_stage(run, run_key, folder, keys[name], root / "reports" / f"base_ur_{label}")
+        m = evaluate_stage(run, eval_key, folder, keys[name], root / "reports" / f"base_ur_{label}")
         seconds[f"evaluate {label}"] = time.perf_counter() - t
         tests[label] = headline(m)
         log(f"evaluate {label}: {seconds[f'evaluate {label}']:.0f} s")
     config = json.loads((run / "config.json").read_text())
     train_record = stage_record(run) or {}
     card = {"command": f"armsight experiment base --ship --root {root}", "ship_config": asdict(ship),
-            "stage_keys": {**keys, "run": run_key}, "train_config": config["train"],
+            "stage_keys": {**keys, "run": run_key, "silhouette_gate": eval_key}, "train_config": config["train"],
+            "silhouette_gate": gate,
             "train_images": len(config["meta"]["train_ids"]),
             "train_recordings": len(config["meta"]["train_sessions"]),
             "training_seconds": train_record.get("seconds"),
@@ -272,7 +304,12 @@ def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], no
             tests[label]["forward_ms_batch_1"] = figures["forward_ms_batch_1"]
     # re-running with the same note (e.g. after the weights' readout changed) keeps the figures from before it
     before = card.get("held_out_before") if card.get("re_evaluated") == note else card.get("held_out")
-    card.update(held_out=tests, held_out_before=before, re_evaluated=note, re_evaluate_seconds=seconds)
+    card.update(held_out=tests, held_out_before=before, re_evaluated=note, re_evaluate_seconds=seconds,
+                size_bytes=weights.stat().st_size)
+    gate = torch.load(weights, map_location="cpu", weights_only=False)["meta"].get("silhouette_gate")
+    if gate is not None:    # the gate the weights carry (armsight silhouette-gate), without its per-recording rows
+        card["silhouette_gate"] = {k: v for k, v in gate.items() if k != "recordings"} | {
+            "recordings": len(gate.get("recordings") or [])}
     with atomic_file(card_path) as tmp:
         tmp.write_text(json.dumps(card, indent=1, default=str) + "\n")
     return card

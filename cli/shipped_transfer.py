@@ -6,7 +6,8 @@ training recording has), then the weights and a JSON card beside the base model'
 
     ROOT/corpus/{panda_train,panda_test,panda_test_d455}/   each keyed by its CorpusConfig (cli/stages.py)
     ROOT/runs/panda/                                       keyed by the TrainConfig, the corpus and the base
-    ROOT/reports/panda_{seen,unseen}/                      keyed by the run's key and the test corpus's key
+    ROOT/runs/panda/silhouette_gate.json                   the gate chosen on its validation recordings
+    ROOT/reports/panda_{seen,unseen}/                      keyed by the gate's key and the test corpus's key
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from .shipped_model import (
     CorpusSpec,
     ShipConfig,
     evaluate_stage,
+    gate_stage,
     headline,
     make_corpus_stage,
     ship_base_model,
@@ -97,17 +99,22 @@ def make_transferred_model(root: Path, config: TransferShipConfig | None = None,
     run_key = transfer_stage(config, root / "corpus" / train_folder, keys[train_folder], base, run, progress)
     seconds["transfer"] = time.perf_counter() - t
     log(f"transfer: {seconds['transfer']:.0f} s")
+    t = time.perf_counter()
+    eval_key, gate = gate_stage(run, run_key, root / "corpus" / train_folder)
+    seconds["silhouette gate"] = time.perf_counter() - t
+    log(f"silhouette gate {gate['chosen']}: {seconds['silhouette gate']:.0f} s")
     tests = {}
     for label in ("seen", "unseen"):
         folder = corpora[label][0]
         t = time.perf_counter()
-        m = evaluate_stage(run, run_key, root / "corpus" / folder, keys[folder], root / "reports" / f"{name}_{label}")
+        m = evaluate_stage(run, eval_key, root / "corpus" / folder, keys[folder], root / "reports" / f"{name}_{label}")
         seconds[f"evaluate {label}"] = time.perf_counter() - t
         tests[label] = headline(m)
         log(f"evaluate {label}: {seconds[f'evaluate {label}']:.0f} s")
     run_config = json.loads((run / "config.json").read_text())
     card = {"command": f"armsight experiment {name} --ship --root {root}", "config": asdict(config),
-            "base_model": str(base), "base_key": file_key(base), "stage_keys": {**keys, "run": run_key},
+            "base_model": str(base), "base_key": file_key(base), "stage_keys": {**keys, "run": run_key, "silhouette_gate": eval_key},
+            "silhouette_gate": gate,
             "train_config": run_config["train"], "train_images": len(run_config["meta"]["train_ids"]),
             "train_recordings": len(run_config["meta"]["train_sessions"]),
             "training_seconds": (stage_record(run) or {}).get("seconds"), "held_out": tests,

@@ -228,6 +228,7 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
     from .lifting import points_from_depths
     from .metrics import mask_iou_accuracy, score_image
     from .pipeline import as_robot, lift, network_keypoints
+    from .silhouette import model_gate
 
     robots = model.config.robots
     out: dict[str, list] = {"network": [], "kinematic_fit": [], "with_joint_readings": [],
@@ -281,7 +282,7 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
             progress(i + 1, n)
     recording_poses: dict[str, list] = {"with_joint_readings_recording": [], "with_joint_readings_silhouette": []}
     for name, frames in recording_frames.items():
-        for key, variant in _recording_pose_scores(frames, data, contexts, seg).items():
+        for key, variant in _recording_pose_scores(frames, data, contexts, seg, model_gate(model)).items():
             scored, modes_of, seconds, summary = variant
             recording_poses[key].append({"recording": name, **summary})
             out[key] += scored
@@ -313,10 +314,10 @@ def _true_T_camera_base(model, q: np.ndarray, base_m, joints_m) -> np.ndarray:
     return initial_pose_from_points(model, np.vstack([base_m, joints_m]), q)
 
 
-def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict) -> dict:
+def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict, min_iou: float) -> dict:
     """One recording's frames scored with the recording's ``T_camera_base`` applied to FK at each frame's
     readings: fitted to the keypoints (``with_joint_readings_recording``: recording_pose.py, hybrid) and then
-    aligned to the network's masks (``with_joint_readings_silhouette``: silhouette.py); a recording whose fit
+    aligned to the network's masks (``with_joint_readings_silhouette``: silhouette.py, gate ``min_iou``); a recording whose fit
     fails keeps the network's 3D keypoints. Per variant: (scores, modes, per-frame ms, summary: the pose's
     error against the truth, spread, verdict)."""
     from dataclasses import replace as dc_replace
@@ -339,7 +340,7 @@ def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict) 
     if pose.ok:
         t = time.perf_counter()
         sil = refine_by_silhouette(kin, [f.q for _, f, _, _ in frames], [m for _, _, _, m in frames], cam,
-                                   pose.T_camera_base)
+                                   pose.T_camera_base, min_iou=min_iou)
         t_found, r_found = pose_error(sil.T_found, truth)
         extra = {"silhouette_kept": sil.kept, "iou_before": sil.iou_before, "iou_after": sil.iou_after,
                  "iou_found": sil.iou_found, "evaluations": sil.evaluations,

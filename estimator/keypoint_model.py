@@ -65,6 +65,9 @@ class KeypointNetConfig:
                                            # (2w+1)^2 cells around the heatmap's peak (0: the whole heatmap,
                                            # which training always uses): the whole-heatmap expectation is
                                            # pulled towards the mass an unsure heatmap spreads elsewhere
+    silhouette_min_iou: float = 0.65       # the silhouette step's gate for this model's masks (silhouette.py:
+                                           # chosen on its validation recordings by silhouette_gate.py; a
+                                           # checkpoint from before it has the UR base model's 0.65)
 
     def __post_init__(self) -> None:
         if self.pool not in POOLS:
@@ -73,6 +76,8 @@ class KeypointNetConfig:
             raise ValueError(f"stride {self.stride} is not one of {_STRIDES}")
         if self.keypoint_window_cells < 0:
             raise ValueError(f"keypoint_window_cells must be >= 0, got {self.keypoint_window_cells}")
+        if not 0.0 <= self.silhouette_min_iou <= 1.0:
+            raise ValueError(f"silhouette_min_iou must be in [0, 1], got {self.silhouette_min_iou}")
         if self.norm not in ("group", "batch"):
             raise ValueError(f"norm {self.norm!r} is not 'group' or 'batch'")
         missing = [r for r in self.robots if r not in self.joint_names or r not in self.reach_m]

@@ -22,6 +22,7 @@ from armsight.labeler.session import load_session, read_json, read_rgb
 from .checkpoint import load_run
 from .pipeline import network_keypoints, robot_model
 from .recording_pose import FrameKeypoints, RecordingPose, camera_base_from_recording, with_silhouette
+from .silhouette import model_gate
 from .train import resolve_device
 
 NETWORK_BGR = (0, 220, 255)      # overlays: the network's keypoints (yellow crosses)
@@ -87,7 +88,7 @@ def locate_camera(run, session: Path, method: str = "hybrid", refine: bool = Tru
             progress(k + 1, len(frames))
     pose = camera_base_from_recording(kin, keypoints, camera, method=method)
     if silhouette:
-        pose = with_silhouette(pose, kin, keypoints, camera, masks)
+        pose = with_silhouette(pose, kin, keypoints, camera, masks, min_iou=model_gate(model))
     pose.frames_rejected = sorted(skipped + pose.frames_rejected, key=lambda r: r["frame"])
     for r in records:
         r["reprojection_median_px"] = pose.per_frame_median_px.get(r["frame"])

@@ -159,9 +159,10 @@ MODE_RECORDING = "joint readings (recording pose)"
 READINGS_RECORDING = "recording"
 
 
-def _place_by_recording_pose(results: list[list]) -> None:
+def _place_by_recording_pose(results: list[list], min_iou: float) -> None:
     """``--readings recording``: one ``T_camera_base`` fitted to every image with readings (the images are of
-    one fixed camera: recording_pose.py, hybrid, then aligned to the masks: silhouette.py), then FK at each
+    one fixed camera: recording_pose.py, hybrid, then aligned to the masks: silhouette.py, with the model's gate
+    ``min_iou``), then FK at each
     image's readings placed with it. Images of
     other sizes or robots than the first one with readings are refused (InputError); where the fit fails the
     per-image rigid fits stay, with a note."""
@@ -181,7 +182,7 @@ def _place_by_recording_pose(results: list[list]) -> None:
     frames = [FrameKeypoints(r[1] if r[1] is not None else i, np.asarray(r[3], float), *r[4].keypoints())
               for i, r in enumerate(used)]
     pose = with_silhouette(camera_base_from_recording(kin, frames, cam), kin, frames, cam,
-                           [r[5].mask_prob >= 0.5 for r in used])
+                           [r[5].mask_prob >= 0.5 for r in used], min_iou=min_iou)
     if not pose.ok:
         for r in used:
             r[6].append(f"recording pose failed ({pose.reason}): per-image rigid fit kept")
@@ -235,7 +236,9 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
         if progress:
             progress(k + 1, len(images))
     if recording:
-        _place_by_recording_pose(results)
+        from .silhouette import model_gate
+
+        _place_by_recording_pose(results, model_gate(model))
     records = []
     with atomic_folder(out, overwrite=overwrite) as tmp:
         for path, frame, cam, q, net, est, notes in results:

@@ -100,7 +100,8 @@ class RecordingPose:
 def with_silhouette(pose: RecordingPose, model: RobotModel, frames: list[FrameKeypoints], camera: CameraIntrinsics,
                     masks: list[np.ndarray], min_confidence: float = 0.5, **options) -> RecordingPose:
     """``pose`` refined by aligning the rendered robot to the network's ``masks`` (one per frame, at the
-    camera's resolution; silhouette.py; kept when the IoU rises to at least ``silhouette.MIN_IOU``), with its
+    camera's resolution; silhouette.py; kept when the IoU rises to at least ``options['min_iou']``, by default
+    ``silhouette.MIN_IOU``: pass the model's, ``silhouette.model_gate``), with its
     reprojection figures re-measured at the new pose. The bootstrap std stays the keypoint fit's (the
     silhouette step has none of its own)."""
     from dataclasses import replace

@@ -6,13 +6,14 @@ The silhouette's size pins the distance that the keypoints leave loose (their er
 keypoint fits put the robot too far), and its outline pins the rotation. The cost is the mean IoU over the
 frames between the rendered and the predicted masks; Nelder-Mead over a 6-DoF correction of the start pose
 (rotation vector, then translation, in the camera frame) maximises it. It cannot tell a wrong predicted mask
-from a wrong pose: where the best rendered robot still overlaps the masks poorly (mean IoU under
-``MIN_IOU``), the masks are what is wrong and the refinement can make poses worse (with stage 1's masks, 6
-of 30 held-out recordings moved from 5-20 cm off to 25-52 cm off, every one with a final IoU under 0.65), so
-the refinement is kept only when the IoU rises and ends at ``MIN_IOU`` or more. The threshold is chosen on
-the shipped UR model's validation recordings (``benchmarks/silhouette_gate.py``: 30 of them; with the
-pipeline's crop-stage masks every gate from 0 to 0.65 gives the same 2.28 cm median, 0.70 loses two
-recordings, and the strictest of the tied gates is kept).
+from a wrong pose: where the best rendered robot still overlaps the masks poorly, the masks are what is
+wrong and the refinement can make poses worse (with stage 1's masks, 6 of 30 held-out UR recordings moved
+from 5-20 cm off to 25-52 cm off, every one with a final IoU under 0.65), so the refinement is kept only when
+the IoU rises and ends at a gate or more. The gate is the model's (``model_gate``: its config's
+``silhouette_min_iou``), chosen on its own validation recordings (silhouette_gate.py), since how well the true
+pose can overlap a model's masks depends on the masks. ``MIN_IOU`` is the shipped UR model's (30 validation
+recordings; with the pipeline's crop-stage masks every gate from 0 to 0.65 gives the same 2.28 cm median,
+0.70 loses two recordings, and the strictest of the tied gates is kept).
 
 Rendering runs at ``scale`` of the camera's resolution (masks resampled to it) on at most ``max_frames``
 frames spread over the recording, so a refinement costs ``max_evaluations x frames`` renders.
@@ -50,6 +51,11 @@ class SilhouetteResult:
     frames: tuple[int, ...]
     T_found: np.ndarray
     iou_found: float
+
+
+def model_gate(model) -> float:
+    """The gate ``model`` was tuned with (its config's ``silhouette_min_iou``), else ``MIN_IOU``."""
+    return float(getattr(model.config, "silhouette_min_iou", MIN_IOU))
 
 
 def spread_frames(n: int, max_frames: int) -> list[int]:

@@ -27,9 +27,10 @@ def _commands(group, prefix: tuple[str, ...] = ()):
 
 
 COMMANDS = {" ".join(path): command for path, command in _commands(typer.main.get_command(app))}
-# commands without an output to name: they print, or write into the experiment's --root folder
+# commands without an output to name: they print, write into the experiment's --root folder, or set a value
+# in the checkpoint they are given (silhouette-gate)
 NO_OUTPUT = {"robots", "experiment data", "experiment base", "experiment panda", "experiment transfer",
-             "experiment re-evaluate"}
+             "experiment re-evaluate", "silhouette-gate"}
 
 
 def _options(command):

@@ -9,6 +9,8 @@ from armsight.cli.main import app
 from armsight.cli.shipped_transfer import TRANSFER_SCALES, make_transferred_model
 from armsight.cli.stages import stage_record
 from armsight.estimator.checkpoint import load_run
+from armsight.estimator.silhouette import model_gate
+from armsight.estimator.silhouette_gate import GATES
 
 
 def test_panda_model_end_to_end(tmp_path):
@@ -22,8 +24,13 @@ def test_panda_model_end_to_end(tmp_path):
     assert card["train_images"] > 0 and card["training_seconds"] > 0
     shipped = json.loads(dest.with_suffix(".json").read_text())
     assert shipped["size_bytes"] == dest.stat().st_size and shipped["base_key"] == card["base_key"]
-    model, _ = load_run(dest)
+    model, meta = load_run(dest)
     assert "panda" in model.config.robots and model.config.dof("panda") == 7
+    # the silhouette gate was chosen on the run's validation recordings and travels in the shipped file
+    gate = card["silhouette_gate"]
+    assert gate["chosen"] in GATES and gate["recordings"] >= 1 and len(gate["table"]) == len(GATES)
+    assert model_gate(model) == gate["chosen"] and meta["silhouette_gate"]["chosen"] == gate["chosen"]
+    gate_at = (root / "runs" / "panda" / "silhouette_gate.json").stat().st_mtime_ns
 
     # a second call reuses every stage: the run is not trained again
     trained_at = (root / "runs" / "panda" / "checkpoint.pt").stat().st_mtime_ns
@@ -31,6 +38,7 @@ def test_panda_model_end_to_end(tmp_path):
     assert result.exit_code == 0, result.output
     assert "seen: mask IoU" in result.output
     assert (root / "runs" / "panda" / "checkpoint.pt").stat().st_mtime_ns == trained_at
+    assert (root / "runs" / "panda" / "silhouette_gate.json").stat().st_mtime_ns == gate_at
     assert stage_record(root / "runs" / "panda")["complete"]
 
     # re-measuring the shipped weights keeps the figures from before and evaluates the shipped file itself

@@ -146,3 +146,27 @@ def test_the_model_must_be_a_keypoint_arch_checkpoint(session_copy, monkeypatch,
     monkeypatch.setattr("armsight.estimator.markerless.load_run", lambda run, device: (types.SimpleNamespace(), {}))
     with pytest.raises(InputError, match="keypoint-arch"):                  # no ``arch``: the paper's m18
         locate_camera(tmp_path / "m18_run", session_copy)
+
+
+def test_the_silhouette_step_uses_the_models_own_gate(session_copy, monkeypatch, tmp_path):
+    import armsight.estimator.markerless as markerless
+    from armsight.estimator.silhouette import MIN_IOU
+    from armsight.estimator.silhouette_gate import GateChoice, write_gate
+
+    gates = []
+
+    def fake_fit(model, frames, camera, method):
+        return RecordingPose(True, method, "", np.eye(4), len(frames), [f.frame for f in frames])
+
+    def fake_silhouette(pose, kin, frames, camera, masks, **options):
+        gates.append(options["min_iou"])
+        return pose
+
+    monkeypatch.setattr(markerless, "camera_base_from_recording", fake_fit)
+    monkeypatch.setattr(markerless, "with_silhouette", fake_silhouette)
+    tuned = tmp_path / "tuned.pt"
+    shutil.copy(BASE_MODEL, tuned)
+    write_gate(tuned, GateChoice(0.4, [], [], "a dataset"))
+    locate_camera(BASE_MODEL, session_copy, refine=False)
+    locate_camera(tuned, session_copy, refine=False)
+    assert gates == [MIN_IOU, 0.4]

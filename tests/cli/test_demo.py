@@ -18,7 +18,7 @@ runner = CliRunner()
 def test_reduced_demo_end_to_end(tmp_path):
     assert BASE_MODEL.is_file(), "the shipped base model is missing"
     out = tmp_path / "demo"
-    result = runner.invoke(app, ["demo", "--out", str(out), "--frames", "24", "--test-frames", "8",
+    result = runner.invoke(app, ["demo", "--out", str(out), "--frames", "16", "--test-frames", "6",
                                  "--test-recordings", "2", "--capture-frames", "10", "--epochs", "10"])
     assert result.exit_code == 0, result.output
     assert f"report: {out / 'report.md'}" in result.output

@@ -55,7 +55,7 @@ def test_locate_camera_writes_calibration_json(recording, tmp_path):
     again = runner.invoke(app, ["locate-camera", str(recording / "session"), "-o", str(out), "--no-refine"])
     assert again.exit_code == 2 and "already exists" in again.output and out.read_text() == before
     again = runner.invoke(app, ["locate-camera", str(recording / "session"), "-o", str(out), "--no-refine",
-                                "--method", "pnp", "--overwrite"])
+                                "--method", "pnp", "--overwrite", "--no-silhouette"])
     assert again.exit_code == 0, again.output
     assert json.loads(out.read_text())["solver"] == "pnp"
 

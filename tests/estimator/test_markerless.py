@@ -65,7 +65,8 @@ def test_locate_camera_matches_the_simulated_truth(recording, located):
 
 @pytest.mark.parametrize("method", ["pnp", "rigid"])
 def test_the_other_methods_also_find_the_camera(recording, method):
-    pose, _ = locate_camera(BASE_MODEL, recording / "session", method=method, refine=False)  # the keypoint fit
+    pose, _ = locate_camera(BASE_MODEL, recording / "session", method=method, refine=False,
+                            silhouette=False)                            # the keypoint fit itself
     assert pose.ok and pose.method == method, pose.reason
     t_err, r_err = pose_error(pose.T_camera_base, truth_T_camera_base(recording))
     assert t_err < MAX_TRANSLATION_M and np.degrees(r_err) < MAX_ROTATION_DEG, (t_err, np.degrees(r_err))
@@ -108,7 +109,7 @@ def test_images_without_a_row_are_skipped_and_listed(session_copy, monkeypatch):
         return RecordingPose(True, method, "", np.eye(4), len(frames), [f.frame for f in frames])
 
     monkeypatch.setattr(markerless, "camera_base_from_recording", fake_fit)
-    pose, records = locate_camera(BASE_MODEL, session_copy, refine=False, warn=warnings.append)
+    pose, records = locate_camera(BASE_MODEL, session_copy, refine=False, warn=warnings.append, silhouette=False)
     assert pose.frames_used == [0, 1, 3, 4, 5]
     assert pose.frames_rejected == [{"frame": f, "reason": "no row in joints.csv"} for f in (2, 6, 7)]
     assert [r["frame"] for r in records if "skipped" in r] == [2, 6, 7]

@@ -130,13 +130,13 @@ def test_camera_models():
 
 def test_same_seed_same_dataset_whatever_the_workers(tmp_path):
     config = dict(placements=2, frames=2, seed=9)
-    a = make_corpus(CorpusConfig(**config, workers=0), tmp_path / "a")    # in this process
+    a = make_corpus(CorpusConfig(**config, workers=1), tmp_path / "a")
     b = make_corpus(CorpusConfig(**config, workers=2), tmp_path / "b")
     assert a["frames"] == b["frames"] == 4
     assert (tmp_path / "a" / "samples.jsonl").read_text() == (tmp_path / "b" / "samples.jsonl").read_text()
     for f in sorted((tmp_path / "a").rglob("*.png")):
         assert f.read_bytes() == (tmp_path / "b" / f.relative_to(tmp_path / "a")).read_bytes(), f
-    other = make_corpus(CorpusConfig(**{**config, "seed": 10}, workers=0), tmp_path / "c")
+    other = make_corpus(CorpusConfig(**{**config, "seed": 10}, workers=1), tmp_path / "c")
     assert other["frames"] == 4
     assert (tmp_path / "c" / "samples.jsonl").read_text() != (tmp_path / "a" / "samples.jsonl").read_text()
     meta = json.loads((tmp_path / "a" / "dataset.json").read_text())

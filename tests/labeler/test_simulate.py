@@ -137,9 +137,9 @@ def test_same_seed_same_files_whatever_the_workers_and_different_seeds_differ(tm
     from armsight.labeler.simulate.recorder import SimulateConfig, simulate
 
     base = dict(robot="ur3", frames=3, capture_frames=3, recordings=2, occluder_probability=1.0)
-    simulate(SimulateConfig(seed=11, workers=0, **base), tmp_path / "a")      # in this process
-    simulate(SimulateConfig(seed=11, workers=2, **base), tmp_path / "b")      # in two spawned ones
-    simulate(SimulateConfig(seed=12, workers=0, **{**base, "recordings": 1}), tmp_path / "c")
+    simulate(SimulateConfig(seed=11, workers=1, **base), tmp_path / "a")
+    simulate(SimulateConfig(seed=11, workers=2, **base), tmp_path / "b")
+    simulate(SimulateConfig(seed=12, workers=1, **{**base, "recordings": 1}), tmp_path / "c")
     a, b = tmp_path / "a", tmp_path / "b"
     files = _tree(a)
     assert files == _tree(b) and "recordings.json" in files

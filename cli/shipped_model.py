@@ -263,6 +263,12 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
     return card
 
 
+def gate_summary(gate: dict) -> dict:
+    """A card's view of the silhouette gate a checkpoint carries (armsight silhouette-gate): the choice, its
+    rule and table, and how many validation recordings it was chosen on (not their rows)."""
+    return {k: v for k, v in gate.items() if k != "recordings"} | {"recordings": len(gate.get("recordings") or [])}
+
+
 def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], note: str, workers: int = 2,
                      trained_from: CorpusSpec | None = None, log=print) -> dict:
     """Re-measure a shipped model's held-out figures with today's inference, same weights (no training): the
@@ -307,9 +313,8 @@ def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], no
     card.update(held_out=tests, held_out_before=before, re_evaluated=note, re_evaluate_seconds=seconds,
                 size_bytes=weights.stat().st_size)
     gate = torch.load(weights, map_location="cpu", weights_only=False)["meta"].get("silhouette_gate")
-    if gate is not None:    # the gate the weights carry (armsight silhouette-gate), without its per-recording rows
-        card["silhouette_gate"] = {k: v for k, v in gate.items() if k != "recordings"} | {
-            "recordings": len(gate.get("recordings") or [])}
+    if gate is not None:
+        card["silhouette_gate"] = gate_summary(gate)
     with atomic_file(card_path) as tmp:
         tmp.write_text(json.dumps(card, indent=1, default=str) + "\n")
     return card

@@ -113,7 +113,8 @@ def make_transferred_model(root: Path, config: TransferShipConfig | None = None,
         log(f"evaluate {label}: {seconds[f'evaluate {label}']:.0f} s")
     run_config = json.loads((run / "config.json").read_text())
     card = {"command": f"armsight experiment {name} --ship --root {root}", "config": asdict(config),
-            "base_model": str(base), "base_key": file_key(base), "stage_keys": {**keys, "run": run_key, "silhouette_gate": eval_key},
+            "base_model": str(base), "base_key": file_key(base),
+            "stage_keys": {**keys, "run": run_key, "silhouette_gate": eval_key},
             "silhouette_gate": gate,
             "train_config": run_config["train"], "train_images": len(run_config["meta"]["train_ids"]),
             "train_recordings": len(run_config["meta"]["train_sessions"]),

@@ -317,9 +317,9 @@ def _true_T_camera_base(model, q: np.ndarray, base_m, joints_m) -> np.ndarray:
 def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict, min_iou: float) -> dict:
     """One recording's frames scored with the recording's ``T_camera_base`` applied to FK at each frame's
     readings: fitted to the keypoints (``with_joint_readings_recording``: recording_pose.py, hybrid) and then
-    aligned to the network's masks (``with_joint_readings_silhouette``: silhouette.py, gate ``min_iou``); a recording whose fit
-    fails keeps the network's 3D keypoints. Per variant: (scores, modes, per-frame ms, summary: the pose's
-    error against the truth, spread, verdict)."""
+    aligned to the network's masks (``with_joint_readings_silhouette``: silhouette.py, gate ``min_iou``); a
+    recording whose fit fails keeps the network's 3D keypoints. Per variant: (scores, modes, per-frame ms,
+    summary: the pose's error against the truth, spread, verdict)."""
     from dataclasses import replace as dc_replace
 
     from armsight.labeler.transforms import pose_error, transform_points

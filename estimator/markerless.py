@@ -23,6 +23,7 @@ from .checkpoint import load_run
 from .pipeline import network_keypoints, robot_model
 from .recording_pose import FrameKeypoints, RecordingPose, camera_base_from_recording, with_silhouette
 from .silhouette import model_gate
+from .silhouette_gate import validation_error_at
 from .train import resolve_device
 
 NETWORK_BGR = (0, 220, 255)      # overlays: the network's keypoints (yellow crosses)
@@ -60,14 +61,17 @@ def locate_camera(run, session: Path, method: str = "hybrid", refine: bool = Tru
     checkpoint) and the joint readings. ``robot``: a registry name overriding session.json's. Returns the
     pose and per-frame records (frame, image, q, the network's keypoints, reprojection median px; images
     without a joints.csv row as {"frame", "skipped"}); ``progress(done, total)``, ``warn(message)``;
-    ``silhouette``: then align the rendered robot to the network's masks (recording_pose.with_silhouette)."""
+    ``silhouette``: then align the rendered robot to the network's masks (recording_pose.with_silhouette), the
+    pose's ``silhouette["validation"]`` saying how far off the model's validation recordings were that
+    overlapped their masks no better (silhouette_gate.validation_error_at; None for a checkpoint without a
+    chosen gate)."""
     session = Path(session)
     meta_path = session / "session.json"
     data = load_session(session, robot_override=robot_spec(robot) if robot is not None else None, need_depth=False)
     frames, skipped = _session_frames(data, warn)
     if not frames:
         raise InputError("no frame has both an image and a joints.csv row", path=session)
-    model, _ = load_run(run, resolve_device(device))
+    model, meta = load_run(run, resolve_device(device))
     if getattr(model, "arch", "m18") != "keypoint":
         raise InputError("locate-camera needs a keypoint-arch model (this run is the paper's m18 network)", path=run)
     name = data.robot.name
@@ -89,6 +93,9 @@ def locate_camera(run, session: Path, method: str = "hybrid", refine: bool = Tru
     pose = camera_base_from_recording(kin, keypoints, camera, method=method)
     if silhouette:
         pose = with_silhouette(pose, kin, keypoints, camera, masks, min_iou=model_gate(model))
+        if pose.silhouette is not None:     # how far off the validation recordings that overlapped no better were
+            pose.silhouette["validation"] = validation_error_at(meta.get("silhouette_gate"),
+                                                                pose.silhouette["iou_after"])
     pose.frames_rejected = sorted(skipped + pose.frames_rejected, key=lambda r: r["frame"])
     for r in records:
         r["reprojection_median_px"] = pose.per_frame_median_px.get(r["frame"])

@@ -155,3 +155,28 @@ def write_gate(checkpoint: Path, choice: GateChoice) -> Path:
     state["meta"] = {**state["meta"], "silhouette_gate": choice.to_json()}
     save_checkpoint(path, state)
     return path
+
+
+def validation_error_at(gate_record: dict | None, iou: float) -> dict | None:
+    """What a model's validation recordings say about a recording pose whose rendered robot overlaps the masks
+    at mean IoU ``iou`` (the pose returned: refined where kept, else the keypoint fit's): the translation error
+    (cm) of the validation recordings whose returned pose, under the chosen gate, overlapped no better
+    ({"recordings", "of", "iou", "lowest_iou", "median_cm", "max_cm"}); ``recordings`` 0 when ``iou`` is below
+    every validation recording's, where the validation recordings say nothing (measured on the held-out UR
+    and Panda sets: those were 4.9-65.9 cm off). The worst of them bounds the error on the assumption that a
+    worse overlap does not mean a better pose; on the held-out sets 58 of 59 recordings with a bound were
+    within it. None without a record (a checkpoint whose gate was not chosen on validation recordings)."""
+    rows = (gate_record or {}).get("recordings") or []
+    gate = (gate_record or {}).get("chosen")
+    if not rows or gate is None:
+        return None
+    returned = []
+    for r in rows:
+        kept = r["iou_found"] >= gate and r["iou_found"] > r["iou_before"]
+        returned.append((r["iou_found"], r["found_cm"]) if kept else (r["iou_before"], r["start_cm"]))
+    errors = [cm for u, cm in returned if u <= iou]
+    out = {"recordings": len(errors), "of": len(rows), "iou": float(iou),
+           "lowest_iou": float(min(u for u, _ in returned))}
+    if errors:
+        out.update(median_cm=float(np.median(errors)), max_cm=float(np.max(errors)))
+    return out

@@ -44,6 +44,7 @@ def test_locate_camera_writes_calibration_json(recording, tmp_path):
                                  str(tmp_path / "overlays")])
     assert result.exit_code == 0, result.output
     assert f"wrote {out}" in result.output and "T_camera_base translation" in result.output
+    assert "validation at this IoU or less" in result.output and "of 30" in result.output
     calib = load_calibration(out)
     assert calib.extra["method"] == "markerless" and calib.extra["frames_used"] == FRAMES
     assert np.all(np.isfinite(calib.extra["std_translation_mm"]))

@@ -58,6 +58,10 @@ def test_locate_camera_matches_the_simulated_truth(recording, located):
     assert len(pose.std_rotation_deg) == 3 and np.all(np.isfinite(pose.std_rotation_deg))
     assert np.isfinite(pose.reprojection_median_px) and pose.verdict in ("good", "needs more poses")
     assert [r["frame"] for r in records] == list(range(FRAMES))
+    # the shipped model's validation recordings say how far poses that overlap the masks as well were off
+    validation = pose.silhouette["validation"]
+    assert validation["of"] == 30 and validation["iou"] == pose.silhouette["iou_after"]
+    assert 0 <= validation["recordings"] <= 30
     for r in records:
         assert r["reprojection_median_px"] == pose.per_frame_median_px[r["frame"]]
         assert np.shape(r["keypoints_px"]) == (7, 2) and r["stages"] == 2

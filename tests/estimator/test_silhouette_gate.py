@@ -9,7 +9,14 @@ import pytest
 from armsight.cli.shipped_model import BASE_MODEL
 from armsight.estimator.checkpoint import load_checkpoint, load_run
 from armsight.estimator.silhouette import MIN_IOU, model_gate
-from armsight.estimator.silhouette_gate import GateChoice, choose_gate, gate_table, validation_indices, write_gate
+from armsight.estimator.silhouette_gate import (
+    GateChoice,
+    choose_gate,
+    gate_table,
+    validation_error_at,
+    validation_indices,
+    write_gate,
+)
 from armsight.labeler.errors import InputError
 
 
@@ -51,6 +58,19 @@ def test_the_gate_is_written_into_the_checkpoint_and_read_back(tmp_path):
     before, after = load_checkpoint(BASE_MODEL), load_checkpoint(tuned)
     assert all((before["model"][k] == after["model"][k]).all() for k in before["model"])   # weights untouched
     assert list(tmp_path.iterdir()) == [tuned]                                             # nothing half-written
+
+
+def test_validation_recordings_say_how_far_an_overlap_as_good_was_off():
+    record = {"chosen": 0.5, "recordings": [_row(20.0, 5.0, 0.30, 0.45),   # not kept: returned at 0.30, 20 cm
+                                            _row(10.0, 3.0, 0.40, 0.62),   # kept: 0.62, 3 cm
+                                            _row(6.0, 2.0, 0.60, 0.80),    # kept: 0.80, 2 cm
+                                            _row(8.0, 9.0, 0.70, 0.60)]}   # IoU fell: returned at 0.70, 8 cm
+    v = validation_error_at(record, 0.65)            # those that overlapped no better: 0.30 and 0.62
+    assert v == {"recordings": 2, "of": 4, "iou": 0.65, "lowest_iou": 0.30, "median_cm": 11.5, "max_cm": 20.0}
+    assert validation_error_at(record, 0.9)["max_cm"] == 20.0 and validation_error_at(record, 0.9)["recordings"] == 4
+    assert validation_error_at(record, 0.75)["median_cm"] == 8.0
+    assert validation_error_at(record, 0.25) == {"recordings": 0, "of": 4, "iou": 0.25, "lowest_iou": 0.30}
+    assert validation_error_at(None, 0.5) is None and validation_error_at({"chosen": 0.5}, 0.5) is None
 
 
 def test_validation_recordings_must_be_listed_and_present(tmp_path):

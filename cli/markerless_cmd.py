@@ -48,16 +48,6 @@ def _fmt3(values, digits: int = 1) -> str:
     return "-" if values is None else "  ".join(f"{v:.{digits}f}" for v in values)
 
 
-def _validation_line(v: dict | None) -> str:
-    if v is None:
-        return "unknown (the model's gate was not chosen on validation recordings)"
-    if not v["recordings"]:
-        return (f"none of {v['of']} (lowest {v['lowest_iou']:.2f}): do not trust this pose, check the "
-                "overlays")
-    return (f"{v['recordings']} of {v['of']}: T_camera_base {v['max_cm']:.1f} cm off at worst "
-            f"({v['median_cm']:.1f} median)")
-
-
 @app.command("locate-camera")
 @handles_input_errors
 def locate_camera_cmd(
@@ -79,6 +69,7 @@ def locate_camera_cmd(
     """Markerless hand-eye calibration: one T_camera_base for all frames of a recording, from the keypoint
     network and the joint readings (no marker)."""
     from armsight.estimator.markerless import locate_camera, write_calibration, write_overlays
+    from armsight.estimator.silhouette_gate import validation_note
     from armsight.labeler.transforms import rotvec_from_matrix
 
     for path in (out, overlays):
@@ -108,9 +99,11 @@ def locate_camera_cmd(
         sil = pose.silhouette
         table.add_row("silhouette: mask IoU before -> after", f"{sil['iou_before']:.3f} -> {sil['iou_after']:.3f}"
                       + ("" if sil["kept"] else " (not kept)"))
-        table.add_row("  validation at this IoU or less", _validation_line(sil.get("validation")))
     table.add_row("frames used", f"{len(pose.frames_used)} of {pose.frames} ({pose.keypoints_used} keypoints)")
     table.add_row("frames rejected", "; ".join(f"{r['frame']}: {r['reason']}" for r in pose.frames_rejected)
                   or "none")
     out_console.print(table)
+    if pose.silhouette:
+        typer.echo("how far off: " + (validation_note(pose.silhouette.get("validation")) or
+                                      "unknown (the model's gate was not chosen on validation recordings)"))
     typer.echo(f"wrote {out}" + (f" and overlays in {overlays}" if overlays else ""))

@@ -159,15 +159,17 @@ MODE_RECORDING = "joint readings (recording pose)"
 READINGS_RECORDING = "recording"
 
 
-def _place_by_recording_pose(results: list[list], min_iou: float) -> None:
+def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: dict | None = None) -> None:
     """``--readings recording``: one ``T_camera_base`` fitted to every image with readings (the images are of
     one fixed camera: recording_pose.py, hybrid, then aligned to the masks: silhouette.py, with the model's gate
-    ``min_iou``), then FK at each
+    ``min_iou``; ``gate_record``, the checkpoint's ``silhouette_gate``, says how far off its validation
+    recordings that overlapped no better were), then FK at each
     image's readings placed with it. Images of
     other sizes or robots than the first one with readings are refused (InputError); where the fit fails the
     per-image rigid fits stay, with a note."""
     from .pipeline import robot_model
     from .recording_pose import FrameKeypoints, camera_base_from_recording, with_silhouette
+    from .silhouette_gate import validation_error_at, validation_note
 
     used = [r for r in results if r[3] is not None]
     if not used:
@@ -187,6 +189,8 @@ def _place_by_recording_pose(results: list[list], min_iou: float) -> None:
         for r in used:
             r[6].append(f"recording pose failed ({pose.reason}): per-image rigid fit kept")
         return
+    trust = validation_note(validation_error_at(gate_record, pose.silhouette["iou_after"])) \
+        if pose.silhouette else None
     for r, f in zip(used, frames):
         est = r[5]
         points = pose.joints_camera_m(kin, f.q)
@@ -198,6 +202,8 @@ def _place_by_recording_pose(results: list[list], min_iou: float) -> None:
                     f"{np.round(pose.std_translation_mm or [], 1)} mm, verdict {pose.verdict}; mask IoU "
                     f"{sil.get('iou_before', float('nan')):.3f} -> {sil.get('iou_after', float('nan')):.3f}); "
                     "reprojection_rms_px is this image's median")
+        if trust:
+            r[6].append(trust)
 
 
 def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: CameraIntrinsics, overwrite: bool,
@@ -238,7 +244,7 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
     if recording:
         from .silhouette import model_gate
 
-        _place_by_recording_pose(results, model_gate(model))
+        _place_by_recording_pose(results, model_gate(model), meta.get("silhouette_gate"))
     records = []
     with atomic_folder(out, overwrite=overwrite) as tmp:
         for path, frame, cam, q, net, est, notes in results:

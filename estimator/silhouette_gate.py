@@ -180,3 +180,15 @@ def validation_error_at(gate_record: dict | None, iou: float) -> dict | None:
     if errors:
         out.update(median_cm=float(np.median(errors)), max_cm=float(np.max(errors)))
     return out
+
+
+def validation_note(v: dict | None) -> str | None:
+    """One line for a person from ``validation_error_at``'s answer (None for None)."""
+    if v is None:
+        return None
+    if not v["recordings"]:
+        return (f"mask IoU {v['iou']:.2f} is below every one of the model's {v['of']} validation recordings "
+                f"(lowest {v['lowest_iou']:.2f}): do not trust this T_camera_base, check the overlays")
+    return (f"the {v['recordings']} of the model's {v['of']} validation recordings that overlapped their masks "
+            f"no better (mask IoU {v['iou']:.2f}) were {v['max_cm']:.1f} cm off at worst ({v['median_cm']:.1f} "
+            "median)")

@@ -44,8 +44,9 @@ def test_locate_camera_writes_calibration_json(recording, tmp_path):
                                  str(tmp_path / "overlays")])
     assert result.exit_code == 0, result.output
     assert f"wrote {out}" in result.output and "T_camera_base translation" in result.output
-    assert "validation at this IoU or less" in result.output and "of 30" in result.output
+    assert "how far off: " in result.output and "of the model's 30 validation recordings" in result.output
     calib = load_calibration(out)
+    assert calib.extra["silhouette"]["validation"]["of"] == 30     # the trust figure is in the file too
     assert calib.extra["method"] == "markerless" and calib.extra["frames_used"] == FRAMES
     assert np.all(np.isfinite(calib.extra["std_translation_mm"]))
     t_err, _ = pose_error(calib.T_camera_base, truth_T_camera_base(recording))

@@ -15,6 +15,7 @@ from armsight.estimator.silhouette_gate import (
     gate_table,
     validation_error_at,
     validation_indices,
+    validation_note,
     write_gate,
 )
 from armsight.labeler.errors import InputError
@@ -71,6 +72,8 @@ def test_validation_recordings_say_how_far_an_overlap_as_good_was_off():
     assert validation_error_at(record, 0.75)["median_cm"] == 8.0
     assert validation_error_at(record, 0.25) == {"recordings": 0, "of": 4, "iou": 0.25, "lowest_iou": 0.30}
     assert validation_error_at(None, 0.5) is None and validation_error_at({"chosen": 0.5}, 0.5) is None
+    assert "20.0 cm off at worst (11.5 median)" in validation_note(v) and "the 2 of the model's 4" in validation_note(v)
+    assert "do not trust" in validation_note(validation_error_at(record, 0.25)) and validation_note(None) is None
 
 
 def test_validation_recordings_must_be_listed_and_present(tmp_path):

@@ -119,7 +119,7 @@ def with_silhouette(pose: RecordingPose, model: RobotModel, frames: list[FrameKe
     return replace(pose, T_camera_base=found.T_camera_base, reprojection_rms_px=float(np.sqrt(np.mean(
         err[usable] ** 2))), reprojection_median_px=float(np.median(err[usable])), per_frame_median_px=per_frame,
         silhouette={"kept": found.kept, "iou_before": found.iou_before, "iou_after": found.iou_after,
-                    "iou_found": found.iou_found,
+                    "iou_found": found.iou_found, "start_depth_scale": found.start_depth_scale,
                     "evaluations": found.evaluations, "frames": [frames[i].frame for i in found.frames]})
 
 

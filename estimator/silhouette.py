@@ -16,7 +16,8 @@ recordings; with the pipeline's crop-stage masks every gate from 0 to 0.65 gives
 0.70 loses two recordings, and the strictest of the tied gates is kept).
 
 Rendering runs at ``scale`` of the camera's resolution (masks resampled to it) on at most ``max_frames``
-frames spread over the recording, so a refinement costs ``max_evaluations x frames`` renders.
+frames spread over the recording, so a refinement costs up to ``(2 x max_evaluations + len(depth_scales)) x
+frames`` renders.
 """
 
 from __future__ import annotations
@@ -35,13 +36,14 @@ from armsight.labeler.transforms import make_transform
 MIN_IOU = 0.65                 # a refined pose is kept only where the rendered robot overlaps the masks this well
 STEP_ROTATION_RAD = 0.02       # the start simplex: +-1.1 deg about each camera axis
 STEP_TRANSLATION_M = (0.03, 0.03, 0.05)   # and 3 / 3 / 5 cm (depth is the loosest)
+DEPTH_SCALES = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2)  # start candidates: the robot this many times as far (fixed a priori)
 
 
 @dataclass(frozen=True)
 class SilhouetteResult:
     """The refined pose (or the start, when ``kept`` is False), the mean IoU before and after (after: of the
     pose returned), the optimum found whether kept or not (``T_found``, ``iou_found``), the evaluations used
-    and the frames (indices into the inputs) that took part."""
+    the frames (indices into the inputs) that took part and the start the search began from."""
 
     T_camera_base: np.ndarray
     kept: bool
@@ -51,6 +53,7 @@ class SilhouetteResult:
     frames: tuple[int, ...]
     T_found: np.ndarray
     iou_found: float
+    start_depth_scale: float = 1.0     # the start of the search whose optimum is returned (DEPTH_SCALES)
 
 
 def model_gate(model) -> float:
@@ -78,10 +81,15 @@ def _correction(x: np.ndarray, T0: np.ndarray) -> np.ndarray:
 def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np.ndarray],
                          camera: CameraIntrinsics, T_camera_base: np.ndarray, *, scale: float = 0.5,
                          mesh_set: str = "collision", max_frames: int = 10, max_evaluations: int = 200,
-                         min_iou: float = MIN_IOU, backend: str | None = None) -> SilhouetteResult:
+                         min_iou: float = MIN_IOU, depth_scales: tuple[float, ...] = DEPTH_SCALES,
+                         backend: str | None = None) -> SilhouetteResult:
     """Maximise the mean IoU between the robot rendered at FK(q) through ``T_camera_base`` and the predicted
-    ``masks`` (bool or probability >= 0.5, each at ``camera``'s resolution), one pair per frame."""
+    ``masks`` (bool or probability >= 0.5, each at ``camera``'s resolution), one pair per frame, searching
+    from the best of the starts ``depth_scales`` (module docstring)."""
     from armsight.labeler.render import RobotRenderer
+    from armsight.labeler.transforms import transform_points
+
+    from .lifting import keypoints_base_m
 
     if len(qs) != len(masks):
         raise ValueError(f"{len(qs)} joint readings for {len(masks)} masks")
@@ -96,6 +104,10 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
         targets.append(cv2.resize(m.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5)
     geometries = [model.fk(np.asarray(qs[i], float), mesh_set).T_base_geometries for i in picked]
     T0 = np.asarray(T_camera_base, float)
+    if not depth_scales or min(depth_scales) <= 0:
+        raise ValueError(f"depth_scales must be positive, got {depth_scales}")
+    centre = np.mean([transform_points(T0, keypoints_base_m(model, np.asarray(qs[i], float))) for i in picked],
+                     axis=(0, 1))
     renderer = RobotRenderer(model, small, mesh_set=mesh_set, backend=backend)
     evaluations = 0
 
@@ -107,14 +119,22 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
 
     try:
         before = mean_iou(np.zeros(6))
+        # moving the robot by centre * (s - 1) in the camera frame puts it s times as far along that ray
+        starts = {float(s): np.r_[np.zeros(3), centre * (float(s) - 1.0)] for s in depth_scales}
+        ious = {s: (before if s == 1.0 else mean_iou(x)) for s, x in starts.items()}
+        best = max(ious, key=lambda s: (ious[s], s == 1.0))     # ties keep the keypoint fit's
         steps = np.array([STEP_ROTATION_RAD] * 3 + list(STEP_TRANSLATION_M))
-        simplex = np.vstack([np.zeros(6), np.diag(steps)])
-        found = minimize(lambda x: -mean_iou(x), np.zeros(6), method="Nelder-Mead",
-                         options={"initial_simplex": simplex, "maxfev": max_evaluations, "xatol": 1e-4,
-                                  "fatol": 1e-4})
+        searches = {}
+        for scale in dict.fromkeys((1.0, best)):
+            x0 = starts.get(scale, np.zeros(6))
+            searches[scale] = minimize(lambda x: -mean_iou(x), x0, method="Nelder-Mead",
+                                       options={"initial_simplex": np.vstack([x0, x0 + np.diag(steps)]),
+                                                "maxfev": max_evaluations, "xatol": 1e-4, "fatol": 1e-4})
     finally:
         renderer.close()
+    start_scale = min(searches, key=lambda s: (searches[s].fun, s != 1.0))   # the higher IoU; ties: keypoints'
+    found = searches[start_scale]
     after, T_found = float(-found.fun), _correction(found.x, T0)
     kept = after > before and after >= min_iou
     return SilhouetteResult(T_found if kept else T0, kept, before, after if kept else before, evaluations,
-                            tuple(picked), T_found, after)
+                            tuple(picked), T_found, after, start_scale)

@@ -40,39 +40,54 @@ class GateChoice:
         return asdict(self)
 
 
+def by_recording(data, indices: list[int]) -> dict[str, list[int]]:
+    """The items ``indices`` grouped by recording, in order."""
+    out: dict[str, list[int]] = {}
+    for i in indices:
+        out.setdefault(data.recordings[i], []).append(i)
+    return out
+
+
+def recording_inputs(model, data, contexts, items: list[int]):
+    """One recording's items through the pipeline with their joint readings (both stages, the robot known):
+    (FrameKeypoints per item, predicted masks, the robot's RobotModel, the camera, the true T_camera_base)."""
+    from .evaluate import _true_T_camera_base
+    from .pipeline import network_keypoints, robot_model
+    from .recording_pose import FrameKeypoints
+
+    frames, masks = [], []
+    for i in items:
+        s = data.items[i].sample
+        net = network_keypoints(model, data.items[i].dataset.load_rgb(s), contexts[i].camera, robot=s.robot)
+        frames.append(FrameKeypoints(i, np.asarray(s.q, float), *net.keypoints()))
+        masks.append(net.mask_prob >= 0.5)
+    s0 = data.items[items[0]].sample
+    kin = robot_model(s0.robot)
+    truth = _true_T_camera_base(kin, np.asarray(s0.q, float), s0.base_camera_m, s0.joints_camera_m)
+    return frames, masks, kin, contexts[items[0]].camera, truth
+
+
 def refinements(model, data, contexts, indices: list[int], progress=None) -> list[dict]:
     """Per recording of the items ``indices``: the keypoint fit's and the ungated silhouette optimum's
     translation error (cm) against the truth, the optimum's IoU and the start's; recordings whose keypoint
     fit fails are left out. ``progress(done, total)`` counts recordings."""
     from armsight.labeler.transforms import pose_error
 
-    from .evaluate import _true_T_camera_base
-    from .pipeline import network_keypoints, robot_model
-    from .recording_pose import FrameKeypoints, camera_base_from_recording
+    from .recording_pose import camera_base_from_recording
     from .silhouette import refine_by_silhouette
 
-    by_rec: dict[str, list[int]] = {}
-    for i in indices:
-        by_rec.setdefault(data.recordings[i], []).append(i)
+    groups = by_recording(data, indices)
     rows = []
-    for k, (name, items) in enumerate(by_rec.items()):
-        frames, masks = [], []
-        for i in items:
-            s = data.items[i].sample
-            net = network_keypoints(model, data.items[i].dataset.load_rgb(s), contexts[i].camera, robot=s.robot)
-            frames.append(FrameKeypoints(i, np.asarray(s.q, float), *net.keypoints()))
-            masks.append(net.mask_prob >= 0.5)
-        s0, cam = data.items[items[0]].sample, contexts[items[0]].camera
-        kin = robot_model(s0.robot)
+    for k, (name, items) in enumerate(groups.items()):
+        frames, masks, kin, cam, truth = recording_inputs(model, data, contexts, items)
         pose = camera_base_from_recording(kin, frames, cam, bootstrap=0)
         if pose.ok:
-            truth = _true_T_camera_base(kin, np.asarray(s0.q, float), s0.base_camera_m, s0.joints_camera_m)
             sil = refine_by_silhouette(kin, [f.q for f in frames], masks, cam, pose.T_camera_base, min_iou=0.0)
             rows.append({"recording": name, "start_cm": 100.0 * pose_error(pose.T_camera_base, truth)[0],
                          "found_cm": 100.0 * pose_error(sil.T_found, truth)[0], "iou_before": sil.iou_before,
-                         "iou_found": sil.iou_found})
+                         "iou_found": sil.iou_found, "start_depth_scale": sil.start_depth_scale})
         if progress:
-            progress(k + 1, len(by_rec))
+            progress(k + 1, len(groups))
     return rows
 
 

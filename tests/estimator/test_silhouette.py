@@ -5,12 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from armsight.estimator.lifting import keypoints_base_m
 from armsight.estimator.silhouette import mask_iou, refine_by_silhouette, spread_frames
 from armsight.labeler.camera import CameraIntrinsics
 from armsight.labeler.kinematics import RobotModel
 from armsight.labeler.render import RobotRenderer
 from armsight.labeler.robots import robot_spec
-from armsight.labeler.transforms import invert, look_at, make_transform, pose_error
+from armsight.labeler.transforms import invert, look_at, make_transform, pose_error, transform_points
 
 CAMERA = CameraIntrinsics(256, 212, 180.0, 180.0, 127.5, 105.5)
 
@@ -39,7 +40,7 @@ def test_the_silhouette_pulls_a_pose_that_is_too_far_back_onto_the_masks(scene):
     assert found.kept and found.iou_after > found.iou_before
     assert found.iou_after > 0.9
     assert after < 0.3 * before and after < 0.025
-    assert found.frames == (0, 1, 2, 3) and 0 < found.evaluations <= 301
+    assert found.frames == (0, 1, 2, 3) and 0 < found.evaluations <= 1 + 5 + 2 * 300    # start, candidates, searches
 
 
 def test_a_worse_answer_is_not_kept(scene):
@@ -70,3 +71,21 @@ def test_an_optimum_that_overlaps_the_masks_poorly_is_not_kept(scene):
     assert not found.kept and np.array_equal(found.T_camera_base, T_start)
     assert found.iou_after == found.iou_before < found.iou_found < 0.999
     assert pose_error(found.T_found, T_true)[0] < pose_error(T_start, T_true)[0]
+
+
+def test_a_start_too_far_for_the_local_search_is_recovered_from_the_depth_candidates(scene):
+    model, T_true, qs, masks = scene
+    # the robot fitted 1.3x as far along its line of sight (0.5 m): from there alone Nelder-Mead finds the
+    # distance but ends in a rotated optimum
+    centre = np.mean([transform_points(T_true, keypoints_base_m(model, q)) for q in qs], axis=(0, 1))
+    T_start = make_transform(np.eye(3), 0.3 * centre) @ T_true
+    single = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150,
+                                  depth_scales=(1.0,))
+    multi = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150)
+    assert multi.start_depth_scale in (0.7, 0.8) and single.start_depth_scale == 1.0
+    assert multi.kept and multi.iou_after > 0.9 > single.iou_found
+    t_multi, r_multi = pose_error(multi.T_camera_base, T_true)
+    assert t_multi < 0.01 and r_multi < 0.01 < 0.05 < pose_error(single.T_found, T_true)[1]
+    assert multi.iou_before == single.iou_before        # "before" is the keypoint fit's own start
+    with pytest.raises(ValueError, match="depth_scales must be positive"):
+        refine_by_silhouette(model, qs, masks, CAMERA, T_true, depth_scales=(0.0,))

@@ -4,7 +4,8 @@
 of DATASET (a held-out corpus), one ``T_camera_base`` fitted to the network's keypoints with the joint
 readings (recording_pose.py, hybrid), then aligned to the network's masks by a search from the keypoint fit
 alone (``depth_scales=(1.0,)``, the step before 2026-12-19) and by the default (also from the best of the
-``DEPTH_SCALES`` candidates where it overlaps the masks better; the higher IoU kept); each kept at the
+candidates, ``DEPTH_SCALES`` and the keypoint fit's ``alternatives``, where it overlaps the masks better; the
+higher IoU kept); each kept at the
 model's gate (silhouette.model_gate). Prints each pose's translation / rotation error against the truth and
 the median / 75th percentile / worst over recordings, and how often the candidates changed the start.
 """
@@ -25,7 +26,7 @@ def compare(checkpoint: Path, dataset: Path, recordings: int, log=print) -> dict
     from armsight.estimator.checkpoint import load_run
     from armsight.estimator.data import image_contexts, load_datasets
     from armsight.estimator.recording_pose import camera_base_from_recording
-    from armsight.estimator.silhouette import DEPTH_SCALES, model_gate, refine_by_silhouette
+    from armsight.estimator.silhouette import DEPTH_SCALES, START, model_gate, refine_by_silhouette
     from armsight.estimator.silhouette_gate import by_recording, recording_inputs
     from armsight.labeler.transforms import pose_error
 
@@ -49,16 +50,16 @@ def compare(checkpoint: Path, dataset: Path, recordings: int, log=print) -> dict
             return round(100.0 * t, 3), round(float(np.degrees(r)), 3)
 
         row["keypoints_cm"], row["keypoints_deg"] = err(pose.T_camera_base)
-        for label, scales in (("single", (1.0,)), ("default", DEPTH_SCALES)):
+        for label, scales, starts in (("single", (1.0,), []), ("default", DEPTH_SCALES, pose.alternatives)):
             sil = refine_by_silhouette(kin, [f.q for f in frames], masks, cam, pose.T_camera_base, min_iou=gate,
-                                       depth_scales=scales)
+                                       depth_scales=scales, starts=starts)
             row[f"{label}_cm"], row[f"{label}_deg"] = err(sil.T_camera_base)
             row.update({f"{label}_kept": sil.kept, f"{label}_iou": round(sil.iou_found, 4),
-                        f"{label}_start_scale": sil.start_depth_scale, "iou_before": round(sil.iou_before, 4)})
+                        f"{label}_start": sil.start, "iou_before": round(sil.iou_before, 4)})
         rows.append(row)
         log(f"[{k + 1}/{len(groups)}] {name}: keypoints {row['keypoints_cm']:.1f} cm; single {row['single_cm']:.1f} "
             f"cm (IoU {row['single_iou']:.2f}{'' if row['single_kept'] else ', not kept'}); default "
-            f"{row['default_cm']:.1f} cm (IoU {row['default_iou']:.2f}, start x{row['default_start_scale']:g}"
+            f"{row['default_cm']:.1f} cm (IoU {row['default_iou']:.2f}, from {row['default_start']}"
             f"{'' if row['default_kept'] else ', not kept'})")
     summary = {}
     for label in ("keypoints", "single", "default"):
@@ -66,7 +67,7 @@ def compare(checkpoint: Path, dataset: Path, recordings: int, log=print) -> dict
         d = np.array([r[f"{label}_deg"] for r in rows])
         summary[label] = {"median_cm": float(np.median(v)), "p75_cm": float(np.percentile(v, 75)),
                           "max_cm": float(v.max()), "median_deg": float(np.median(d))}
-    summary["start_moved"] = sum(r["default_start_scale"] != 1.0 for r in rows)
+    summary["start_moved"] = sum(r["default_start"] != START for r in rows)
     return {"checkpoint": str(checkpoint), "dataset": str(dataset), "gate": gate, "depth_scales": list(DEPTH_SCALES),
             "recordings": rows, "summary": summary}
 
@@ -81,7 +82,7 @@ def main() -> None:
     out = compare(Path(args.checkpoint), Path(args.dataset), args.recordings)
     s = out["summary"]
     print(f"{len(out['recordings'])} recordings of {args.dataset}, gate {out['gate']:.2f}; "
-          f"the optimum from a depth candidate kept on {s['start_moved']}")
+          f"the optimum from a candidate kept on {s['start_moved']}")
     print("start | median (cm) | p75 (cm) | worst (cm) | median (deg)")
     for label in ("keypoints", "single", "default"):
         f = s[label]

@@ -340,11 +340,11 @@ def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict, 
     if pose.ok:
         t = time.perf_counter()
         sil = refine_by_silhouette(kin, [f.q for _, f, _, _ in frames], [m for _, _, _, m in frames], cam,
-                                   pose.T_camera_base, min_iou=min_iou)
+                                   pose.T_camera_base, min_iou=min_iou, starts=pose.alternatives)
         t_found, r_found = pose_error(sil.T_found, truth)
         extra = {"silhouette_kept": sil.kept, "iou_before": sil.iou_before, "iou_after": sil.iou_after,
                  "iou_found": sil.iou_found, "evaluations": sil.evaluations,
-                 "start_depth_scale": sil.start_depth_scale,
+                 "start": sil.start,
                  # the optimum whether kept or not: what the refinement would give without its IoU gate
                  "found_translation_error_cm": 100.0 * t_found, "found_rotation_error_deg": float(np.degrees(r_found))}
         variants["with_joint_readings_silhouette"] = (

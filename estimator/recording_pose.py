@@ -80,6 +80,8 @@ class RecordingPose:
     std_rotation_deg: list[float] | None = None
     verdict: str = "degenerate"
     silhouette: dict | None = None      # set by ``with_silhouette``: IoU before/after, kept, evaluations
+    # other poses the fit considered (its starts, the optima it did not choose): starts for the silhouette step
+    alternatives: list[np.ndarray] = field(default_factory=list)
 
     def joints_camera_m(self, model: RobotModel, q: np.ndarray) -> np.ndarray:
         """(1 + dof, 3) base and joints of the frame with readings ``q``, in the camera frame."""
@@ -110,6 +112,7 @@ def with_silhouette(pose: RecordingPose, model: RobotModel, frames: list[FrameKe
 
     if not pose.ok:
         return pose
+    options.setdefault("starts", pose.alternatives)
     found = refine_by_silhouette(model, [f.q for f in frames], masks, camera, pose.T_camera_base, **options)
     obj, img, _, _, owner, usable = _stack(model, frames, min_confidence)
     x = _x_of(found.T_camera_base)
@@ -119,7 +122,7 @@ def with_silhouette(pose: RecordingPose, model: RobotModel, frames: list[FrameKe
     return replace(pose, T_camera_base=found.T_camera_base, reprojection_rms_px=float(np.sqrt(np.mean(
         err[usable] ** 2))), reprojection_median_px=float(np.median(err[usable])), per_frame_median_px=per_frame,
         silhouette={"kept": found.kept, "iou_before": found.iou_before, "iou_after": found.iou_after,
-                    "iou_found": found.iou_found, "start_depth_scale": found.start_depth_scale,
+                    "iou_found": found.iou_found, "start": found.start,
                     "evaluations": found.evaluations, "frames": [frames[i].frame for i in found.frames]})
 
 
@@ -260,10 +263,20 @@ def _in_front(camera, x, obj) -> bool:
     return bool(np.median(transform_points(_T_of(x), obj)[:, 2]) > 0)
 
 
-def _solve(method, camera, obj, img, depth, conf, usable, threshold_px) -> tuple[np.ndarray, float] | None:
+def _distinct(xs: list[np.ndarray], chosen: np.ndarray) -> list[np.ndarray]:
+    """``xs`` without near-copies of ``chosen`` or of each other (1 mm, 1 mrad)."""
+    out: list[np.ndarray] = []
+    for x in xs:
+        if all(np.abs(x - y).max() > 1e-3 for y in [chosen, *out]):
+            out.append(x)
+    return out
+
+
+def _solve(method, camera, obj, img, depth, conf, usable, threshold_px):
+    """(x, robust scale, the other poses considered: starts and optima not chosen), or None."""
     rigid = _rigid(camera, obj, img, depth, conf, usable)
     if method == "rigid":
-        return None if rigid is None else (_x_of(rigid), float("nan"))
+        return None if rigid is None else (_x_of(rigid), float("nan"), [])
     o, m = obj[usable], img[usable]
     starts = [s for s in (None if rigid is None else _x_of(rigid), _ransac(camera, o, m, threshold_px))
               if s is not None and _in_front(camera, s, o)]
@@ -277,16 +290,18 @@ def _solve(method, camera, obj, img, depth, conf, usable, threshold_px) -> tuple
         if not fits:
             return None
         ref = fits[0][1]
-        return min(fits, key=lambda f: _hybrid_cost(camera, o, m, z, f[0], ref))
-    best = None
+        x, sc = min(fits, key=lambda f: _hybrid_cost(camera, o, m, z, f[0], ref))
+        return x, sc, _distinct(starts + [f[0] for f in fits], x)
+    best, tried = None, list(starts)
     for s in starts:
         x, scale = _robust_fit(camera, o, m, s)
         if not _in_front(camera, x, o):
             continue
+        tried.append(x)
         cost = _cauchy_cost(camera, o, m, x, threshold_px)     # one scale to compare the starts
         if best is None or cost < best[0]:
             best = (cost, x, scale)
-    return None if best is None else (best[1], best[2])
+    return None if best is None else (best[1], best[2], _distinct(tried, best[1]))
 
 
 def camera_base_from_recording(model: RobotModel, frames: list[FrameKeypoints], camera: CameraIntrinsics,
@@ -310,7 +325,7 @@ def camera_base_from_recording(model: RobotModel, frames: list[FrameKeypoints], 
     if solved is None:
         return RecordingPose(False, method, "no pose puts the robot in front of the camera", frames=len(frames),
                              frames_rejected=rejected)
-    x, scale = solved
+    x, scale, others = solved
     err = np.linalg.norm(_project(camera, x, obj) - img, axis=1)
     per_frame = {frames[i].frame: float(np.median(err[usable & (owner == i)]))
                  for i in range(len(frames)) if np.any(usable & (owner == i))}
@@ -326,7 +341,7 @@ def camera_base_from_recording(model: RobotModel, frames: list[FrameKeypoints], 
         verdict = "good"
     return RecordingPose(True, method, "", _T_of(x), len(frames), sorted(per_frame), rejected,
                          int(usable.sum()), float(np.sqrt(np.mean(err[usable] ** 2))), overall, per_frame,
-                         std_t, std_r, verdict)
+                         std_t, std_r, verdict, alternatives=[_T_of(a) for a in others])
 
 
 def _bootstrap(method, camera, obj, img, depth, conf, usable, owner, n_frames, x, scale, threshold_px,

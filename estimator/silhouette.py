@@ -16,12 +16,26 @@ recordings; with the pipeline's crop-stage masks every gate from 0 to 0.65 gives
 0.70 loses two recordings, and the strictest of the tied gates is kept).
 
 Rendering runs at ``scale`` of the camera's resolution (masks resampled to it) on at most ``max_frames``
-frames spread over the recording, so a refinement costs up to ``(2 x max_evaluations + len(depth_scales)) x
-frames`` renders.
+frames spread over the recording, so a refinement costs up to ``(2 x max_evaluations + candidates) x frames``
+renders.
+
+Starts: Nelder-Mead only searches near its start (a few cm, a degree), and a keypoint fit can be off by more
+than that: in distance (its errors shrink the skeleton: the robot fitted too far, its silhouette too small)
+or in rotation (on one held-out recording every hybrid optimum was mirrored, 137 deg off, while its RANSAC
+start was 15 deg off). So the mean IoU is first measured at candidates: the start moved along the line of
+sight through the robot's centre by each of ``DEPTH_SCALES`` (the robot ``s`` times as far from the camera,
+same place in the image) and the other poses the keypoint fit considered (``starts``: its RANSAC-PnP and
+Kabsch starts and the optima it did not choose, ``RecordingPose.alternatives``), one render per frame each.
+The search runs from the keypoint fit and, where a candidate overlaps the masks better, from the best one
+too; the optimum with the higher IoU is returned (ties: the keypoint fit's). From the best candidate alone it
+was sometimes worse, since Nelder-Mead ends in the optimum nearest its start (``benchmarks/
+silhouette_starts.py``). ``depth_scales=(1.0,)`` without ``starts`` is the single search of before
+2026-12-19. The IoU "before", which a kept refinement must beat, is the keypoint fit's own.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -37,6 +51,7 @@ MIN_IOU = 0.65                 # a refined pose is kept only where the rendered 
 STEP_ROTATION_RAD = 0.02       # the start simplex: +-1.1 deg about each camera axis
 STEP_TRANSLATION_M = (0.03, 0.03, 0.05)   # and 3 / 3 / 5 cm (depth is the loosest)
 DEPTH_SCALES = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2)  # start candidates: the robot this many times as far (fixed a priori)
+START = "keypoint fit"         # the label of the search from the pose given
 
 
 @dataclass(frozen=True)
@@ -53,7 +68,7 @@ class SilhouetteResult:
     frames: tuple[int, ...]
     T_found: np.ndarray
     iou_found: float
-    start_depth_scale: float = 1.0     # the start of the search whose optimum is returned (DEPTH_SCALES)
+    start: str = START                 # the start of the search whose optimum is returned (START, "depth x0.9", ...)
 
 
 def model_gate(model) -> float:
@@ -78,14 +93,21 @@ def _correction(x: np.ndarray, T0: np.ndarray) -> np.ndarray:
     return make_transform(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]) @ T0
 
 
+def _x_towards(T: np.ndarray, T0: np.ndarray) -> np.ndarray:
+    """The correction x with ``_correction(x, T0) == T``."""
+    D = np.asarray(T, float) @ np.linalg.inv(T0)
+    return np.r_[Rotation.from_matrix(D[:3, :3]).as_rotvec(), D[:3, 3]]
+
+
 def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np.ndarray],
                          camera: CameraIntrinsics, T_camera_base: np.ndarray, *, scale: float = 0.5,
                          mesh_set: str = "collision", max_frames: int = 10, max_evaluations: int = 200,
                          min_iou: float = MIN_IOU, depth_scales: tuple[float, ...] = DEPTH_SCALES,
-                         backend: str | None = None) -> SilhouetteResult:
+                         starts: Sequence[np.ndarray] = (), backend: str | None = None) -> SilhouetteResult:
     """Maximise the mean IoU between the robot rendered at FK(q) through ``T_camera_base`` and the predicted
     ``masks`` (bool or probability >= 0.5, each at ``camera``'s resolution), one pair per frame, searching
-    from the best of the starts ``depth_scales`` (module docstring)."""
+    from ``T_camera_base`` and from the best of the candidates: ``depth_scales`` and the poses ``starts``
+    (4x4 ``T_camera_base``; e.g. ``RecordingPose.alternatives``; module docstring)."""
     from armsight.labeler.render import RobotRenderer
     from armsight.labeler.transforms import transform_points
 
@@ -108,6 +130,10 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
         raise ValueError(f"depth_scales must be positive, got {depth_scales}")
     centre = np.mean([transform_points(T0, keypoints_base_m(model, np.asarray(qs[i], float))) for i in picked],
                      axis=(0, 1))
+    # moving the robot by centre * (s - 1) in the camera frame puts it s times as far along that ray
+    candidates = {START: np.zeros(6)}
+    candidates |= {f"depth x{s:g}": np.r_[np.zeros(3), centre * (float(s) - 1.0)] for s in depth_scales if s != 1.0}
+    candidates |= {f"fit candidate {k}": _x_towards(T, T0) for k, T in enumerate(starts)}
     renderer = RobotRenderer(model, small, mesh_set=mesh_set, backend=backend)
     evaluations = 0
 
@@ -118,23 +144,22 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
         return float(np.mean([mask_iou(renderer.render(T, g)[1], t) for g, t in zip(geometries, targets)]))
 
     try:
-        before = mean_iou(np.zeros(6))
-        # moving the robot by centre * (s - 1) in the camera frame puts it s times as far along that ray
-        starts = {float(s): np.r_[np.zeros(3), centre * (float(s) - 1.0)] for s in depth_scales}
-        ious = {s: (before if s == 1.0 else mean_iou(x)) for s, x in starts.items()}
-        best = max(ious, key=lambda s: (ious[s], s == 1.0))     # ties keep the keypoint fit's
+        ious = {label: mean_iou(x) for label, x in candidates.items()}
+        before = ious[START]
+        best = max(ious, key=lambda label: (ious[label], label == START))     # ties keep the keypoint fit's
         steps = np.array([STEP_ROTATION_RAD] * 3 + list(STEP_TRANSLATION_M))
         searches = {}
-        for scale in dict.fromkeys((1.0, best)):
-            x0 = starts.get(scale, np.zeros(6))
-            searches[scale] = minimize(lambda x: -mean_iou(x), x0, method="Nelder-Mead",
+        for label in dict.fromkeys((START, best)):
+            x0 = candidates[label]
+            searches[label] = minimize(lambda x: -mean_iou(x), x0, method="Nelder-Mead",
                                        options={"initial_simplex": np.vstack([x0, x0 + np.diag(steps)]),
                                                 "maxfev": max_evaluations, "xatol": 1e-4, "fatol": 1e-4})
     finally:
         renderer.close()
-    start_scale = min(searches, key=lambda s: (searches[s].fun, s != 1.0))   # the higher IoU; ties: keypoints'
-    found = searches[start_scale]
+    # the higher IoU; ties keep the search from the keypoint fit
+    start = min(searches, key=lambda label: (searches[label].fun, label != START))
+    found = searches[start]
     after, T_found = float(-found.fun), _correction(found.x, T0)
     kept = after > before and after >= min_iou
     return SilhouetteResult(T_found if kept else T0, kept, before, after if kept else before, evaluations,
-                            tuple(picked), T_found, after, start_scale)
+                            tuple(picked), T_found, after, start)

@@ -82,10 +82,11 @@ def refinements(model, data, contexts, indices: list[int], progress=None) -> lis
         frames, masks, kin, cam, truth = recording_inputs(model, data, contexts, items)
         pose = camera_base_from_recording(kin, frames, cam, bootstrap=0)
         if pose.ok:
-            sil = refine_by_silhouette(kin, [f.q for f in frames], masks, cam, pose.T_camera_base, min_iou=0.0)
+            sil = refine_by_silhouette(kin, [f.q for f in frames], masks, cam, pose.T_camera_base, min_iou=0.0,
+                                       starts=pose.alternatives)
             rows.append({"recording": name, "start_cm": 100.0 * pose_error(pose.T_camera_base, truth)[0],
                          "found_cm": 100.0 * pose_error(sil.T_found, truth)[0], "iou_before": sil.iou_before,
-                         "iou_found": sil.iou_found, "start_depth_scale": sil.start_depth_scale})
+                         "iou_found": sil.iou_found, "start": sil.start})
         if progress:
             progress(k + 1, len(groups))
     return rows

@@ -54,6 +54,12 @@ def test_every_method_recovers_the_pose_of_unbiased_keypoints(ur5, method):
     assert r_deg < 1.5
     assert pose.frames_used == list(range(12)) and pose.keypoints_used == 12 * 7
     assert 0.5 < pose.reprojection_median_px < 4.0
+    # the poses it considered and did not return: none for the Kabsch fit, distinct from the answer otherwise
+    if method == "rigid":
+        assert pose.alternatives == []
+    else:
+        assert pose.alternatives and all(np.abs(T - pose.T_camera_base).max() > 1e-3 for T in pose.alternatives)
+        assert all(T.shape == (4, 4) for T in pose.alternatives)
 
 
 def test_biased_depths_move_the_rigid_fit_and_the_hybrid_one_as_far_as_they_agree(ur5):

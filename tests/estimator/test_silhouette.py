@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from armsight.estimator.lifting import keypoints_base_m
 from armsight.estimator.silhouette import mask_iou, refine_by_silhouette, spread_frames
@@ -82,10 +83,26 @@ def test_a_start_too_far_for_the_local_search_is_recovered_from_the_depth_candid
     single = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150,
                                   depth_scales=(1.0,))
     multi = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150)
-    assert multi.start_depth_scale in (0.7, 0.8) and single.start_depth_scale == 1.0
+    assert multi.start in ("depth x0.7", "depth x0.8") and single.start == "keypoint fit"
     assert multi.kept and multi.iou_after > 0.9 > single.iou_found
     t_multi, r_multi = pose_error(multi.T_camera_base, T_true)
     assert t_multi < 0.01 and r_multi < 0.01 < 0.05 < pose_error(single.T_found, T_true)[1]
     assert multi.iou_before == single.iou_before        # "before" is the keypoint fit's own start
     with pytest.raises(ValueError, match="depth_scales must be positive"):
         refine_by_silhouette(model, qs, masks, CAMERA, T_true, depth_scales=(0.0,))
+
+
+def test_a_mirrored_start_is_recovered_from_the_fits_other_candidates(scene):
+    model, T_true, qs, masks = scene
+    # every keypoint optimum mirrored (137 deg about the base's z, as on one held-out recording); the fit's
+    # RANSAC start 3 cm / 3 deg off: given as a candidate, the search from it wins
+    flip = make_transform(Rotation.from_euler("z", 137, degrees=True).as_matrix(), np.zeros(3))
+    T_start = T_true @ flip
+    T_ransac = make_transform(Rotation.from_euler("xyz", [0.03, 0.0, 0.03]).as_matrix(), [0.02, 0.02, 0.0]) @ T_true
+    found = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150,
+                                 starts=[T_ransac])
+    assert found.start == "fit candidate 0" and found.kept
+    t, r = pose_error(found.T_camera_base, T_true)
+    assert t < 0.01 and r < 0.03 < pose_error(T_ransac, T_true)[1]
+    alone = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150)
+    assert alone.start != "fit candidate 0" and pose_error(alone.T_found, T_true)[1] > 0.3

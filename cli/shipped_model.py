@@ -115,7 +115,10 @@ def gate_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> 
     from armsight.labeler.errors import InputError
 
     record = Path(run) / "silhouette_gate.json"
-    key = stage_key({"stage": "silhouette gate", "run": run_key, "recordings": recordings})
+    from armsight.estimator.silhouette import STEP
+
+    # keyed by the silhouette step too: a gate chosen with another step (and the evaluations on it) is stale
+    key = stage_key({"stage": "silhouette gate", "run": run_key, "recordings": recordings, "step": STEP})
     if not is_current(record, key):
         t = time.perf_counter()
         try:

@@ -12,8 +12,9 @@ from 5-20 cm off to 25-52 cm off, every one with a final IoU under 0.65), so the
 the IoU rises and ends at a gate or more. The gate is the model's (``model_gate``: its config's
 ``silhouette_min_iou``), chosen on its own validation recordings (silhouette_gate.py), since how well the true
 pose can overlap a model's masks depends on the masks. ``MIN_IOU`` is the shipped UR model's (30 validation
-recordings; with the pipeline's crop-stage masks every gate from 0 to 0.65 gives the same 2.28 cm median,
-0.70 loses two recordings, and the strictest of the tied gates is kept).
+recordings; with the pipeline's crop-stage masks and the candidate starts every gate from 0 to 0.65 gives
+the same 2.23 cm median, 2.58 cm p75 and 6.0 cm worst, 0.70 turns away one good refinement, and the
+strictest of the tied gates is kept).
 
 Rendering runs at ``scale`` of the camera's resolution (masks resampled to it) on at most ``max_frames``
 frames spread over the recording, so a refinement costs up to ``(2 x max_evaluations + candidates) x frames``
@@ -52,6 +53,9 @@ STEP_ROTATION_RAD = 0.02       # the start simplex: +-1.1 deg about each camera 
 STEP_TRANSLATION_M = (0.03, 0.03, 0.05)   # and 3 / 3 / 5 cm (depth is the loosest)
 DEPTH_SCALES = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2)  # start candidates: the robot this many times as far (fixed a priori)
 START = "keypoint fit"         # the label of the search from the pose given
+# what the step does, for stage keys (cli/shipped_model.py): a gate or evaluation made with another step is stale
+STEP = {"depth_scales": DEPTH_SCALES, "searches": "keypoint fit + best of depth candidates and fit alternatives",
+        "scale": 0.5, "max_frames": 10, "max_evaluations": 200, "mesh_set": "collision"}
 
 
 @dataclass(frozen=True)

@@ -40,3 +40,39 @@ def test_a_changed_recording_spec_is_rebuilt_not_reused(tmp_path):
     assert len(samples.read_text().splitlines()) == 5
     truth = json.loads((tmp_path / "recordings" / "ur5_a" / "truth.json").read_text())
     assert len(truth["frames"]) == 5
+
+
+def test_the_gate_stage_is_reused_until_the_run_or_the_silhouette_step_changes(tmp_path, monkeypatch):
+    from armsight.cli import shipped_model
+    from armsight.estimator import silhouette, silhouette_gate
+    from armsight.estimator.silhouette_gate import GateChoice
+
+    chosen = []
+
+    def choose(run, dataset, recordings):
+        chosen.append(run)
+        return GateChoice(0.5, [{"gate": 0.5, "kept": 1, "median_cm": 1.0, "p75_cm": 1.0, "max_cm": 1.0}],
+                          [{"recording": "r"}], str(dataset))
+
+    monkeypatch.setattr(silhouette_gate, "choose_silhouette_gate", choose)
+    monkeypatch.setattr(silhouette_gate, "write_gate", lambda run, choice: run)
+    run = tmp_path / "run"
+    run.mkdir()
+    key, gate = shipped_model.gate_stage(run, "run-key", tmp_path / "data")
+    assert gate["chosen"] == 0.5 and len(chosen) == 1
+    assert shipped_model.gate_stage(run, "run-key", tmp_path / "data")[0] == key and len(chosen) == 1
+    assert shipped_model.gate_stage(run, "other-run", tmp_path / "data")[0] != key and len(chosen) == 2
+    monkeypatch.setattr(silhouette, "STEP", {**silhouette.STEP, "depth_scales": (1.0,)})
+    shipped_model.gate_stage(run, "other-run", tmp_path / "data")
+    assert len(chosen) == 3                          # the step changed: the gate is chosen again
+
+
+def test_the_silhouette_steps_key_names_its_defaults():
+    import inspect
+
+    from armsight.estimator.silhouette import STEP, refine_by_silhouette
+
+    defaults = {k: p.default for k, p in inspect.signature(refine_by_silhouette).parameters.items()
+                if p.default is not inspect.Parameter.empty}
+    assert all(defaults[k] == v for k, v in STEP.items() if k in defaults)
+    assert {"depth_scales", "scale", "max_frames", "max_evaluations", "mesh_set"} <= STEP.keys()

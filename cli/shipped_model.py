@@ -277,7 +277,9 @@ def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], no
     """Re-measure a shipped model's held-out figures with today's inference, same weights (no training): the
     test corpora of ``specs`` (label -> spec; made in ROOT/corpus/ when missing or stale), plus, with
     ``trained_from``, the first recordings it trained on of that corpus. Updates the card beside ``weights``
-    (``held_out`` replaced, the old figures kept under ``held_out_before``, ``re_evaluated`` = ``note``)."""
+    (``held_out`` replaced, the figures before the latest re-measurement that moved them kept under
+    ``held_out_before``, ``re_evaluated`` = ``note``, each note and whether it moved a figure in
+    ``re_evaluations``)."""
     import torch
 
     weights, root = Path(weights), Path(root)
@@ -311,10 +313,17 @@ def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], no
         # forward time: the original build's, measured without a job beside it
         if label in tests and figures.get("forward_ms_batch_1") is not None:
             tests[label]["forward_ms_batch_1"] = figures["forward_ms_batch_1"]
-    # re-running with the same note (e.g. after the weights' readout changed) keeps the figures from before it
-    before = card.get("held_out_before") if card.get("re_evaluated") == note else card.get("held_out")
+    # re-running with the same note (e.g. after the weights' readout changed) keeps the figures from before it,
+    # and so does a re-measurement that moved nothing (held_out_before: the figures before the last one that did)
+    moved = json.loads(json.dumps(tests, default=str)) != card.get("held_out")
+    same_note = card.get("re_evaluated") == note
+    keep = card.get("held_out_before") is not None and (same_note or not moved)
+    before = card.get("held_out_before") if keep else card.get("held_out")
+    history = card.get("re_evaluations", [])
+    moved = moved or any(r.get("moved") for r in history if r.get("note") == note)
+    history = [r for r in history if r.get("note") != note] + [{"note": note, "moved": moved}]
     card.update(held_out=tests, held_out_before=before, re_evaluated=note, re_evaluate_seconds=seconds,
-                size_bytes=weights.stat().st_size)
+                re_evaluations=history, size_bytes=weights.stat().st_size)
     gate = torch.load(weights, map_location="cpu", weights_only=False)["meta"].get("silhouette_gate")
     if gate is not None:
         card["silhouette_gate"] = gate_summary(gate)

@@ -59,5 +59,10 @@ def test_panda_model_end_to_end(tmp_path):
     assert third["held_out_before"] == shipped["held_out"]
     assert measured.stat().st_mtime_ns == measured_at
     # a new note (the code changed, the weights did not) measures again
-    re_evaluate_card(dest, root, {"seen": tiny.test_seen}, "another change", workers=1, log=lambda m: None)
+    fourth = re_evaluate_card(dest, root, {"seen": tiny.test_seen, "unseen": tiny.test_unseen}, "another change",
+                              workers=1, log=lambda m: None)
     assert measured.stat().st_mtime_ns != measured_at
+    # the same weights and inference measure the same figures: "before" stays the figures before a change
+    assert fourth["held_out"] == third["held_out"] and fourth["held_out_before"] == shipped["held_out"]
+    assert [r["note"] for r in fourth["re_evaluations"]] == ["a test", "another change"]
+    assert not fourth["re_evaluations"][-1]["moved"]

@@ -111,12 +111,11 @@ def gate_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> 
     checkpoint (estimator/silhouette_gate.py; the choice in ``run/silhouette_gate.json``); reused while the
     run's key holds. Returns the key the evaluations build on and the choice (``chosen`` None, with the
     reason, where no validation recording could be fitted: the checkpoint keeps its gate)."""
+    from armsight.estimator.silhouette import STEP
     from armsight.estimator.silhouette_gate import choose_silhouette_gate, write_gate
     from armsight.labeler.errors import InputError
 
     record = Path(run) / "silhouette_gate.json"
-    from armsight.estimator.silhouette import STEP
-
     # keyed by the silhouette step too: a gate chosen with another step (and the evaluations on it) is stale
     key = stage_key({"stage": "silhouette gate", "run": run_key, "recordings": recordings, "step": STEP})
     if not is_current(record, key):

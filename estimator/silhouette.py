@@ -55,7 +55,8 @@ DEPTH_SCALES = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2)  # start candidates: the robot thi
 START = "keypoint fit"         # the label of the search from the pose given
 # what the step does, for stage keys (cli/shipped_model.py): a gate or evaluation made with another step is stale
 STEP = {"depth_scales": DEPTH_SCALES, "searches": "keypoint fit + best of depth candidates and fit alternatives",
-        "scale": 0.5, "max_frames": 10, "max_evaluations": 200, "mesh_set": "collision"}
+        "scale": 0.5, "max_frames": 10, "max_evaluations": 200, "mesh_set": "collision",
+        "simplex": (STEP_ROTATION_RAD, STEP_TRANSLATION_M)}
 
 
 @dataclass(frozen=True)

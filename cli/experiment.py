@@ -168,17 +168,22 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
                                ("iiwa_test_d455", sweep.test_unseen))}
     total = sum(1 for line in (root / "corpus" / "iiwa_train" / "samples.jsonl").read_text().splitlines() if line)
     rows = []
+    table_count = min(sweep.counts, key=lambda c: abs(c - PAPER_TRANSFER_SAMPLES))
     for count in sweep.counts:
         n = min(count, total)
         for seed in sweep.seeds:
             for mode in sweep.modes:
                 row = transfer_run(root, sweep, base, base_key, keys["iiwa_train"], n, seed, mode, progress)
+                # the masks' alignment (20-30 s a recording) only where Table II reads it: the transfer at
+                # the paper's count; every run gets the per-image and one-pose-per-recording fits
+                silhouette = mode == "transfer" and count == table_count
                 tests = {}
                 for label, name in (("seen", "iiwa_test"), ("unseen", "iiwa_test_d455")):
                     m = evaluate_stage(Path(row["run"]), row["key"], root / "corpus" / name, keys[name],
-                                       root / "reports" / f"iiwa_{mode}_{n}_s{seed}_{label}")
+                                       root / "reports" / f"iiwa_{mode}_{n}_s{seed}_{label}", silhouette=silhouette)
                     tests[label] = headline(m)
-                rows.append({"mode": mode, "samples": n, "seed": seed, "train": row, "test": tests})
+                rows.append({"mode": mode, "samples": n, "seed": seed, "silhouette": silhouette, "train": row,
+                             "test": tests})
                 log(f"{mode} {n} samples, seed {seed}: held-out joint median "
                     f"{tests['seen'].get('joint_error_median_cm', {}).get('median', float('nan')):.2f} cm")
                 write_json(root / "transfer.json", {"sweep": asdict(sweep), "base": str(base), "base_key": base_key,
@@ -221,10 +226,16 @@ def _cell(entry: dict | None, pct: bool = False, baseline=None) -> str:
     return text
 
 
-ROWS = (("mask_iou", "mask IoU", True), ("mask_pixel_accuracy", "mask accuracy", True),
-        ("type_accuracy", "robot type", True), ("joint_error_median_cm", "joint median (cm)", False),
+ROWS = (("mask_iou", "mask IoU", True), ("pipeline_mask_iou", "mask IoU, the pipeline's (crop stage)", True),
+        ("mask_pixel_accuracy", "mask accuracy", True),
+        ("type_accuracy", "robot type", True), ("pipeline_type_accuracy", "robot type, the pipeline's", True),
+        ("joint_error_median_cm", "joint median (cm)", False),
         ("base_error_median_cm", "base median (cm)", False),
-        ("joint_error_median_cm_with_joint_readings", "joint median with joint readings (cm)", False))
+        ("joint_error_median_cm_with_joint_readings", "joint median with joint readings, per image (cm)", False),
+        ("joint_error_median_cm_with_joint_readings_recording",
+         "joint median with joint readings, one pose per recording (cm)", False),
+        ("joint_error_median_cm_with_joint_readings_silhouette",
+         "the same, aligned to the masks (cm)", False))
 
 
 def table_ii(base: dict, transfer_rows: list[dict]) -> list[str]:
@@ -284,8 +295,9 @@ def goals_lines(base: dict, transfer_rows: list[dict]) -> list[str]:
 
 def sweep_table(rows: list[dict]) -> list[str]:
     lines = ["| samples | mode | seeds | epochs | fixed held-out loss | held-out joint median (cm) | "
-             "unseen camera joint median (cm) | with joint readings (cm) | held-out base median (cm) | "
-             "val joint median, paper's protocol (cm) | time (min) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "unseen camera joint median (cm) | with joint readings, per image (cm) | with joint readings, one "
+             "pose per recording (cm) | held-out base median (cm) | val joint median, paper's protocol (cm) | "
+             "time (min) |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n in sorted({r["samples"] for r in rows}):
         for mode in ("transfer", "scratch"):
             rs = [r for r in rows if r["samples"] == n and r["mode"] == mode]
@@ -296,6 +308,7 @@ def sweep_table(rows: list[dict]) -> list[str]:
                 lambda r: held(r["test"].get("seen"), "joint_error_median_cm"),
                 lambda r: held(r["test"].get("unseen"), "joint_error_median_cm"),
                 lambda r: held(r["test"].get("seen"), "joint_error_median_cm_with_joint_readings"),
+                lambda r: held(r["test"].get("seen"), "joint_error_median_cm_with_joint_readings_recording"),
                 lambda r: held(r["test"].get("seen"), "base_error_median_cm"),
                 lambda r: r["train"].get("val_joint_error_median_cm"),
                 lambda r: r["train"]["wall_s"] / 60)]

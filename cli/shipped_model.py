@@ -134,15 +134,19 @@ def gate_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> 
     return key, json.loads(record.read_text())
 
 
-def evaluate_stage(run: Path, run_key: str, dataset: Path, corpus_key: str, report: Path) -> dict:
-    """``armsight evaluate`` of the run on one test corpus (re-run when either key changed)."""
+def evaluate_stage(run: Path, run_key: str, dataset: Path, corpus_key: str, report: Path,
+                   silhouette: bool = True) -> dict:
+    """``armsight evaluate`` of the run on one test corpus (re-run when either key or the silhouette step
+    changed); without ``silhouette`` no recording pose is aligned to the masks (20-30 s a recording saved)."""
     from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.silhouette import STEP
 
-    key = stage_key({"stage": "evaluate", "run": run_key, "corpus": corpus_key})
+    key = stage_key({"stage": "evaluate", "run": run_key, "corpus": corpus_key,
+                     "silhouette": STEP if silhouette else None})
     if not is_current(report, key):
-        evaluate_run(EvaluateConfig(str(run), [str(dataset)], str(report), overlays=6, timing_repeats=5),
-                     overwrite=True)
-        mark_stage(report, key, {"run": str(run), "dataset": str(dataset)})
+        evaluate_run(EvaluateConfig(str(run), [str(dataset)], str(report), overlays=6, timing_repeats=5,
+                                    silhouette=silhouette), overwrite=True)
+        mark_stage(report, key, {"run": str(run), "dataset": str(dataset), "silhouette": silhouette})
     return json.loads((report / "metrics.json").read_text())
 
 

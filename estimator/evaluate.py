@@ -66,6 +66,7 @@ class EvaluateConfig:
     timing_repeats: int = 20      # forward passes timed per batch size
     device: str = "auto"
     refine: bool = True           # keypoint arch: the pipeline's crop stage
+    silhouette: bool = True       # keypoint arch: align each recording's pose to the masks (20-30 s a recording)
 
 
 @torch.no_grad()
@@ -160,7 +161,7 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
     metrics.update(recording_figures(acc, baseline))
     if keypoint:
         metrics["pipeline"] = pipeline_figures(model, data, contexts, config.refine,
-                                               progress=progress)
+                                               progress=progress, silhouette=config.silhouette)
         metrics["with_joint_readings"] = metrics["pipeline"].pop("with_joint_readings", None)
     else:
         metrics["with_joint_readings"] = joint_reading_figures(acc, data, contexts, cfg.robots)
@@ -212,7 +213,8 @@ def _figures_with_recordings(scores: list, robots: list[str]) -> dict:
             "across_recordings": across_recordings(per_recording)}
 
 
-def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, progress=None) -> dict:
+def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, progress=None,
+                     silhouette: bool = True) -> dict:
     """The keypoint arch's whole pipeline (pipeline.py) on every image at its full resolution: the network
     after its stages (``network``), the kinematic fit without readings (``kinematic_fit``) and, where the
     sample has joint readings, FK(q) placed on the network's 3D keypoints (``with_joint_readings``, the
@@ -282,15 +284,16 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
             progress(i + 1, n)
     recording_poses: dict[str, list] = {"with_joint_readings_recording": [], "with_joint_readings_silhouette": []}
     for name, frames in recording_frames.items():
-        for key, variant in _recording_pose_scores(frames, data, contexts, seg, model_gate(model)).items():
+        for key, variant in _recording_pose_scores(frames, data, contexts, seg, model_gate(model),
+                                                   silhouette).items():
             scored, modes_of, seconds, summary = variant
             recording_poses[key].append({"recording": name, **summary})
             out[key] += scored
             for mode, count in modes_of.items():
                 modes[key][mode] = modes[key].get(mode, 0) + count
             times[f"{key}_ms"] += seconds
-    result = {"refine": refine, "stages_note": "network keypoints after the crop stage" if refine else
-              "network keypoints of the whole image"}
+    result = {"refine": refine, "silhouette": silhouette,
+              "stages_note": "network keypoints after the crop stage" if refine else "network keypoints of the whole image"}
     for key, scores in out.items():
         if scores:
             result[key] = {"modes": modes[key], "ms_per_image_median": float(np.median(times[f"{key}_ms"])),
@@ -298,7 +301,7 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
         else:
             result[key] = None
     for key, poses in recording_poses.items():
-        if result[key] is not None:
+        if result.get(key) is not None:
             result[key]["recording_poses"] = poses
             result[key]["recording_pose_errors"] = _pose_error_summary(poses)
     return result
@@ -314,12 +317,13 @@ def _true_T_camera_base(model, q: np.ndarray, base_m, joints_m) -> np.ndarray:
     return initial_pose_from_points(model, np.vstack([base_m, joints_m]), q)
 
 
-def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict, min_iou: float) -> dict:
+def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict, min_iou: float,
+                           silhouette: bool = True) -> dict:
     """One recording's frames scored with the recording's ``T_camera_base`` applied to FK at each frame's
     readings: fitted to the keypoints (``with_joint_readings_recording``: recording_pose.py, hybrid) and then
     aligned to the network's masks (``with_joint_readings_silhouette``: silhouette.py, gate ``min_iou``); a
     recording whose fit fails keeps the network's 3D keypoints. Per variant: (scores, modes, per-frame ms,
-    summary: the pose's error against the truth, spread, verdict)."""
+    summary: the pose's error against the truth, spread, verdict); without ``silhouette`` only the first."""
     from dataclasses import replace as dc_replace
 
     from armsight.labeler.transforms import pose_error, transform_points
@@ -337,7 +341,7 @@ def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict, 
     fit_ms = (time.perf_counter() - t) * 1000.0 / len(frames)
     truth = _true_T_camera_base(kin, np.asarray(first.q, float), first.base_camera_m, first.joints_camera_m)
     variants = {"with_joint_readings_recording": (pose.T_camera_base if pose.ok else None, fit_ms, {})}
-    if pose.ok:
+    if silhouette and pose.ok:
         t = time.perf_counter()
         sil = refine_by_silhouette(kin, [f.q for _, f, _, _ in frames], [m for _, _, _, m in frames], cam,
                                    pose.T_camera_base, min_iou=min_iou, starts=pose.alternatives)
@@ -349,7 +353,7 @@ def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict, 
                  "found_translation_error_cm": 100.0 * t_found, "found_rotation_error_deg": float(np.degrees(r_found))}
         variants["with_joint_readings_silhouette"] = (
             sil.T_camera_base, fit_ms + (time.perf_counter() - t) * 1000.0 / len(frames), extra)
-    else:
+    elif silhouette:
         variants["with_joint_readings_silhouette"] = (None, fit_ms, {})
     empty = np.zeros((1, 1), bool)
     out = {}

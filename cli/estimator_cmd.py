@@ -220,13 +220,15 @@ def evaluate_cmd(
     overlays: int = typer.Option(12, help="overlay images to write"),
     batch_size: int = typer.Option(16, help="images per forward pass"),
     device: str = _device_option("auto: CUDA when present, else the CPU"),
+    silhouette: bool = typer.Option(True, help="with joint readings, align each recording's pose to the "
+                                    "masks (keypoint arch; 20-30 s a recording on a 2-core CPU)"),
 ) -> None:
     """Mask IoU/accuracy, type accuracy, 3D joint and base errors (depth, lateral), ADD/AUC, 2D px error/PCK,
     per recording and across recordings beside the predict-the-training-mean baseline; report and overlays."""
     from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
 
     config = EvaluateConfig(str(run), [str(d) for d in datasets], str(out), batch_size=batch_size,
-                            overlays=overlays, device=device)
+                            overlays=overlays, device=device, silhouette=silhouette)
     with _progress() as bar:
         task = bar.add_task("evaluating", total=None)
         m = evaluate_run(config, overwrite=overwrite, warn=_warn,

@@ -140,7 +140,10 @@ def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
     runs = [{"mode": mode, "samples": n, "seed": seed,
              "train": {"wall_s": 60.0, "epochs": 10, "val_joint_error_median_cm": 4.0 + seed,
                        "val_baseline": {"joint_error_median_cm": 30.0}},
-             "test": {"seen": _figures(10.0 + seed + (5 if mode == "scratch" else 0), 50.0),
+             "test": {"seen": _figures(10.0 + seed + (5 if mode == "scratch" else 0), 50.0,
+                                       **({"joint_error_median_cm_with_joint_readings_silhouette":
+                                           {"median": 1.5 + seed, "ci95": [1.0, 2.0]}}
+                                          if mode == "transfer" and n == 300 else {})),
                       "unseen": _figures(12.0 + seed, 50.0)}}
             for n in (25, 300) for seed in (0, 1, 2) for mode in ("transfer", "scratch")]
     sweep = {"train": {"placements": 7, "frames": 10, "seed": 10}, "counts": [25, 300], "seeds": [0, 1, 2],
@@ -158,6 +161,9 @@ def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
     assert "| iiwa transfer joint median, held-out (cm) | 2.87 | 11.00 | **missed**: 3.8x the target |" in text
     assert "| mask IoU, held-out | 90.0 % | 50.0 % | **missed** by 40.0 points |" in text
     assert "| 300 | scratch | 3 | 10 |" in text and "16.00 [15.00, 17.00]" in text
+    # the masks' alignment where it ran (the transfer at Table II's count; not the full model's card here)
+    assert "| the same, aligned to the masks (cm) | - | - | - | - | - | 2.50 [1.50, 3.50] | - | - |" in text
+    assert "with joint readings, one pose per recording (cm)" in text.split("## Fig. 5c")[1]
     assert (tmp_path / "report" / "fig5c.png").stat().st_size > 10_000
 
 

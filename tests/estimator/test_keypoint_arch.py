@@ -388,3 +388,24 @@ def test_the_pipeline_mask_and_type_come_from_both_stages(sim_ur5_dataset):
         assert np.array_equal(one.type_probabilities, one.first.type_probabilities)
     # whether the crop's mask is the better one is measured, not asserted: benchmarks/crop_mask.py (on this
     # simulated session, 1 m from a big robot, it is worse; on the corpus's held-out recordings better)
+
+
+def test_evaluate_without_the_silhouette_step_keeps_the_recording_pose_and_says_so(ur5_keypoint_run,
+                                                                                   sim_ur5_dataset, tmp_path):
+    """``EvaluateConfig.silhouette=False`` (the sweep's runs off Table II) skips only the masks' alignment."""
+    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+
+    runs = {}
+    for on in (True, False):
+        runs[on] = evaluate_run(EvaluateConfig(str(ur5_keypoint_run.run_dir), [str(sim_ur5_dataset)],
+                                               str(tmp_path / f"report_{on}"), overlays=0, timing_repeats=1,
+                                               silhouette=on))["pipeline"]
+    off, on = runs[False], runs[True]
+    assert off["silhouette"] is False and on["silhouette"] is True
+    assert off["with_joint_readings_silhouette"] is None
+    poses = on["with_joint_readings_silhouette"]["recording_poses"]
+    assert poses and all("silhouette_kept" in p for p in poses if p["ok"])
+    # the fit to the keypoints is the same with or without the step after it
+    rec = [r["with_joint_readings_recording"]["across_recordings"]["model"]["joint_error_median_cm"]["median"]
+           for r in (off, on)]
+    assert np.isfinite(rec[0]) and rec[0] == pytest.approx(rec[1], rel=1e-6)

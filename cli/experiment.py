@@ -328,6 +328,18 @@ def sweep_line(sweep: dict) -> str:
             "count gets about the same compute.")
 
 
+def silhouette_line(rows: list[dict]) -> str:
+    """Which runs had their recording poses aligned to the masks (the step costs 20-30 s a recording)."""
+    if not any("silhouette" in r for r in rows):      # a sweep from before the flag: not recorded
+        return ""
+    aligned = sorted({(r["mode"], r["samples"]) for r in rows if r.get("silhouette")})
+    if not aligned:
+        return " No run's recording poses were aligned to the masks."
+    return (" Recording poses aligned to the masks (with joint readings; Table II's last row) only for "
+            + ", ".join(f"{mode} at {n} samples" for mode, n in aligned) + "; every run has the per-image and "
+            "one-pose-per-recording fits.")
+
+
 def plot_fig5c(rows: list[dict], path: Path) -> None:
     """Fig. 5c: fixed held-out loss, held-out joint median and training time against the sample count,
     transfer vs scratch, median over seeds with the seeds' range."""
@@ -391,7 +403,8 @@ def write_report(root: Path, out: Path | None = None) -> Path:
              "## Goals", "", *goals_lines(base, t312), "",
              f"## Fig. 5c: sample-count sweep ({seeds} seeds; the same held-out iiwa recordings for every count)", "",
              "Loss: the multi-objective loss (mask, joints, base, type) on the fixed held-out iiwa set. Cells: "
-             "median over seeds [range].", "", sweep_line(sweep.get("sweep") or {}), "", *sweep_table(rows), "",
+             "median over seeds [range].", "", sweep_line(sweep.get("sweep") or {}) + silhouette_line(rows), "",
+             *sweep_table(rows), "",
              "![fig5c](fig5c.png)", ""]
     if (root / "data.json").is_file():
         recs = json.loads((root / "data.json").read_text())["recordings"]

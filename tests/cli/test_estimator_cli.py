@@ -137,7 +137,7 @@ def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
     base = {"command": "armsight experiment base --ship", "training_seconds": 600.0, "train_images": 100,
             "held_out": {"seen": _figures(20.0, 31.0), "unseen": _figures(25.0, 33.0), "trained": _figures(3.1, 25.0)}}
     (tmp_path / "base_ur.json").write_text(json.dumps(base))
-    runs = [{"mode": mode, "samples": n, "seed": seed,
+    runs = [{"mode": mode, "samples": n, "seed": seed, "silhouette": mode == "transfer" and n == 300,
              "train": {"wall_s": 60.0, "epochs": 10, "val_joint_error_median_cm": 4.0 + seed,
                        "val_baseline": {"joint_error_median_cm": 30.0}},
              "test": {"seen": _figures(10.0 + seed + (5 if mode == "scratch" else 0), 50.0,
@@ -164,6 +164,7 @@ def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
     # the masks' alignment where it ran (the transfer at Table II's count; not the full model's card here)
     assert "| the same, aligned to the masks (cm) | - | - | - | - | - | 2.50 [1.50, 3.50] | - | - |" in text
     assert "with joint readings, one pose per recording (cm)" in text.split("## Fig. 5c")[1]
+    assert "aligned to the masks (with joint readings; Table II's last row) only for transfer at 300 samples" in text
     assert (tmp_path / "report" / "fig5c.png").stat().st_size > 10_000
 
 

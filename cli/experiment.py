@@ -279,9 +279,15 @@ def goals_lines(base: dict, transfer_rows: list[dict]) -> list[str]:
             GOALS[4][0]: held(seen, "base_error_median_cm"),
             GOALS[5][0]: (held(seen, "joint_error_median_cm_with_joint_readings_silhouette")
                           or held(seen, "joint_error_median_cm_with_joint_readings"))}
+    # the goals again where joint readings are given (one pose per recording aligned to the masks)
+    tr_readings = over_seeds(transfer_rows, lambda r: held(r["test"].get("seen"),
+                                                           "joint_error_median_cm_with_joint_readings_silhouette"))
+    readings = (("base median with joint readings, held-out (cm)", GOALS[4][1],
+                 held(seen, "silhouette_pose_translation_error_cm")),
+                ("iiwa transfer joint median with joint readings, held-out (cm)", GOALS[5][1],
+                 tr_readings and tr_readings["median"]))
     lines = ["| goal (held-out protocol) | target | ours | verdict |", "|---|---|---|---|"]
-    for name, target in GOALS:
-        v = ours[name]
+    for name, target, v in [(name, target, ours[name]) for name, target in GOALS] + list(readings):
         share = target < 1.5 and "cm" not in name
         if v is None:
             verdict = "not measured"

@@ -163,6 +163,8 @@ def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
     assert "| 300 | scratch | 3 | 10 |" in text and "16.00 [15.00, 17.00]" in text
     # the masks' alignment where it ran (the transfer at Table II's count; not the full model's card here)
     assert "| the same, aligned to the masks (cm) | - | - | - | - | - | 2.50 [1.50, 3.50] | - | - |" in text
+    assert "| iiwa transfer joint median with joint readings, held-out (cm) | 1.00 | 2.50 | **missed**: 2.5x" in text
+    assert "| base median with joint readings, held-out (cm) | 2.00 | - | not measured |" in text
     assert "with joint readings, one pose per recording (cm)" in text.split("## Fig. 5c")[1]
     assert "aligned to the masks (with joint readings; Table II's last row) only for transfer at 300 samples" in text
     assert (tmp_path / "report" / "fig5c.png").stat().st_size > 10_000

@@ -292,8 +292,8 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
             for mode, count in modes_of.items():
                 modes[key][mode] = modes[key].get(mode, 0) + count
             times[f"{key}_ms"] += seconds
-    result = {"refine": refine, "silhouette": silhouette,
-              "stages_note": "network keypoints after the crop stage" if refine else "network keypoints of the whole image"}
+    note = "network keypoints after the crop stage" if refine else "network keypoints of the whole image"
+    result = {"refine": refine, "silhouette": silhouette, "stages_note": note}
     for key, scores in out.items():
         if scores:
             result[key] = {"modes": modes[key], "ms_per_image_median": float(np.median(times[f"{key}_ms"])),

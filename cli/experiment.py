@@ -121,6 +121,11 @@ SWEEP_SCALES = {
 PAPER_TRANSFER_SAMPLES = 312   # the paper's transfer set: Table II's transfer column
 
 
+def table_ii_count(counts) -> int:
+    """The sample count nearest the paper's 312: the runs Table II's transfer columns read."""
+    return min(counts, key=lambda n: abs(n - PAPER_TRANSFER_SAMPLES))
+
+
 def sweep_epochs(sweep: SweepConfig, n_train: int) -> int:
     """Epochs for a run on ``n_train`` samples: ``presentations`` samples shown, within the sweep's limits."""
     return int(np.clip(round(sweep.presentations / max(n_train, 1)), sweep.min_epochs, sweep.max_epochs))
@@ -168,7 +173,7 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
                                ("iiwa_test_d455", sweep.test_unseen))}
     total = sum(1 for line in (root / "corpus" / "iiwa_train" / "samples.jsonl").read_text().splitlines() if line)
     rows = []
-    table_count = min(sweep.counts, key=lambda c: abs(c - PAPER_TRANSFER_SAMPLES))
+    table_count = table_ii_count([min(c, total) for c in sweep.counts])
     for count in sweep.counts:
         n = min(count, total)
         for seed in sweep.seeds:
@@ -176,7 +181,7 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
                 row = transfer_run(root, sweep, base, base_key, keys["iiwa_train"], n, seed, mode, progress)
                 # the masks' alignment (20-30 s a recording) only where Table II reads it: the transfer at
                 # the paper's count; every run gets the per-image and one-pose-per-recording fits
-                silhouette = mode == "transfer" and count == table_count
+                silhouette = mode == "transfer" and n == table_count
                 tests = {}
                 for label, name in (("seen", "iiwa_test"), ("unseen", "iiwa_test_d455")):
                     m = evaluate_stage(Path(row["run"]), row["key"], root / "corpus" / name, keys[name],
@@ -391,7 +396,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     sweep = json.loads((root / "transfer.json").read_text())
     rows = sweep["runs"]
     counts = sorted({r["samples"] for r in rows})
-    n312 = min(counts, key=lambda n: abs(n - PAPER_TRANSFER_SAMPLES))
+    n312 = table_ii_count(counts)
     t312 = [r for r in rows if r["mode"] == "transfer" and r["samples"] == n312]
     seeds = len({r["seed"] for r in rows})
     lines = ["# The paper's experiment, re-measured with armsight's model", "",

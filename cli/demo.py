@@ -136,6 +136,17 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
                     arch=arch, input_size=None if arch == "keypoint" else (128, 106),
                     feature_cache=arch != "keypoint")
     stages["transfer"] = time.perf_counter() - t
+    threshold = None
+    if arch == "keypoint":
+        # the transfer's own mask threshold, on its validation frames (`armsight mask-threshold`); it starts
+        # with the base model's
+        from armsight.estimator.mask_threshold import choose_mask_threshold, write_mask_threshold
+
+        t = time.perf_counter()
+        choice = choose_mask_threshold(run, train_set)
+        write_mask_threshold(run, choice)
+        threshold = choice.to_json()
+        stages["mask threshold"] = time.perf_counter() - t
     t = time.perf_counter()
     metrics = evaluate_summary(run, tests, out / "reports" / "held_out")
     stages["evaluate"] = time.perf_counter() - t
@@ -146,7 +157,7 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
     shipped = shipped_card(base_model)
     report = {"robot": robot, "frames": frames, "test_frames": test_frames, "test_recordings": test_recordings,
               "epochs": ep, "arch": arch, "base_model": str(base_model), "metrics": metrics, "train": row,
-              "calibration": calib, "shipped_model": shipped, "stage_seconds": stages,
+              "calibration": calib, "shipped_model": shipped, "stage_seconds": stages, "mask_threshold": threshold,
               "report_path": str(out / "report.md")}
     with_atomic_text(out / "report.md", "\n".join(report_lines(report)) + "\n")
     with_atomic_text(out / "report.json", json.dumps(report, indent=2, default=str) + "\n")
@@ -234,7 +245,10 @@ def report_lines(report: dict) -> list[str]:
              f"Protocol: \"held-out\" columns: {m.get('protocol', 'unknown')}, median over the test recordings; "
              "\"paper's protocol\": frames of the training recording the model did not train on (the paper's "
              "80/20 split, not held-out), with the baseline in parentheses. The baseline predicts the "
-             f"{m['baseline'].get('source', 'training mean')} for every image.", "",
+             f"{m['baseline'].get('source', 'training mean')} for every image."
+             + (f" Mask threshold {report['mask_threshold']['chosen']:.2f}, chosen on the transfer's "
+                f"{report['mask_threshold']['images']} validation frames (`armsight mask-threshold`)."
+                if report.get("mask_threshold") else ""), "",
              "| figure | paper, iiwa transfer | ours, held-out | ours, held-out, unseen camera | "
              "predict-the-training-mean, held-out | ours, paper's protocol (baseline) |",
              "|---|---|---|---|---|---|"]

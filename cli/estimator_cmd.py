@@ -261,6 +261,39 @@ def evaluate_cmd(
     typer.echo(f"wrote {out}/metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/")
 
 
+@app.command("mask-threshold")
+@handles_input_errors
+def mask_threshold_cmd(
+    run: Path = typer.Argument(..., help="keypoint-arch run folder (or checkpoint.pt) to tune"),
+    dataset: Path = typer.Argument(..., help="the labelled dataset it trained on (its validation recordings, "
+                                             "or for a frame split its validation frames, are used)"),
+    recordings: int = typer.Option(30, min=1, help="validation recordings to choose on (the first, sorted)"),
+    write: bool = typer.Option(True, help="set the chosen threshold in the checkpoint (atomically); --no-write "
+                                          "only prints the table"),
+) -> None:
+    """Choose the model's mask threshold (the mask probability from which a pixel is the robot's) on its
+    validation images, and keep it in the checkpoint: evaluate, predict, locate-camera and the silhouette
+    step use it. Run it before silhouette-gate (the gate is chosen on the thresholded masks)."""
+    from armsight.estimator.mask_threshold import choose_mask_threshold, write_mask_threshold
+
+    with _progress() as bar:
+        task = bar.add_task("validation images", total=None)
+        choice = choose_mask_threshold(run, dataset, recordings,
+                                       progress=lambda d, t: bar.update(task, completed=d, total=t))
+    table = Table(title=f"mask threshold: {choice.images} images of {choice.recordings} recordings of {dataset} "
+                        f"({choice.protocol})")
+    for column in ("threshold", "mean IoU", "median IoU", "mask area / label area (median)"):
+        table.add_column(column, justify="right")
+    for t in choice.table:
+        ratio = t["median_area_ratio"]
+        table.add_row(f"{t['threshold']:.2f}", f"{t['mean_iou']:.3f}", f"{t['median_iou']:.3f}",
+                      "-" if ratio is None else f"{ratio:.3f}")
+    out_console.print(table)
+    typer.echo(f"chosen threshold: {choice.chosen:.2f} ({choice.rule})")
+    if write:
+        typer.echo(f"wrote mask_threshold = {choice.chosen:.2f} into {write_mask_threshold(run, choice)}")
+
+
 @app.command("silhouette-gate")
 @handles_input_errors
 def silhouette_gate_cmd(

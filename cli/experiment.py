@@ -40,7 +40,8 @@ from .orchestration import (  # noqa: F401
     write_json,
 )
 from .shipped_model import SEEN_CAMERAS, UNSEEN_CAMERA, CorpusSpec, ShipConfig
-from .stages import file_key, is_current, mark_stage, stage_key, stage_record
+from .stages import base_key as weights_key
+from .stages import is_current, mark_stage, stage_key, stage_record
 
 UR_ROBOTS = ("ur3", "ur5", "ur10")
 
@@ -156,18 +157,18 @@ def transfer_run(root: Path, sweep: SweepConfig, base: Path, base_key: str, corp
         row = {**result.log[-1], "wall_s": time.perf_counter() - t, "epochs": epochs,
                "val_protocol": result.meta.get("val_protocol"), "val_baseline": result.meta.get("val_baseline")}
         mark_stage(run, key, cfg, row=row)
-    return {**stage_record(run)["row"], "run": str(run), "key": key}
+    return {**stage_record(run)["row"], "run": str(run), "key": key, "subset": str(subset[0])}
 
 
 def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | None = None, workers: int = 2,
                    progress=None, log=print) -> list[dict]:
     """Transfer the base model to the iiwa with each sample count and seed (and train from scratch on the same
     samples); every run is evaluated on the same two held-out iiwa corpora. Writes ROOT/transfer.json."""
-    from .shipped_model import BASE_MODEL, evaluate_stage, headline, make_corpus_stage
+    from .shipped_model import BASE_MODEL, evaluate_stage, headline, make_corpus_stage, threshold_stage
 
     root, sweep = Path(root), sweep or SWEEP_SCALES["paper"]
     base = Path(base) if base else BASE_MODEL
-    base_key = file_key(base)
+    base_key = weights_key(base)      # the base's weights and config, not the settings tuned after training
     keys = {name: make_corpus_stage(spec, root / "corpus" / name, workers)
             for name, spec in (("iiwa_train", sweep.train), ("iiwa_test", sweep.test_seen),
                                ("iiwa_test_d455", sweep.test_unseen))}
@@ -179,16 +180,18 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
         for seed in sweep.seeds:
             for mode in sweep.modes:
                 row = transfer_run(root, sweep, base, base_key, keys["iiwa_train"], n, seed, mode, progress)
+                # each run's own mask threshold, on its validation frames (a transfer starts from the base's)
+                eval_key, threshold = threshold_stage(Path(row["run"]), row["key"], Path(row["subset"]))
                 # the masks' alignment (20-30 s a recording) only where Table II reads it: the transfer at
                 # the paper's count; every run gets the per-image and one-pose-per-recording fits
                 silhouette = mode == "transfer" and n == table_count
                 tests = {}
                 for label, name in (("seen", "iiwa_test"), ("unseen", "iiwa_test_d455")):
-                    m = evaluate_stage(Path(row["run"]), row["key"], root / "corpus" / name, keys[name],
+                    m = evaluate_stage(Path(row["run"]), eval_key, root / "corpus" / name, keys[name],
                                        root / "reports" / f"iiwa_{mode}_{n}_s{seed}_{label}", silhouette=silhouette)
                     tests[label] = headline(m)
                 rows.append({"mode": mode, "samples": n, "seed": seed, "silhouette": silhouette, "train": row,
-                             "test": tests})
+                             "mask_threshold": threshold.get("chosen"), "test": tests})
                 log(f"{mode} {n} samples, seed {seed}: held-out joint median "
                     f"{tests['seen'].get('joint_error_median_cm', {}).get('median', float('nan')):.2f} cm")
                 write_json(root / "transfer.json", {"sweep": asdict(sweep), "base": str(base), "base_key": base_key,
@@ -383,6 +386,36 @@ def plot_fig5c(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def threshold_line(base: dict, rows: list[dict]) -> str:
+    """The mask thresholds the models ran with (estimator/mask_threshold.py): the base model's (from its card)
+    and the Table II transfers' (from the sweep's rows); a run without a chosen one has 0.5."""
+    chosen = (base.get("mask_threshold") or {}).get("chosen")
+    parts = []
+    if chosen is not None:
+        mt = base["mask_threshold"]
+        parts.append(f"the UR base model's {chosen:.2f} (chosen on {mt.get('images')} images of "
+                     f"{mt.get('recordings')} {mt.get('protocol')})")
+    else:
+        parts.append("the UR base model's 0.50 (not tuned)")
+    values = [r.get("mask_threshold") for r in rows]
+    if rows and all(v is not None for v in values):
+        parts.append(f"the transfers' {min(values):.2f} to {max(values):.2f} (each on its validation frames: "
+                     "frames of its training recordings it did not train on)")
+    elif rows:
+        parts.append("the transfers' 0.50 (runs from before the threshold was tuned)")
+    return ("Mask threshold (the mask probability from which a pixel is the robot's; the class-weighted mask "
+            "loss inflates the probabilities): " + "; ".join(parts) + ".")
+
+
+def stale_base_line(sweep: dict) -> str:
+    """A warning where the base model file changed since the sweep ran from it (empty otherwise)."""
+    base = Path(sweep.get("base") or "")
+    if not base.is_file() or sweep.get("base_key") in (None, weights_key(base)):
+        return ""
+    return (f"**Stale:** the sweep ran from base key {sweep['base_key']}; {base.name} is now "
+            f"{weights_key(base)} (re-run `armsight experiment transfer`).")
+
+
 def write_report(root: Path, out: Path | None = None) -> Path:
     """ROOT/report/: report.md (Table II beside the paper's on both protocols, the goals, the sweep, the
     labels-vs-truth check of the recordings), fig5c.png. Reads ROOT/base_ur.json (``experiment base``),
@@ -410,6 +443,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
              "for the full model, frames it trained on, since every frame of a corpus recording is a training "
              "frame). Cells: median [95 % bootstrap interval over recordings] for the full model; for the transfer, "
              "median over seeds [range over seeds]; the predict-the-training-mean baseline in parentheses.", "",
+             threshold_line(base, t312), "", *([stale_base_line(sweep), ""] if stale_base_line(sweep) else []),
              f"## Table II (full: the UR base model; transfer: {n312} iiwa samples)", "", *table_ii(base, t312), "",
              "## Goals", "", *goals_lines(base, t312), "",
              f"## Fig. 5c: sample-count sweep ({seeds} seeds; the same held-out iiwa recordings for every count)", "",

@@ -6,7 +6,8 @@ placements and rooms; one with a camera model no training recording has), then t
 
     ROOT/corpus/{ur_train,ur_test,ur_test_d455}/   each keyed by its CorpusConfig (cli/stages.py)
     ROOT/runs/base_ur/                             keyed by the TrainConfig and the corpus's key
-    ROOT/runs/base_ur/silhouette_gate.json         the gate chosen on its validation recordings (run's key)
+    ROOT/runs/base_ur/mask_threshold.json          the mask threshold chosen on its validation recordings (run's key)
+    ROOT/runs/base_ur/silhouette_gate.json         the gate chosen on its validation recordings (threshold's key)
     ROOT/reports/base_ur_{seen,unseen,trained}/    keyed by the gate's key and the test corpus's key
 """
 
@@ -106,18 +107,53 @@ def train_stage(ship: ShipConfig, dataset: Path, corpus_key: str, run: Path, pro
     return key
 
 
+def threshold_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> tuple[str, dict]:
+    """The run's mask threshold chosen on its validation images of ``dataset`` and written into its checkpoint
+    (estimator/mask_threshold.py; the choice in ``run/mask_threshold.json``); reused while the run's key holds.
+    Returns the key the later stages build on and the choice (``chosen`` None, with the reason, where the
+    checkpoint has no validation image in ``dataset``: it keeps its threshold)."""
+    from armsight.estimator.mask_threshold import (
+        MAX_IMAGES,
+        RULE,
+        THRESHOLDS,
+        choose_mask_threshold,
+        write_mask_threshold,
+    )
+    from armsight.labeler.errors import InputError
+
+    record = Path(run) / "mask_threshold.json"
+    key = stage_key({"stage": "mask threshold", "run": run_key, "recordings": recordings, "images": MAX_IMAGES,
+                     "thresholds": THRESHOLDS, "rule": RULE})
+    if not is_current(record, key):
+        t = time.perf_counter()
+        try:
+            choice = choose_mask_threshold(run, dataset, recordings)
+            write_mask_threshold(run, choice)
+            out = {k: v for k, v in choice.to_json().items()}
+        except InputError as exc:
+            out = {"chosen": None, "reason": str(exc)}
+        with atomic_file(record) as tmp:
+            tmp.write_text(json.dumps(out, indent=1) + "\n")
+        mark_stage(record, key, {"run": str(run), "dataset": str(dataset), "recordings": recordings},
+                   seconds=time.perf_counter() - t)
+    return key, json.loads(record.read_text())
+
+
 def gate_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> tuple[str, dict]:
-    """The run's silhouette gate chosen on its validation recordings of ``dataset`` and written into its
-    checkpoint (estimator/silhouette_gate.py; the choice in ``run/silhouette_gate.json``); reused while the
-    run's key holds. Returns the key the evaluations build on and the choice (``chosen`` None, with the
-    reason, where no validation recording could be fitted: the checkpoint keeps its gate)."""
+    """The run's mask threshold (threshold_stage), then its silhouette gate chosen on its validation
+    recordings of ``dataset`` with the masks at that threshold, written into its checkpoint
+    (estimator/silhouette_gate.py; the choice in ``run/silhouette_gate.json``, with the threshold under
+    ``mask_threshold``); reused while the threshold's key holds. Returns the key the evaluations build on
+    and the choice (``chosen`` None, with the reason, where no validation recording could be fitted: the
+    checkpoint keeps its gate)."""
     from armsight.estimator.silhouette import STEP
     from armsight.estimator.silhouette_gate import choose_silhouette_gate, write_gate
     from armsight.labeler.errors import InputError
 
+    threshold_key, threshold = threshold_stage(run, run_key, dataset, recordings)
     record = Path(run) / "silhouette_gate.json"
     # keyed by the silhouette step too: a gate chosen with another step (and the evaluations on it) is stale
-    key = stage_key({"stage": "silhouette gate", "run": run_key, "recordings": recordings, "step": STEP})
+    key = stage_key({"stage": "silhouette gate", "run": threshold_key, "recordings": recordings, "step": STEP})
     if not is_current(record, key):
         t = time.perf_counter()
         try:
@@ -127,6 +163,7 @@ def gate_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> 
                    "recordings": len(choice.recordings)}
         except InputError as exc:
             out = {"chosen": None, "reason": str(exc)}
+        out["mask_threshold"] = threshold
         with atomic_file(record) as tmp:
             tmp.write_text(json.dumps(out, indent=1) + "\n")
         mark_stage(record, key, {"run": str(run), "dataset": str(dataset), "recordings": recordings},
@@ -251,7 +288,7 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
     train_record = stage_record(run) or {}
     card = {"command": f"armsight experiment base --ship --root {root}", "ship_config": asdict(ship),
             "stage_keys": {**keys, "run": run_key, "silhouette_gate": eval_key}, "train_config": config["train"],
-            "silhouette_gate": gate,
+            "silhouette_gate": gate, "mask_threshold": gate.get("mask_threshold"),
             "train_images": len(config["meta"]["train_ids"]),
             "train_recordings": len(config["meta"]["train_sessions"]),
             "training_seconds": train_record.get("seconds"),
@@ -327,9 +364,11 @@ def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], no
     history = [r for r in history if r.get("note") != note] + [{"note": note, "moved": moved}]
     card.update(held_out=tests, held_out_before=before, re_evaluated=note, re_evaluate_seconds=seconds,
                 re_evaluations=history, size_bytes=weights.stat().st_size)
-    gate = torch.load(weights, map_location="cpu", weights_only=False)["meta"].get("silhouette_gate")
-    if gate is not None:
-        card["silhouette_gate"] = gate_summary(gate)
+    meta = torch.load(weights, map_location="cpu", weights_only=False)["meta"]
+    if meta.get("silhouette_gate") is not None:
+        card["silhouette_gate"] = gate_summary(meta["silhouette_gate"])
+    if meta.get("mask_threshold") is not None:
+        card["mask_threshold"] = meta["mask_threshold"]
     with atomic_file(card_path) as tmp:
         tmp.write_text(json.dumps(card, indent=1, default=str) + "\n")
     return card

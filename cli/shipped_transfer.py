@@ -33,7 +33,7 @@ from .shipped_model import (
     ship_base_model,
     train_config,
 )
-from .stages import file_key, is_current, mark_stage, stage_key, stage_record
+from .stages import base_key, is_current, mark_stage, stage_key, stage_record
 
 PANDA_MODEL = MODELS / "panda.pt"
 
@@ -71,7 +71,7 @@ def transfer_stage(config: TransferShipConfig, dataset: Path, corpus_key: str, b
     train_cfg.base_run, train_cfg.transfer, train_cfg.feature_cache = str(base), True, False
     cfg = {k: v for k, v in train_cfg.to_json().items() if k not in ("out", "datasets", "device", "workers",
                                                                      "base_run")}
-    key = stage_key({"stage": "transfer", "corpus": corpus_key, "base": file_key(base), **cfg})
+    key = stage_key({"stage": "transfer", "corpus": corpus_key, "base": base_key(base), **cfg})
     if not is_current(run, key):
         mark_stage(run, key, cfg, complete=False)
         t = time.perf_counter()
@@ -113,9 +113,9 @@ def make_transferred_model(root: Path, config: TransferShipConfig | None = None,
         log(f"evaluate {label}: {seconds[f'evaluate {label}']:.0f} s")
     run_config = json.loads((run / "config.json").read_text())
     card = {"command": f"armsight experiment {name} --ship --root {root}", "config": asdict(config),
-            "base_model": str(base), "base_key": file_key(base),
+            "base_model": str(base), "base_key": base_key(base),
             "stage_keys": {**keys, "run": run_key, "silhouette_gate": eval_key},
-            "silhouette_gate": gate,
+            "silhouette_gate": gate, "mask_threshold": gate.get("mask_threshold"),
             "train_config": run_config["train"], "train_images": len(run_config["meta"]["train_ids"]),
             "train_recordings": len(run_config["meta"]["train_sessions"]),
             "training_seconds": (stage_record(run) or {}).get("seconds"), "held_out": tests,

@@ -25,6 +25,29 @@ def file_key(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
+# model-config settings chosen after training (mask_threshold.py, silhouette_gate.py): what a transfer
+# learns from a base model does not depend on them
+INFERENCE_SETTINGS = ("mask_threshold", "silhouette_min_iou")
+
+
+def base_key(path: Path) -> str:
+    """A key of what training from a checkpoint (a transfer's base) depends on: its weights and its model config
+    without ``INFERENCE_SETTINGS``, so re-tuning those in the base does not re-run the transfers made from it
+    (each carries the settings it was made with, and its own threshold is chosen on its own validation)."""
+    import torch
+
+    path = Path(path)
+    path = path / "checkpoint.pt" if path.is_dir() else path
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    digest = hashlib.sha256()
+    for name, tensor in sorted(state["model"].items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    config = {k: v for k, v in state.get("model_config", {}).items() if k not in INFERENCE_SETTINGS}
+    digest.update(json.dumps(config, sort_keys=True, default=str).encode())
+    return digest.hexdigest()[:16]
+
+
 def record_path(folder: Path) -> Path:
     folder = Path(folder)
     return folder.with_name(folder.name + ".stage.json")

@@ -37,6 +37,22 @@ def save_checkpoint(path: Path, state: dict) -> None:
         torch.save(dict(state, format=FORMAT), tmp)
 
 
+def write_model_setting(checkpoint: str | Path, name: str, value: float, meta_key: str, record: dict,
+                        what: str) -> Path:
+    """Set a keypoint model's inference setting ``name`` (model config) to ``value`` and keep ``record`` (how it
+    was chosen) as ``meta_key`` in its meta, atomically, weights untouched; ``what`` names the setting in the
+    error for an m18 checkpoint. Returns the file written."""
+    path = Path(checkpoint)
+    path = path / CHECKPOINT if path.is_dir() else path
+    state = load_checkpoint(path)
+    if state["model_config"].get("arch", "m18") != "keypoint":
+        raise InputError(f"{what} is a keypoint-arch setting (this is the paper's m18 network)", path=path)
+    state["model_config"] = {**state["model_config"], name: float(value)}
+    state["meta"] = {**state["meta"], meta_key: record}
+    save_checkpoint(path, state)
+    return path
+
+
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
     """Read a checkpoint; InputError naming the file if it is missing, corrupt or not ours."""
     path = Path(path)

@@ -228,11 +228,13 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
     from dataclasses import replace as dc_replace
 
     from .lifting import points_from_depths
+    from .mask_threshold import model_mask_threshold, robot_mask
     from .metrics import mask_iou_accuracy, score_image
     from .pipeline import as_robot, lift, network_keypoints
     from .silhouette import model_gate
 
     robots = model.config.robots
+    threshold = model_mask_threshold(model)
     out: dict[str, list] = {"network": [], "kinematic_fit": [], "with_joint_readings": [],
                             "with_joint_readings_pnp": [], "with_joint_readings_recording": [],
                             "with_joint_readings_silhouette": []}
@@ -251,7 +253,7 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
         t1 = time.perf_counter()
         # the pipeline's own mask (crop stage inside its box) and type, against the full-resolution label
         true_mask = it.dataset.load_mask(s)
-        iou, accuracy = mask_iou_accuracy(net.mask_prob >= 0.5, true_mask)
+        iou, accuracy = mask_iou_accuracy(robot_mask(net.mask_prob, threshold), true_mask)
         seg[i] = {"mask_iou": iou, "mask_accuracy": accuracy, "empty_mask_accuracy": float(np.mean(~true_mask)),
                   "type_correct": net.robot == s.robot}
         variants = [("network", lift(net, cam, None, fit=False), t1 - t0)]
@@ -268,7 +270,7 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
             if known.robot == s.robot:
                 recording_frames.setdefault(data.recordings[i], []).append(
                     (i, FrameKeypoints(i, np.asarray(s.q, float), *known.keypoints()), t1 - t0,
-                     known.mask_prob >= 0.5))
+                     robot_mask(known.mask_prob, threshold)))
         for key, est, seconds in variants:
             joints = est.joints_camera_m[:dof]
             if len(joints) < dof:      # a robot with fewer joints predicted: the network's own for the rest

@@ -113,12 +113,14 @@ def project_to_image(camera: CameraIntrinsics, points_camera_m: np.ndarray, imag
 
 def draw_overlay(image_rgb: np.ndarray, camera: CameraIntrinsics, mask_prob: np.ndarray | None,
                  joints_pred_m: np.ndarray, base_pred_m: np.ndarray, joints_true_m: np.ndarray | None = None,
-                 base_true_m: np.ndarray | None = None, caption: str = "") -> np.ndarray:
-    """BGR overlay: predicted mask tinted, joints/base projected (true crosses, predicted circles)."""
+                 base_true_m: np.ndarray | None = None, caption: str = "", mask_threshold: float = 0.5) -> np.ndarray:
+    """BGR overlay: predicted mask (probability >= ``mask_threshold``) tinted, joints/base projected (true
+    crosses, predicted circles)."""
     h, w = image_rgb.shape[:2]
     img = image_rgb.astype(np.float32)
     if mask_prob is not None:
-        m = cv2.resize(mask_prob.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)[..., None] >= 0.5
+        m = cv2.resize(mask_prob.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)[..., None]
+        m = m >= mask_threshold
         img = np.where(m, 0.55 * img + 0.45 * MASK_RGB, img)
     out = cv2.cvtColor(img.clip(0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
     if joints_true_m is not None:

@@ -68,6 +68,10 @@ class KeypointNetConfig:
     silhouette_min_iou: float = 0.65       # the silhouette step's gate for this model's masks (silhouette.py:
                                            # chosen on its validation recordings by silhouette_gate.py; a
                                            # checkpoint from before it has the UR base model's 0.65)
+    mask_threshold: float = 0.5            # a pixel is the robot's where its mask probability is at least this
+                                           # (mask_threshold.py: chosen on the validation recordings, since the
+                                           # class-weighted mask loss inflates the probabilities; a checkpoint
+                                           # from before it, and one not yet tuned, has 0.5)
 
     def __post_init__(self) -> None:
         if self.pool not in POOLS:
@@ -78,6 +82,8 @@ class KeypointNetConfig:
             raise ValueError(f"keypoint_window_cells must be >= 0, got {self.keypoint_window_cells}")
         if not 0.0 <= self.silhouette_min_iou <= 1.0:
             raise ValueError(f"silhouette_min_iou must be in [0, 1], got {self.silhouette_min_iou}")
+        if not 0.0 < self.mask_threshold < 1.0:
+            raise ValueError(f"mask_threshold must be in (0, 1), got {self.mask_threshold}")
         if self.norm not in ("group", "batch"):
             raise ValueError(f"norm {self.norm!r} is not 'group' or 'batch'")
         missing = [r for r in self.robots if r not in self.joint_names or r not in self.reach_m]

@@ -20,6 +20,7 @@ from armsight.labeler.robots import registry_names, robot_spec
 from armsight.labeler.session import load_session, read_json, read_rgb
 
 from .checkpoint import load_run
+from .mask_threshold import model_mask_threshold, robot_mask
 from .pipeline import network_keypoints, robot_model
 from .recording_pose import FrameKeypoints, RecordingPose, camera_base_from_recording, with_silhouette
 from .silhouette import model_gate
@@ -78,13 +79,14 @@ def locate_camera(run, session: Path, method: str = "hybrid", refine: bool = Tru
     _check_robot(name, model, Path(run) if robot is not None else meta_path)
     kin = robot_model(name)
     camera = data.camera
+    threshold = model_mask_threshold(model)
     keypoints, records, masks = [], [], []
     for k, frame in enumerate(frames):
         rgb = read_rgb(frame.rgb, camera, frame.index)
         net = network_keypoints(model, rgb, camera, refine, robot=name)
         kp, depths, conf = net.keypoints()
         keypoints.append(FrameKeypoints(frame.index, np.asarray(frame.q, float), kp, depths, conf))
-        masks.append(net.mask_prob >= 0.5)
+        masks.append(robot_mask(net.mask_prob, threshold))
         records.append({"frame": frame.index, "image": str(frame.rgb), "robot": name, "q": frame.q.tolist(),
                         "keypoints_px": kp.tolist(), "in_frame": conf.tolist(), "stages": net.stages,
                         "notes": net.notes})

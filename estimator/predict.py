@@ -32,6 +32,7 @@ from armsight.labeler.errors import InputError
 from .checkpoint import load_run
 from .data import WarnOnce, image_tensor, warn_sizes
 from .evaluation_report import draw_overlay, project_to_image, write_png
+from .mask_threshold import model_mask_threshold, robot_mask
 from .train import resolve_device
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
@@ -159,11 +160,12 @@ MODE_RECORDING = "joint readings (recording pose)"
 READINGS_RECORDING = "recording"
 
 
-def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: dict | None = None) -> None:
+def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: dict | None = None,
+                             mask_threshold: float = 0.5) -> None:
     """``--readings recording``: one ``T_camera_base`` fitted to every image with readings (the images are of
     one fixed camera: recording_pose.py, hybrid, then aligned to the masks: silhouette.py, with the model's gate
     ``min_iou``; ``gate_record``, the checkpoint's ``silhouette_gate``, says how far off its validation
-    recordings that overlapped no better were), then FK at each
+    recordings that overlapped no better were; the masks at the model's ``mask_threshold``), then FK at each
     image's readings placed with it. Images of
     other sizes or robots than the first one with readings are refused (InputError); where the fit fails the
     per-image rigid fits stay, with a note."""
@@ -184,7 +186,7 @@ def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: d
     frames = [FrameKeypoints(r[1] if r[1] is not None else i, np.asarray(r[3], float), *r[4].keypoints())
               for i, r in enumerate(used)]
     pose = with_silhouette(camera_base_from_recording(kin, frames, cam), kin, frames, cam,
-                           [r[5].mask_prob >= 0.5 for r in used], min_iou=min_iou)
+                           [robot_mask(r[5].mask_prob, mask_threshold) for r in used], min_iou=min_iou)
     if not pose.ok:
         for r in used:
             r[6].append(f"recording pose failed ({pose.reason}): per-image rigid fit kept")
@@ -214,6 +216,7 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
     from .pipeline import MODE_PNP, MODE_READINGS, lift, network_keypoints
 
     cfg = model.config
+    threshold = model_mask_threshold(model)
     readings: dict[int, np.ndarray] = {}
     if joints is not None:
         joints = Path(joints)
@@ -244,18 +247,19 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
     if recording:
         from .silhouette import model_gate
 
-        _place_by_recording_pose(results, model_gate(model), meta.get("silhouette_gate"))
+        _place_by_recording_pose(results, model_gate(model), meta.get("silhouette_gate"), threshold)
     records = []
     with atomic_folder(out, overwrite=overwrite) as tmp:
         for path, frame, cam, q, net, est, notes in results:
             rgb = read_image_rgb(path)
             h, w = rgb.shape[:2]
             name = path.stem
-            mask_full = est.mask_prob >= 0.5
+            mask_full = robot_mask(est.mask_prob, threshold)
             write_image(tmp / f"{name}_mask.png", mask_full.astype(np.uint8) * 255)
             prob = est.type_probabilities[est.robot]
             write_png(tmp / f"{name}_overlay.png",
                       draw_overlay(rgb, cam, est.mask_prob, est.joints_camera_m, est.base_camera_m,
+                                   mask_threshold=threshold,
                                    caption=f"{est.robot} ({prob:.2f}) {est.mode}"))
             record = {
                 "image": str(path), "frame": frame, "arch": "keypoint", "robot": est.robot,

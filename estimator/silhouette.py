@@ -11,10 +11,12 @@ wrong and the refinement can make poses worse (with stage 1's masks, 6 of 30 hel
 from 5-20 cm off to 25-52 cm off, every one with a final IoU under 0.65), so the refinement is kept only when
 the IoU rises and ends at a gate or more. The gate is the model's (``model_gate``: its config's
 ``silhouette_min_iou``), chosen on its own validation recordings (silhouette_gate.py), since how well the true
-pose can overlap a model's masks depends on the masks. ``MIN_IOU`` is the shipped UR model's (30 validation
-recordings; with the pipeline's crop-stage masks and the candidate starts every gate from 0 to 0.65 gives
-the same 2.23 cm median, 2.58 cm p75 and 6.0 cm worst, 0.70 turns away one good refinement, and the
-strictest of the tied gates is kept).
+pose can overlap a model's masks depends on the masks. ``MIN_IOU`` is the gate of checkpoints from before
+per-model gates: the shipped UR model's with its masks at 0.5 (30 validation recordings; with the pipeline's
+crop-stage masks and the candidate starts every gate from 0 to 0.65 gave the same 2.23 cm median, 2.58 cm p75
+and 6.0 cm worst, and the strictest of the tied gates was kept). With its masks at its own threshold
+(mask_threshold.py, 0.85) the same recordings give 0.64 cm, 0.93 cm and 1.7 cm at every gate up to 0.70,
+its gate now.
 
 Rendering runs at ``scale`` of the camera's resolution (masks resampled to it) on at most ``max_frames``
 frames spread over the recording, so a refinement costs up to ``(2 x max_evaluations + candidates) x frames``

@@ -50,17 +50,20 @@ def by_recording(data, indices: list[int]) -> dict[str, list[int]]:
 
 def recording_inputs(model, data, contexts, items: list[int]):
     """One recording's items through the pipeline with their joint readings (both stages, the robot known):
-    (FrameKeypoints per item, predicted masks, the robot's RobotModel, the camera, the true T_camera_base)."""
+    (FrameKeypoints per item, predicted masks at the model's mask_threshold, the robot's RobotModel, the camera,
+    the true T_camera_base)."""
     from .evaluate import _true_T_camera_base
+    from .mask_threshold import model_mask_threshold, robot_mask
     from .pipeline import network_keypoints, robot_model
     from .recording_pose import FrameKeypoints
 
     frames, masks = [], []
+    threshold = model_mask_threshold(model)
     for i in items:
         s = data.items[i].sample
         net = network_keypoints(model, data.items[i].dataset.load_rgb(s), contexts[i].camera, robot=s.robot)
         frames.append(FrameKeypoints(i, np.asarray(s.q, float), *net.keypoints()))
-        masks.append(net.mask_prob >= 0.5)
+        masks.append(robot_mask(net.mask_prob, threshold))
     s0 = data.items[items[0]].sample
     kin = robot_model(s0.robot)
     truth = _true_T_camera_base(kin, np.asarray(s0.q, float), s0.base_camera_m, s0.joints_camera_m)
@@ -157,20 +160,10 @@ def choose_silhouette_gate(checkpoint: Path, dataset: Path, recordings: int = 30
 def write_gate(checkpoint: Path, choice: GateChoice) -> Path:
     """Set ``choice.chosen`` as the checkpoint's ``silhouette_min_iou`` (model config) and keep the choice in
     its meta (``silhouette_gate``), atomically; returns the file written."""
-    from armsight.labeler.errors import InputError
+    from .checkpoint import write_model_setting
 
-    from .checkpoint import CHECKPOINT, load_checkpoint, save_checkpoint
-
-    path = Path(checkpoint)
-    path = path / CHECKPOINT if path.is_dir() else path
-    state = load_checkpoint(path)
-    if state["model_config"].get("arch", "m18") != "keypoint":
-        raise InputError("the silhouette gate is a keypoint-arch setting (this is the paper's m18 network)",
-                         path=path)
-    state["model_config"] = {**state["model_config"], "silhouette_min_iou": float(choice.chosen)}
-    state["meta"] = {**state["meta"], "silhouette_gate": choice.to_json()}
-    save_checkpoint(path, state)
-    return path
+    return write_model_setting(checkpoint, "silhouette_min_iou", choice.chosen, "silhouette_gate", choice.to_json(),
+                               "the silhouette gate")
 
 
 def validation_error_at(gate_record: dict | None, iou: float) -> dict | None:

@@ -9,6 +9,7 @@ from armsight.cli.main import app
 from armsight.cli.shipped_transfer import TRANSFER_SCALES, make_transferred_model
 from armsight.cli.stages import stage_record
 from armsight.estimator.checkpoint import load_run
+from armsight.estimator.mask_threshold import THRESHOLDS, model_mask_threshold
 from armsight.estimator.silhouette import model_gate
 from armsight.estimator.silhouette_gate import GATES
 
@@ -31,6 +32,11 @@ def test_panda_model_end_to_end(tmp_path):
     assert gate["chosen"] in GATES and gate["recordings"] >= 1 and len(gate["table"]) == len(GATES)
     assert model_gate(model) == gate["chosen"] and meta["silhouette_gate"]["chosen"] == gate["chosen"]
     gate_at = (root / "runs" / "panda" / "silhouette_gate.json").stat().st_mtime_ns
+    # and so was the mask threshold, before it (the gate is chosen on the thresholded masks)
+    threshold = card["mask_threshold"]
+    assert threshold["chosen"] in THRESHOLDS and len(threshold["table"]) == len(THRESHOLDS)
+    assert threshold["images"] >= 1 and model_mask_threshold(model) == threshold["chosen"]
+    assert meta["mask_threshold"]["chosen"] == threshold["chosen"]
 
     # a second call reuses every stage: the run is not trained again
     trained_at = (root / "runs" / "panda" / "checkpoint.pt").stat().st_mtime_ns

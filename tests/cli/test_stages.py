@@ -42,6 +42,66 @@ def test_a_changed_recording_spec_is_rebuilt_not_reused(tmp_path):
     assert len(truth["frames"]) == 5
 
 
+def _fake_threshold(monkeypatch) -> list:
+    from armsight.estimator import mask_threshold
+    from armsight.estimator.mask_threshold import ThresholdChoice
+
+    chosen = []
+
+    def choose(run, dataset, recordings):
+        chosen.append(run)
+        return ThresholdChoice(0.8, [{"threshold": 0.8, "mean_iou": 0.9}], 10, 2, "held-out recordings",
+                               str(dataset))
+
+    monkeypatch.setattr(mask_threshold, "choose_mask_threshold", choose)
+    monkeypatch.setattr(mask_threshold, "write_mask_threshold", lambda run, choice: run)
+    return chosen
+
+
+def test_the_threshold_stage_is_reused_until_the_run_changes_and_keys_the_gate(tmp_path, monkeypatch):
+    from armsight.cli import shipped_model
+    from armsight.estimator import mask_threshold
+
+    chosen = _fake_threshold(monkeypatch)
+    run = tmp_path / "run"
+    run.mkdir()
+    key, record = shipped_model.threshold_stage(run, "run-key", tmp_path / "data")
+    assert record["chosen"] == 0.8 and record["protocol"] == "held-out recordings" and len(chosen) == 1
+    assert shipped_model.threshold_stage(run, "run-key", tmp_path / "data")[0] == key and len(chosen) == 1
+    assert shipped_model.threshold_stage(run, "other-run", tmp_path / "data")[0] != key and len(chosen) == 2
+    monkeypatch.setattr(mask_threshold, "THRESHOLDS", (0.5, 0.9))
+    shipped_model.threshold_stage(run, "other-run", tmp_path / "data")
+    assert len(chosen) == 3                          # other candidate thresholds: chosen again
+
+    def refuse(run, dataset, recordings):
+        from armsight.labeler.errors import InputError
+
+        raise InputError("none of the checkpoint's validation frames is in the dataset", path=dataset)
+
+    monkeypatch.setattr(mask_threshold, "choose_mask_threshold", refuse)
+    _, record = shipped_model.threshold_stage(run, "a third run", tmp_path / "data")
+    assert record["chosen"] is None and "validation frames" in record["reason"]
+
+
+def test_a_base_key_ignores_the_settings_tuned_after_training(tmp_path):
+    import shutil
+
+    from armsight.cli.shipped_model import BASE_MODEL
+    from armsight.cli.stages import base_key, file_key
+    from armsight.estimator.checkpoint import load_checkpoint, save_checkpoint
+
+    tuned, retrained = tmp_path / "tuned.pt", tmp_path / "retrained.pt"
+    shutil.copy(BASE_MODEL, tuned)
+    state = load_checkpoint(tuned)
+    state["model_config"] = {**state["model_config"], "mask_threshold": 0.6, "silhouette_min_iou": 0.3}
+    save_checkpoint(tuned, state)
+    assert file_key(tuned) != file_key(BASE_MODEL) and base_key(tuned) == base_key(BASE_MODEL)
+    name = next(iter(state["model"]))
+    state["model"][name] = state["model"][name] + 1e-3
+    save_checkpoint(retrained, state)
+    assert base_key(retrained) != base_key(tuned)
+
+
 def test_the_gate_stage_is_reused_until_the_run_or_the_silhouette_step_changes(tmp_path, monkeypatch):
     from armsight.cli import shipped_model
     from armsight.estimator import silhouette, silhouette_gate
@@ -56,10 +116,13 @@ def test_the_gate_stage_is_reused_until_the_run_or_the_silhouette_step_changes(t
 
     monkeypatch.setattr(silhouette_gate, "choose_silhouette_gate", choose)
     monkeypatch.setattr(silhouette_gate, "write_gate", lambda run, choice: run)
+    thresholds = _fake_threshold(monkeypatch)
     run = tmp_path / "run"
     run.mkdir()
     key, gate = shipped_model.gate_stage(run, "run-key", tmp_path / "data")
     assert gate["chosen"] == 0.5 and len(chosen) == 1
+    # the mask threshold is chosen first, and the gate records it
+    assert len(thresholds) == 1 and gate["mask_threshold"]["chosen"] == 0.8
     assert shipped_model.gate_stage(run, "run-key", tmp_path / "data")[0] == key and len(chosen) == 1
     assert shipped_model.gate_stage(run, "other-run", tmp_path / "data")[0] != key and len(chosen) == 2
     monkeypatch.setattr(silhouette, "STEP", {**silhouette.STEP, "depth_scales": (1.0,)})

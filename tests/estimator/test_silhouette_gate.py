@@ -47,8 +47,9 @@ def test_a_gate_keeps_the_refinements_that_reach_it():
 
 
 def test_the_gate_is_written_into_the_checkpoint_and_read_back(tmp_path):
-    model, _ = load_run(BASE_MODEL)
-    assert model_gate(model) == MIN_IOU
+    model, meta = load_run(BASE_MODEL)
+    assert model_gate(model) == meta["silhouette_gate"]["chosen"]      # the shipped model's own
+    assert model_gate(type("Old", (), {"config": object()})()) == MIN_IOU  # a checkpoint from before gates
     tuned = tmp_path / "tuned.pt"
     shutil.copy(BASE_MODEL, tuned)
     choice = GateChoice(0.3, [{"gate": 0.3, "kept": 2, "median_cm": 1.0, "p75_cm": 2.0, "max_cm": 3.0}], [], "ds")

@@ -63,7 +63,8 @@ def main() -> None:
         a, m, b = r["at_0.5"], r["at_model"], r["best_here"]
         print(f"the model's threshold {r['model_threshold']:.2f}: mean IoU {m['mean_iou']:.3f} against "
               f"{a['mean_iou']:.3f} at 0.50 (ratio {m['mean_iou'] / a['mean_iou']:.3f}); the best on these images, "
-              f"{b['threshold']:.2f}, {b['mean_iou']:.3f} (the model's / the best: {m['mean_iou'] / b['mean_iou']:.3f})")
+              f"{b['threshold']:.2f}, {b['mean_iou']:.3f} "
+              f"(the model's / the best: {m['mean_iou'] / b['mean_iou']:.3f})")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.json.with_suffix(".tmp")

@@ -155,7 +155,7 @@ def test_the_model_must_be_a_keypoint_arch_checkpoint(session_copy, monkeypatch,
 
 def test_the_silhouette_step_uses_the_models_own_gate(session_copy, monkeypatch, tmp_path):
     import armsight.estimator.markerless as markerless
-    from armsight.estimator.silhouette import MIN_IOU
+    from armsight.estimator.checkpoint import load_run
     from armsight.estimator.silhouette_gate import GateChoice, write_gate
 
     gates = []
@@ -174,4 +174,5 @@ def test_the_silhouette_step_uses_the_models_own_gate(session_copy, monkeypatch,
     write_gate(tuned, GateChoice(0.4, [], [], "a dataset"))
     locate_camera(BASE_MODEL, session_copy, refine=False)
     locate_camera(tuned, session_copy, refine=False)
-    assert gates == [MIN_IOU, 0.4]
+    shipped = load_run(BASE_MODEL)[1]["silhouette_gate"]["chosen"]      # the shipped model's own gate
+    assert gates == [shipped, 0.4]

@@ -432,6 +432,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     n312 = table_ii_count(counts)
     t312 = [r for r in rows if r["mode"] == "transfer" and r["samples"] == n312]
     seeds = len({r["seed"] for r in rows})
+    stale = stale_base_line(sweep)
     lines = ["# The paper's experiment, re-measured with armsight's model", "",
              "Everything here is simulated. Full training: the shipped UR3/UR5/UR10 model "
              f"(`{base.get('command', 'armsight experiment base')}`; its card is beside the weights). Transfer: that "
@@ -443,7 +444,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
              "for the full model, frames it trained on, since every frame of a corpus recording is a training "
              "frame). Cells: median [95 % bootstrap interval over recordings] for the full model; for the transfer, "
              "median over seeds [range over seeds]; the predict-the-training-mean baseline in parentheses.", "",
-             threshold_line(base, t312), "", *([stale_base_line(sweep), ""] if stale_base_line(sweep) else []),
+             threshold_line(base, t312), "", *([stale, ""] if stale else []),
              f"## Table II (full: the UR base model; transfer: {n312} iiwa samples)", "", *table_ii(base, t312), "",
              "## Goals", "", *goals_lines(base, t312), "",
              f"## Fig. 5c: sample-count sweep ({seeds} seeds; the same held-out iiwa recordings for every count)", "",

@@ -129,7 +129,7 @@ def threshold_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30
         try:
             choice = choose_mask_threshold(run, dataset, recordings)
             write_mask_threshold(run, choice)
-            out = {k: v for k, v in choice.to_json().items()}
+            out = choice.to_json()
         except InputError as exc:
             out = {"chosen": None, "reason": str(exc)}
         with atomic_file(record) as tmp:

@@ -20,7 +20,11 @@ its gate now.
 
 Rendering runs at ``scale`` of the camera's resolution (masks resampled to it) on at most ``max_frames``
 frames spread over the recording, so a refinement costs up to ``(2 x max_evaluations + candidates) x frames``
-renders.
+renders. ``polish_scale`` searches the optimum again at a higher resolution; not the default: on the 15
+held-out iiwa recordings of ``benchmarks/silhouette_limits.py`` it moved the joint median with readings from
+2.20 to 2.38 cm (per recording up and down by about 1 cm), while the labels' masks instead of the network's
+gave 1.34 cm: the masks limit the step more than its resolution (the whole search at full resolution:
+1.78 cm, at twice the time) or its budget (twice the evaluations: 2.21 cm).
 
 Starts: Nelder-Mead only searches near its start (a few cm, a degree), and a keypoint fit can be off by more
 than that: in distance (its errors shrink the skeleton: the robot fitted too far, its silhouette too small)
@@ -55,6 +59,7 @@ STEP_ROTATION_RAD = 0.02       # the start simplex: +-1.1 deg about each camera 
 STEP_TRANSLATION_M = (0.03, 0.03, 0.05)   # and 3 / 3 / 5 cm (depth is the loosest)
 DEPTH_SCALES = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2)  # start candidates: the robot this many times as far (fixed a priori)
 START = "keypoint fit"         # the label of the search from the pose given
+_STEPS = np.array([STEP_ROTATION_RAD] * 3 + list(STEP_TRANSLATION_M))
 # what the step does, for stage keys (cli/shipped_model.py): a gate or evaluation made with another step is stale
 STEP = {"depth_scales": DEPTH_SCALES, "searches": "keypoint fit + best of depth candidates and fit alternatives",
         "scale": 0.5, "max_frames": 10, "max_evaluations": 200, "mesh_set": "collision",
@@ -96,6 +101,11 @@ def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.count_nonzero(a & b) / union) if union else 0.0
 
 
+def _mean_iou(renderer, T_camera_base: np.ndarray, geometries, targets: list[np.ndarray]) -> float:
+    """Mean over frames of the IoU between the robot rendered through ``T_camera_base`` and the target."""
+    return float(np.mean([mask_iou(renderer.render(T_camera_base, g)[1], t) for g, t in zip(geometries, targets)]))
+
+
 def _correction(x: np.ndarray, T0: np.ndarray) -> np.ndarray:
     return make_transform(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]) @ T0
 
@@ -110,11 +120,15 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
                          camera: CameraIntrinsics, T_camera_base: np.ndarray, *, scale: float = 0.5,
                          mesh_set: str = "collision", max_frames: int = 10, max_evaluations: int = 200,
                          min_iou: float = MIN_IOU, depth_scales: tuple[float, ...] = DEPTH_SCALES,
-                         starts: Sequence[np.ndarray] = (), backend: str | None = None) -> SilhouetteResult:
+                         starts: Sequence[np.ndarray] = (), backend: str | None = None,
+                         polish_scale: float | None = None, polish_evaluations: int = 100) -> SilhouetteResult:
     """Maximise the mean IoU between the robot rendered at FK(q) through ``T_camera_base`` and the predicted
     ``masks`` (bool or probability >= 0.5, each at ``camera``'s resolution), one pair per frame, searching
     from ``T_camera_base`` and from the best of the candidates: ``depth_scales`` and the poses ``starts``
-    (4x4 ``T_camera_base``; e.g. ``RecordingPose.alternatives``; module docstring)."""
+    (4x4 ``T_camera_base``; e.g. ``RecordingPose.alternatives``; module docstring). With ``polish_scale``
+    (e.g. 1.0) the optimum is then searched again from where it is, rendered at that fraction of the
+    camera's resolution (a quarter of the start simplex, up to ``polish_evaluations``), and the IoUs
+    before and after, and the gate, are measured at that scale."""
     from armsight.labeler.render import RobotRenderer
     from armsight.labeler.transforms import transform_points
 
@@ -123,14 +137,11 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
     if len(qs) != len(masks):
         raise ValueError(f"{len(qs)} joint readings for {len(masks)} masks")
     picked = spread_frames(len(qs), max_frames)
-    small = camera.scaled(scale) if scale != 1.0 else camera
-    size = (small.width, small.height)
-    targets = []
     for i in picked:
         m = np.asarray(masks[i])
         if m.shape != (camera.height, camera.width):
             raise ValueError(f"mask {i} is {m.shape[1]}x{m.shape[0]}, the camera {camera.width}x{camera.height}")
-        targets.append(cv2.resize(m.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5)
+    small, targets = _targets(camera, [masks[i] for i in picked], scale)
     geometries = [model.fk(np.asarray(qs[i], float), mesh_set).T_base_geometries for i in picked]
     T0 = np.asarray(T_camera_base, float)
     if not depth_scales or min(depth_scales) <= 0:
@@ -141,32 +152,68 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
     candidates = {START: np.zeros(6)}
     candidates |= {f"depth x{s:g}": np.r_[np.zeros(3), centre * (float(s) - 1.0)] for s in depth_scales if s != 1.0}
     candidates |= {f"fit candidate {k}": _x_towards(T, T0) for k, T in enumerate(starts)}
-    renderer = RobotRenderer(model, small, mesh_set=mesh_set, backend=backend)
-    evaluations = 0
-
-    def mean_iou(x: np.ndarray) -> float:
-        nonlocal evaluations
-        evaluations += 1
-        T = _correction(x, T0)
-        return float(np.mean([mask_iou(renderer.render(T, g)[1], t) for g, t in zip(geometries, targets)]))
-
+    mean_iou = _Overlap(RobotRenderer(model, small, mesh_set=mesh_set, backend=backend), T0, geometries, targets)
     try:
         ious = {label: mean_iou(x) for label, x in candidates.items()}
         before = ious[START]
         best = max(ious, key=lambda label: (ious[label], label == START))     # ties keep the keypoint fit's
-        steps = np.array([STEP_ROTATION_RAD] * 3 + list(STEP_TRANSLATION_M))
-        searches = {}
-        for label in dict.fromkeys((START, best)):
-            x0 = candidates[label]
-            searches[label] = minimize(lambda x: -mean_iou(x), x0, method="Nelder-Mead",
-                                       options={"initial_simplex": np.vstack([x0, x0 + np.diag(steps)]),
-                                                "maxfev": max_evaluations, "xatol": 1e-4, "fatol": 1e-4})
+        searches = {label: _search(mean_iou, candidates[label], _STEPS, max_evaluations, 1e-4)
+                    for label in dict.fromkeys((START, best))}
     finally:
-        renderer.close()
+        mean_iou.renderer.close()
+    evaluations = mean_iou.evaluations
     # the higher IoU; ties keep the search from the keypoint fit
     start = min(searches, key=lambda label: (searches[label].fun, label != START))
     found = searches[start]
-    after, T_found = float(-found.fun), _correction(found.x, T0)
+    after, x_found = float(-found.fun), found.x
+    if polish_scale is not None and polish_evaluations > 0:
+        before, after, x_found, n = _polish(model, camera, [masks[i] for i in picked], geometries, T0, x_found,
+                                            polish_scale, polish_evaluations, mesh_set, backend)
+        evaluations += n
+        start = f"{start}, polished"
+    T_found = _correction(x_found, T0)
     kept = after > before and after >= min_iou
     return SilhouetteResult(T_found if kept else T0, kept, before, after if kept else before, evaluations,
                             tuple(picked), T_found, after, start)
+
+
+def _targets(camera: CameraIntrinsics, masks: list[np.ndarray], scale: float):
+    """The camera at ``scale`` and each mask resampled to it (bool)."""
+    small = camera.scaled(scale) if scale != 1.0 else camera
+    size = (small.width, small.height)
+    return small, [cv2.resize(np.asarray(m).astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
+                   for m in masks]
+
+
+def _polish(model: RobotModel, camera: CameraIntrinsics, masks: list[np.ndarray], geometries, T0: np.ndarray,
+            x: np.ndarray, scale: float, max_evaluations: int, mesh_set: str, backend: str | None):
+    """Nelder-Mead from the correction ``x`` rendered at ``scale``: (IoU of ``T0``, IoU of the optimum, the
+    optimum's correction, renders used), all at that scale."""
+    from armsight.labeler.render import RobotRenderer
+
+    big, targets = _targets(camera, masks, scale)
+    mean_iou = _Overlap(RobotRenderer(model, big, mesh_set=mesh_set, backend=backend), T0, geometries, targets)
+    try:
+        before = mean_iou(np.zeros(6))
+        found = _search(mean_iou, x, _STEPS / 4.0, max_evaluations, 1e-5)
+    finally:
+        mean_iou.renderer.close()
+    return before, float(-found.fun), found.x, mean_iou.evaluations
+
+
+class _Overlap:
+    """The mean IoU of the robot rendered through the correction x of ``T0`` with the targets; counts calls."""
+
+    def __init__(self, renderer, T0: np.ndarray, geometries, targets: list[np.ndarray]):
+        self.renderer, self.T0, self.geometries, self.targets, self.evaluations = renderer, T0, geometries, targets, 0
+
+    def __call__(self, x: np.ndarray) -> float:
+        self.evaluations += 1
+        return _mean_iou(self.renderer, _correction(x, self.T0), self.geometries, self.targets)
+
+
+def _search(mean_iou, x0: np.ndarray, steps: np.ndarray, max_evaluations: int, tolerance: float):
+    """Nelder-Mead maximising ``mean_iou`` from ``x0``, its start simplex ``x0 + diag(steps)``."""
+    return minimize(lambda x: -mean_iou(x), x0, method="Nelder-Mead",
+                    options={"initial_simplex": np.vstack([x0, x0 + np.diag(steps)]), "maxfev": max_evaluations,
+                             "xatol": tolerance, "fatol": tolerance})

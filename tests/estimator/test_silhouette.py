@@ -106,3 +106,21 @@ def test_a_mirrored_start_is_recovered_from_the_fits_other_candidates(scene):
     assert t < 0.01 and r < 0.03 < pose_error(T_ransac, T_true)[1]
     alone = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150)
     assert alone.start != "fit candidate 0" and pose_error(alone.T_found, T_true)[1] > 0.3
+
+
+def test_a_coarse_optimum_is_polished_at_full_resolution(scene):
+    model, T_true, qs, masks = scene
+    T_start = make_transform(np.eye(3), [0.03, -0.02, 0.10]) @ T_true
+    coarse = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=0.25, max_evaluations=150)
+    polished = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=0.25, max_evaluations=150,
+                                    polish_scale=1.0, polish_evaluations=120)
+    assert polished.kept and polished.start == f"{coarse.start}, polished"
+    assert coarse.evaluations < polished.evaluations <= coarse.evaluations + 1 + 120
+    # the IoUs are the full resolution's: re-render the pose returned and the start there
+    renderer = RobotRenderer(model, CAMERA, mesh_set="collision")
+    iou = [np.mean([mask_iou(renderer.render(T, model.fk(q, "collision").T_base_geometries)[1], m)
+                    for q, m in zip(qs, masks)]) for T in (T_start, polished.T_camera_base, coarse.T_camera_base)]
+    renderer.close()
+    assert polished.iou_before == pytest.approx(iou[0]) and polished.iou_after == pytest.approx(iou[1])
+    assert iou[1] > iou[2]
+    assert pose_error(polished.T_camera_base, T_true)[0] < pose_error(coarse.T_camera_base, T_true)[0]

@@ -61,6 +61,10 @@ def locate_camera_cmd(
     refine: bool = typer.Option(True, help="the network's second stage on a full-resolution crop of the robot"),
     silhouette: bool = typer.Option(True, help="then align the robot rendered at FK(q) to the network's masks "
                                                "(mean IoU over up to 10 frames; kept only when it rises)"),
+    full_resolution: bool = typer.Option(False, "--full-resolution",
+                                         help="render the silhouette step at the camera's resolution, not half "
+                                              "of it: about twice the time, closer on the held-out recordings "
+                                              "(benchmarks/silhouette_limits.py)"),
     overlays: Optional[Path] = typer.Option(None, help="folder for each frame with FK at the fitted pose and "
                                                        "the network's keypoints drawn"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing calibration.json (and "
@@ -78,7 +82,7 @@ def locate_camera_cmd(
     bar = _LazyBar("keypoints")
     try:
         pose, records = locate_camera(model, session, method.value, refine, warn=_warn, progress=bar,
-                                      silhouette=silhouette)
+                                      silhouette=silhouette, full_resolution=full_resolution)
     finally:
         bar.close()
     write_calibration(pose, out, overwrite=overwrite)

@@ -56,8 +56,8 @@ def _check_robot(name: str, model, where: Path) -> None:
 
 
 def locate_camera(run, session: Path, method: str = "hybrid", refine: bool = True, robot: str | None = None,
-                  device: str = "cpu", progress=None, warn=None, silhouette: bool = True
-                  ) -> tuple[RecordingPose, list[dict]]:
+                  device: str = "cpu", progress=None, warn=None, silhouette: bool = True,
+                  full_resolution: bool = False) -> tuple[RecordingPose, list[dict]]:
     """``T_camera_base`` of the session's fixed camera from the keypoint model ``run`` (run folder or
     checkpoint) and the joint readings. ``robot``: a registry name overriding session.json's. Returns the
     pose and per-frame records (frame, image, q, the network's keypoints, reprojection median px; images
@@ -65,7 +65,8 @@ def locate_camera(run, session: Path, method: str = "hybrid", refine: bool = Tru
     ``silhouette``: then align the rendered robot to the network's masks (recording_pose.with_silhouette), the
     pose's ``silhouette["validation"]`` saying how far off the model's validation recordings were that
     overlapped their masks no better (silhouette_gate.validation_error_at; None for a checkpoint without a
-    chosen gate)."""
+    chosen gate); ``full_resolution``: render the silhouette step at the camera's resolution instead of half
+    of it (about twice the time; the model's gate and validation rows were measured at half resolution)."""
     session = Path(session)
     meta_path = session / "session.json"
     data = load_session(session, robot_override=robot_spec(robot) if robot is not None else None, need_depth=False)
@@ -94,7 +95,8 @@ def locate_camera(run, session: Path, method: str = "hybrid", refine: bool = Tru
             progress(k + 1, len(frames))
     pose = camera_base_from_recording(kin, keypoints, camera, method=method)
     if silhouette:
-        pose = with_silhouette(pose, kin, keypoints, camera, masks, min_iou=model_gate(model))
+        pose = with_silhouette(pose, kin, keypoints, camera, masks, min_iou=model_gate(model),
+                               **({"scale": 1.0} if full_resolution else {}))
         if pose.silhouette is not None:     # how far off the validation recordings that overlapped no better were
             pose.silhouette["validation"] = validation_error_at(meta.get("silhouette_gate"),
                                                                 pose.silhouette["iou_after"])

@@ -20,11 +20,12 @@ its gate now.
 
 Rendering runs at ``scale`` of the camera's resolution (masks resampled to it) on at most ``max_frames``
 frames spread over the recording, so a refinement costs up to ``(2 x max_evaluations + candidates) x frames``
-renders. ``polish_scale`` searches the optimum again at a higher resolution; not the default: on the 15
-held-out iiwa recordings of ``benchmarks/silhouette_limits.py`` it moved the joint median with readings from
-2.20 to 2.38 cm (per recording up and down by about 1 cm), while the labels' masks instead of the network's
-gave 1.34 cm: the masks limit the step more than its resolution (the whole search at full resolution:
-1.78 cm, at twice the time) or its budget (twice the evaluations: 2.21 cm).
+renders. Measured on held-out recordings (``benchmarks/silhouette_limits.py``, joint median with readings):
+the whole step at ``scale`` 1.0 gives 0.34 against 0.55 cm for the shipped UR model and 1.78 against 2.20 cm
+for an iiwa transfer, at about twice the time (``locate-camera --full-resolution``; not yet the default,
+since STEP keys the gates and evaluations); the labels' masks instead of the network's 0.51 and 1.34 cm;
+twice the evaluations nothing; ``polish_scale`` (the half-resolution optimum searched again at a higher
+resolution) nothing either (2.38 cm for the iiwa).
 
 Starts: Nelder-Mead only searches near its start (a few cm, a degree), and a keypoint fit can be off by more
 than that: in distance (its errors shrink the skeleton: the robot fitted too far, its silhouette too small)

@@ -176,3 +176,20 @@ def test_the_silhouette_step_uses_the_models_own_gate(session_copy, monkeypatch,
     locate_camera(tuned, session_copy, refine=False)
     shipped = load_run(BASE_MODEL)[1]["silhouette_gate"]["chosen"]      # the shipped model's own gate
     assert gates == [shipped, 0.4]
+
+
+
+def test_full_resolution_renders_the_silhouette_step_at_the_cameras_size(recording, monkeypatch):
+    from armsight.estimator import silhouette
+
+    scales, refine = [], silhouette.refine_by_silhouette
+
+    def spy(*args, **kwargs):
+        scales.append(kwargs.get("scale", 0.5))
+        return refine(*args, **kwargs)
+
+    monkeypatch.setattr(silhouette, "refine_by_silhouette", spy)
+    pose, _ = locate_camera(BASE_MODEL, recording / "session", full_resolution=True)
+    assert scales == [1.0] and pose.ok and pose.silhouette is not None
+    t_err, r_err = pose_error(pose.T_camera_base, truth_T_camera_base(recording))
+    assert t_err < MAX_TRANSLATION_M and np.degrees(r_err) < MAX_ROTATION_DEG, (t_err, np.degrees(r_err))

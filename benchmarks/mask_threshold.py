@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from armsight.labeler.dataset import atomic_file
+
 
 def measure(checkpoint: Path, dataset: Path) -> dict:
     """The threshold table of the model's pipeline masks on every image of ``dataset``."""
@@ -66,10 +68,8 @@ def main() -> None:
               f"{b['threshold']:.2f}, {b['mean_iou']:.3f} "
               f"(the model's / the best: {m['mean_iou'] / b['mean_iou']:.3f})")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_suffix(".tmp")
-        tmp.write_text(json.dumps(out, indent=1) + "\n")
-        tmp.replace(args.json)
+        with atomic_file(args.json) as tmp:
+            tmp.write_text(json.dumps(out, indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -18,24 +18,21 @@ from pathlib import Path
 
 import numpy as np
 
+from armsight.labeler.dataset import atomic_file
+
 
 def compare(checkpoint: Path, dataset: Path, recordings: int, log=print) -> dict:
     """Per recording: the keypoint fit's and both refinements' errors (cm, deg), IoUs and start scales."""
     import torch
 
-    from armsight.estimator.checkpoint import load_run
-    from armsight.estimator.data import image_contexts, load_datasets
     from armsight.estimator.recording_pose import camera_base_from_recording
     from armsight.estimator.silhouette import DEPTH_SCALES, START, model_gate, refine_by_silhouette
-    from armsight.estimator.silhouette_gate import by_recording, recording_inputs
+    from armsight.estimator.silhouette_gate import held_out_recordings, recording_inputs
     from armsight.labeler.transforms import pose_error
 
     torch.set_num_threads(1)        # the renderer shares the cores
-    model, _ = load_run(checkpoint)
+    model, data, contexts, groups = held_out_recordings(checkpoint, dataset, recordings)
     gate = model_gate(model)
-    data = load_datasets([str(dataset)])
-    contexts = image_contexts(data)
-    groups = dict(list(by_recording(data, list(range(len(data.items)))).items())[:recordings])
     rows = []
     for k, (name, items) in enumerate(groups.items()):
         frames, masks, kin, cam, truth = recording_inputs(model, data, contexts, items)
@@ -91,10 +88,8 @@ def main() -> None:
         ratio = s["single"][f"{part}_cm"] / max(s["default"][f"{part}_cm"], 1e-9)
         print(f"{part} ratio single / default: {ratio:.2f}")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_suffix(".tmp")
-        tmp.write_text(json.dumps(out, indent=1) + "\n")
-        tmp.replace(args.json)
+        with atomic_file(args.json) as tmp:
+            tmp.write_text(json.dumps(out, indent=1) + "\n")
 
 
 if __name__ == "__main__":

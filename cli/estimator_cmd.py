@@ -222,13 +222,18 @@ def evaluate_cmd(
     device: str = _device_option("auto: CUDA when present, else the CPU"),
     silhouette: bool = typer.Option(True, help="with joint readings, align each recording's pose to the "
                                     "masks (keypoint arch; 20-30 s a recording on a 2-core CPU)"),
+    full_resolution: bool = typer.Option(False, "--full-resolution",
+                                         help="render the silhouette step at the camera's resolution, not half "
+                                              "of it: about twice the time, closer on the held-out recordings "
+                                              "(benchmarks/silhouette_limits.py)"),
 ) -> None:
     """Mask IoU/accuracy, type accuracy, 3D joint and base errors (depth, lateral), ADD/AUC, 2D px error/PCK,
     per recording and across recordings beside the predict-the-training-mean baseline; report and overlays."""
     from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
 
     config = EvaluateConfig(str(run), [str(d) for d in datasets], str(out), batch_size=batch_size,
-                            overlays=overlays, device=device, silhouette=silhouette)
+                            overlays=overlays, device=device, silhouette=silhouette,
+                            silhouette_scale=1.0 if full_resolution else EvaluateConfig.silhouette_scale)
     with _progress() as bar:
         task = bar.add_task("evaluating", total=None)
         m = evaluate_run(config, overwrite=overwrite, warn=_warn,
@@ -348,6 +353,9 @@ def predict_cmd(
     refine: bool = typer.Option(True, help="keypoint arch: second stage on a full-resolution crop of the robot"),
     fit: bool = typer.Option(True, help="keypoint arch, images without readings: fit joint angles and pose to the "
                                         "keypoints (also gives the joint angles)"),
+    full_resolution: bool = typer.Option(False, "--full-resolution",
+                                         help="with --readings recording: render the silhouette step at the "
+                                              "camera's resolution, not half of it (about twice the time)"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing output folder"),
     device: str = _device_option("auto: CUDA when present, else the CPU"),
 ) -> None:
@@ -368,7 +376,8 @@ def predict_cmd(
         task = bar.add_task("predicting", total=None)
         records = predict_images(run, images, out, cam, overwrite=overwrite, device=device, warn=_warn,
                                  progress=lambda d, t: bar.update(task, completed=d, total=t), joints=joints,
-                                 refine=refine, fit=fit, readings=readings.value, robot=robot)
+                                 refine=refine, fit=fit, readings=readings.value, robot=robot,
+                                 full_resolution=full_resolution)
     for r in records:
         mode = f", {r['mode']}" if "mode" in r else ""
         out_console.print(f"{Path(r['image']).name}: {r['robot']} ({r['type_probabilities'][r['robot']]:.2f}), "

@@ -147,13 +147,15 @@ def gate_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> 
     and the choice (``chosen`` None, with the reason, where no validation recording could be fitted: the
     checkpoint keeps its gate)."""
     from armsight.estimator.silhouette import STEP
-    from armsight.estimator.silhouette_gate import choose_silhouette_gate, write_gate
+    from armsight.estimator.silhouette_gate import RULE, choose_silhouette_gate, write_gate
     from armsight.labeler.errors import InputError
 
     threshold_key, threshold = threshold_stage(run, run_key, dataset, recordings)
     record = Path(run) / "silhouette_gate.json"
-    # keyed by the silhouette step too: a gate chosen with another step (and the evaluations on it) is stale
-    key = stage_key({"stage": "silhouette gate", "run": threshold_key, "recordings": recordings, "step": STEP})
+    # keyed by the silhouette step and the choosing rule too: a gate chosen with another step or rule (and the
+    # evaluations on it) is stale
+    key = stage_key({"stage": "silhouette gate", "run": threshold_key, "recordings": recordings, "step": STEP,
+                     "rule": RULE})
     if not is_current(record, key):
         t = time.perf_counter()
         try:

@@ -67,6 +67,7 @@ class EvaluateConfig:
     device: str = "auto"
     refine: bool = True           # keypoint arch: the pipeline's crop stage
     silhouette: bool = True       # keypoint arch: align each recording's pose to the masks (20-30 s a recording)
+    silhouette_scale: float = 0.5  # the silhouette step's render scale (1.0: the camera's resolution, ~2x time)
 
 
 @torch.no_grad()
@@ -161,7 +162,8 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
     metrics.update(recording_figures(acc, baseline))
     if keypoint:
         metrics["pipeline"] = pipeline_figures(model, data, contexts, config.refine,
-                                               progress=progress, silhouette=config.silhouette)
+                                               progress=progress, silhouette=config.silhouette,
+                                               silhouette_scale=config.silhouette_scale)
         metrics["with_joint_readings"] = metrics["pipeline"].pop("with_joint_readings", None)
     else:
         metrics["with_joint_readings"] = joint_reading_figures(acc, data, contexts, cfg.robots)
@@ -214,7 +216,7 @@ def _figures_with_recordings(scores: list, robots: list[str]) -> dict:
 
 
 def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, progress=None,
-                     silhouette: bool = True) -> dict:
+                     silhouette: bool = True, silhouette_scale: float = 0.5) -> dict:
     """The keypoint arch's whole pipeline (pipeline.py) on every image at its full resolution: the network
     after its stages (``network``), the kinematic fit without readings (``kinematic_fit``) and, where the
     sample has joint readings, FK(q) placed on the network's 3D keypoints (``with_joint_readings``, the
@@ -287,7 +289,7 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
     recording_poses: dict[str, list] = {"with_joint_readings_recording": [], "with_joint_readings_silhouette": []}
     for name, frames in recording_frames.items():
         for key, variant in _recording_pose_scores(frames, data, contexts, seg, model_gate(model),
-                                                   silhouette).items():
+                                                   silhouette, silhouette_scale).items():
             scored, modes_of, seconds, summary = variant
             recording_poses[key].append({"recording": name, **summary})
             out[key] += scored
@@ -295,7 +297,7 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
                 modes[key][mode] = modes[key].get(mode, 0) + count
             times[f"{key}_ms"] += seconds
     note = "network keypoints after the crop stage" if refine else "network keypoints of the whole image"
-    result = {"refine": refine, "silhouette": silhouette, "stages_note": note}
+    result = {"refine": refine, "silhouette": silhouette, "silhouette_scale": silhouette_scale, "stages_note": note}
     for key, scores in out.items():
         if scores:
             result[key] = {"modes": modes[key], "ms_per_image_median": float(np.median(times[f"{key}_ms"])),
@@ -320,7 +322,7 @@ def _true_T_camera_base(model, q: np.ndarray, base_m, joints_m) -> np.ndarray:
 
 
 def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict, min_iou: float,
-                           silhouette: bool = True) -> dict:
+                           silhouette: bool = True, scale: float = 0.5) -> dict:
     """One recording's frames scored with the recording's ``T_camera_base`` applied to FK at each frame's
     readings: fitted to the keypoints (``with_joint_readings_recording``: recording_pose.py, hybrid) and then
     aligned to the network's masks (``with_joint_readings_silhouette``: silhouette.py, gate ``min_iou``); a
@@ -346,7 +348,7 @@ def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict, 
     if silhouette and pose.ok:
         t = time.perf_counter()
         sil = refine_by_silhouette(kin, [f.q for _, f, _, _ in frames], [m for _, _, _, m in frames], cam,
-                                   pose.T_camera_base, min_iou=min_iou, starts=pose.alternatives)
+                                   pose.T_camera_base, min_iou=min_iou, starts=pose.alternatives, scale=scale)
         t_found, r_found = pose_error(sil.T_found, truth)
         extra = {"silhouette_kept": sil.kept, "iou_before": sil.iou_before, "iou_after": sil.iou_after,
                  "iou_found": sil.iou_found, "evaluations": sil.evaluations,

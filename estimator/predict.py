@@ -93,15 +93,19 @@ def camera_for_image(camera: CameraIntrinsics, size: tuple[int, int], warn_once,
 def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera: CameraIntrinsics | None = None,
                    overwrite: bool = False, device: str = "auto", warn=None, progress=None,
                    joints: str | Path | None = None, refine: bool = True, fit: bool = True,
-                   readings: str = "rigid", robot: str | None = None) -> list[dict]:
+                   readings: str = "rigid", robot: str | None = None,
+                   full_resolution: bool = False) -> list[dict]:
     """Run the model on every image; writes ``out`` atomically and returns the per-image records.
     ``joints``: a joints.csv of readings; ``refine``: the crop stage; ``fit``: the kinematic fit where an
     image has no readings; ``readings``: how readings place the robot, "rigid" or "pnp" per image
     (pipeline.lift) or "recording" (one pose for all images: a fixed camera);
     ``robot``: the robot known to be in the images (its size sets the depths, its kinematics the lifting;
-    default: the predicted type) (keypoint arch)."""
+    default: the predicted type) (keypoint arch); ``full_resolution``: with "recording", render the silhouette
+    step at the camera's resolution instead of half of it (about twice the time)."""
     warn_once = WarnOnce(warn)
     out = Path(out)
+    if full_resolution and readings != READINGS_RECORDING:
+        raise InputError("--full-resolution renders the silhouette step of --readings recording; give that too")
     if out.exists() and not overwrite:
         raise InputError("output folder already exists (use --overwrite to replace it)", path=out)
     dev = resolve_device(device)
@@ -112,7 +116,7 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
         if robot is not None and robot not in model.config.robots:
             raise InputError(f"robot '{robot}' is not one of the model's robots {model.config.robots}", path=run)
         return _predict_keypoint(model, meta, images, out, camera, overwrite, warn_once, progress, joints, refine,
-                                 fit, readings, robot)
+                                 fit, readings, robot, 1.0 if full_resolution else 0.5)
     for given, flag in ((joints, "--joints"), (robot, "--robot")):
         if given is not None:
             raise InputError(f"{flag} needs a keypoint-arch run (this run is the paper's m18 network)", path=run)
@@ -161,11 +165,12 @@ READINGS_RECORDING = "recording"
 
 
 def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: dict | None = None,
-                             mask_threshold: float = 0.5) -> None:
+                             mask_threshold: float = 0.5, scale: float = 0.5) -> None:
     """``--readings recording``: one ``T_camera_base`` fitted to every image with readings (the images are of
     one fixed camera: recording_pose.py, hybrid, then aligned to the masks: silhouette.py, with the model's gate
     ``min_iou``; ``gate_record``, the checkpoint's ``silhouette_gate``, says how far off its validation
-    recordings that overlapped no better were; the masks at the model's ``mask_threshold``), then FK at each
+    recordings that overlapped no better were; the masks at the model's ``mask_threshold``, rendered at
+    ``scale`` of the camera's resolution), then FK at each
     image's readings placed with it. Images of
     other sizes or robots than the first one with readings are refused (InputError); where the fit fails the
     per-image rigid fits stay, with a note."""
@@ -186,7 +191,8 @@ def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: d
     frames = [FrameKeypoints(r[1] if r[1] is not None else i, np.asarray(r[3], float), *r[4].keypoints())
               for i, r in enumerate(used)]
     pose = with_silhouette(camera_base_from_recording(kin, frames, cam), kin, frames, cam,
-                           [robot_mask(r[5].mask_prob, mask_threshold) for r in used], min_iou=min_iou)
+                           [robot_mask(r[5].mask_prob, mask_threshold) for r in used], min_iou=min_iou,
+                           scale=scale)
     if not pose.ok:
         for r in used:
             r[6].append(f"recording pose failed ({pose.reason}): per-image rigid fit kept")
@@ -210,7 +216,7 @@ def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: d
 
 def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: CameraIntrinsics, overwrite: bool,
                       warn_once, progress, joints, refine: bool, fit: bool, readings_lift: str,
-                      robot: str | None = None) -> list[dict]:
+                      robot: str | None = None, silhouette_scale: float = 0.5) -> list[dict]:
     from armsight.labeler.session import joints_csv_columns, read_joint_readings
 
     from .pipeline import MODE_PNP, MODE_READINGS, lift, network_keypoints
@@ -247,7 +253,8 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
     if recording:
         from .silhouette import model_gate
 
-        _place_by_recording_pose(results, model_gate(model), meta.get("silhouette_gate"), threshold)
+        _place_by_recording_pose(results, model_gate(model), meta.get("silhouette_gate"), threshold,
+                                 scale=silhouette_scale)
     records = []
     with atomic_folder(out, overwrite=overwrite) as tmp:
         for path, frame, cam, q, net, est, notes in results:

@@ -15,8 +15,9 @@ pose can overlap a model's masks depends on the masks. ``MIN_IOU`` is the gate o
 per-model gates: the shipped UR model's with its masks at 0.5 (30 validation recordings; with the pipeline's
 crop-stage masks and the candidate starts every gate from 0 to 0.65 gave the same 2.23 cm median, 2.58 cm p75
 and 6.0 cm worst, and the strictest of the tied gates was kept). With its masks at its own threshold
-(mask_threshold.py, 0.85) the same recordings give 0.64 cm, 0.93 cm and 1.7 cm at every gate up to 0.70,
-its gate now.
+(mask_threshold.py, 0.85) the same recordings give 0.64 cm, 0.93 cm and 1.7 cm at every gate up to 0.70
+(no refinement ended under 0.73); since 2026-12-21 the lowest of tied gates is chosen (silhouette_gate.py
+says why), so its gate is 0: any refinement that raises the IoU is kept.
 
 Rendering runs at ``scale`` of the camera's resolution (masks resampled to it) on at most ``max_frames``
 frames spread over the recording, so a refinement costs up to ``(2 x max_evaluations + candidates) x frames``

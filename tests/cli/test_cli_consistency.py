@@ -96,6 +96,33 @@ def test_evaluate_writes_where_out_says(spelling, tmp_path, monkeypatch):
     assert seen == {"report": str(tmp_path / "rep")}
 
 
+@pytest.mark.parametrize("flag, scale", [([], 0.5), (["--full-resolution"], 1.0)])
+def test_evaluate_full_resolution_sets_the_silhouette_render_scale(flag, scale, tmp_path, monkeypatch):
+    seen = {}
+
+    def evaluate_run(config, **kwargs):
+        seen["scale"] = config.silhouette_scale
+        raise InputError("stop here")
+
+    monkeypatch.setattr("armsight.estimator.evaluate.evaluate_run", evaluate_run)
+    result = runner.invoke(app, ["evaluate", str(tmp_path / "run"), str(tmp_path / "ds"), "--out",
+                                 str(tmp_path / "rep"), *flag])
+    assert result.exit_code == 2 and seen == {"scale": scale}
+
+
+def test_predict_passes_full_resolution_on(tmp_path, monkeypatch):
+    seen = {}
+
+    def predict_images(*args, **kwargs):
+        seen["full"] = kwargs["full_resolution"]
+        raise InputError("stop here")
+
+    monkeypatch.setattr("armsight.estimator.predict.predict_images", predict_images)
+    result = runner.invoke(app, ["predict", str(tmp_path / "run"), str(tmp_path / "a.png"), "--out",
+                                 str(tmp_path / "p"), "--full-resolution"])
+    assert result.exit_code == 2 and seen == {"full": True}
+
+
 @pytest.mark.parametrize("spelling", ["--out", "-o", "--onnx"])
 def test_export_model_writes_where_out_says(spelling, tmp_path, monkeypatch):
     seen = []

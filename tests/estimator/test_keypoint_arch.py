@@ -327,6 +327,35 @@ def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_ru
         predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "nope", readings="recording")
 
 
+def _scale_spy(monkeypatch) -> list[float]:
+    """Record the render scale of every silhouette search, each cut short (the scale is what is checked)."""
+    from armsight.estimator import silhouette
+
+    scales, refine = [], silhouette.refine_by_silhouette
+
+    def spy(*args, **kwargs):
+        scales.append(kwargs.get("scale", 0.5))
+        return refine(*args, **{**kwargs, "max_evaluations": 5})
+
+    monkeypatch.setattr(silhouette, "refine_by_silhouette", spy)
+    return scales
+
+
+def test_predict_full_resolution_renders_the_recordings_silhouette_step_at_the_cameras_size(
+        ur5_keypoint_run, sim_ur5_dataset, tmp_path, monkeypatch):
+    session = next(p for p in (sim_ur5_dataset.parent / "ur5").iterdir() if (p / "joints.csv").is_file())
+    images = sorted((session / "rgb").glob("*.png"))[:4]
+    scales = _scale_spy(monkeypatch)
+    predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "half", joints=session / "joints.csv",
+                   readings="recording")
+    predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "full", joints=session / "joints.csv",
+                   readings="recording", full_resolution=True)
+    assert scales == [0.5, 1.0]
+    with pytest.raises(InputError, match="--readings recording"):
+        predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "nope", joints=session / "joints.csv",
+                       full_resolution=True)
+
+
 def test_a_known_robot_rescales_every_depth_by_the_reach_ratio():
     from armsight.estimator.keypoint_model import KeypointNetConfig
     from armsight.estimator.pipeline import as_robot, network_keypoints
@@ -409,3 +438,14 @@ def test_evaluate_without_the_silhouette_step_keeps_the_recording_pose_and_says_
     rec = [r["with_joint_readings_recording"]["across_recordings"]["model"]["joint_error_median_cm"]["median"]
            for r in (off, on)]
     assert np.isfinite(rec[0]) and rec[0] == pytest.approx(rec[1], rel=1e-6)
+
+
+def test_evaluate_renders_the_silhouette_step_at_the_scale_asked(ur5_keypoint_run, sim_ur5_dataset, tmp_path,
+                                                                 monkeypatch):
+    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+
+    scales = _scale_spy(monkeypatch)
+    m = evaluate_run(EvaluateConfig(str(ur5_keypoint_run.run_dir), [str(sim_ur5_dataset)], str(tmp_path / "r"),
+                                    overlays=0, timing_repeats=1, silhouette_scale=1.0))["pipeline"]
+    assert scales and set(scales) == {1.0} and m["silhouette_scale"] == 1.0
+    assert m["with_joint_readings_silhouette"]["recording_poses"]

@@ -36,8 +36,8 @@ def test_a_gate_keeps_the_refinements_that_reach_it():
     assert [table[g]["kept"] for g in gates] == [4, 3, 2, 2, 1]
     assert [table[g]["median_cm"] for g in gates] == [5.0, 8.0, 4.0, 4.0, 8.0]
     assert table[0.0]["max_cm"] == 30.0 and table[0.6]["max_cm"] == 20.0
-    # 0.6 and 0.62 tie on median and p75: the stricter is kept
-    assert choose_gate(list(table.values())) == 0.62
+    # 0.6 and 0.62 tie on median, p75 and worst case (no refinement ended between them): the lower is kept
+    assert choose_gate(list(table.values())) == 0.6
     # where median and p75 tie, the lower worst case wins before strictness
     tied = [{"gate": 0.0, "median_cm": 5.7, "p75_cm": 8.2, "max_cm": 37.7},
             {"gate": 0.3, "median_cm": 5.7, "p75_cm": 8.2, "max_cm": 55.0}]

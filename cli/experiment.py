@@ -191,12 +191,22 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
                                        root / "reports" / f"iiwa_{mode}_{n}_s{seed}_{label}", silhouette=silhouette)
                     tests[label] = headline(m)
                 rows.append({"mode": mode, "samples": n, "seed": seed, "silhouette": silhouette, "train": row,
-                             "mask_threshold": threshold.get("chosen"), "test": tests})
+                             "mask_threshold": threshold.get("chosen"),
+                             "silhouette_min_iou": run_gate(Path(row["run"])), "test": tests})
                 log(f"{mode} {n} samples, seed {seed}: held-out joint median "
                     f"{tests['seen'].get('joint_error_median_cm', {}).get('median', float('nan')):.2f} cm")
                 write_json(root / "transfer.json", {"sweep": asdict(sweep), "base": str(base), "base_key": base_key,
                                                     "runs": rows})
     return rows
+
+
+def run_gate(run: Path) -> float:
+    """The silhouette gate a run evaluates with (silhouette.model_gate): its model config's, which a transfer
+    inherits from its base when it is made, else ``silhouette.MIN_IOU``."""
+    from armsight.estimator.checkpoint import load_checkpoint
+    from armsight.estimator.silhouette import MIN_IOU
+
+    return float((load_checkpoint(Path(run)).get("model_config") or {}).get("silhouette_min_iou", MIN_IOU))
 
 
 # ---------------------------------------------------------------- the report
@@ -407,6 +417,25 @@ def threshold_line(base: dict, rows: list[dict]) -> str:
             "loss inflates the probabilities): " + "; ".join(parts) + ".")
 
 
+def gate_line(base: dict, rows: list[dict]) -> str:
+    """The silhouette gates the aligned rows ran with (estimator/silhouette_gate.py): the base model's (from
+    its card) and the Table II transfers' (from the sweep's rows; not recorded in sweeps before 2026-12-21)."""
+    gate = base.get("silhouette_gate") or {}
+    parts = []
+    if gate.get("chosen") is not None:
+        parts.append(f"the UR base model's {gate['chosen']:.2f} (chosen on {gate.get('recordings')} validation "
+                     f"recordings: {gate.get('rule')})")
+    values = [r.get("silhouette_min_iou") for r in rows]
+    if rows and all(v is not None for v in values):
+        parts.append(f"the transfers' {min(values):.2f} to {max(values):.2f} (inherited from the base when "
+                     "each was made)")
+    elif rows:
+        parts.append("the transfers' not recorded in transfer.json (each inherited the base's gate of the day "
+                     "it was made; README says which)")
+    return ("Silhouette gate (the mask IoU a recording pose aligned to the masks must reach to be kept): "
+            + "; ".join(parts) + ".")
+
+
 def stale_base_line(sweep: dict) -> str:
     """A warning where the base model file changed since the sweep ran from it (empty otherwise)."""
     base = Path(sweep.get("base") or "")
@@ -444,7 +473,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
              "for the full model, frames it trained on, since every frame of a corpus recording is a training "
              "frame). Cells: median [95 % bootstrap interval over recordings] for the full model; for the transfer, "
              "median over seeds [range over seeds]; the predict-the-training-mean baseline in parentheses.", "",
-             threshold_line(base, t312), "", *([stale, ""] if stale else []),
+             threshold_line(base, t312), "", gate_line(base, t312), "", *([stale, ""] if stale else []),
              f"## Table II (full: the UR base model; transfer: {n312} iiwa samples)", "", *table_ii(base, t312), "",
              "## Goals", "", *goals_lines(base, t312), "",
              f"## Fig. 5c: sample-count sweep ({seeds} seeds; the same held-out iiwa recordings for every count)", "",

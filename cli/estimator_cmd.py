@@ -230,10 +230,11 @@ def evaluate_cmd(
     """Mask IoU/accuracy, type accuracy, 3D joint and base errors (depth, lateral), ADD/AUC, 2D px error/PCK,
     per recording and across recordings beside the predict-the-training-mean baseline; report and overlays."""
     from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.silhouette import render_scale
 
     config = EvaluateConfig(str(run), [str(d) for d in datasets], str(out), batch_size=batch_size,
                             overlays=overlays, device=device, silhouette=silhouette,
-                            silhouette_scale=1.0 if full_resolution else EvaluateConfig.silhouette_scale)
+                            silhouette_scale=render_scale(full_resolution))
     with _progress() as bar:
         task = bar.add_task("evaluating", total=None)
         m = evaluate_run(config, overwrite=overwrite, warn=_warn,

@@ -67,7 +67,7 @@ class EvaluateConfig:
     device: str = "auto"
     refine: bool = True           # keypoint arch: the pipeline's crop stage
     silhouette: bool = True       # keypoint arch: align each recording's pose to the masks (20-30 s a recording)
-    silhouette_scale: float = 0.5  # the silhouette step's render scale (1.0: the camera's resolution, ~2x time)
+    silhouette_scale: float = 0.5  # the silhouette step's render scale (silhouette.STEP's; 1.0: the camera's, ~2x time)
 
 
 @torch.no_grad()

@@ -23,7 +23,7 @@ from .checkpoint import load_run
 from .mask_threshold import model_mask_threshold, robot_mask
 from .pipeline import network_keypoints, robot_model
 from .recording_pose import FrameKeypoints, RecordingPose, camera_base_from_recording, with_silhouette
-from .silhouette import model_gate
+from .silhouette import model_gate, render_scale
 from .silhouette_gate import validation_error_at
 from .train import resolve_device
 
@@ -96,7 +96,7 @@ def locate_camera(run, session: Path, method: str = "hybrid", refine: bool = Tru
     pose = camera_base_from_recording(kin, keypoints, camera, method=method)
     if silhouette:
         pose = with_silhouette(pose, kin, keypoints, camera, masks, min_iou=model_gate(model),
-                               **({"scale": 1.0} if full_resolution else {}))
+                               scale=render_scale(full_resolution))
         if pose.silhouette is not None:     # how far off the validation recordings that overlapped no better were
             pose.silhouette["validation"] = validation_error_at(meta.get("silhouette_gate"),
                                                                 pose.silhouette["iou_after"])

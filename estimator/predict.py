@@ -115,8 +115,10 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
     if getattr(model, "arch", "m18") == "keypoint":
         if robot is not None and robot not in model.config.robots:
             raise InputError(f"robot '{robot}' is not one of the model's robots {model.config.robots}", path=run)
+        from .silhouette import render_scale
+
         return _predict_keypoint(model, meta, images, out, camera, overwrite, warn_once, progress, joints, refine,
-                                 fit, readings, robot, 1.0 if full_resolution else 0.5)
+                                 fit, readings, robot, render_scale(full_resolution))
     for given, flag in ((joints, "--joints"), (robot, "--robot")):
         if given is not None:
             raise InputError(f"{flag} needs a keypoint-arch run (this run is the paper's m18 network)", path=run)

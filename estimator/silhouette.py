@@ -85,6 +85,11 @@ class SilhouetteResult:
     start: str = START                 # the start of the search whose optimum is returned (START, "depth x0.9", ...)
 
 
+def render_scale(full_resolution: bool) -> float:
+    """The step's render scale: the camera's resolution (1.0) or the default, ``STEP["scale"]``."""
+    return 1.0 if full_resolution else STEP["scale"]
+
+
 def model_gate(model) -> float:
     """The gate ``model`` was tuned with (its config's ``silhouette_min_iou``), else ``MIN_IOU``."""
     return float(getattr(model.config, "silhouette_min_iou", MIN_IOU))

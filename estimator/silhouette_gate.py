@@ -17,7 +17,7 @@ help: on the Panda's validation recordings every refinement that raised the IoU,
 error (28.8 -> 8.8 cm, 55.0 -> 1.7 cm); with the shipped UR model's thresholded masks its gate of 0.70 (the
 strictest tie, the rule until 2026-12-21; no validation refinement ended under 0.73) turned away 3 + 3
 held-out refinements, leaving 16.3 and 19.3 cm at worst where the optimum was 13.6 and 3.5 cm; and the
-demo's iiwa transfer, inheriting that gate, turned away an optimum 1.0 cm off (IoU 0.64) for a keypoint fit
+demo's iiwa transfer, inheriting that gate, turned away an optimum 0.4 cm off (IoU 0.64) for a keypoint fit
 27 cm off. Where a pose overlaps its masks worse than every validation recording, ``validation_error_at``
 says so (``locate-camera`` and ``predict`` print it) instead of the gate discarding it silently.
 """

@@ -173,7 +173,10 @@ def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
 
 
 def test_experiment_report_names_the_gates_the_aligned_rows_ran_with():
-    from armsight.cli.experiment import gate_line
+    from armsight.cli.experiment import gate_line, run_gate
+    from armsight.cli.shipped_model import BASE_MODEL
+    from armsight.estimator.checkpoint import load_run
+    from armsight.estimator.silhouette import model_gate
 
     base = {"silhouette_gate": {"chosen": 0.0, "recordings": 30, "rule": "lowest median, then the lowest gate"}}
     rows = [{"silhouette_min_iou": g} for g in (0.0, 0.7)]
@@ -181,11 +184,6 @@ def test_experiment_report_names_the_gates_the_aligned_rows_ran_with():
     assert "the UR base model's 0.00 (chosen on 30 validation recordings: lowest median" in line
     assert "the transfers' 0.00 to 0.70 (inherited" in line
     assert "UR base model" not in gate_line({}, rows) and "not recorded" in gate_line(base, [{}])
-    from armsight.cli.experiment import run_gate
-    from armsight.cli.shipped_model import BASE_MODEL
-    from armsight.estimator.checkpoint import load_run
-    from armsight.estimator.silhouette import model_gate
-
     assert run_gate(BASE_MODEL) == model_gate(load_run(BASE_MODEL)[0])   # what the sweep's rows record
 
 

@@ -160,44 +160,96 @@ def transfer_run(root: Path, sweep: SweepConfig, base: Path, base_key: str, corp
     return {**stage_record(run)["row"], "run": str(run), "key": key, "subset": str(subset[0])}
 
 
+def sweep_cell(row: dict) -> tuple[str, int, int]:
+    """A sweep row's cell: (mode, samples, seed)."""
+    return row["mode"], int(row["samples"]), int(row["seed"])
+
+
+def previous_sweep(path: Path, sweep: SweepConfig, base_key: str) -> dict:
+    """An earlier ``transfer.json`` whose rows a partial re-run keeps. It must be the same sweep (config) from
+    the same base weights, else mixing its rows with new ones would compare unlike runs."""
+    if not path.is_file():
+        raise InputError("missing: a partial re-run (--count/--mode) merges into a whole sweep's transfer.json; "
+                         "run the whole sweep first", path=path)
+    try:
+        previous = json.loads(path.read_text())
+        [sweep_cell(r) for r in previous["runs"]]
+    except (ValueError, KeyError, TypeError) as e:
+        raise InputError(f"not a sweep's transfer.json ({e})", path=path) from None
+    if previous.get("sweep") != json.loads(json.dumps(asdict(sweep))):
+        raise InputError("its sweep config differs from this one (another --scale?): re-run the whole sweep",
+                         path=path)
+    if previous.get("base_key") != base_key:
+        raise InputError(f"its runs came from base key {previous.get('base_key')}, the base is now {base_key}: "
+                         "re-run the whole sweep", path=path)
+    return previous
+
+
 def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | None = None, workers: int = 2,
-                   progress=None, log=print) -> list[dict]:
+                   progress=None, log=print, counts: tuple[int, ...] | None = None,
+                   modes: tuple[str, ...] | None = None) -> list[dict]:
     """Transfer the base model to the iiwa with each sample count and seed (and train from scratch on the same
-    samples); every run is evaluated on the same two held-out iiwa corpora. Writes ROOT/transfer.json."""
+    samples); every run is evaluated on the same two held-out iiwa corpora. Writes ROOT/transfer.json.
+
+    ``counts`` / ``modes`` re-run only those cells of the sweep (every seed) and keep the other rows of the
+    existing ROOT/transfer.json, which must be the same sweep from the same base; the re-run is logged in its
+    ``reruns`` list and each re-run row carries its ``measured`` date."""
     from .shipped_model import BASE_MODEL, evaluate_stage, headline, make_corpus_stage, threshold_stage
 
     root, sweep = Path(root), sweep or SWEEP_SCALES["paper"]
     base = Path(base) if base else BASE_MODEL
     base_key = weights_key(base)      # the base's weights and config, not the settings tuned after training
+    for name, chosen, offered in (("--count", counts, sweep.counts), ("--mode", modes, sweep.modes)):
+        if chosen is not None and (not chosen or set(chosen) - set(offered)):
+            raise InputError(f"{name} {', '.join(map(str, chosen))}: this sweep has {', '.join(map(str, offered))}",
+                             path=root / "transfer.json")
+    partial = counts is not None or modes is not None
+    previous_file = previous_sweep(root / "transfer.json", sweep, base_key) if partial else {}
+    previous = {sweep_cell(r): r for r in previous_file.get("runs", [])}
+    reruns = previous_file.get("reruns", [])
+    if partial:
+        reruns = reruns + [{"date": time.strftime("%Y-%m-%d"), "counts": list(counts or sweep.counts),
+                            "modes": list(modes or sweep.modes), "seeds": list(sweep.seeds)}]
     keys = {name: make_corpus_stage(spec, root / "corpus" / name, workers)
             for name, spec in (("iiwa_train", sweep.train), ("iiwa_test", sweep.test_seen),
                                ("iiwa_test_d455", sweep.test_unseen))}
     total = sum(1 for line in (root / "corpus" / "iiwa_train" / "samples.jsonl").read_text().splitlines() if line)
-    rows = []
-    table_count = table_ii_count([min(c, total) for c in sweep.counts])
+    cells = []      # (mode, samples, seed, the sweep's count); counts above the corpus's size run once
     for count in sweep.counts:
-        n = min(count, total)
         for seed in sweep.seeds:
             for mode in sweep.modes:
-                row = transfer_run(root, sweep, base, base_key, keys["iiwa_train"], n, seed, mode, progress)
-                # each run's own mask threshold, on its validation frames (a transfer starts from the base's)
-                eval_key, threshold = threshold_stage(Path(row["run"]), row["key"], Path(row["subset"]))
-                # the masks' alignment (20-30 s a recording) only where Table II reads it: the transfer at
-                # the paper's count; every run gets the per-image and one-pose-per-recording fits
-                silhouette = mode == "transfer" and n == table_count
-                tests = {}
-                for label, name in (("seen", "iiwa_test"), ("unseen", "iiwa_test_d455")):
-                    m = evaluate_stage(Path(row["run"]), eval_key, root / "corpus" / name, keys[name],
-                                       root / "reports" / f"iiwa_{mode}_{n}_s{seed}_{label}", silhouette=silhouette)
-                    tests[label] = headline(m)
-                rows.append({"mode": mode, "samples": n, "seed": seed, "silhouette": silhouette, "train": row,
-                             "mask_threshold": threshold.get("chosen"),
-                             "silhouette_min_iou": run_gate(Path(row["run"])), "test": tests})
-                log(f"{mode} {n} samples, seed {seed}: held-out joint median "
-                    f"{tests['seen'].get('joint_error_median_cm', {}).get('median', float('nan')):.2f} cm")
-                write_json(root / "transfer.json", {"sweep": asdict(sweep), "base": str(base), "base_key": base_key,
-                                                    "runs": rows})
-    return rows
+                if all(c[:3] != (mode, min(count, total), seed) for c in cells):
+                    cells.append((mode, min(count, total), seed, count))
+    chosen = [c for c in cells if (counts is None or c[3] in counts) and (modes is None or c[0] in modes)]
+    missing = [c for c in cells if c not in chosen and c[:3] not in previous]
+    if missing:
+        raise InputError(f"has no row for {missing[0][0]} {missing[0][1]} samples seed {missing[0][2]}: re-run "
+                         "the whole sweep", path=root / "transfer.json")
+    # the rows in sweep order; a partial re-run starts from the earlier rows and replaces its cells as they land
+    rows: dict[tuple[str, int, int], dict] = {c[:3]: previous[c[:3]] for c in cells if c not in chosen}
+    table_count = table_ii_count([min(c, total) for c in sweep.counts])
+    for mode, n, seed, _ in chosen:
+        row = transfer_run(root, sweep, base, base_key, keys["iiwa_train"], n, seed, mode, progress)
+        # each run's own mask threshold, on its validation frames (a transfer starts from the base's)
+        eval_key, threshold = threshold_stage(Path(row["run"]), row["key"], Path(row["subset"]))
+        # the masks' alignment (20-30 s a recording) only where Table II reads it: the transfer at
+        # the paper's count; every run gets the per-image and one-pose-per-recording fits
+        silhouette = mode == "transfer" and n == table_count
+        tests = {}
+        for label, name in (("seen", "iiwa_test"), ("unseen", "iiwa_test_d455")):
+            m = evaluate_stage(Path(row["run"]), eval_key, root / "corpus" / name, keys[name],
+                               root / "reports" / f"iiwa_{mode}_{n}_s{seed}_{label}", silhouette=silhouette)
+            tests[label] = headline(m)
+        rows[(mode, n, seed)] = {"mode": mode, "samples": n, "seed": seed, "silhouette": silhouette, "train": row,
+                                 "mask_threshold": threshold.get("chosen"),
+                                 "silhouette_min_iou": run_gate(Path(row["run"])), "test": tests,
+                                 **({"measured": time.strftime("%Y-%m-%d")} if partial else {})}
+        log(f"{mode} {n} samples, seed {seed}: held-out joint median "
+            f"{tests['seen'].get('joint_error_median_cm', {}).get('median', float('nan')):.2f} cm")
+        ordered = [rows[c[:3]] for c in cells if c[:3] in rows]
+        write_json(root / "transfer.json", {"sweep": asdict(sweep), "base": str(base), "base_key": base_key,
+                                            "runs": ordered, **({"reruns": reruns} if reruns else {})})
+    return [rows[c[:3]] for c in cells if c[:3] in rows]
 
 
 def run_gate(run: Path) -> float:
@@ -436,6 +488,16 @@ def gate_line(base: dict, rows: list[dict]) -> str:
             + "; ".join(parts) + ".")
 
 
+def reruns_line(sweep: dict) -> str:
+    """Which rows a partial re-run (``experiment transfer --count/--mode``) replaced, and when (empty if none)."""
+    parts = [f"{r['date']}: {' and '.join(r['modes'])} at {', '.join(map(str, r['counts']))} samples (seeds "
+             f"{', '.join(map(str, r['seeds']))})" for r in sweep.get("reruns") or []]
+    if not parts:
+        return ""
+    return ("Re-run since the whole sweep (same corpora, same base weights, today's inference): " + "; ".join(parts)
+            + ". The other rows are the whole sweep's.")
+
+
 def stale_base_line(sweep: dict) -> str:
     """A warning where the base model file changed since the sweep ran from it (empty otherwise)."""
     base = Path(sweep.get("base") or "")
@@ -462,6 +524,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     t312 = [r for r in rows if r["mode"] == "transfer" and r["samples"] == n312]
     seeds = len({r["seed"] for r in rows})
     stale = stale_base_line(sweep)
+    reruns = reruns_line(sweep)
     lines = ["# The paper's experiment, re-measured with armsight's model", "",
              "Everything here is simulated. Full training: the shipped UR3/UR5/UR10 model "
              f"(`{base.get('command', 'armsight experiment base')}`; its card is beside the weights). Transfer: that "
@@ -473,7 +536,8 @@ def write_report(root: Path, out: Path | None = None) -> Path:
              "for the full model, frames it trained on, since every frame of a corpus recording is a training "
              "frame). Cells: median [95 % bootstrap interval over recordings] for the full model; for the transfer, "
              "median over seeds [range over seeds]; the predict-the-training-mean baseline in parentheses.", "",
-             threshold_line(base, t312), "", gate_line(base, t312), "", *([stale, ""] if stale else []),
+             threshold_line(base, t312), "", gate_line(base, t312), "", *([reruns, ""] if reruns else []),
+             *([stale, ""] if stale else []),
              f"## Table II (full: the UR base model; transfer: {n312} iiwa samples)", "", *table_ii(base, t312), "",
              "## Goals", "", *goals_lines(base, t312), "",
              f"## Fig. 5c: sample-count sweep ({seeds} seeds; the same held-out iiwa recordings for every count)", "",

@@ -20,6 +20,11 @@ class Scale(str, Enum):
     tiny = "tiny"
 
 
+class SweepMode(str, Enum):
+    transfer = "transfer"
+    scratch = "scratch"
+
+
 class SweepScale(str, Enum):
     paper = "paper"
     medium = "medium"
@@ -142,13 +147,20 @@ def transfer_cmd(root: Path = ROOT,
                                                   "per run), medium (25 ... 1800, 3600 shown per run), small "
                                                   "(25 ... 312), tiny (tests)"),
                  workers: int = WORKERS,
-                 base: Optional[Path] = typer.Option(None, help="base run or checkpoint (default: the shipped model)")
+                 base: Optional[Path] = typer.Option(None, help="base run or checkpoint (default: the shipped model)"),
+                 count: Optional[list[int]] = typer.Option(None, "--count", help="re-run only this sample count "
+                                                           "(repeatable; every seed), keeping the other rows of "
+                                                           "ROOT/transfer.json (same sweep, same base)"),
+                 mode: Optional[list[SweepMode]] = typer.Option(None, "--mode", help="re-run only this mode "
+                                                                "(repeatable), as --count")
                  ) -> None:
     """Transfer to the iiwa for each sample count and seed (and from scratch); evaluate on held-out corpora."""
     from .experiment import SWEEP_SCALES, transfer_sweep, write_report
 
     with _progress() as bar:
-        rows = transfer_sweep(root, base, SWEEP_SCALES[scale.value], workers, log=lambda m: bar.console.print(m))
+        rows = transfer_sweep(root, base, SWEEP_SCALES[scale.value], workers, log=lambda m: bar.console.print(m),
+                              counts=tuple(count) if count else None,
+                              modes=tuple(m.value for m in mode) if mode else None)
     out_console.print(f"{len(rows)} runs")
     if (root / "base_ur.json").is_file():
         out_console.print(f"report: {write_report(root)}")

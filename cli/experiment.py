@@ -479,13 +479,34 @@ def gate_line(base: dict, rows: list[dict]) -> str:
                      f"recordings: {gate.get('rule')})")
     values = [r.get("silhouette_min_iou") for r in rows]
     if rows and all(v is not None for v in values):
-        parts.append(f"the transfers' {min(values):.2f} to {max(values):.2f} (inherited from the base when "
-                     "each was made)")
+        span = f"{min(values):.2f}" if min(values) == max(values) else f"{min(values):.2f} to {max(values):.2f}"
+        parts.append(f"the transfers' {span} (inherited from the base when each was made)")
     elif rows:
         parts.append("the transfers' not recorded in transfer.json (each inherited the base's gate of the day "
                      "it was made; README says which)")
     return ("Silhouette gate (the mask IoU a recording pose aligned to the masks must reach to be kept): "
             + "; ".join(parts) + ".")
+
+
+def pose_tails_line(base: dict, rows: list[dict]) -> str:
+    """The aligned recording poses' translation error (median / p75 / worst over recordings, cm) of the base
+    model and of the Table II transfers (median over seeds, and the worst seed's worst): the tails the medians
+    of Table II do not show (empty where no row has them)."""
+    key, parts = "silhouette_pose_translation_error_cm", []
+    for label, name in (("seen", "held-out"), ("unseen", "unseen camera")):
+        tail = (base.get("held_out") or {}).get(label, {}).get(key)
+        if tail:
+            parts.append(f"the UR base model, {name}: {tail['median']:.2f} / {tail['p75']:.2f} / {tail['max']:.1f}")
+    for label, name in (("seen", "held-out"), ("unseen", "unseen camera")):
+        tails = [r["test"][label][key] for r in rows if key in r.get("test", {}).get(label, {})]
+        if tails:
+            med = {k: float(np.median([t[k] for t in tails])) for k in ("median", "p75", "max")}
+            parts.append(f"the transfers, {name}: {med['median']:.2f} / {med['p75']:.2f} / {med['max']:.1f} "
+                         f"(worst seed's worst {max(t['max'] for t in tails):.1f})")
+    if not parts:
+        return ""
+    return ("Recording pose (`T_camera_base`, one per recording) aligned to the masks, translation error median "
+            "/ p75 / worst over recordings (cm): " + "; ".join(parts) + ".")
 
 
 def reruns_line(sweep: dict) -> str:
@@ -525,6 +546,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     seeds = len({r["seed"] for r in rows})
     stale = stale_base_line(sweep)
     reruns = reruns_line(sweep)
+    tails = pose_tails_line(base, t312)
     lines = ["# The paper's experiment, re-measured with armsight's model", "",
              "Everything here is simulated. Full training: the shipped UR3/UR5/UR10 model "
              f"(`{base.get('command', 'armsight experiment base')}`; its card is beside the weights). Transfer: that "
@@ -539,6 +561,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
              threshold_line(base, t312), "", gate_line(base, t312), "", *([reruns, ""] if reruns else []),
              *([stale, ""] if stale else []),
              f"## Table II (full: the UR base model; transfer: {n312} iiwa samples)", "", *table_ii(base, t312), "",
+             *([tails, ""] if tails else []),
              "## Goals", "", *goals_lines(base, t312), "",
              f"## Fig. 5c: sample-count sweep ({seeds} seeds; the same held-out iiwa recordings for every count)", "",
              "Loss: the multi-objective loss (mask, joints, base, type) on the fixed held-out iiwa set. Cells: "

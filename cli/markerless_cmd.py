@@ -73,7 +73,7 @@ def locate_camera_cmd(
     """Markerless hand-eye calibration: one T_camera_base for all frames of a recording, from the keypoint
     network and the joint readings (no marker)."""
     from armsight.estimator.markerless import locate_camera, write_calibration, write_overlays
-    from armsight.estimator.silhouette_gate import validation_note
+    from armsight.estimator.silhouette_gate import UNKNOWN_NOTE, validation_note
     from armsight.labeler.transforms import rotvec_from_matrix
 
     for path in (out, overlays):
@@ -108,6 +108,6 @@ def locate_camera_cmd(
                   or "none")
     out_console.print(table)
     if pose.silhouette:
-        typer.echo("how far off: " + (validation_note(pose.silhouette.get("validation")) or
-                                      "unknown (the model's gate was not chosen on validation recordings)"))
+        note = validation_note(pose.silhouette.get("validation"))
+        typer.echo(f"how far off: {note}" if note else UNKNOWN_NOTE)
     typer.echo(f"wrote {out}" + (f" and overlays in {overlays}" if overlays else ""))

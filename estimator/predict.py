@@ -178,7 +178,7 @@ def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: d
     per-image rigid fits stay, with a note."""
     from .pipeline import robot_model
     from .recording_pose import FrameKeypoints, camera_base_from_recording, with_silhouette
-    from .silhouette_gate import validation_error_at, validation_note
+    from .silhouette_gate import UNKNOWN_NOTE, validation_error_at, validation_note
 
     used = [r for r in results if r[3] is not None]
     if not used:
@@ -199,7 +199,7 @@ def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: d
         for r in used:
             r[6].append(f"recording pose failed ({pose.reason}): per-image rigid fit kept")
         return
-    trust = validation_note(validation_error_at(gate_record, pose.silhouette["iou_after"])) \
+    trust = (validation_note(validation_error_at(gate_record, pose.silhouette["iou_after"])) or UNKNOWN_NOTE) \
         if pose.silhouette else None
     for r, f in zip(used, frames):
         est = r[5]

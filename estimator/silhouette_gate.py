@@ -211,6 +211,10 @@ def validation_error_at(gate_record: dict | None, iou: float) -> dict | None:
     return out
 
 
+UNKNOWN_NOTE = ("how far off: unknown (the model's gate was not chosen on validation recordings; a transfer has "
+                "none, and its base's do not bound it: benchmarks/results/silhouette_trust/)")
+
+
 def validation_note(v: dict | None) -> str | None:
     """One line for a person from ``validation_error_at``'s answer (None for None)."""
     if v is None:

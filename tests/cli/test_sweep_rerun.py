@@ -90,3 +90,14 @@ def test_cli_partial_rerun_of_a_missing_sweep_is_a_one_line_error(tmp_path):
                                       "--count", "10", "--mode", "transfer"])
     assert result.exit_code != 0
     assert "transfer.json" in result.output and "Traceback" not in result.output
+
+
+def test_the_report_states_the_aligned_poses_tails_over_seeds():
+    tail = lambda m, p, w: {"silhouette_pose_translation_error_cm": {"median": m, "p75": p, "max": w}}  # noqa: E731
+    base = {"held_out": {"seen": tail(0.5, 1.0, 13.6), "unseen": {}}}
+    rows = [{"test": {"seen": tail(m, 3.0, w), "unseen": {}}} for m, w in ((1.0, 60.0), (2.0, 30.0), (3.0, 90.0))]
+    line = experiment.pose_tails_line(base, rows)
+    assert "the UR base model, held-out: 0.50 / 1.00 / 13.6" in line
+    assert "the transfers, held-out: 2.00 / 3.00 / 60.0 (worst seed's worst 90.0)" in line
+    assert "unseen camera" not in line
+    assert experiment.pose_tails_line({}, []) == ""

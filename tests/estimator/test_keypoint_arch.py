@@ -316,8 +316,10 @@ def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_ru
     assert {r["mode"] for r in one} == {"joint readings (recording pose)"}
     T = np.asarray(one[0]["T_camera_base"])
     assert all(np.allclose(r["T_camera_base"], T) for r in one)
-    # this run's gate was not chosen on validation recordings: no claim about how far off it may be
-    assert not any("validation recordings" in n for r in one for n in r["notes"])
+    # this run's gate was not chosen on validation recordings: no bound, and the notes say it is unknown
+    from armsight.estimator.silhouette_gate import UNKNOWN_NOTE
+    assert not any("that overlapped their masks" in n for r in one for n in r["notes"])
+    assert all(UNKNOWN_NOTE in r["notes"] for r in one)
     each = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "each", joints=joints)
     err_one = pose_error(T, truth)[0]
     err_each = np.median([pose_error(np.asarray(r["T_camera_base"]), truth)[0] for r in each])

@@ -557,7 +557,8 @@ def write_report(root: Path, out: Path | None = None) -> Path:
              "recordings (for the transfer, the 20 % of its samples it did not train on, the paper's 80/20 split; "
              "for the full model, frames it trained on, since every frame of a corpus recording is a training "
              "frame). Cells: median [95 % bootstrap interval over recordings] for the full model; for the transfer, "
-             "median over seeds [range over seeds]; the predict-the-training-mean baseline in parentheses.", "",
+             "median over seeds [range over seeds]; the predict-the-training-mean baseline in parentheses (its median "
+             "over recordings; for the robot type, right or wrong on a whole recording, its mean).", "",
              threshold_line(base, t312), "", gate_line(base, t312), "", *([reruns, ""] if reruns else []),
              *([stale, ""] if stale else []),
              f"## Table II (full: the UR base model; transfer: {n312} iiwa samples)", "", *table_ii(base, t312), "",

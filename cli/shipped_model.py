@@ -19,6 +19,8 @@ from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 from armsight.labeler.dataset import atomic_file, recordings_subset
 
 from .stages import file_key, is_current, mark_stage, stage_key, stage_record
@@ -183,9 +185,11 @@ def evaluate_stage(run: Path, run_key: str, dataset: Path, corpus_key: str, repo
     key = stage_key({"stage": "evaluate", "run": run_key, "corpus": corpus_key,
                      "silhouette": STEP if silhouette else None})
     if not is_current(report, key):
+        t = time.perf_counter()
         evaluate_run(EvaluateConfig(str(run), [str(dataset)], str(report), overlays=6, timing_repeats=5,
                                     silhouette=silhouette), overwrite=True)
-        mark_stage(report, key, {"run": str(run), "dataset": str(dataset), "silhouette": silhouette})
+        mark_stage(report, key, {"run": str(run), "dataset": str(dataset), "silhouette": silhouette},
+                   seconds=time.perf_counter() - t)
     return json.loads((report / "metrics.json").read_text())
 
 
@@ -196,14 +200,20 @@ HEADLINE = (("mask_iou", "mask IoU"), ("mask_pixel_accuracy", "mask accuracy"), 
 
 
 def headline(metrics: dict) -> dict:
-    """Median over recordings [95 % interval] and the training-mean baseline's median, per headline figure,
-    plus the whole pipeline's joint median (both stages, with joint readings)."""
+    """Median over recordings [95 % interval] and the training-mean baseline's median (the type's: its mean),
+    per headline figure, plus the whole pipeline's joint median (both stages, with joint readings)."""
     across = metrics.get("across_recordings", {})
     out = {}
     for key, _ in HEADLINE:
         m, b = across.get("model", {}).get(key), across.get("baseline", {}).get(key)
         if m:
             out[key] = {"median": m["median"], "ci95": m["ci95"], "baseline": b["median"] if b else None}
+    # the baseline's type is one class for a whole recording (right or wrong on every frame): the median over
+    # recordings of its 0/1 scores says 0 % or 100 %, so the type's baseline is their mean
+    scores = [r["baseline"]["type_accuracy"] for r in metrics.get("per_recording", [])
+              if (r.get("baseline") or {}).get("type_accuracy") is not None]
+    if "type_accuracy" in out and scores:
+        out["type_accuracy"].update(baseline=float(np.mean(scores)), baseline_statistic="mean over recordings")
     pipeline = {**metrics.get("pipeline", {}), "with_joint_readings": metrics.get("with_joint_readings")}
     for name in ("network", "with_joint_readings", "with_joint_readings_pnp", "with_joint_readings_recording",
                  "with_joint_readings_silhouette", "kinematic_fit"):
@@ -346,11 +356,14 @@ def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], no
     # re-runs them and only an interrupted re-evaluation with the same note reuses what it finished
     measured_key = stage_key({"weights": weights_key, "re-evaluation": note})
     for label, (folder, key) in folders.items():
-        t = time.perf_counter()
-        tests[label] = headline(evaluate_stage(weights, measured_key, folder, key, root / "reports" /
-                                               f"{stem}_shipped_{label}"))
-        seconds[f"re-evaluate {label}"] = time.perf_counter() - t
-        log(f"re-evaluate {label}: {seconds[f're-evaluate {label}']:.0f} s")
+        report, name = root / "reports" / f"{stem}_shipped_{label}", f"re-evaluate {label}"
+        record, t = stage_record(report), time.perf_counter()
+        tests[label] = headline(evaluate_stage(weights, measured_key, folder, key, report))
+        seconds[name] = time.perf_counter() - t
+        if stage_record(report) == record:      # reused: the time is the evaluation's that made it
+            made = (record or {}).get("seconds") or card.get("re_evaluate_seconds", {}).get(name)
+            seconds[name] = made if made is not None else seconds[name]
+        log(f"{name}: {seconds[name]:.0f} s")
     for label, figures in card.get("held_out", {}).items():
         # forward time: the original build's, measured without a job beside it
         if label in tests and figures.get("forward_ms_batch_1") is not None:

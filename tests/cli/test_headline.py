@@ -1,0 +1,27 @@
+"""The card's headline figures: medians over recordings beside the training-mean baseline's, except the
+type's baseline, which is one class for a whole recording (0/1 per recording) and so its mean."""
+
+from armsight.cli.shipped_model import headline
+
+
+def _metrics(model_type: list[float], baseline_type: list[float]) -> dict:
+    return {"across_recordings": {"model": {"type_accuracy": {"median": 0.9, "ci95": [0.8, 1.0]},
+                                            "joint_error_median_cm": {"median": 20.0, "ci95": [15.0, 25.0]}},
+                                  "baseline": {"type_accuracy": {"median": 0.0, "ci95": [0.0, 0.5]},
+                                               "joint_error_median_cm": {"median": 58.0, "ci95": [50.0, 60.0]}}},
+            "per_recording": [{"model": {"type_accuracy": m}, "baseline": {"type_accuracy": b}}
+                              for m, b in zip(model_type, baseline_type)]}
+
+
+def test_the_type_baseline_is_the_mean_over_recordings_not_a_degenerate_median():
+    h = headline(_metrics([0.9, 1.0, 0.8], [0.0, 1.0, 0.0]))
+    assert abs(h["type_accuracy"]["baseline"] - 1 / 3) < 1e-9
+    assert h["type_accuracy"]["baseline_statistic"] == "mean over recordings"
+    assert h["type_accuracy"]["median"] == 0.9
+    assert h["joint_error_median_cm"]["baseline"] == 58.0      # other figures keep the median
+    assert h["recordings"] == 3
+
+
+def test_without_per_recording_baselines_the_median_stays():
+    h = headline({**_metrics([], []), "per_recording": []})
+    assert h["type_accuracy"]["baseline"] == 0.0 and "baseline_statistic" not in h["type_accuracy"]

@@ -38,6 +38,12 @@ class Readings(str, Enum):
     recording = "recording"
 
 
+class TransferLayers(str, Enum):
+    """estimator.transfer.TRANSFER_LAYERS."""
+    last = "last"
+    all = "all"
+
+
 class ValSplit(str, Enum):
     """estimator.data.VAL_SPLITS."""
     recording = "recording"
@@ -128,6 +134,9 @@ def train_cmd(
     loader_workers: int = typer.Option(0, "--loader-workers", help="DataLoader worker processes per training "
                                                                    "process (0: load in the training process)"),
     feature_cache: bool = typer.Option(True, help="transfer: train on cached frozen-layer outputs"),
+    transfer_layers: TransferLayers = typer.Option(TransferLayers.last, help="transfer: last: train only the "
+                                                   "layers --transfer names (the paper's); all: fine-tune the "
+                                                   "whole network (no feature cache)"),
     cache_mb: float = typer.Option(1024.0, help="feature cache memory budget (MB); beyond it, on disk"),
     nproc: int = typer.Option(1, help="data-parallel CPU processes on this machine (gloo); for GPUs or "
                                       "several machines use torchrun (README)"),
@@ -159,7 +168,10 @@ def train_cmd(
                              weights=LossWeights(w_mask, w_joints, w_base, w_type), device=device,
                              workers=loader_workers,
                              base_run=str(base_run) if base_run else None, transfer=transfer,
-                             feature_cache=feature_cache, cache_mb=cache_mb)
+                             feature_cache=feature_cache, cache_mb=cache_mb,
+                             transfer_layers=transfer_layers.value)
+        if transfer_layers is not TransferLayers.last and not transfer:
+            raise InputError("--transfer-layers needs --transfer")
     if nproc < 1:
         raise InputError(f"--nproc must be >= 1, got {nproc}")
     if nproc > 1:

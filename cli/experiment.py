@@ -100,7 +100,7 @@ class SweepConfig:
     test_unseen: CorpusSpec = field(default_factory=lambda: CorpusSpec(10, 12, (UNSEEN_CAMERA,), family="iiwa"))
     counts: tuple[int, ...] = (25, 50, 100, 200, 312, 500, 1000, 1800)
     seeds: tuple[int, ...] = (0, 1, 2)
-    modes: tuple[str, ...] = ("transfer", "scratch")
+    modes: tuple[str, ...] = ("transfer", "fine-tune", "scratch")
     presentations: int = 7200      # training samples shown per run (epochs from it, 8 to 60)
     min_epochs: int = 8
     max_epochs: int = 60
@@ -120,6 +120,11 @@ SWEEP_SCALES = {
                         counts=(10, 20), seeds=(0, 1), presentations=40, min_epochs=1, max_epochs=3),
 }
 PAPER_TRANSFER_SAMPLES = 312   # the paper's transfer set: Table II's transfer column
+# the modes that start from the base model, and the layers each trains (estimator/transfer.py): "transfer" the
+# paper's (the trunk frozen), "fine-tune" every layer
+TRANSFER_MODES = {"transfer": "last", "fine-tune": "all"}
+MODE_NAMES = {"transfer": "transfer (the paper's: trunk frozen)", "fine-tune": "transfer, every layer fine-tuned",
+              "scratch": "scratch"}
 
 
 def table_ii_count(counts) -> int:
@@ -146,11 +151,12 @@ def transfer_run(root: Path, sweep: SweepConfig, base: Path, base_key: str, corp
     config = train_config(ShipConfig(epochs=epochs, seed=seed), subset[0], run)
     config.datasets = [str(d) for d in subset]
     config.val_split = "frame"         # the paper's protocol; the held-out figures come from the fixed test sets
-    if mode == "transfer":
+    if mode in TRANSFER_MODES:
         config.base_run, config.transfer, config.feature_cache = str(base), True, False
+        config.transfer_layers = TRANSFER_MODES[mode]
     cfg = {k: v for k, v in config.to_json().items() if k not in ("out", "datasets", "device", "workers")}
     key = stage_key({"stage": "sweep run", "corpus": corpus_key, "count": count, "base": base_key
-                     if mode == "transfer" else None, **cfg})
+                     if mode in TRANSFER_MODES else None, **cfg})
     if not is_current(run, key):
         t = time.perf_counter()
         result = train(config, overwrite=True, progress=progress)
@@ -167,7 +173,8 @@ def sweep_cell(row: dict) -> tuple[str, int, int]:
 
 def previous_sweep(path: Path, sweep: SweepConfig, base_key: str) -> dict:
     """An earlier ``transfer.json`` whose rows a partial re-run keeps. It must be the same sweep (config) from
-    the same base weights, else mixing its rows with new ones would compare unlike runs."""
+    the same base weights, else mixing its rows with new ones would compare unlike runs; its modes may be
+    fewer than this sweep's (the re-run then has to run the new ones)."""
     if not path.is_file():
         raise InputError("missing: a partial re-run (--count/--mode) merges into a whole sweep's transfer.json; "
                          "run the whole sweep first", path=path)
@@ -176,7 +183,10 @@ def previous_sweep(path: Path, sweep: SweepConfig, base_key: str) -> dict:
         [sweep_cell(r) for r in previous["runs"]]
     except (ValueError, KeyError, TypeError) as e:
         raise InputError(f"not a sweep's transfer.json ({e})", path=path) from None
-    if previous.get("sweep") != json.loads(json.dumps(asdict(sweep))):
+    now, then = json.loads(json.dumps(asdict(sweep))), previous.get("sweep") or {}
+    # a sweep that adds a mode (as "fine-tune" was added) keeps the rows of the modes it had
+    if ({k: v for k, v in then.items() if k != "modes"} != {k: v for k, v in now.items() if k != "modes"}
+            or not set(then.get("modes", ())) <= set(now["modes"])):
         raise InputError("its sweep config differs from this one (another --scale?): re-run the whole sweep",
                          path=path)
     if previous.get("base_key") != base_key:
@@ -234,7 +244,7 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
         eval_key, threshold = threshold_stage(Path(row["run"]), row["key"], Path(row["subset"]))
         # the masks' alignment (20-30 s a recording) only where Table II reads it: the transfer at
         # the paper's count; every run gets the per-image and one-pose-per-recording fits
-        silhouette = mode == "transfer" and n == table_count
+        silhouette = mode in TRANSFER_MODES and n == table_count
         tests = {}
         for label, name in (("seen", "iiwa_test"), ("unseen", "iiwa_test_d455")):
             m = evaluate_stage(Path(row["run"]), eval_key, root / "corpus" / name, keys[name],
@@ -375,7 +385,7 @@ def sweep_table(rows: list[dict]) -> list[str]:
              "pose per recording (cm) | held-out base median (cm) | val joint median, paper's protocol (cm) | "
              "time (min) |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n in sorted({r["samples"] for r in rows}):
-        for mode in ("transfer", "scratch"):
+        for mode in MODE_NAMES:
             rs = [r for r in rows if r["samples"] == n and r["mode"] == mode]
             if not rs:
                 continue
@@ -429,7 +439,7 @@ def plot_fig5c(rows: list[dict], path: Path) -> None:
              ("held-out joint median (cm)", lambda r: held(r["test"].get("seen"), "joint_error_median_cm")),
              ("training time (min)", lambda r: r["train"]["wall_s"] / 60))
     for ax, (title, pick) in zip(axes, picks):
-        for mode, style in (("transfer", "o-"), ("scratch", "s--")):
+        for mode, style in (("transfer", "o-"), ("fine-tune", "^-"), ("scratch", "s--")):
             ns = sorted({r["samples"] for r in rows if r["mode"] == mode})
             stats = [over_seeds([r for r in rows if r["mode"] == mode and r["samples"] == n], pick) for n in ns]
             keep = [(n, s) for n, s in zip(ns, stats) if s]

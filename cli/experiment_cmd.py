@@ -22,6 +22,7 @@ class Scale(str, Enum):
 
 class SweepMode(str, Enum):
     transfer = "transfer"
+    fine_tune = "fine-tune"
     scratch = "scratch"
 
 

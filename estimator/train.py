@@ -94,11 +94,16 @@ class TrainConfig:
     base_run: str | None = None       # --from: start from this run's weights
     transfer: bool = False            # freeze, resize heads, train the transfer layers only
     feature_cache: bool = True        # transfer: train on cached frozen features
+    transfer_layers: str = "last"     # transfer: "last" (the paper's: the rest frozen) or "all" (fine-tune all)
     cache_mb: float = 1024.0          # feature cache memory budget; beyond it the cache goes to disk
     image_cache_mb: float = 512.0     # decoded, resized images kept in memory
 
     def to_json(self) -> dict:
-        return asdict(self)
+        data = asdict(self)
+        if data["transfer_layers"] == "last":
+            # the default is left out, so configs and stage keys from before the option stay as they were
+            del data["transfer_layers"]
+        return data
 
     @classmethod
     def from_json(cls, data: dict) -> "TrainConfig":
@@ -426,11 +431,11 @@ def build_model(config: TrainConfig, data: LoadedData, state: dict | None, run: 
         model = model_from_checkpoint(state, run / CHECKPOINT)
         _check_against_base(model.config, data, str(run))
         if config.transfer:
-            freeze_for_transfer(model)
+            freeze_for_transfer(model, config.transfer_layers)
         config.arch = model.arch
     elif base_model is not None and config.transfer:
         model = transfer_model(base_model, dict(data.robots), seed=config.seed, reach_m=robot_sizes_m(data))
-        freeze_for_transfer(model)
+        freeze_for_transfer(model, config.transfer_layers)
     elif base_model is not None:
         model = base_model
     else:
@@ -464,7 +469,7 @@ def build_data(config: TrainConfig, data: LoadedData, mcfg: ModelConfig, state: 
         warn_once("split", split.warning)
     keypoint = config.arch == "keypoint"
     augment = (keypoint_augment(config.crop_probability) if keypoint else Augment()) if config.augment else None
-    use_cache, notes = config.transfer and config.feature_cache, []
+    use_cache, notes = config.transfer and config.feature_cache and config.transfer_layers == "last", []
     if use_cache and augment is not None:
         notes.append("augmentation is off with the feature cache (frozen features are computed once)")
         augment = None

@@ -36,12 +36,18 @@ def trainable_prefixes(model: nn.Module) -> tuple[str, ...]:
     return TRAINABLE_IN_TRANSFER
 
 
-def freeze_for_transfer(model: nn.Module) -> list[str]:
-    """Freeze every parameter but the transfer-trained layers'; returns the trainable parameter names."""
+TRANSFER_LAYERS = ("last", "all")   # the paper's frozen trunk; every layer fine-tuned
+
+
+def freeze_for_transfer(model: nn.Module, layers: str = "last") -> list[str]:
+    """Freeze every parameter but the transfer-trained layers' (``layers="last"``, the paper's; ``"all"``:
+    none frozen, the whole network fine-tuned); returns the trainable parameter names."""
+    if layers not in TRANSFER_LAYERS:
+        raise ValueError(f"transfer layers must be one of {TRANSFER_LAYERS}, got {layers!r}")
     trainable = []
     prefixes = trainable_prefixes(model)
     for name, p in model.named_parameters():
-        p.requires_grad_(is_trainable_in_transfer(name, prefixes))
+        p.requires_grad_(layers == "all" or is_trainable_in_transfer(name, prefixes))
         if p.requires_grad:
             trainable.append(name)
     return trainable

@@ -347,8 +347,30 @@ def table_ii(base: dict, transfer_rows: list[dict]) -> list[str]:
     return lines
 
 
-def goals_lines(base: dict, transfer_rows: list[dict]) -> list[str]:
-    """The issue's goals on the held-out protocol: target, ours, met or by how much it is missed."""
+def recipes_table(rows: list[dict], n: int) -> list[str]:
+    """The sweep's modes at ``n`` samples side by side (the paper's transfer, every layer fine-tuned, scratch)
+    on both held-out sets: median over seeds [range], the training-mean baseline in parentheses."""
+    modes = [m for m in MODE_NAMES if any(r["mode"] == m and r["samples"] == n for r in rows)]
+    if len(modes) < 2:
+        return []
+    by_mode = {m: [r for r in rows if r["mode"] == m and r["samples"] == n] for m in modes}
+    parts = (("seen", "held-out"), ("unseen", "held-out, unseen camera"))
+    lines = ["| figure | " + " | ".join(f"{MODE_NAMES[m]}, {name}" for _, name in parts for m in modes) + " |",
+             "|---|" + "---|" * (len(modes) * len(parts))]
+    for key, name, pct in ROWS:
+        cells = [_cell(over_seeds(by_mode[m], lambda r: held(r["test"].get(part), key)), pct,
+                       _median(held(r["test"].get(part), key, "baseline") for r in by_mode[m]))
+                 for part, _ in parts for m in modes]
+        if any(c != "-" for c in cells):
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    times = [_cell(over_seeds(by_mode[m], lambda r: r["train"]["wall_s"] / 60)) + " min" for m in modes]
+    lines.append("| training time | " + " | ".join(times) + " |" + " |" * len(modes))
+    return lines
+
+
+def goals_lines(base: dict, transfer_rows: list[dict], fine_rows: list[dict] = ()) -> list[str]:
+    """The issue's goals on the held-out protocol: target, ours, met or by how much it is missed; the iiwa's
+    goals again for the transfer with every layer fine-tuned where the sweep has it (``fine_rows``)."""
     seen = base["held_out"].get("seen", {})
     tr = over_seeds(transfer_rows, lambda r: held(r["test"].get("seen"), "joint_error_median_cm"))
     ours = {GOALS[0][0]: held(seen, "joint_error_median_cm"), GOALS[1][0]: tr and tr["median"],
@@ -366,6 +388,14 @@ def goals_lines(base: dict, transfer_rows: list[dict]) -> list[str]:
                  held(seen, "silhouette_pose_translation_error_cm")),
                 ("iiwa transfer joint median with joint readings, held-out (cm)", GOALS[5][1],
                  tr_readings and tr_readings["median"]))
+    if fine_rows:
+        ft = over_seeds(fine_rows, lambda r: held(r["test"].get("seen"), "joint_error_median_cm"))
+        ft_readings = over_seeds(fine_rows, lambda r: held(r["test"].get("seen"),
+                                                           "joint_error_median_cm_with_joint_readings_silhouette"))
+        readings += (("iiwa transfer, every layer fine-tuned, joint median, held-out (cm)", GOALS[1][1],
+                      ft and ft["median"]),
+                     ("iiwa transfer, every layer fine-tuned, joint median with joint readings, held-out (cm)",
+                      GOALS[5][1], ft_readings and ft_readings["median"]))
     lines = ["| goal (held-out protocol) | target | ours | verdict |", "|---|---|---|---|"]
     for name, target, v in [(name, target, ours[name]) for name, target in GOALS] + list(readings):
         share = target < 1.5 and "cm" not in name
@@ -498,7 +528,7 @@ def gate_line(base: dict, rows: list[dict]) -> str:
             + "; ".join(parts) + ".")
 
 
-def pose_tails_line(base: dict, rows: list[dict]) -> str:
+def pose_tails_line(base: dict, rows: list[dict], fine_rows: list[dict] = ()) -> str:
     """The aligned recording poses' translation error (median / p75 / worst over recordings, cm) of the base
     model and of the Table II transfers (median over seeds, and the worst seed's worst): the tails the medians
     of Table II do not show (empty where no row has them)."""
@@ -507,12 +537,13 @@ def pose_tails_line(base: dict, rows: list[dict]) -> str:
         tail = (base.get("held_out") or {}).get(label, {}).get(key)
         if tail:
             parts.append(f"the UR base model, {name}: {tail['median']:.2f} / {tail['p75']:.2f} / {tail['max']:.1f}")
-    for label, name in (("seen", "held-out"), ("unseen", "unseen camera")):
-        tails = [r["test"][label][key] for r in rows if key in r.get("test", {}).get(label, {})]
-        if tails:
-            med = {k: float(np.median([t[k] for t in tails])) for k in ("median", "p75", "max")}
-            parts.append(f"the transfers, {name}: {med['median']:.2f} / {med['p75']:.2f} / {med['max']:.1f} "
-                         f"(worst seed's worst {max(t['max'] for t in tails):.1f})")
+    for who, runs in (("the transfers", rows), ("the fine-tuned transfers", fine_rows)):
+        for label, name in (("seen", "held-out"), ("unseen", "unseen camera")):
+            tails = [r["test"][label][key] for r in runs if key in r.get("test", {}).get(label, {})]
+            if tails:
+                med = {k: float(np.median([t[k] for t in tails])) for k in ("median", "p75", "max")}
+                parts.append(f"{who}, {name}: {med['median']:.2f} / {med['p75']:.2f} / {med['max']:.1f} "
+                             f"(worst seed's worst {max(t['max'] for t in tails):.1f})")
     if not parts:
         return ""
     return ("Recording pose (`T_camera_base`, one per recording) aligned to the masks, translation error median "
@@ -553,15 +584,18 @@ def write_report(root: Path, out: Path | None = None) -> Path:
     counts = sorted({r["samples"] for r in rows})
     n312 = table_ii_count(counts)
     t312 = [r for r in rows if r["mode"] == "transfer" and r["samples"] == n312]
+    f312 = [r for r in rows if r["mode"] == "fine-tune" and r["samples"] == n312]
+    recipes = recipes_table(rows, n312)
     seeds = len({r["seed"] for r in rows})
     stale = stale_base_line(sweep)
     reruns = reruns_line(sweep)
-    tails = pose_tails_line(base, t312)
+    tails = pose_tails_line(base, t312, f312)
     lines = ["# The paper's experiment, re-measured with armsight's model", "",
              "Everything here is simulated. Full training: the shipped UR3/UR5/UR10 model "
              f"(`{base.get('command', 'armsight experiment base')}`; its card is beside the weights). Transfer: that "
              f"model transferred to the KUKA LBR iiwa (7 joints) from {n312} samples of a simulated iiwa corpus, "
-             f"{len(t312)} seed(s). Protocols, side by side: **held-out** (the headline): recordings whose camera "
+             f"{len(t312)} seed(s), the paper's way (its trunk frozen, the last layers trained)"
+             + (", and again with every layer fine-tuned (its own table below)" if f312 else "") + ". Protocols, side by side: **held-out** (the headline): recordings whose camera "
              "placement and room no training recording has, and a second set whose camera model "
              f"({UNSEEN_CAMERA}) is in no training recording; **paper's protocol**: frames of the training "
              "recordings (for the transfer, the 20 % of its samples it did not train on, the paper's 80/20 split; "
@@ -569,11 +603,15 @@ def write_report(root: Path, out: Path | None = None) -> Path:
              "frame). Cells: median [95 % bootstrap interval over recordings] for the full model; for the transfer, "
              "median over seeds [range over seeds]; the predict-the-training-mean baseline in parentheses (its median "
              "over recordings; for the robot type, right or wrong on a whole recording, its mean).", "",
-             threshold_line(base, t312), "", gate_line(base, t312), "", *([reruns, ""] if reruns else []),
+             threshold_line(base, t312 + f312), "", gate_line(base, t312 + f312), "", *([reruns, ""] if reruns else []),
              *([stale, ""] if stale else []),
              f"## Table II (full: the UR base model; transfer: {n312} iiwa samples)", "", *table_ii(base, t312), "",
              *([tails, ""] if tails else []),
-             "## Goals", "", *goals_lines(base, t312), "",
+             *([f"## Transfer recipes at {n312} iiwa samples (held-out protocol; median over seeds [range], "
+                "training-mean baseline in parentheses)", "", "Each recipe is trained with the same samples "
+                "shown (the sweep's compute per run), from the same subsets and seeds.", "", *recipes, ""]
+               if recipes else []),
+             "## Goals", "", *goals_lines(base, t312, f312), "",
              f"## Fig. 5c: sample-count sweep ({seeds} seeds; the same held-out iiwa recordings for every count)", "",
              "Loss: the multi-objective loss (mask, joints, base, type) on the fixed held-out iiwa set. Cells: "
              "median over seeds [range].", "", sweep_line(sweep.get("sweep") or {}) + silhouette_line(rows), "",

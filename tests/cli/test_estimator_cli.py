@@ -172,6 +172,34 @@ def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
     assert "Silhouette gate" in text and "the transfers' not recorded in transfer.json" in text
 
 
+def test_experiment_report_puts_the_fine_tuned_transfer_beside_the_papers(tmp_path):
+    from armsight.cli.experiment import write_report
+
+    base = {"held_out": {"seen": _figures(20.0, 31.0), "unseen": _figures(25.0, 33.0)}}
+    (tmp_path / "base_ur.json").write_text(json.dumps(base))
+    joint = {"transfer": 12.0, "fine-tune": 8.0, "scratch": 30.0}
+    runs = [{"mode": mode, "samples": 300, "seed": seed, "silhouette": mode != "scratch",
+             "train": {"wall_s": 60.0 * (1 + seed), "epochs": 10},
+             "test": {"seen": _figures(joint[mode] + seed, 50.0, **(
+                 {"joint_error_median_cm_with_joint_readings_silhouette": {"median": joint[mode] / 10 + seed}}
+                 if mode != "scratch" else {})), "unseen": _figures(joint[mode] + 5, 50.0)}}
+            for seed in (0, 1, 2) for mode in ("transfer", "fine-tune", "scratch")]
+    (tmp_path / "transfer.json").write_text(json.dumps({"runs": runs, "sweep": {}}))
+    text = write_report(tmp_path).read_text()
+    recipes = text.split("## Transfer recipes at 300 iiwa samples")[1].split("## Goals")[0]
+    header = recipes.split("\n\n")[2].splitlines()[0]
+    assert header.count("held-out, unseen camera") == 3 and "transfer, every layer fine-tuned, held-out |" in header
+    # per recipe: seen then unseen, medians over the 3 seeds [range] (baseline)
+    assert ("| joint median (cm) | 13.00 [12.00, 14.00] (mean 50.00) | 9.00 [8.00, 10.00] (mean 50.00) | "
+            "31.00 [30.00, 32.00] (mean 50.00) | 17.00 [17.00, 17.00] (mean 50.00) |") in recipes
+    assert "| training time | 2.00 [1.00, 3.00] min | 2.00 [1.00, 3.00] min | 2.00 [1.00, 3.00] min |" in recipes
+    assert "| iiwa transfer joint median, held-out (cm) | 2.87 | 13.00 | **missed**: 4.5x" in text
+    assert "| iiwa transfer, every layer fine-tuned, joint median, held-out (cm) | 2.87 | 9.00 | **missed**: 3.1x" in text
+    assert "every layer fine-tuned, joint median with joint readings, held-out (cm) | 1.00 | 1.80 |" in text
+    assert "and again with every layer fine-tuned" in text
+    assert "| 300 | fine-tune | 3 | 10 |" in text.split("## Fig. 5c")[1]
+
+
 def test_experiment_report_names_the_gates_the_aligned_rows_ran_with():
     from armsight.cli.experiment import gate_line, run_gate
     from armsight.cli.shipped_model import BASE_MODEL
@@ -291,6 +319,8 @@ def test_other_bad_options(run, data, tmp_path):
     assert_clean_failure(runner.invoke(app, ["train", "--out", str(tmp_path / "none"), "--resume"]), "checkpoint")
     assert_clean_failure(runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "r"),
                                              "--input-size", "64by53"]), "WIDTHxHEIGHT")
+    assert_clean_failure(runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "r"), "--from",
+                                             str(run), "--transfer-layers", "all"]), "--transfer-layers needs")
     (tmp_path / "junk.png").write_bytes(b"no image")
     assert_clean_failure(runner.invoke(app, ["predict", str(run), str(tmp_path / "junk.png"), "--out",
                                              str(tmp_path / "p")]), "cannot read image")

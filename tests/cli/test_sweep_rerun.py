@@ -101,3 +101,38 @@ def test_the_report_states_the_aligned_poses_tails_over_seeds():
     assert "the transfers, held-out: 2.00 / 3.00 / 60.0 (worst seed's worst 90.0)" in line
     assert "unseen camera" not in line
     assert experiment.pose_tails_line({}, []) == ""
+
+
+def test_a_rerun_may_add_a_mode_to_a_sweep_that_lacked_it(stubbed):
+    root, base, calls = stubbed
+    older = replace(SWEEP, modes=("transfer", "scratch"))
+    whole = transfer_sweep(root, base, older, log=lambda m: None)
+    calls["runs"].clear()
+    with pytest.raises(InputError, match="has no row for fine-tune"):
+        transfer_sweep(root, base, SWEEP, counts=(20,))        # the new mode's other counts would be missing
+    rows = transfer_sweep(root, base, SWEEP, log=lambda m: None, modes=("fine-tune",))
+    assert calls["runs"] == [("fine-tune", n, s) for n in SWEEP.counts for s in SWEEP.seeds]
+    assert [r for r in rows if r["mode"] != "fine-tune"] == whole      # the older rows kept, in sweep order
+    saved = json.loads((root / "transfer.json").read_text())
+    assert saved["sweep"]["modes"] == list(SWEEP.modes)
+    with pytest.raises(InputError, match="sweep config differs"):   # a sweep may not drop a mode it had
+        transfer_sweep(root, base, older, modes=("transfer",))
+
+
+def test_the_sweep_trains_each_mode_from_the_right_start(tmp_path, monkeypatch):
+    from armsight.estimator import train as train_module
+
+    seen = []
+
+    class Result:
+        log = [{"loss": 1.0}]
+        meta = {}
+
+    monkeypatch.setattr(experiment, "subset_datasets", lambda sources, count, out, seed: [out / "d"])
+    monkeypatch.setattr(train_module, "train", lambda config, overwrite, progress: seen.append(config) or Result())
+    for mode in SWEEP.modes:
+        experiment.transfer_run(tmp_path, SWEEP, tmp_path / "base.pt", "bk", "ck", 10, 0, mode)
+    by_mode = {c.out.split("/")[-1].split("_")[1]: c for c in seen}
+    assert by_mode["transfer"].transfer and by_mode["transfer"].transfer_layers == "last"
+    assert by_mode["fine-tune"].transfer and by_mode["fine-tune"].transfer_layers == "all"
+    assert not by_mode["scratch"].transfer and by_mode["scratch"].base_run is None

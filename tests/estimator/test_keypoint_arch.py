@@ -110,6 +110,25 @@ def test_transfer_of_the_keypoint_arch_adds_keypoints_and_trains_only_the_heads(
     assert result.meta["arch"] == "keypoint" and "feature cache" in " ".join(result.notes)
 
 
+def test_a_transfer_with_every_layer_fine_tuned_trains_the_trunk_too(ur5_keypoint_run, synthetic_iiwa, tmp_path):
+    from armsight.estimator.train import TrainConfig
+
+    base, _ = load_run(ur5_keypoint_run.run_dir)
+    model = transfer_model(base, {"iiwa": [f"j{i}" for i in range(7)]}, reach_m={"iiwa": 1.2})
+    assert len(freeze_for_transfer(model, "all")) == len(list(model.parameters()))
+    with pytest.raises(ValueError, match="transfer layers"):
+        freeze_for_transfer(model, "trunk")
+    config = small_config(synthetic_iiwa, tmp_path / "t", epochs=1, base_run=str(ur5_keypoint_run.run_dir),
+                          transfer=True, transfer_layers="all")
+    assert config.to_json()["transfer_layers"] == "all"
+    assert "transfer_layers" not in TrainConfig(["d"], "o").to_json()     # the default: keys as before it
+    assert TrainConfig.from_json(config.to_json()).transfer_layers == "all"
+    result = train(config)
+    new, _ = load_run(result.run_dir)
+    assert not torch.equal(new.net.stem[0].weight, base.net.stem[0].weight)    # the trunk moved
+    assert "feature cache" not in " ".join(result.notes)                     # augmented images, no cache
+
+
 def test_a_transferred_robot_starts_as_the_likeliest_type_on_its_images(ur5_keypoint_run, synthetic_iiwa):
     from armsight.estimator.train import NEW_TYPE_MARGIN, init_new_types
 

@@ -22,6 +22,12 @@ out_console = Console()
 DEBUG_ENV = "ARMSIGHT_DEBUG"
 
 
+class TransferLayers(str, Enum):
+    """estimator.transfer.TRANSFER_LAYERS: the layers a transfer trains."""
+    last = "last"
+    all = "all"
+
+
 class Backend(str, Enum):
     """OpenGL platform of the renderer (labeler.render.BACKENDS)."""
     egl = "egl"

@@ -61,6 +61,12 @@ def base_arch(base_model: Path) -> str:
     return (state.get("config") or {}).get("arch", "m18")
 
 
+# estimator/transfer.py: "last" the paper's (trunk frozen), "all" every layer fine-tuned. The demo's held-out
+# joint median 24.7 -> 14.0 cm and, aligned with readings, 2.30 -> 1.19 cm with "all" (README, 2026-12-21)
+DEMO_TRANSFER_LAYERS = "all"
+LAYER_WORDS = {"last": "the paper's recipe: the trunk frozen, the last layers trained", "all": "every layer fine-tuned"}
+
+
 def demo_transfer_epochs(n_train: int, arch: str) -> int:
     """Transfer epochs for ``n_train`` samples: about 7200 presentations for the keypoint arch (8 to 60
     epochs), about 6000 for m18."""
@@ -83,7 +89,8 @@ def demo_recordings(robot: str, frames: int, test_frames: int, test_recordings: 
 
 def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int = 60, test_recordings: int = 3,
              seed: int = 0, base_model: Path | None = None, epochs: int | None = None,
-             capture_frames: int | None = None, workers: int = 2, progress_bar=None, overwrite: bool = False) -> dict:
+             capture_frames: int | None = None, workers: int = 2, progress_bar=None, overwrite: bool = False,
+             transfer_layers: str = DEMO_TRANSFER_LAYERS) -> dict:
     """Run every stage into ``out`` (replacing an earlier demo there, refusing a folder that holds anything
     else unless ``overwrite``); returns the report dict."""
     from armsight.labeler.export import export_dataset
@@ -134,7 +141,7 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
     run = out / "runs" / "transfer"
     row = train_run([train_set], run, ep, base=base_model, transfer=True, val_split="frame", progress=on_progress,
                     arch=arch, input_size=None if arch == "keypoint" else (128, 106),
-                    feature_cache=arch != "keypoint")
+                    feature_cache=arch != "keypoint", transfer_layers=transfer_layers)
     stages["transfer"] = time.perf_counter() - t
     threshold = None
     if arch == "keypoint":
@@ -157,6 +164,7 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
     shipped = shipped_card(base_model)
     report = {"robot": robot, "frames": frames, "test_frames": test_frames, "test_recordings": test_recordings,
               "epochs": ep, "arch": arch, "base_model": str(base_model), "metrics": metrics, "train": row,
+              "transfer_layers": transfer_layers,
               "calibration": calib, "shipped_model": shipped, "stage_seconds": stages, "mask_threshold": threshold,
               "report_path": str(out / "report.md")}
     with_atomic_text(out / "report.md", "\n".join(report_lines(report)) + "\n")
@@ -237,7 +245,8 @@ def report_lines(report: dict) -> list[str]:
     ep, frames = report["epochs"], report["frames"]
     lines = [f"# armsight demo: transfer to the {robot}", "",
              f"The shipped UR3/UR5/UR10 model ({report['arch']} arch) transferred to the {robot} from {frames} "
-             f"labelled frames of one setup ({TRAIN_CAMERA}; {ep} epochs, {row['wall_s'] / 60:.1f} min on this "
+             f"labelled frames of one setup ({TRAIN_CAMERA}; {ep} epochs, "
+             f"{LAYER_WORDS.get(report.get('transfer_layers', 'last'))}, {row['wall_s'] / 60:.1f} min on this "
              f"machine), evaluated on {report['test_recordings']} held-out recordings of other setups (other camera "
              f"placements and rooms; `{robot}_test_{UNSEEN_CAMERA}` with a camera model the transfer data does not "
              "have). Labels come from calibrations estimated from each recording's simulated capture. Everything "

@@ -12,7 +12,7 @@ from rich.table import Table
 
 from armsight.labeler.errors import InputError
 
-from .app import _fail, _progress, app, console, handles_input_errors, out_console
+from .app import TransferLayers, _fail, _progress, app, console, handles_input_errors, out_console
 
 
 def _warn(message: str) -> None:
@@ -36,12 +36,6 @@ class Readings(str, Enum):
     rigid = "rigid"
     pnp = "pnp"
     recording = "recording"
-
-
-class TransferLayers(str, Enum):
-    """estimator.transfer.TRANSFER_LAYERS."""
-    last = "last"
-    all = "all"
 
 
 class ValSplit(str, Enum):

@@ -20,6 +20,7 @@ from armsight.labeler.errors import InputError
 
 from .app import (  # noqa: F401
     Backend,
+    TransferLayers,
     _fail,
     _progress,
     app,
@@ -29,6 +30,7 @@ from .app import (  # noqa: F401
     handles_input_errors,
     out_console,
 )
+from .demo import DEMO_TRANSFER_LAYERS
 
 
 class MeshSet(str, Enum):
@@ -200,6 +202,8 @@ def demo(
     epochs: Optional[int] = typer.Option(None, help="transfer epochs (default: from the sample count)"),
     capture_frames: Optional[int] = typer.Option(None, help="calibration capture poses (default: 15-40)"),
     base_model: Optional[Path] = typer.Option(None, help="base run/checkpoint (default: the shipped UR model)"),
+    transfer_layers: TransferLayers = typer.Option(TransferLayers(DEMO_TRANSFER_LAYERS), help="last: train the layers `train "
+                                                   "--transfer` names (the paper's); all: fine-tune every layer"),
     overwrite: bool = typer.Option(False, "--overwrite", help="write into an --out folder that holds other files "
                                                               "(the demo's subfolders there are replaced)"),
 ) -> None:
@@ -214,7 +218,7 @@ def demo(
     with _progress() as bar:
         report = run_demo(out, robot=robot, frames=frames, test_frames=test_frames, test_recordings=test_recordings,
                           seed=seed, epochs=epochs, capture_frames=capture_frames, base_model=base_model,
-                          progress_bar=bar, overwrite=overwrite)
+                          progress_bar=bar, overwrite=overwrite, transfer_layers=transfer_layers.value)
     out_console.print(demo_table(report))
     for stage, seconds in report["stage_seconds"].items():
         out_console.print(f"  {stage}: {seconds:.1f} s")

@@ -118,7 +118,7 @@ def subset_datasets(sources: list[Path], count: int | None, out: Path, seed: int
 def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = None, transfer: bool = False,
               feature_cache: bool = True, input_size: tuple[int, int] | None = (128, 106), seed: int = 0,
               val_split: str = "recording",
-              progress=None, arch: str = "m18") -> dict:
+              progress=None, arch: str = "m18", transfer_layers: str = "last") -> dict:
     """One training run (the paper's network unless ``arch`` says otherwise: this is its reproduction);
     returns its final log row plus wall time, the split and its protocol. ``input_size`` None: the arch's."""
     from armsight.estimator.train import TrainConfig, train
@@ -126,7 +126,8 @@ def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = 
     w, h = input_size or (None, None)
     config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), epochs=epochs, arch=arch,
                          input_width=w, input_height=h, seed=seed, val_split=val_split,
-                         base_run=str(base) if base else None, transfer=transfer, feature_cache=feature_cache)
+                         base_run=str(base) if base else None, transfer=transfer, feature_cache=feature_cache,
+                         transfer_layers=transfer_layers)
     t = time.perf_counter()
     result = train(config, overwrite=True, progress=progress)
     return {**result.log[-1], "wall_s": time.perf_counter() - t, "epochs": epochs,

@@ -54,6 +54,8 @@ def test_reduced_demo_end_to_end(tmp_path):
     assert report["arch"] == "keypoint" and math.isfinite(m["with_joint_readings"]["joint_error_median_cm"])
     run_config = json.loads((out / "runs/transfer/config.json").read_text())
     assert run_config["train"]["transfer"] and run_config["train"]["base_run"] == str(BASE_MODEL)
+    assert run_config["train"]["transfer_layers"] == report["transfer_layers"] == "all"   # every layer fine-tuned
+    assert "every layer fine-tuned" in (out / "report.md").read_text()
     for rec in report["calibration"].values():  # labels came through a calibration, close to the truth
         assert rec["error_mm"] < 10 and rec["labels_vs_truth"]["mask_iou_mean"] > 0.97
 

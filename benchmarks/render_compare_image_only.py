@@ -89,38 +89,35 @@ def measure(checkpoint: Path, dataset: Path, recordings: int, per_recording: int
     torch.set_num_threads(1)        # the renderer shares the cores
     model, data, contexts, groups = held_out_recordings(checkpoint, dataset, recordings)
     threshold = model_mask_threshold(model)
-    renderers, rows = {}, []
-    try:
-        for name, items in groups.items():
-            for i in items[:per_recording]:
-                t = time.perf_counter()
-                s, camera = data.items[i].sample, contexts[i].camera
-                net = network_keypoints(model, data.items[i].dataset.load_rgb(s), camera)
-                est = lift(net, camera)
-                row = {"recording": name, "robot": s.robot, "predicted": est.robot, "mode": est.mode}
-                row["network_joint_cm"], row["network_base_cm"] = errors_cm(est.joints_camera_m, est.base_camera_m, s)
-                if est.q is None or est.robot != s.robot:
-                    rows.append(row)
-                    continue
-                mask = (data.items[i].dataset.load_mask(s) > 0) if masks == "labels" else robot_mask(net.mask_prob,
-                                                                                                   threshold)
-                kin = robot_model(est.robot)
-                small, (target,) = _targets(camera, [mask], 0.5)
-                key = (est.robot, small.width, small.height, small.fx, small.fy, small.cx, small.cy)
-                if key not in renderers:
-                    renderers[key] = RobotRenderer(kin, small, mesh_set="collision")
-                found = align(kin, renderers[key], target, np.asarray(est.q, float), np.asarray(est.T_camera_base))
-                for label in ("pose", "pose+q"):
-                    pts = found.pop(label)
-                    row[f"{label}_joint_cm"], row[f"{label}_base_cm"] = errors_cm(pts[1:], pts[0], s)
-                row |= found | {"seconds": time.perf_counter() - t}
+    rows = []
+    for name, items in groups.items():
+        for i in items[:per_recording]:
+            t = time.perf_counter()
+            s, camera = data.items[i].sample, contexts[i].camera
+            net = network_keypoints(model, data.items[i].dataset.load_rgb(s), camera)
+            est = lift(net, camera)
+            row = {"recording": name, "robot": s.robot, "predicted": est.robot, "mode": est.mode}
+            row["network_joint_cm"], row["network_base_cm"] = errors_cm(est.joints_camera_m, est.base_camera_m, s)
+            if est.q is None or est.robot != s.robot:
                 rows.append(row)
-                log(f"{name} {s.robot}: fit {row['network_joint_cm']:.1f} -> pose {row['pose_joint_cm']:.1f} -> "
-                    f"pose+q {row['pose+q_joint_cm']:.1f} cm (IoU {row['iou_fit']:.2f} -> {row['iou_pose']:.2f} -> "
-                    f"{row['iou_pose+q']:.2f}; {row['seconds']:.1f} s)")
-    finally:
-        for r in renderers.values():
-            r.close()
+                continue
+            mask = (data.items[i].dataset.load_mask(s) > 0) if masks == "labels" else robot_mask(net.mask_prob,
+                                                                                               threshold)
+            kin = robot_model(est.robot)
+            small, (target,) = _targets(camera, [mask], 0.5)
+            renderer = RobotRenderer(kin, small, mesh_set="collision")     # one at a time, as silhouette.py
+            try:
+                found = align(kin, renderer, target, np.asarray(est.q, float), np.asarray(est.T_camera_base))
+            finally:
+                renderer.close()
+            for label in ("pose", "pose+q"):
+                pts = found.pop(label)
+                row[f"{label}_joint_cm"], row[f"{label}_base_cm"] = errors_cm(pts[1:], pts[0], s)
+            row |= found | {"seconds": time.perf_counter() - t}
+            rows.append(row)
+            log(f"{name} {s.robot}: fit {row['network_joint_cm']:.1f} -> pose {row['pose_joint_cm']:.1f} -> "
+                f"pose+q {row['pose+q_joint_cm']:.1f} cm (IoU {row['iou_fit']:.2f} -> {row['iou_pose']:.2f} -> "
+                f"{row['iou_pose+q']:.2f}; {row['seconds']:.1f} s)")
     aligned = [r for r in rows if "pose_joint_cm" in r]
     summary = {"images": len(rows), "aligned": len(aligned)}
     for k in ("network_joint_cm", "pose_joint_cm", "pose+q_joint_cm", "network_base_cm", "pose_base_cm",

@@ -556,8 +556,8 @@ def reruns_line(sweep: dict) -> str:
              f"{', '.join(map(str, r['seeds']))})" for r in sweep.get("reruns") or []]
     if not parts:
         return ""
-    return ("Re-run since the whole sweep (same corpora, same base weights, today's inference): " + "; ".join(parts)
-            + ". The other rows are the whole sweep's.")
+    return ("Re-run or added since the whole sweep (same corpora, same base weights, today's inference): "
+            + "; ".join(parts) + ". The other rows are the whole sweep's.")
 
 
 def stale_base_line(sweep: dict) -> str:
@@ -595,8 +595,9 @@ def write_report(root: Path, out: Path | None = None) -> Path:
              f"(`{base.get('command', 'armsight experiment base')}`; its card is beside the weights). Transfer: that "
              f"model transferred to the KUKA LBR iiwa (7 joints) from {n312} samples of a simulated iiwa corpus, "
              f"{len(t312)} seed(s), the paper's way (its trunk frozen, the last layers trained)"
-             + (", and again with every layer fine-tuned (its own table below)" if f312 else "") + ". Protocols, side by side: **held-out** (the headline): recordings whose camera "
-             "placement and room no training recording has, and a second set whose camera model "
+             + (", and again with every layer fine-tuned (its own table below)" if f312 else "")
+             + ". Protocols, side by side: **held-out** (the headline): recordings whose camera placement and "
+             "room no training recording has, and a second set whose camera model "
              f"({UNSEEN_CAMERA}) is in no training recording; **paper's protocol**: frames of the training "
              "recordings (for the transfer, the 20 % of its samples it did not train on, the paper's 80/20 split; "
              "for the full model, frames it trained on, since every frame of a corpus recording is a training "

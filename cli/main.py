@@ -202,8 +202,9 @@ def demo(
     epochs: Optional[int] = typer.Option(None, help="transfer epochs (default: from the sample count)"),
     capture_frames: Optional[int] = typer.Option(None, help="calibration capture poses (default: 15-40)"),
     base_model: Optional[Path] = typer.Option(None, help="base run/checkpoint (default: the shipped UR model)"),
-    transfer_layers: TransferLayers = typer.Option(TransferLayers(DEMO_TRANSFER_LAYERS), help="last: train the layers `train "
-                                                   "--transfer` names (the paper's); all: fine-tune every layer"),
+    transfer_layers: TransferLayers = typer.Option(TransferLayers(DEMO_TRANSFER_LAYERS),
+                                                   help="last: train the layers `train --transfer` names (the "
+                                                        "paper's); all: fine-tune every layer"),
     overwrite: bool = typer.Option(False, "--overwrite", help="write into an --out folder that holds other files "
                                                               "(the demo's subfolders there are replaced)"),
 ) -> None:

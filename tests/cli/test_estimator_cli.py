@@ -194,7 +194,8 @@ def test_experiment_report_puts_the_fine_tuned_transfer_beside_the_papers(tmp_pa
             "31.00 [30.00, 32.00] (mean 50.00) | 17.00 [17.00, 17.00] (mean 50.00) |") in recipes
     assert "| training time | 2.00 [1.00, 3.00] min | 2.00 [1.00, 3.00] min | 2.00 [1.00, 3.00] min |" in recipes
     assert "| iiwa transfer joint median, held-out (cm) | 2.87 | 13.00 | **missed**: 4.5x" in text
-    assert "| iiwa transfer, every layer fine-tuned, joint median, held-out (cm) | 2.87 | 9.00 | **missed**: 3.1x" in text
+    assert ("| iiwa transfer, every layer fine-tuned, joint median, held-out (cm) | 2.87 | 9.00 | **missed**: 3.1x"
+            in text)
     assert "every layer fine-tuned, joint median with joint readings, held-out (cm) | 1.00 | 1.80 |" in text
     assert "and again with every layer fine-tuned" in text
     assert "| 300 | fine-tune | 3 | 10 |" in text.split("## Fig. 5c")[1]

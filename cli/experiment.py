@@ -3,8 +3,9 @@
 - ``data``: recordings simulated, calibrated from their own captures (not the truth) and labelled with that
   calibration (the whole labelling chain against the truth);
 - ``base``: the shipped UR model (cli/shipped_model.py: a many-placement corpus, the keypoint arch);
-- ``transfer``: the iiwa sweep, transfer vs scratch, sample counts x seeds, every run evaluated on the same
-  held-out iiwa corpora (one with a camera model no training recording has);
+- ``transfer``: the iiwa sweep, transfer (frozen trunk, or every layer fine-tuned) vs scratch, sample counts x
+  seeds, every run evaluated on the same held-out iiwa corpora (one with a camera model no training recording
+  has);
 - ``report``: Table II on both protocols beside the paper's, the goals, Fig. 5c.
 
 Orchestration across labeler and estimator lives here (cli is the only package that imports both). Every
@@ -242,8 +243,8 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
         row = transfer_run(root, sweep, base, base_key, keys["iiwa_train"], n, seed, mode, progress)
         # each run's own mask threshold, on its validation frames (a transfer starts from the base's)
         eval_key, threshold = threshold_stage(Path(row["run"]), row["key"], Path(row["subset"]))
-        # the masks' alignment (20-30 s a recording) only where Table II reads it: the transfer at
-        # the paper's count; every run gets the per-image and one-pose-per-recording fits
+        # the masks' alignment (20-30 s a recording) only where Table II and the recipes' table read it: the
+        # transfers (both recipes) at the paper's count; every run gets the per-image and one-pose fits
         silhouette = mode in TRANSFER_MODES and n == table_count
         tests = {}
         for label, name in (("seen", "iiwa_test"), ("unseen", "iiwa_test_d455")):
@@ -458,7 +459,7 @@ def silhouette_line(rows: list[dict]) -> str:
 
 def plot_fig5c(rows: list[dict], path: Path) -> None:
     """Fig. 5c: fixed held-out loss, held-out joint median and training time against the sample count,
-    transfer vs scratch, median over seeds with the seeds' range."""
+    transfer (both recipes) vs scratch, median over seeds with the seeds' range."""
     import matplotlib
 
     matplotlib.use("Agg")

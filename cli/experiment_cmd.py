@@ -155,7 +155,8 @@ def transfer_cmd(root: Path = ROOT,
                  mode: Optional[list[SweepMode]] = typer.Option(None, "--mode", help="re-run only this mode "
                                                                 "(repeatable), as --count")
                  ) -> None:
-    """Transfer to the iiwa for each sample count and seed (and from scratch); evaluate on held-out corpora."""
+    """Transfer to the iiwa for each sample count and seed (frozen trunk, every layer fine-tuned, and from
+    scratch); evaluate on held-out corpora."""
     from .experiment import SWEEP_SCALES, transfer_sweep, write_report
 
     with _progress() as bar:

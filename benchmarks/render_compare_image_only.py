@@ -46,7 +46,7 @@ def align(kin, renderer, target: np.ndarray, q0: np.ndarray, T0: np.ndarray) -> 
     n, calls = len(q0), [0]
 
     def pose(x):
-        return _correction(x[:6], T0), q0 + x[6:]
+        return _correction(x[:6], T0, np.zeros(3)), q0 + x[6:]    # about the camera's centre, as measured
 
     def iou(x):
         calls[0] += 1

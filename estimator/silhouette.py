@@ -20,13 +20,13 @@ and 6.0 cm worst, and the strictest of the tied gates was kept). With its masks 
 says why), so its gate is 0: any refinement that raises the IoU is kept.
 
 Rendering runs at ``scale`` of the camera's resolution (masks resampled to it) on at most ``max_frames``
-frames spread over the recording, so a refinement costs up to ``(2 x max_evaluations + candidates) x frames``
-renders. Measured on held-out recordings (``benchmarks/silhouette_limits.py``, joint median with readings):
-the whole step at ``scale`` 1.0 gives 0.34 against 0.55 cm for the shipped UR model and 1.78 against 2.20 cm
-for an iiwa transfer, at about twice the time (``locate-camera --full-resolution``; not yet the default,
-since STEP keys the gates and evaluations); the labels' masks instead of the network's 0.51 and 1.34 cm;
-twice the evaluations nothing; ``polish_scale`` (the half-resolution optimum searched again at a higher
-resolution) nothing either (2.38 cm for the iiwa).
+frames spread over the recording, so a refinement costs up to ``(2 x (coarse_evaluations + max_evaluations) +
+candidates) x frames`` renders. Measured on held-out recordings before the search of 2026-12-22 (below;
+``benchmarks/silhouette_limits.py``, joint median with readings): the whole step at ``scale`` 1.0 gives 0.34
+against 0.55 cm for the shipped UR model and 1.78 against 2.20 cm for an iiwa transfer, at about twice the
+time (``locate-camera --full-resolution``; not yet the default, since STEP keys the gates and evaluations);
+the labels' masks instead of the network's 0.51 and 1.34 cm; twice the evaluations nothing; ``polish_scale``
+(the half-resolution optimum searched again at a higher resolution) nothing either (2.38 cm for the iiwa).
 
 Starts: Nelder-Mead only searches near its start (a few cm, a degree), and a keypoint fit can be off by more
 than that: in distance (its errors shrink the skeleton: the robot fitted too far, its silhouette too small)
@@ -40,6 +40,16 @@ too; the optimum with the higher IoU is returned (ties: the keypoint fit's). Fro
 was sometimes worse, since Nelder-Mead ends in the optimum nearest its start (``benchmarks/
 silhouette_starts.py``). ``depth_scales=(1.0,)`` without ``starts`` is the single search of before
 2026-12-19. The IoU "before", which a kept refinement must beat, is the keypoint fit's own.
+
+Search (since 2026-12-22): the correction's rotation turns the pose about the robot's centre (the mean of
+its keypoints through the start, camera frame), not the camera's: about the camera's, a 1 deg turn also
+moves a robot 2 m away by 3.5 cm, so rotation and translation are coupled and the simplex crawls along that
+valley. And each search first runs with ``COARSE_FACTOR`` times the start simplex (up to
+``COARSE_EVALUATIONS``), then with the start simplex from there. On 13 held-out iiwa recordings (a demo
+transfer; ``benchmarks/silhouette_search.py``) the optimum's IoU fell short of the true pose's on 8 with the
+search before and on 1 now; joint median with readings 1.40 -> 0.64 cm, p75 3.21 -> 1.20 cm, at 62 against
+37 s a recording. Where the masks are poor it cannot help: one recording's true pose overlaps them at 0.54,
+and both searches end 67-74 cm off.
 """
 
 from __future__ import annotations
@@ -59,13 +69,17 @@ from armsight.labeler.transforms import make_transform
 MIN_IOU = 0.65                 # a refined pose is kept only where the rendered robot overlaps the masks this well
 STEP_ROTATION_RAD = 0.02       # the start simplex: +-1.1 deg about each camera axis
 STEP_TRANSLATION_M = (0.03, 0.03, 0.05)   # and 3 / 3 / 5 cm (depth is the loosest)
+COARSE_FACTOR = 4.0            # each search first runs with this times the start simplex (4.6 deg, 12 / 12 / 20 cm)
+COARSE_EVALUATIONS = 150       # for up to this many evaluations, then with the start simplex from its optimum
 DEPTH_SCALES = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2)  # start candidates: the robot this many times as far (fixed a priori)
 START = "keypoint fit"         # the label of the search from the pose given
 _STEPS = np.array([STEP_ROTATION_RAD] * 3 + list(STEP_TRANSLATION_M))
 # what the step does, for stage keys (cli/shipped_model.py): a gate or evaluation made with another step is stale
 STEP = {"depth_scales": DEPTH_SCALES, "searches": "keypoint fit + best of depth candidates and fit alternatives",
         "scale": 0.5, "max_frames": 10, "max_evaluations": 200, "mesh_set": "collision",
-        "simplex": (STEP_ROTATION_RAD, STEP_TRANSLATION_M)}
+        "simplex": (STEP_ROTATION_RAD, STEP_TRANSLATION_M), "coarse_factor": COARSE_FACTOR,
+        "coarse_evaluations": COARSE_EVALUATIONS, "rotation_pivot": "robot"}
+PIVOTS = ("robot", "camera")   # the searches rotate about the robot's centre, or (before 2026-12-22) the camera's
 
 
 @dataclass(frozen=True)
@@ -113,14 +127,18 @@ def _mean_iou(renderer, T_camera_base: np.ndarray, geometries, targets: list[np.
     return float(np.mean([mask_iou(renderer.render(T_camera_base, g)[1], t) for g, t in zip(geometries, targets)]))
 
 
-def _correction(x: np.ndarray, T0: np.ndarray) -> np.ndarray:
-    return make_transform(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]) @ T0
+def _correction(x: np.ndarray, T0: np.ndarray, pivot: np.ndarray) -> np.ndarray:
+    """``T0`` corrected by x: rotated by the rotation vector x[:3] about ``pivot`` (camera frame, m), then
+    moved by x[3:] (camera frame, m)."""
+    R = Rotation.from_rotvec(x[:3]).as_matrix()
+    return make_transform(R, pivot - R @ pivot + x[3:]) @ T0
 
 
-def _x_towards(T: np.ndarray, T0: np.ndarray) -> np.ndarray:
-    """The correction x with ``_correction(x, T0) == T``."""
+def _x_towards(T: np.ndarray, T0: np.ndarray, pivot: np.ndarray) -> np.ndarray:
+    """The correction x with ``_correction(x, T0, pivot) == T``."""
     D = np.asarray(T, float) @ np.linalg.inv(T0)
-    return np.r_[Rotation.from_matrix(D[:3, :3]).as_rotvec(), D[:3, 3]]
+    R = D[:3, :3]
+    return np.r_[Rotation.from_matrix(R).as_rotvec(), D[:3, 3] - pivot + R @ pivot]
 
 
 def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np.ndarray],
@@ -128,11 +146,17 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
                          mesh_set: str = "collision", max_frames: int = 10, max_evaluations: int = 200,
                          min_iou: float = MIN_IOU, depth_scales: tuple[float, ...] = DEPTH_SCALES,
                          starts: Sequence[np.ndarray] = (), backend: str | None = None,
-                         polish_scale: float | None = None, polish_evaluations: int = 100) -> SilhouetteResult:
+                         polish_scale: float | None = None, polish_evaluations: int = 100,
+                         coarse_factor: float = COARSE_FACTOR, coarse_evaluations: int = COARSE_EVALUATIONS,
+                         rotation_pivot: str = "robot") -> SilhouetteResult:
     """Maximise the mean IoU between the robot rendered at FK(q) through ``T_camera_base`` and the predicted
     ``masks`` (bool or probability >= 0.5, each at ``camera``'s resolution), one pair per frame, searching
     from ``T_camera_base`` and from the best of the candidates: ``depth_scales`` and the poses ``starts``
-    (4x4 ``T_camera_base``; e.g. ``RecordingPose.alternatives``; module docstring). With ``polish_scale``
+    (4x4 ``T_camera_base``; e.g. ``RecordingPose.alternatives``; module docstring). Each search runs first
+    with ``coarse_factor`` times the start simplex for up to ``coarse_evaluations`` evaluations, then
+    with the start simplex from that optimum (``coarse_evaluations=0``: the fine search alone). The searches
+    rotate the pose about the robot's centre (``rotation_pivot="robot"``) or the camera's (``"camera"``;
+    with ``coarse_evaluations=0`` the step before 2026-12-22). With ``polish_scale``
     (e.g. 1.0) the optimum is then searched again from where it is, rendered at that fraction of the
     camera's resolution (a quarter of the start simplex, up to ``polish_evaluations``), and the IoUs
     before and after, and the gate, are measured at that scale."""
@@ -153,19 +177,25 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
     T0 = np.asarray(T_camera_base, float)
     if not depth_scales or min(depth_scales) <= 0:
         raise ValueError(f"depth_scales must be positive, got {depth_scales}")
+    if coarse_factor <= 0:
+        raise ValueError(f"coarse_factor must be positive, got {coarse_factor}")
+    if rotation_pivot not in PIVOTS:
+        raise ValueError(f"rotation_pivot must be one of {PIVOTS}, got {rotation_pivot!r}")
     centre = np.mean([transform_points(T0, keypoints_base_m(model, np.asarray(qs[i], float))) for i in picked],
                      axis=(0, 1))
     # moving the robot by centre * (s - 1) in the camera frame puts it s times as far along that ray
     candidates = {START: np.zeros(6)}
     candidates |= {f"depth x{s:g}": np.r_[np.zeros(3), centre * (float(s) - 1.0)] for s in depth_scales if s != 1.0}
-    candidates |= {f"fit candidate {k}": _x_towards(T, T0) for k, T in enumerate(starts)}
-    mean_iou = _Overlap(RobotRenderer(model, small, mesh_set=mesh_set, backend=backend), T0, geometries, targets)
+    pivot = centre if rotation_pivot == "robot" else np.zeros(3)
+    candidates |= {f"fit candidate {k}": _x_towards(T, T0, pivot) for k, T in enumerate(starts)}
+    mean_iou = _Overlap(RobotRenderer(model, small, mesh_set=mesh_set, backend=backend), T0, pivot, geometries,
+                        targets)
     try:
         ious = {label: mean_iou(x) for label, x in candidates.items()}
         before = ious[START]
         best = max(ious, key=lambda label: (ious[label], label == START))     # ties keep the keypoint fit's
-        searches = {label: _search(mean_iou, candidates[label], _STEPS, max_evaluations, 1e-4)
-                    for label in dict.fromkeys((START, best))}
+        searches = {label: _coarse_to_fine(mean_iou, candidates[label], max_evaluations, coarse_factor,
+                                           coarse_evaluations) for label in dict.fromkeys((START, best))}
     finally:
         mean_iou.renderer.close()
     evaluations = mean_iou.evaluations
@@ -174,11 +204,11 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
     found = searches[start]
     after, x_found = float(-found.fun), found.x
     if polish_scale is not None and polish_evaluations > 0:
-        before, after, x_found, n = _polish(model, camera, [masks[i] for i in picked], geometries, T0, x_found,
-                                            polish_scale, polish_evaluations, mesh_set, backend)
+        before, after, x_found, n = _polish(model, camera, [masks[i] for i in picked], geometries, T0, pivot,
+                                            x_found, polish_scale, polish_evaluations, mesh_set, backend)
         evaluations += n
         start = f"{start}, polished"
-    T_found = _correction(x_found, T0)
+    T_found = _correction(x_found, T0, pivot)
     kept = after > before and after >= min_iou
     return SilhouetteResult(T_found if kept else T0, kept, before, after if kept else before, evaluations,
                             tuple(picked), T_found, after, start)
@@ -193,13 +223,13 @@ def _targets(camera: CameraIntrinsics, masks: list[np.ndarray], scale: float):
 
 
 def _polish(model: RobotModel, camera: CameraIntrinsics, masks: list[np.ndarray], geometries, T0: np.ndarray,
-            x: np.ndarray, scale: float, max_evaluations: int, mesh_set: str, backend: str | None):
+            pivot: np.ndarray, x: np.ndarray, scale: float, max_evaluations: int, mesh_set: str, backend: str | None):
     """Nelder-Mead from the correction ``x`` rendered at ``scale``: (IoU of ``T0``, IoU of the optimum, the
     optimum's correction, renders used), all at that scale."""
     from armsight.labeler.render import RobotRenderer
 
     big, targets = _targets(camera, masks, scale)
-    mean_iou = _Overlap(RobotRenderer(model, big, mesh_set=mesh_set, backend=backend), T0, geometries, targets)
+    mean_iou = _Overlap(RobotRenderer(model, big, mesh_set=mesh_set, backend=backend), T0, pivot, geometries, targets)
     try:
         before = mean_iou(np.zeros(6))
         found = _search(mean_iou, x, _STEPS / 4.0, max_evaluations, 1e-5)
@@ -209,14 +239,24 @@ def _polish(model: RobotModel, camera: CameraIntrinsics, masks: list[np.ndarray]
 
 
 class _Overlap:
-    """The mean IoU of the robot rendered through the correction x of ``T0`` with the targets; counts calls."""
+    """The mean IoU of the robot rendered through the correction x of ``T0`` (about ``pivot``) with the
+    targets; counts calls."""
 
-    def __init__(self, renderer, T0: np.ndarray, geometries, targets: list[np.ndarray]):
-        self.renderer, self.T0, self.geometries, self.targets, self.evaluations = renderer, T0, geometries, targets, 0
+    def __init__(self, renderer, T0: np.ndarray, pivot: np.ndarray, geometries, targets: list[np.ndarray]):
+        self.renderer, self.T0, self.pivot, self.geometries, self.targets = renderer, T0, pivot, geometries, targets
+        self.evaluations = 0
 
     def __call__(self, x: np.ndarray) -> float:
         self.evaluations += 1
-        return _mean_iou(self.renderer, _correction(x, self.T0), self.geometries, self.targets)
+        return _mean_iou(self.renderer, _correction(x, self.T0, self.pivot), self.geometries, self.targets)
+
+
+def _coarse_to_fine(mean_iou, x0: np.ndarray, max_evaluations: int, coarse_factor: float, coarse_evaluations: int):
+    """The search from ``x0`` with the start simplex scaled by ``coarse_factor``, then from its optimum with
+    the start simplex itself (the fine search alone when ``coarse_evaluations`` is 0 or the factor 1)."""
+    if coarse_evaluations > 0 and coarse_factor != 1.0:
+        x0 = _search(mean_iou, x0, _STEPS * coarse_factor, coarse_evaluations, 1e-4).x
+    return _search(mean_iou, x0, _STEPS, max_evaluations, 1e-4)
 
 
 def _search(mean_iou, x0: np.ndarray, steps: np.ndarray, max_evaluations: int, tolerance: float):

@@ -138,4 +138,5 @@ def test_the_silhouette_steps_key_names_its_defaults():
     defaults = {k: p.default for k, p in inspect.signature(refine_by_silhouette).parameters.items()
                 if p.default is not inspect.Parameter.empty}
     assert all(defaults[k] == v for k, v in STEP.items() if k in defaults)
-    assert {"depth_scales", "scale", "max_frames", "max_evaluations", "mesh_set"} <= STEP.keys()
+    assert {"depth_scales", "scale", "max_frames", "max_evaluations", "mesh_set", "coarse_factor", "coarse_evaluations",
+            "rotation_pivot"} <= STEP.keys()

@@ -356,7 +356,7 @@ def _scale_spy(monkeypatch) -> list[float]:
 
     def spy(*args, **kwargs):
         scales.append(kwargs.get("scale", 0.5))
-        return refine(*args, **{**kwargs, "max_evaluations": 5})
+        return refine(*args, **{**kwargs, "max_evaluations": 5, "coarse_evaluations": 5})
 
     monkeypatch.setattr(silhouette, "refine_by_silhouette", spy)
     return scales

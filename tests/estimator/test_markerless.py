@@ -186,9 +186,10 @@ def test_full_resolution_renders_the_silhouette_step_at_the_cameras_size(recordi
 
     def spy(*args, **kwargs):
         scales.append(kwargs.get("scale", 0.5))
-        return refine(*args, **{**kwargs, "max_evaluations": 5})      # the scale is what is checked: a short search
+        # the scale is what is checked: a short search
+        return refine(*args, **{**kwargs, "max_evaluations": 5, "coarse_evaluations": 5})
 
     monkeypatch.setattr(silhouette, "refine_by_silhouette", spy)
     pose, _ = locate_camera(BASE_MODEL, recording / "session", refine=False, full_resolution=True)
     assert scales == [1.0] and pose.ok and pose.silhouette is not None
-    assert pose.silhouette["evaluations"] < 40          # the default's searches alone are up to 400
+    assert pose.silhouette["evaluations"] < 40          # the default's searches alone are up to 700

@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from armsight.estimator.lifting import keypoints_base_m
-from armsight.estimator.silhouette import mask_iou, refine_by_silhouette, spread_frames
+from armsight.estimator.silhouette import _correction, _x_towards, mask_iou, refine_by_silhouette, spread_frames
 from armsight.labeler.camera import CameraIntrinsics
 from armsight.labeler.kinematics import RobotModel
 from armsight.labeler.render import RobotRenderer
@@ -41,7 +41,8 @@ def test_the_silhouette_pulls_a_pose_that_is_too_far_back_onto_the_masks(scene):
     assert found.kept and found.iou_after > found.iou_before
     assert found.iou_after > 0.9
     assert after < 0.3 * before and after < 0.025
-    assert found.frames == (0, 1, 2, 3) and 0 < found.evaluations <= 1 + 5 + 2 * 300    # start, candidates, searches
+    # start, candidates, two coarse-then-fine searches
+    assert found.frames == (0, 1, 2, 3) and 0 < found.evaluations <= 1 + 5 + 2 * (150 + 300)
 
 
 def test_a_worse_answer_is_not_kept(scene):
@@ -76,13 +77,14 @@ def test_an_optimum_that_overlaps_the_masks_poorly_is_not_kept(scene):
 
 def test_a_start_too_far_for_the_local_search_is_recovered_from_the_depth_candidates(scene):
     model, T_true, qs, masks = scene
-    # the robot fitted 1.3x as far along its line of sight (0.5 m): from there alone Nelder-Mead finds the
-    # distance but ends in a rotated optimum
+    # the robot fitted 1.3x as far along its line of sight (0.5 m): from there alone the fine search finds
+    # the distance but ends in a rotated optimum
     centre = np.mean([transform_points(T_true, keypoints_base_m(model, q)) for q in qs], axis=(0, 1))
     T_start = make_transform(np.eye(3), 0.3 * centre) @ T_true
     single = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150,
-                                  depth_scales=(1.0,))
-    multi = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150)
+                                  depth_scales=(1.0,), coarse_evaluations=0)
+    multi = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150,
+                                 coarse_evaluations=0)
     assert multi.start in ("depth x0.7", "depth x0.8") and single.start == "keypoint fit"
     assert multi.kept and multi.iou_after > 0.9 > single.iou_found
     t_multi, r_multi = pose_error(multi.T_camera_base, T_true)
@@ -124,3 +126,34 @@ def test_a_coarse_optimum_is_polished_at_full_resolution(scene):
     assert polished.iou_before == pytest.approx(iou[0]) and polished.iou_after == pytest.approx(iou[1])
     assert iou[1] > iou[2]
     assert pose_error(polished.T_camera_base, T_true)[0] < pose_error(coarse.T_camera_base, T_true)[0]
+
+
+def test_a_start_rotated_about_the_robot_is_recovered_by_the_coarse_search(scene):
+    model, T_true, qs, masks = scene
+    # the robot turned 8 deg about its base's vertical axis: the fine search alone stops a few degrees off,
+    # the coarse search first (the default) ends on the truth
+    T_start = T_true @ make_transform(Rotation.from_euler("z", 8, degrees=True).as_matrix(), np.zeros(3))
+    fine = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150,
+                                depth_scales=(1.0,), coarse_evaluations=0)
+    found = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150,
+                                 depth_scales=(1.0,))
+    assert pose_error(fine.T_found, T_true)[1] > np.radians(2.0)
+    t, r = pose_error(found.T_camera_base, T_true)
+    assert found.kept and found.iou_after > 0.99 > fine.iou_found and t < 0.005 and r < np.radians(0.2)
+    assert fine.evaluations < found.evaluations <= 1 + 150 + 150
+    with pytest.raises(ValueError, match="coarse_factor must be positive"):
+        refine_by_silhouette(model, qs, masks, CAMERA, T_true, coarse_factor=0.0)
+
+
+def test_corrections_rotate_about_the_pivot():
+    T0 = make_transform(Rotation.from_euler("xyz", [0.3, -0.2, 1.0]).as_matrix(), [0.1, -0.2, 1.5])
+    pivot = np.array([0.2, 0.1, 1.8])
+    x = np.array([0.05, -0.02, 0.1, 0.0, 0.0, 0.0])
+    T = _correction(x, T0, pivot)
+    # a pure rotation leaves the pivot where it was and turns the rest about it
+    p_base = transform_points(np.linalg.inv(T0), pivot[None])
+    assert np.allclose(transform_points(T, p_base), pivot[None])
+    assert np.allclose(T[:3, :3], Rotation.from_rotvec(x[:3]).as_matrix() @ T0[:3, :3])
+    y = np.array([0.01, 0.2, -0.1, 0.03, -0.02, 0.05])
+    assert np.allclose(_x_towards(_correction(y, T0, pivot), T0, pivot), y)
+    assert np.allclose(_correction(np.r_[np.zeros(3), y[3:]], T0, pivot)[:3, 3], T0[:3, 3] + y[3:])

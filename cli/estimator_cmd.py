@@ -227,7 +227,7 @@ def evaluate_cmd(
     batch_size: int = typer.Option(16, help="images per forward pass"),
     device: str = _device_option("auto: CUDA when present, else the CPU"),
     silhouette: bool = typer.Option(True, help="with joint readings, align each recording's pose to the "
-                                    "masks (keypoint arch; 20-30 s a recording on a 2-core CPU)"),
+                                    "masks (keypoint arch; about 1 min a recording on a 2-core CPU)"),
     full_resolution: bool = typer.Option(False, "--full-resolution",
                                          help="render the silhouette step at the camera's resolution, not half "
                                               "of it: about twice the time, closer on the held-out recordings "

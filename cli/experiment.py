@@ -243,7 +243,7 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
         row = transfer_run(root, sweep, base, base_key, keys["iiwa_train"], n, seed, mode, progress)
         # each run's own mask threshold, on its validation frames (a transfer starts from the base's)
         eval_key, threshold = threshold_stage(Path(row["run"]), row["key"], Path(row["subset"]))
-        # the masks' alignment (20-30 s a recording) only where Table II and the recipes' table read it: the
+        # the masks' alignment (about 1 min a recording) only where Table II and the recipes' table read it: the
         # transfers (both recipes) at the paper's count; every run gets the per-image and one-pose fits
         silhouette = mode in TRANSFER_MODES and n == table_count
         tests = {}
@@ -446,7 +446,7 @@ def sweep_line(sweep: dict) -> str:
 
 
 def silhouette_line(rows: list[dict]) -> str:
-    """Which runs had their recording poses aligned to the masks (the step costs 20-30 s a recording)."""
+    """Which runs had their recording poses aligned to the masks (the step costs about 1 min a recording)."""
     if not any("silhouette" in r for r in rows):      # a sweep from before the flag: not recorded
         return ""
     aligned = sorted({(r["mode"], r["samples"]) for r in rows if r.get("silhouette")})

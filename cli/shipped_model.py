@@ -178,7 +178,7 @@ def gate_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> 
 def evaluate_stage(run: Path, run_key: str, dataset: Path, corpus_key: str, report: Path,
                    silhouette: bool = True) -> dict:
     """``armsight evaluate`` of the run on one test corpus (re-run when either key or the silhouette step
-    changed); without ``silhouette`` no recording pose is aligned to the masks (20-30 s a recording saved)."""
+    changed); without ``silhouette`` no recording pose is aligned to the masks (about 1 min a recording saved)."""
     from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
     from armsight.estimator.silhouette import STEP
 

@@ -66,7 +66,7 @@ class EvaluateConfig:
     timing_repeats: int = 20      # forward passes timed per batch size
     device: str = "auto"
     refine: bool = True           # keypoint arch: the pipeline's crop stage
-    silhouette: bool = True       # keypoint arch: align each recording's pose to the masks (20-30 s a recording)
+    silhouette: bool = True       # keypoint arch: align each recording's pose to the masks (about 1 min a recording)
     silhouette_scale: float = 0.5  # the silhouette step's render scale (silhouette.STEP's; 1.0: the camera's, ~2x time)
 
 

@@ -48,8 +48,9 @@ valley. And each search first runs with ``COARSE_FACTOR`` times the start simple
 ``COARSE_EVALUATIONS``), then with the start simplex from there. On 13 held-out iiwa recordings (a demo
 transfer; ``benchmarks/silhouette_search.py``) the optimum's IoU fell short of the true pose's on 8 with the
 search before and on 1 now; joint median with readings 1.40 -> 0.64 cm, p75 3.21 -> 1.20 cm, at 62 against
-37 s a recording. Where the masks are poor it cannot help: one recording's true pose overlaps them at 0.54,
-and both searches end 67-74 cm off.
+37 s a recording; on 6 held-out UR recordings (the shipped model) 1.09 -> 0.48 cm, worst 2.32 -> 0.77 cm.
+Where the masks are poor it cannot help: one iiwa recording's true pose overlaps them at 0.54, and both
+searches end 67-74 cm off.
 """
 
 from __future__ import annotations

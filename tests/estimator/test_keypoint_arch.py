@@ -441,16 +441,20 @@ def test_the_pipeline_mask_and_type_come_from_both_stages(sim_ur5_dataset):
 
 
 def test_evaluate_without_the_silhouette_step_keeps_the_recording_pose_and_says_so(ur5_keypoint_run,
-                                                                                   sim_ur5_dataset, tmp_path):
+                                                                                   sim_ur5_dataset, tmp_path,
+                                                                                   monkeypatch):
     """``EvaluateConfig.silhouette=False`` (the sweep's runs off Table II) skips only the masks' alignment."""
     from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
 
-    runs = {}
+    searches = _scale_spy(monkeypatch)      # whether the step ran is what is checked: its searches cut short
+    runs, counts = {}, {}
     for on in (True, False):
         runs[on] = evaluate_run(EvaluateConfig(str(ur5_keypoint_run.run_dir), [str(sim_ur5_dataset)],
                                                str(tmp_path / f"report_{on}"), overlays=0, timing_repeats=1,
                                                silhouette=on))["pipeline"]
+        counts[on] = len(searches)
     off, on = runs[False], runs[True]
+    assert counts[True] > 0 and counts[False] == counts[True]         # no search without the step
     assert off["silhouette"] is False and on["silhouette"] is True
     assert off["with_joint_readings_silhouette"] is None
     poses = on["with_joint_readings_silhouette"]["recording_poses"]

@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from silhouette_limits import joint_error_cm  # the same figure as that benchmark's (run from benchmarks/'s folder)
 
 from armsight.labeler.dataset import atomic_file
 
@@ -48,16 +49,6 @@ def simulate(robot: str, count: int, root: Path, log=print) -> list[Path]:
         log(f"recording {spec.name} ({spec.camera}) ready in {time.perf_counter() - t:.0f} s")
         paths.append(root / "datasets" / spec.name)
     return paths
-
-
-def joint_error_cm(kin, qs, T: np.ndarray, truth: np.ndarray) -> float:
-    """Median over frames and keypoints of |FK(q) through T - FK(q) through truth| (cm)."""
-    from armsight.estimator.lifting import keypoints_base_m
-    from armsight.labeler.transforms import transform_points
-
-    errors = [np.linalg.norm(transform_points(T, k) - transform_points(truth, k), axis=1)
-              for k in (keypoints_base_m(kin, np.asarray(q, float)) for q in qs)]
-    return float(100.0 * np.median(np.concatenate(errors)))
 
 
 def truth_iou(kin, qs, masks, camera, truth: np.ndarray, frames: tuple[int, ...]) -> float:

@@ -3,6 +3,9 @@
 .PHONY: setup demo test bench
 PY := .venv/bin/python
 export PYOPENGL_PLATFORM ?= egl
+# test processes (pytest-xdist; each gets one torch thread, tests/conftest.py); a test file stays on one
+# process, so its module fixtures are made once. TEST_WORKERS=0 runs the suite in this process.
+TEST_WORKERS ?= 2
 
 setup:
 	@bash scripts/setup.sh
@@ -12,7 +15,7 @@ demo: setup
 
 test: setup
 	.venv/bin/ruff check .
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests
 
 bench: setup
 	$(PY) benchmarks/label_speed.py

@@ -10,6 +10,11 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+# under pytest-xdist (``make test`` runs TEST_WORKERS=2 processes) each gets one torch/OpenMP thread: two
+# workers of two threads each on two cores run several times slower than two of one
+if "PYTEST_XDIST_WORKER" in os.environ:
+    for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
 
 
 @pytest.fixture

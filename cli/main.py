@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 import traceback
@@ -236,10 +237,16 @@ def robots_cmd() -> None:
         typer.echo(f"{name:6s} {s.dof} joints  base={s.base_frame}  flange={s.flange_frame}  {s.description}")
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def main() -> None:
     """Entry point: usage errors (a bad option value) come as one line like every other input error; any
-    other exception is a bug: its whole traceback, exit 1."""
+    other exception is a bug: its whole traceback, exit 1. SIGTERM (``kill``, ``timeout``, a batch system)
+    is taken as Ctrl-C: worker pools are shut down, temporary outputs removed, exit 130."""
     command = typer.main.get_command(app)
+    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         code = command.main(standalone_mode=False, prog_name="armsight")
     except NoArgsIsHelpError as exc:
@@ -256,6 +263,9 @@ def main() -> None:
         typer.echo(f"armsight: internal error ({type(exc).__name__}), a bug rather than bad input; please "
                    "report it with the traceback above", err=True)
         sys.exit(1)
+    finally:
+        if previous is not None:            # None: a handler not set from Python, nothing to restore
+            signal.signal(signal.SIGTERM, previous)
     sys.exit(code if isinstance(code, int) else 0)
 
 

@@ -102,3 +102,42 @@ def test_simulate_corpus_bad_input_fails_cleanly(name, tmp_path):
 def test_simulate_corpus_unknown_camera_is_refused_by_its_choices(tmp_path):
     assert_choice_refused(run_corpus(tmp_path / "c", "--camera", "gopro"), tmp_path / "c", "gopro", "kinect_v2",
                           "realsense_d435", "realsense_d455", "azure_kinect", "random")
+
+
+def test_sigterm_stops_the_corpus_workers_and_leaves_nothing_behind(tmp_path):
+    """``kill`` (SIGTERM) on a run with worker processes is taken as Ctrl-C: exit 130, one error line, the
+    workers gone, no dataset and no temporary folder."""
+    import signal
+    import time
+
+    import psutil
+
+    out, log = tmp_path / "corpus", tmp_path / "stderr.txt"
+    workers: list = []
+    with log.open("w") as stderr:     # a file, not a pipe: workers left running would hold a pipe open
+        proc = subprocess.Popen([sys.executable, "-m", "armsight.cli", "simulate-corpus", "--out", str(out),
+                                 "--placements", "40", "--frames", "4", "--max-side", "160", "--workers", "2"],
+                                stdout=subprocess.DEVNULL, stderr=stderr, text=True, cwd=Path(__file__).parents[2])
+    try:
+        deadline = time.monotonic() + 120
+        while not any(p.is_file() for tmp in tmp_path.glob(".corpus.tmp*") for p in tmp.rglob("*.png")):
+            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.2)
+        workers = psutil.Process(proc.pid).children(recursive=True)
+        assert workers
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=120)
+        _, alive = psutil.wait_procs(workers, timeout=30)
+    finally:
+        for p in [proc, *workers]:
+            try:
+                p.kill()
+            except (ProcessLookupError, psutil.NoSuchProcess):
+                pass
+    err = log.read_text()
+    assert proc.returncode == 130, err
+    lines = [line for line in err.strip().splitlines() if line.startswith("error:")]
+    assert len(lines) == 1 and "interrupted" in lines[0], err
+    assert "Traceback" not in err
+    assert not alive
+    assert not out.exists() and not list(tmp_path.glob(".corpus.tmp*"))

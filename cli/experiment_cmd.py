@@ -123,14 +123,17 @@ def re_evaluate_cmd(root: Path = ROOT, workers: int = WORKERS,
                                                        "re_evaluated field)")) -> None:
     """Re-measure a shipped model's held-out figures with today's inference, same weights (no training): its
     test corpora are made in ROOT/corpus/ when missing, the card beside the weights is updated (the previous
-    figures under held_out_before)."""
+    figures under held_out_before); for the base model also ROOT/base_ur.json, and the report when ROOT has
+    the sweep's transfer.json."""
+    from .experiment import write_report
     from .shipped_model import BASE_MODEL, SCALES, re_evaluate_card
     from .shipped_transfer import PANDA_MODEL, TRANSFER_SCALES
 
     if model is ShippedModel.base:
         ship = SCALES["paper"]
         card = re_evaluate_card(BASE_MODEL, root, {"seen": ship.test_seen, "unseen": ship.test_unseen}, note,
-                                workers, trained_from=ship.train, log=out_console.print)
+                                workers, trained_from=ship.train, log=out_console.print,
+                                copy_to=Path(root) / "base_ur.json")
         path = BASE_MODEL
     else:
         config = TRANSFER_SCALES["paper"]
@@ -139,6 +142,10 @@ def re_evaluate_cmd(root: Path = ROOT, workers: int = WORKERS,
         path = PANDA_MODEL
     print_held_out(card)
     out_console.print(f"updated {path.with_suffix('.json')}")
+    if model is ShippedModel.base:
+        out_console.print(f"updated {Path(root) / 'base_ur.json'}")
+        if (Path(root) / "transfer.json").is_file():
+            out_console.print(f"report: {write_report(root)}")
 
 
 @experiment_app.command("transfer")

@@ -325,13 +325,14 @@ def gate_summary(gate: dict) -> dict:
 
 
 def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], note: str, workers: int = 2,
-                     trained_from: CorpusSpec | None = None, log=print) -> dict:
+                     trained_from: CorpusSpec | None = None, log=print, copy_to: Path | None = None) -> dict:
     """Re-measure a shipped model's held-out figures with today's inference, same weights (no training): the
     test corpora of ``specs`` (label -> spec; made in ROOT/corpus/ when missing or stale), plus, with
     ``trained_from``, the first recordings it trained on of that corpus. Updates the card beside ``weights``
     (``held_out`` replaced, the figures before the latest re-measurement that moved them kept under
     ``held_out_before``, ``re_evaluated`` = ``note``, each note and whether it moved a figure in
-    ``re_evaluations``)."""
+    ``re_evaluations``) and, with ``copy_to``, writes the same card there too (the experiment's
+    ROOT/base_ur.json, which ``experiment report`` reads)."""
     import torch
 
     weights, root = Path(weights), Path(root)
@@ -384,6 +385,7 @@ def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], no
         card["silhouette_gate"] = gate_summary(meta["silhouette_gate"])
     if meta.get("mask_threshold") is not None:
         card["mask_threshold"] = meta["mask_threshold"]
-    with atomic_file(card_path) as tmp:
-        tmp.write_text(json.dumps(card, indent=1, default=str) + "\n")
+    for path in (card_path, *([Path(copy_to)] if copy_to is not None else [])):
+        with atomic_file(path) as tmp:
+            tmp.write_text(json.dumps(card, indent=1, default=str) + "\n")
     return card

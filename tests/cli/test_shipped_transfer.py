@@ -72,3 +72,9 @@ def test_panda_model_end_to_end(tmp_path):
     assert fourth["held_out"] == third["held_out"] and fourth["held_out_before"] == shipped["held_out"]
     assert [r["note"] for r in fourth["re_evaluations"]] == ["a test", "another change"]
     assert not fourth["re_evaluations"][-1]["moved"]
+    # copy_to writes the same card where the experiment's report reads it (ROOT/base_ur.json for the base)
+    copy = root / "copied_card.json"
+    fifth = re_evaluate_card(dest, root, {"seen": tiny.test_seen, "unseen": tiny.test_unseen}, "another change",
+                             workers=1, log=lambda m: None, copy_to=copy)
+    assert json.loads(copy.read_text()) == json.loads(dest.with_suffix(".json").read_text())
+    assert json.loads(copy.read_text())["held_out"] == json.loads(json.dumps(fifth["held_out"]))

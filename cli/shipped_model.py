@@ -67,11 +67,12 @@ SCALES = {"paper": ShipConfig(),
 
 def make_corpus_stage(spec: CorpusSpec, folder: Path, workers: int = 2, progress=None) -> str:
     """The corpus of ``spec`` in ``folder`` (remade when its key changed); returns its key."""
+    from armsight.labeler.meshes import SIMPLIFIED_MESHES
     from armsight.labeler.simulate.corpus import FAMILIES, CorpusConfig, make_corpus
 
     config = CorpusConfig(robots=FAMILIES[spec.family], placements=spec.placements, frames=spec.frames, seed=spec.seed,
                           cameras=spec.cameras, max_side_px=spec.max_side_px, workers=workers)
-    key = stage_key({"stage": "corpus", **asdict(config), "workers": None})
+    key = stage_key({"stage": "corpus", **asdict(config), "workers": None, "robot_meshes": SIMPLIFIED_MESHES})
     if not is_current(folder, key):
         t = time.perf_counter()
         make_corpus(config, folder, overwrite=True, progress=progress)

@@ -72,30 +72,45 @@ def geometry_meshes(geom_model, colors: tuple[tuple[str, tuple], ...] = ()) -> l
     return out
 
 
+# what the corpus renderer's robot meshes are (keys the corpus stage: a corpus made with other meshes is stale)
+SIMPLIFIED_MESHES = "welded, then quadric decimation to 0.2 of the triangles (since 2026-12-22)"
+
+
+def welded(part: trimesh.Trimesh) -> trimesh.Trimesh:
+    """``part`` with coincident vertices merged and degenerate or repeated faces dropped: one connected surface
+    where the file has a triangle soup (COLLADA exports repeat a vertex per face, normals and UVs aside)."""
+    out = trimesh.Trimesh(part.vertices, part.faces, process=False)
+    out.merge_vertices(merge_tex=True, merge_norm=True)
+    out.update_faces(out.nondegenerate_faces())
+    out.update_faces(out.unique_faces())
+    out.remove_unreferenced_vertices()
+    return out
+
+
 def simplified_parts(parts: list[trimesh.Trimesh], keep_fraction: float = 0.2,
                      min_triangles: int = 300) -> list[trimesh.Trimesh]:
-    """A geometry's parts as one mesh with face colours (its materials baked in), decimated by quadric error
-    to about ``keep_fraction`` of the triangles (open3d): the corpus renderer's cheap robot meshes, whose
-    silhouette stays within a fraction of a pixel of the full mesh at corpus resolutions."""
+    """A geometry's parts as one mesh with face colours (its materials baked in), welded (``welded``) and
+    decimated by quadric error to about ``keep_fraction`` of the triangles (open3d): the corpus renderer's
+    cheap robot meshes. Without the weld, decimating a triangle soup collapses single triangles and leaves
+    holes (the Panda's meshes lost 35 % of their area, the corpus showed the room through the arm)."""
     import open3d as o3d
 
     out = []
     for part in parts:
         try:
             colours = part.visual.to_color().face_colors
-        except (AttributeError, ValueError):
+        except (AttributeError, ValueError, TypeError):
             colours = getattr(part.visual, "face_colors", None)
         if colours is None or len(colours) != len(part.faces):
             colours = np.tile([180, 180, 180, 255], (len(part.faces), 1))
         colour = np.median(np.asarray(colours), axis=0).astype(np.uint8)  # parts carry one material each
         target = max(min_triangles, int(len(part.faces) * keep_fraction))
+        part = welded(part)
         if target < len(part.faces):
             o3m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(part.vertices),
                                             o3d.utility.Vector3iVector(part.faces))
             o3m = o3m.simplify_quadric_decimation(target)
             part = trimesh.Trimesh(np.asarray(o3m.vertices), np.asarray(o3m.triangles), process=False)
-        else:
-            part = trimesh.Trimesh(part.vertices, part.faces, process=False)
         part.visual.face_colors = np.tile(colour, (len(part.faces), 1))
         out.append(part)
     return [trimesh.util.concatenate(out)]

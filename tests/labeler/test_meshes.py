@@ -3,28 +3,23 @@
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
 import pytest
 import trimesh
 
-from armsight.labeler.camera import CameraIntrinsics, undistorted_rays
+from armsight.labeler.camera import CameraIntrinsics
 from armsight.labeler.meshes import geometry_meshes, simplified_parts, welded
 from armsight.labeler.robots import registry_names
 from armsight.labeler.simulate.corpus import _Models
 from armsight.labeler.transforms import invert, look_at
+
+from .test_render import raycast
 
 CAMERA = CameraIntrinsics(320, 240, 300.0, 300.0, 159.5, 119.5)
 
 
 def silhouette(parts_camera: list[trimesh.Trimesh]) -> np.ndarray:
     """The pixels whose ray (through CAMERA) hits one of the meshes (camera frame)."""
-    scene = o3d.t.geometry.RaycastingScene()
-    for p in parts_camera:
-        scene.add_triangles(np.asarray(p.vertices, np.float32), np.asarray(p.faces, np.uint32))
-    rays = undistorted_rays(CAMERA)
-    d = np.concatenate([rays, np.ones(rays.shape[:2] + (1,))], -1)
-    r = np.concatenate([np.zeros_like(d), d], -1).reshape(-1, 6).astype(np.float32)
-    return np.isfinite(scene.cast_rays(o3d.core.Tensor(r))["t_hit"].numpy()).reshape(CAMERA.height, CAMERA.width)
+    return raycast(CAMERA, parts_camera)[1]
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +34,8 @@ def test_decimated_meshes_keep_the_full_meshes_surface_and_silhouette(models, na
     simple = [simplified_parts(p) for p in full]
     area_full = sum(m.area for parts in full for m in parts)
     area_simple = sum(m.area for parts in simple for m in parts)
-    assert sum(len(m.faces) for parts in simple for m in parts) < 0.3 * sum(len(m.faces) for parts in full for m in parts)
+    faces_full, faces_simple = (sum(len(m.faces) for parts in ms for m in parts) for ms in (full, simple))
+    assert faces_simple < 0.3 * faces_full
     # a decimated triangle soup loses whole triangles: the Panda's meshes kept 65 % of their area before the weld
     assert area_simple / area_full > 0.97
 

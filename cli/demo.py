@@ -143,12 +143,17 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
                     arch=arch, input_size=None if arch == "keypoint" else (128, 106),
                     feature_cache=arch != "keypoint", transfer_layers=transfer_layers)
     stages["transfer"] = time.perf_counter() - t
-    threshold = None
+    threshold = inference = None
     if arch == "keypoint":
-        # the transfer's own mask threshold, on its validation frames (`armsight mask-threshold`); it starts
-        # with the base model's
+        # the transfer's own test-time flip and stage mix, then its mask threshold, on its validation frames
+        # (`armsight tune-inference`, `armsight mask-threshold`); it starts with the base model's
+        from armsight.estimator.inference_choice import choose_inference, write_inference_choice
         from armsight.estimator.mask_threshold import choose_mask_threshold, write_mask_threshold
 
+        t = time.perf_counter()
+        inference = choose_inference(run, train_set)
+        write_inference_choice(run, inference)
+        stages["inference choice"] = time.perf_counter() - t
         t = time.perf_counter()
         choice = choose_mask_threshold(run, train_set)
         write_mask_threshold(run, choice)
@@ -166,6 +171,7 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
               "epochs": ep, "arch": arch, "base_model": str(base_model), "metrics": metrics, "train": row,
               "transfer_layers": transfer_layers,
               "calibration": calib, "shipped_model": shipped, "stage_seconds": stages, "mask_threshold": threshold,
+              "inference_choice": inference.to_json() if arch == "keypoint" else None,
               "report_path": str(out / "report.md")}
     with_atomic_text(out / "report.md", "\n".join(report_lines(report)) + "\n")
     with_atomic_text(out / "report.json", json.dumps(report, indent=2, default=str) + "\n")
@@ -218,11 +224,13 @@ def demo_rows(report: dict) -> list[tuple[str, str, str, str, str, str]]:
                      f"{fmt_figure(val.get(val_key), pct)} ({fmt_figure(val_base.get(key), pct)})" if val_key else "-"))
     network = (m.get("pipeline") or {}).get("network") or {}
     net_unseen = next((r for r in network.get("per_recording", []) if UNSEEN_CAMERA in r["recording"]), None)
-    for key, label in (("mask_iou", "mask IoU, the pipeline's (crop stage, full resolution)"),
-                       ("type_accuracy", "robot type, the pipeline's (both stages)")):
+    for key, label, pct in (("mask_iou", "mask IoU, the pipeline's (crop stage, full resolution)", True),
+                            ("type_accuracy", "robot type, the pipeline's (both stages)", True),
+                            ("joint_error_median_cm", "joint median, the pipeline's (both stages; cm)", False),
+                            ("base_error_median_cm", "base median, the pipeline's (cm)", False)):
         if across(network, key) is not None:
-            rows.append((label, "-", fmt_figure(across(network, key), True),
-                         fmt_figure((net_unseen or {}).get("model", {}).get(key), True), "-", "-"))
+            rows.append((label, "-", fmt_figure(across(network, key), pct),
+                         fmt_figure((net_unseen or {}).get("model", {}).get(key), pct), "-", "-"))
     rows.append(("joint median, with joint readings (cm)", "-",
                  fmt_figure(across(readings, "joint_error_median_cm")),
                  fmt_figure((readings_unseen or {}).get("model", {}).get("joint_error_median_cm")), "-", "-"))
@@ -257,16 +265,22 @@ def report_lines(report: dict) -> list[str]:
              f"{m['baseline'].get('source', 'training mean')} for every image."
              + (f" Mask threshold {report['mask_threshold']['chosen']:.2f}, chosen on the transfer's "
                 f"{report['mask_threshold']['images']} validation frames (`armsight mask-threshold`)."
-                if report.get("mask_threshold") else ""), "",
+                if report.get("mask_threshold") else "")
+             + (f" Test-time flip {'on' if report['inference_choice']['test_time_flip'] else 'off'}, stage mix "
+                f"{report['inference_choice']['stage_mix']:.2f}, chosen on the same frames (`armsight tune-inference`)."
+                if report.get("inference_choice") else ""), "",
              "| figure | paper, iiwa transfer | ours, held-out | ours, held-out, unseen camera | "
              "predict-the-training-mean, held-out | ours, paper's protocol (baseline) |",
              "|---|---|---|---|---|---|"]
     lines += [f"| {' | '.join(r)} |" for r in demo_rows(report)]
     lines += [f"| forward (ms, batch 1) | 13.5 (GPU) | {m['forward_ms_per_image']['batch_1']:.1f} (CPU) | | | |",
               f"| transfer training time | 2 h (GPU) | {row['wall_s'] / 60:.1f} min (2-core CPU) | | | |", ""]
-    goals = [("joint median", across(m, "joint_error_median_cm"), PAPER_TABLE_II["transfer"]["joint_error_median_cm"]),
-             ("base median", across(m, "base_error_median_cm"), PAPER_TABLE_II["transfer"]["base_error_median_cm"])]
-    lines.append("Against the paper's transfer (held-out): " + "; ".join(
+    # what the whole pipeline gives (both stages: what predict writes) where the evaluation has it
+    network = (m.get("pipeline") or {}).get("network")
+    goals = [(name, across(network, key) if across(network, key) is not None else across(m, key),
+              PAPER_TABLE_II["transfer"][key])
+             for name, key in (("joint median", "joint_error_median_cm"), ("base median", "base_error_median_cm"))]
+    lines.append("Against the paper's transfer (held-out, the pipeline's figures): " + "; ".join(
         f"{name} {v:.2f} cm vs {g:.2f} cm ({'met' if v <= g else f'{v / g:.1f}x the paper'})"
         for name, v, g in goals if v is not None) + ".")
     readings = across(m.get("with_joint_readings"), "joint_error_median_cm")

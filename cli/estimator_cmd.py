@@ -273,6 +273,41 @@ def evaluate_cmd(
     typer.echo(f"wrote {out}/metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/")
 
 
+@app.command("tune-inference")
+@handles_input_errors
+def tune_inference_cmd(
+    run: Path = typer.Argument(..., help="keypoint-arch run folder (or checkpoint.pt) to tune"),
+    dataset: Path = typer.Argument(..., help="the labelled dataset it trained on (its validation recordings, "
+                                             "or for a frame split its validation frames, are used)"),
+    recordings: int = typer.Option(30, min=1, help="validation recordings to choose on (the first, sorted)"),
+    write: bool = typer.Option(True, help="set the chosen settings in the checkpoint (atomically); --no-write "
+                                          "only prints the table"),
+) -> None:
+    """Choose the model's test-time flip (each pass averaged with the mirrored image's) and stage mix (stage
+    1's share of the pipeline's keypoints and depths) on its validation images, and keep them in the
+    checkpoint. Run it before mask-threshold and silhouette-gate (the flip changes the masks)."""
+    from armsight.estimator.inference_choice import choose_inference, write_inference_choice
+
+    with _progress() as bar:
+        task = bar.add_task("validation images", total=None)
+        choice = choose_inference(run, dataset, recordings,
+                                  progress=lambda d, t: bar.update(task, completed=d, total=t))
+    table = Table(title=f"test-time flip and stage mix: {choice.images} images of {choice.recordings} recordings "
+                        f"of {dataset} ({choice.protocol})")
+    for column in ("flip", "stage 1 share", "joint median (cm)", "base median (cm)", "mask IoU (mean)", "type"):
+        table.add_column(column, justify="right")
+    for t in choice.table:
+        table.add_row("yes" if t["test_time_flip"] else "no", f"{t['stage_mix']:.2f}", f"{t['joint_median_cm']:.2f}",
+                      f"{t['base_median_cm']:.2f}", f"{100 * t['mask_iou_mean']:.1f} %",
+                      f"{100 * t['type_accuracy']:.1f} %")
+    out_console.print(table)
+    typer.echo(f"chosen: flip {'on' if choice.test_time_flip else 'off'}, stage mix {choice.stage_mix:.2f} "
+               f"({choice.rule})")
+    if write:
+        typer.echo(f"wrote test_time_flip = {choice.test_time_flip}, stage_mix = {choice.stage_mix:.2f} into "
+                   f"{write_inference_choice(run, choice)}")
+
+
 @app.command("mask-threshold")
 @handles_input_errors
 def mask_threshold_cmd(

@@ -311,7 +311,9 @@ ROWS = (("mask_iou", "mask IoU", True), ("pipeline_mask_iou", "mask IoU, the pip
         ("mask_pixel_accuracy", "mask accuracy", True),
         ("type_accuracy", "robot type", True), ("pipeline_type_accuracy", "robot type, the pipeline's", True),
         ("joint_error_median_cm", "joint median (cm)", False),
+        ("joint_error_median_cm_network", "joint median, the pipeline's (both stages; cm)", False),
         ("base_error_median_cm", "base median (cm)", False),
+        ("pipeline_base_error_median_cm", "base median, the pipeline's (cm)", False),
         ("joint_error_median_cm_with_joint_readings", "joint median with joint readings, per image (cm)", False),
         ("joint_error_median_cm_with_joint_readings_recording",
          "joint median with joint readings, one pose per recording (cm)", False),
@@ -373,13 +375,18 @@ def goals_lines(base: dict, transfer_rows: list[dict], fine_rows: list[dict] = (
     """The issue's goals on the held-out protocol: target, ours, met or by how much it is missed; the iiwa's
     goals again for the transfer with every layer fine-tuned where the sweep has it (``fine_rows``)."""
     seen = base["held_out"].get("seen", {})
-    tr = over_seeds(transfer_rows, lambda r: held(r["test"].get("seen"), "joint_error_median_cm"))
-    ours = {GOALS[0][0]: held(seen, "joint_error_median_cm"), GOALS[1][0]: tr and tr["median"],
-            # what the whole pipeline gives where the card has it (crop-stage mask, both stages' type, one
-            # pose per recording aligned to the masks), else stage 1's / the per-image rigid fit's
+
+    def joints(test: dict | None):
+        # what the whole pipeline gives (both stages, what predict writes) where the evaluation has it
+        return held(test, "joint_error_median_cm_network") or held(test, "joint_error_median_cm")
+
+    tr = over_seeds(transfer_rows, lambda r: joints(r["test"].get("seen")))
+    ours = {GOALS[0][0]: joints(seen), GOALS[1][0]: tr and tr["median"],
+            # what the whole pipeline gives where the card has it (both stages' keypoints, crop-stage mask, both
+            # stages' type, one pose per recording aligned to the masks), else stage 1's / the per-image rigid fit's
             GOALS[2][0]: held(seen, "pipeline_mask_iou") or held(seen, "mask_iou"),
             GOALS[3][0]: held(seen, "pipeline_type_accuracy") or held(seen, "type_accuracy"),
-            GOALS[4][0]: held(seen, "base_error_median_cm"),
+            GOALS[4][0]: held(seen, "pipeline_base_error_median_cm") or held(seen, "base_error_median_cm"),
             GOALS[5][0]: (held(seen, "joint_error_median_cm_with_joint_readings_silhouette")
                           or held(seen, "joint_error_median_cm_with_joint_readings"))}
     # the goals again where joint readings are given (one pose per recording aligned to the masks)
@@ -390,7 +397,7 @@ def goals_lines(base: dict, transfer_rows: list[dict], fine_rows: list[dict] = (
                 ("iiwa transfer joint median with joint readings, held-out (cm)", GOALS[5][1],
                  tr_readings and tr_readings["median"]))
     if fine_rows:
-        ft = over_seeds(fine_rows, lambda r: held(r["test"].get("seen"), "joint_error_median_cm"))
+        ft = over_seeds(fine_rows, lambda r: joints(r["test"].get("seen")))
         ft_readings = over_seeds(fine_rows, lambda r: held(r["test"].get("seen"),
                                                            "joint_error_median_cm_with_joint_readings_silhouette"))
         readings += (("iiwa transfer, every layer fine-tuned, joint median, held-out (cm)", GOALS[1][1],

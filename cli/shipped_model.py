@@ -6,7 +6,8 @@ placements and rooms; one with a camera model no training recording has), then t
 
     ROOT/corpus/{ur_train,ur_test,ur_test_d455}/   each keyed by its CorpusConfig (cli/stages.py)
     ROOT/runs/base_ur/                             keyed by the TrainConfig and the corpus's key
-    ROOT/runs/base_ur/mask_threshold.json          the mask threshold chosen on its validation recordings (run's key)
+    ROOT/runs/base_ur/inference_choice.json        test-time flip and stage mix chosen on its validation recordings (run's key)
+    ROOT/runs/base_ur/mask_threshold.json          the mask threshold chosen on its validation recordings (the choice's key)
     ROOT/runs/base_ur/silhouette_gate.json         the gate chosen on its validation recordings (threshold's key)
     ROOT/reports/base_ur_{seen,unseen,trained}/    keyed by the gate's key and the test corpus's key
 """
@@ -110,36 +111,57 @@ def train_stage(ship: ShipConfig, dataset: Path, corpus_key: str, run: Path, pro
     return key
 
 
-def threshold_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> tuple[str, dict]:
-    """The run's mask threshold chosen on its validation images of ``dataset`` and written into its checkpoint
-    (estimator/mask_threshold.py; the choice in ``run/mask_threshold.json``); reused while the run's key holds.
-    Returns the key the later stages build on and the choice (``chosen`` None, with the reason, where the
-    checkpoint has no validation image in ``dataset``: it keeps its threshold)."""
-    from armsight.estimator.mask_threshold import (
-        MAX_IMAGES,
-        RULE,
-        THRESHOLDS,
-        choose_mask_threshold,
-        write_mask_threshold,
-    )
+def _tuning_stage(run: Path, key: str, dataset: Path, recordings: int, record_name: str, choose, write,
+                  failed: dict, extra: dict | None = None) -> tuple[str, dict]:
+    """A setting chosen on the run's validation images of ``dataset`` (``choose(run, dataset, recordings)``)
+    and written into its checkpoint (``write(run, choice)``), the choice (with ``extra``) in
+    ``run/record_name``; reused while ``key`` holds. Where the checkpoint has no validation image in
+    ``dataset`` the record is ``failed`` with the reason, and the checkpoint keeps its setting."""
     from armsight.labeler.errors import InputError
 
-    record = Path(run) / "mask_threshold.json"
-    key = stage_key({"stage": "mask threshold", "run": run_key, "recordings": recordings, "images": MAX_IMAGES,
-                     "thresholds": THRESHOLDS, "rule": RULE})
+    record = Path(run) / record_name
     if not is_current(record, key):
         t = time.perf_counter()
         try:
-            choice = choose_mask_threshold(run, dataset, recordings)
-            write_mask_threshold(run, choice)
+            choice = choose(run, dataset, recordings)
+            write(run, choice)
             out = choice.to_json()
         except InputError as exc:
-            out = {"chosen": None, "reason": str(exc)}
+            out = {**failed, "reason": str(exc)}
+        out.update(extra or {})
         with atomic_file(record) as tmp:
             tmp.write_text(json.dumps(out, indent=1) + "\n")
         mark_stage(record, key, {"run": str(run), "dataset": str(dataset), "recordings": recordings},
                    seconds=time.perf_counter() - t)
     return key, json.loads(record.read_text())
+
+
+def inference_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> tuple[str, dict]:
+    """The run's test-time flip and stage mix chosen on its validation images of ``dataset`` and written into
+    its checkpoint (estimator/inference_choice.py; the choice in ``run/inference_choice.json``); reused while
+    the run's key holds. Returns the key the later stages build on and the choice (``test_time_flip`` None,
+    with the reason, where the checkpoint has no validation image in ``dataset``: it keeps its settings)."""
+    from armsight.estimator import inference_choice as ic
+
+    key = stage_key({"stage": "inference choice", "run": run_key, "recordings": recordings,
+                     "candidates": ic.CANDIDATES, "rule": ic.RULE})
+    return _tuning_stage(run, key, dataset, recordings, "inference_choice.json", ic.choose_inference,
+                         ic.write_inference_choice, {"test_time_flip": None})
+
+
+def threshold_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> tuple[str, dict]:
+    """The run's test-time flip and stage mix (inference_stage), then its mask threshold chosen on its
+    validation images of ``dataset`` and written into its checkpoint (estimator/mask_threshold.py; the choice
+    in ``run/mask_threshold.json``, with the inference choice under ``inference_choice``); reused while the
+    inference choice's key holds. Returns the key the later stages build on and the choice (``chosen`` None,
+    with the reason, where the checkpoint has no validation image in ``dataset``: it keeps its threshold)."""
+    from armsight.estimator import mask_threshold as mt
+
+    inference_key, inference = inference_stage(run, run_key, dataset, recordings)
+    key = stage_key({"stage": "mask threshold", "run": inference_key, "recordings": recordings,
+                     "images": mt.MAX_IMAGES, "thresholds": mt.THRESHOLDS, "rule": mt.RULE})
+    return _tuning_stage(run, key, dataset, recordings, "mask_threshold.json", mt.choose_mask_threshold,
+                         mt.write_mask_threshold, {"chosen": None}, {"inference_choice": inference})
 
 
 def gate_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> tuple[str, dict]:
@@ -222,8 +244,8 @@ def headline(metrics: dict) -> dict:
         if block:
             out[f"joint_error_median_cm_{name}"] = {"median": block["median"], "ci95": block["ci95"]}
     network = (pipeline.get("network") or {}).get("across_recordings", {}).get("model", {})
-    for key in ("mask_iou", "type_accuracy"):       # the pipeline's: crop-stage mask, both stages' type
-        if network.get(key):
+    for key in ("mask_iou", "type_accuracy", "base_error_median_cm"):   # the pipeline's: crop-stage mask,
+        if network.get(key):                                               # both stages' type and keypoints
             out[f"pipeline_{key}"] = {"median": network[key]["median"], "ci95": network[key]["ci95"]}
     for name in ("recording", "silhouette"):
         errors = (pipeline.get(f"with_joint_readings_{name}") or {}).get("recording_pose_errors") or {}
@@ -302,6 +324,7 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
     card = {"command": f"armsight experiment base --ship --root {root}", "ship_config": asdict(ship),
             "stage_keys": {**keys, "run": run_key, "silhouette_gate": eval_key}, "train_config": config["train"],
             "silhouette_gate": gate, "mask_threshold": gate.get("mask_threshold"),
+            "inference_choice": (gate.get("mask_threshold") or {}).get("inference_choice"),
             "train_images": len(config["meta"]["train_ids"]),
             "train_recordings": len(config["meta"]["train_sessions"]),
             "training_seconds": train_record.get("seconds"),
@@ -366,9 +389,11 @@ def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], no
             made = (record or {}).get("seconds") or card.get("re_evaluate_seconds", {}).get(name)
             seconds[name] = made if made is not None else seconds[name]
         log(f"{name}: {seconds[name]:.0f} s")
+    flipped = bool(torch.load(weights, map_location="cpu", weights_only=False)["model_config"].get("test_time_flip"))
     for label, figures in card.get("held_out", {}).items():
-        # forward time: the original build's, measured without a job beside it
-        if label in tests and figures.get("forward_ms_batch_1") is not None:
+        # forward time: the original build's, measured without a job beside it, unless the weights now flip at
+        # test time (two images a pass: the time measured now stands)
+        if label in tests and figures.get("forward_ms_batch_1") is not None and not flipped:
             tests[label]["forward_ms_batch_1"] = figures["forward_ms_batch_1"]
     # re-running with the same note (e.g. after the weights' readout changed) keeps the figures from before it,
     # and so does a re-measurement that moved nothing (held_out_before: the figures before the last one that did)
@@ -386,6 +411,8 @@ def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], no
         card["silhouette_gate"] = gate_summary(meta["silhouette_gate"])
     if meta.get("mask_threshold") is not None:
         card["mask_threshold"] = meta["mask_threshold"]
+    if meta.get("inference_choice") is not None:
+        card["inference_choice"] = meta["inference_choice"]
     for path in (card_path, *([Path(copy_to)] if copy_to is not None else [])):
         with atomic_file(path) as tmp:
             tmp.write_text(json.dumps(card, indent=1, default=str) + "\n")

@@ -42,12 +42,17 @@ def write_model_setting(checkpoint: str | Path, name: str, value: float, meta_ke
     """Set a keypoint model's inference setting ``name`` (model config) to ``value`` and keep ``record`` (how it
     was chosen) as ``meta_key`` in its meta, atomically, weights untouched; ``what`` names the setting in the
     error for an m18 checkpoint. Returns the file written."""
+    return write_model_settings(checkpoint, {name: float(value)}, meta_key, record, what)
+
+
+def write_model_settings(checkpoint: str | Path, settings: dict, meta_key: str, record: dict, what: str) -> Path:
+    """``write_model_setting`` for several settings at once (``settings``: config name -> value, as given)."""
     path = Path(checkpoint)
     path = path / CHECKPOINT if path.is_dir() else path
     state = load_checkpoint(path)
     if state["model_config"].get("arch", "m18") != "keypoint":
         raise InputError(f"{what} is a keypoint-arch setting (this is the paper's m18 network)", path=path)
-    state["model_config"] = {**state["model_config"], name: float(value)}
+    state["model_config"] = {**state["model_config"], **settings}
     state["meta"] = {**state["meta"], meta_key: record}
     save_checkpoint(path, state)
     return path

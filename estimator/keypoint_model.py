@@ -72,6 +72,12 @@ class KeypointNetConfig:
                                            # (mask_threshold.py: chosen on the validation recordings, since the
                                            # class-weighted mask loss inflates the probabilities; a checkpoint
                                            # from before it, and one not yet tuned, has 0.5)
+    test_time_flip: bool = False           # at inference, each output the mean of the image's and its mirror
+                                           # image's (test_time.py; chosen on the validation recordings by
+                                           # inference_choice.py; training never flips this way)
+    stage_mix: float = 0.0                 # the pipeline's 2D keypoints and depths: this share of stage 1's,
+                                           # the rest the crop stage's (0: the crop stage's alone, as before
+                                           # 2026-12-22; pipeline.py, chosen with test_time_flip)
 
     def __post_init__(self) -> None:
         if self.pool not in POOLS:
@@ -84,6 +90,11 @@ class KeypointNetConfig:
             raise ValueError(f"silhouette_min_iou must be in [0, 1], got {self.silhouette_min_iou}")
         if not 0.0 < self.mask_threshold < 1.0:
             raise ValueError(f"mask_threshold must be in (0, 1), got {self.mask_threshold}")
+        if not 0.0 <= self.stage_mix <= 1.0:
+            raise ValueError(f"stage_mix must be in [0, 1], got {self.stage_mix}")
+        if self.test_time_flip and (self.input_width % _PAD_MULTIPLE or self.input_width % self.stride):
+            raise ValueError(f"test_time_flip needs an input width that is a multiple of {_PAD_MULTIPLE} and of "
+                             f"the stride, got {self.input_width}")
         if self.norm not in ("group", "batch"):
             raise ValueError(f"norm {self.norm!r} is not 'group' or 'batch'")
         missing = [r for r in self.robots if r not in self.joint_names or r not in self.reach_m]
@@ -408,6 +419,12 @@ class KeypointEstimator(nn.Module):
         self.net = KeypointNet(config)
 
     def raw(self, image: torch.Tensor) -> KeypointOutput:
+        """The network's outputs; in eval mode with the config's ``test_time_flip``, each the mean of the
+        image's and its mirror image's (test_time.py)."""
+        if self.config.test_time_flip and not self.training:
+            from .test_time import flip_averaged
+
+            return flip_averaged(self.net, image, self.config.stride, self.config.keypoint_window_cells)
         return self.net(image)
 
     def lift(self, out: KeypointOutput, K_input: torch.Tensor, distortion: torch.Tensor | None = None
@@ -436,4 +453,4 @@ class KeypointEstimator(nn.Module):
         return robot_mask_logits(out.mask_logits, out.keypoints_px, torch.sigmoid(out.visibility_logits), n)
 
     def forward(self, image: torch.Tensor, K_input: torch.Tensor, distortion: torch.Tensor | None = None):
-        return self.outputs_of(self.net(image), K_input, distortion)
+        return self.outputs_of(self.raw(image), K_input, distortion)

@@ -7,11 +7,12 @@
    padded by ``CROP_MARGIN`` and given the input's aspect ratio), resizes the crop to the input size with
    the intrinsics that crop has (``augment.crop_warp``: an exact new pinhole camera) and runs the same
    network on it; training crops the same way (``train.keypoint_augment``'s crop share), so the one network
-   serves both stages. Its keypoints, mapped back to full-frame pixels, and its depths replace stage 1's;
-   its mask (mapped back the same way) replaces stage 1's inside the crop, and the robot type is the mean of
+   serves both stages. Its keypoints, mapped back to full-frame pixels, and its depths replace stage 1's
+   (with the config's ``stage_mix``, a share of stage 1's is mixed in: ``mixed_stages``); its mask (mapped back the same way) replaces stage 1's inside the crop, and the robot type is the mean of
    the two stages' probabilities. Measured on 150 images of the shipped UR model's validation recordings:
    mask IoU 0.77 -> 0.84 (median over images), type 72 % (stage 1) / 77 % (stage 2) / 79 % (mean); the
-   crop sees the thin links at up to a few times stage 1's resolution.
+   crop sees the thin links at up to a few times stage 1's resolution. With the config's ``test_time_flip``
+   each pass is the mean of the image's and its mirror image's outputs (test_time.py).
 3. **Lifting** with the robot's kinematics (``lifting.py``): with joint readings ``q``, RANSAC PnP against
    FK(q) placed on the network's 3D keypoints by a weighted rigid fit (``MODE_READINGS``; RANSAC PnP
    against FK(q), ``MODE_PNP``, on request); without, joint angles and ``T_camera_base`` fitted to the
@@ -177,6 +178,19 @@ def stage_crop(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIn
                        mask_from_crop(crop_mask, back, first.mask_prob, size), probs, box)
 
 
+def mixed_stages(first: StageOutput, second: StageOutput, share: float) -> StageOutput:
+    """The crop stage's output with ``share`` of stage 1's 2D keypoints and depths mixed into its own (the
+    config's ``stage_mix``; 0: the crop stage's alone). Both stages' depths are of the same robot type (stage 2
+    runs with stage 1's), so they mix as they are. Measured on 300 images of the shipped UR model's
+    validation recordings with the test-time flip: joint median 18.4 cm (crop stage alone), 17.5 cm (half
+    of each), 18.2 cm (stage 1 alone): the two stages' errors are partly independent."""
+    if share == 0.0:
+        return second
+    mix = lambda a, b: (1.0 - share) * b + share * a
+    return replace(second, keypoints_px=mix(first.keypoints_px, second.keypoints_px),
+                   depths_m=mix(first.depths_m, second.depths_m))
+
+
 def mask_from_crop(crop_prob: np.ndarray, crop_to_full_px: np.ndarray, outside_prob: np.ndarray,
                    size: tuple[int, int]) -> np.ndarray:
     """A crop's mask probability (any grid; resampled to the crop's ``size`` = (width, height)) mapped to the
@@ -264,7 +278,7 @@ def network_keypoints(model: KeypointEstimator, image_rgb: np.ndarray, camera: C
     if refine:
         second = stage_crop(model, image_rgb, camera, first)
         if second is not None:
-            used, stages = second, 2
+            used, stages = mixed_stages(first, second, model.config.stage_mix), 2
         else:
             notes.append("no robot found for the crop stage: whole-image keypoints kept")
     net = NetworkKeypoints(list(model.config.robots), predicted, model.config.dof(predicted), first, used, stages,

@@ -28,9 +28,9 @@ def _commands(group, prefix: tuple[str, ...] = ()):
 
 COMMANDS = {" ".join(path): command for path, command in _commands(typer.main.get_command(app))}
 # commands without an output to name: they print, write into the experiment's --root folder, or set a value
-# in the checkpoint they are given (silhouette-gate, mask-threshold)
+# in the checkpoint they are given (silhouette-gate, mask-threshold, tune-inference)
 NO_OUTPUT = {"robots", "experiment data", "experiment base", "experiment panda", "experiment transfer",
-             "experiment re-evaluate", "silhouette-gate", "mask-threshold"}
+             "experiment re-evaluate", "silhouette-gate", "mask-threshold", "tune-inference"}
 
 
 def _options(command):

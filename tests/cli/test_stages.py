@@ -140,3 +140,33 @@ def test_the_silhouette_steps_key_names_its_defaults():
     assert all(defaults[k] == v for k, v in STEP.items() if k in defaults)
     assert {"depth_scales", "scale", "max_frames", "max_evaluations", "mesh_set", "coarse_factor", "coarse_evaluations",
             "rotation_pivot"} <= STEP.keys()
+
+
+def test_the_inference_choice_is_reused_until_the_run_changes_and_keys_the_threshold(tmp_path, monkeypatch):
+    from armsight.cli import shipped_model
+    from armsight.estimator import inference_choice
+    from armsight.estimator.inference_choice import InferenceChoice
+
+    _fake_threshold(monkeypatch)
+    made = []
+
+    def choose(run, dataset, recordings):
+        made.append(run)
+        return InferenceChoice(len(made) % 2 == 1, 0.5, [{"joint_median_cm": 15.0}], 10, 2, "held-out recordings",
+                               str(dataset))
+
+    monkeypatch.setattr(inference_choice, "choose_inference", choose)
+    monkeypatch.setattr(inference_choice, "write_inference_choice", lambda run, choice: run)
+    run = tmp_path / "run"
+    run.mkdir()
+    key, record = shipped_model.inference_stage(run, "run-key", tmp_path / "data")
+    assert record["test_time_flip"] is True and record["stage_mix"] == 0.5 and len(made) == 1
+    assert shipped_model.inference_stage(run, "run-key", tmp_path / "data")[0] == key and len(made) == 1
+    threshold_key, threshold = shipped_model.threshold_stage(run, "run-key", tmp_path / "data")
+    assert len(made) == 1 and threshold["inference_choice"]["test_time_flip"] is True
+    # another run: the choice is made again, and the threshold built on it is stale
+    other_key, _ = shipped_model.threshold_stage(run, "other-run", tmp_path / "data")
+    assert len(made) == 2 and other_key != threshold_key
+    monkeypatch.setattr(inference_choice, "CANDIDATES", ((False, 0.0),))
+    shipped_model.inference_stage(run, "other-run", tmp_path / "data")
+    assert len(made) == 3                                   # other candidates: chosen again

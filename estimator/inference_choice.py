@@ -1,0 +1,123 @@
+"""Choose a keypoint model's test-time flip and stage mix on its validation recordings, and keep them in the
+checkpoint.
+
+Two inference settings of the keypoint arch cost no training and change every image-only figure:
+``test_time_flip`` (each pass the mean of the image's and its mirror image's outputs, test_time.py) and
+``stage_mix`` (the share of stage 1's 2D keypoints and depths mixed into the crop stage's,
+pipeline.mixed_stages). Whether they help depends on the model, so they are measured, not assumed: each
+candidate of ``CANDIDATES`` runs the whole pipeline (both stages, no joint readings, the robot type
+predicted) on the model's validation images, and the one with the lowest joint median of the network's
+keypoints (per recording the median of its joints' errors, then the median over recordings) is kept;
+within 0.01 cm the candidate listed first (the cheaper, the settings before 2026-12-22 first). The images
+are those the mask threshold is chosen on (mask_threshold.validation_items: the checkpoint's first
+validation recordings, or for a frame split its validation frames). Choose these before the mask threshold
+(the flip changes the masks) and the gate.
+
+Measured on the shipped UR model's 30 first validation recordings (2026-12-22): the table the command
+prints, kept in the checkpoint's meta (``inference_choice``) and in README.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+CANDIDATES = ((False, 0.0), (True, 0.0), (False, 0.5), (True, 0.5))   # (test_time_flip, stage_mix)
+RULE = "lowest pipeline joint median over the validation recordings (at 0.01 cm), then the first candidate"
+
+
+@dataclass(frozen=True)
+class InferenceChoice:
+    """The chosen settings, the table (per candidate: joint and base median, cm; mask IoU mean at the
+    model's threshold; type accuracy), the images and recordings used, their protocol and the dataset."""
+
+    test_time_flip: bool
+    stage_mix: float
+    table: list[dict]
+    images: int
+    recordings: int
+    protocol: str
+    dataset: str
+    rule: str = RULE
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def median_over_recordings(errors_m: dict[str, list[float]]) -> float:
+    """cm: the median over recordings of each recording's median error (errors in m; NaN skipped)."""
+    per = [np.nanmedian(v) for v in errors_m.values() if np.any(np.isfinite(v))]
+    return float(np.median(per) * 100.0) if per else float("nan")
+
+
+def choose_candidate(table: list[dict]) -> dict:
+    """The row of ``RULE`` (rows in ``CANDIDATES`` order)."""
+    return min(enumerate(table), key=lambda r: (round(r[1]["joint_median_cm"], 2), r[0]))[1]
+
+
+def choose_inference(checkpoint: Path, dataset: Path, recordings: int = 30, max_images: int = 300,
+                     candidates=CANDIDATES, progress=None) -> InferenceChoice:
+    """The settings for the model in ``checkpoint`` (run folder or .pt) chosen on its validation images in
+    ``dataset`` (the dataset it trained on; module docstring). ``progress(done, total)`` counts passes."""
+    from armsight.labeler.errors import InputError
+
+    from .checkpoint import load_run
+    from .data import image_contexts, load_datasets
+    from .mask_threshold import model_mask_threshold, robot_mask, spread, validation_items
+    from .metrics import mask_iou_accuracy
+    from .pipeline import lift, mixed_stages, network_keypoints
+
+    model, meta = load_run(checkpoint)
+    if getattr(model, "arch", "m18") != "keypoint":
+        raise InputError("the test-time flip and stage mix are keypoint-arch settings (this is the paper's m18 "
+                         "network)", path=Path(checkpoint))
+    data = load_datasets([str(dataset)])
+    contexts = image_contexts(data)
+    indices, protocol = validation_items(meta, data, recordings, Path(dataset))
+    indices = spread(indices, max_images)
+    cfg, threshold = model.config, model_mask_threshold(model)
+    flips = list(dict.fromkeys(f for f, _ in candidates))
+    rows = {c: {"joints": {}, "base": {}, "iou": [], "type": []} for c in candidates}
+    done, before = 0, (cfg.test_time_flip, cfg.stage_mix)
+    try:
+        for flip in flips:
+            cfg.test_time_flip, cfg.stage_mix = flip, 0.0
+            for i in indices:
+                it, cam = data.items[i], contexts[i].camera
+                s = it.sample
+                net = network_keypoints(model, it.dataset.load_rgb(s), cam)
+                iou, _ = mask_iou_accuracy(robot_mask(net.mask_prob, threshold), it.dataset.load_mask(s) > 0)
+                for c in (c for c in candidates if c[0] == flip):
+                    mixed = replace(net, used=mixed_stages(net.first, net.used, c[1])) if net.stages == 2 else net
+                    est = lift(mixed, cam, None, fit=False)
+                    r = rows[c]
+                    r["joints"].setdefault(data.recordings[i], []).extend(
+                        np.linalg.norm(est.joints_camera_m - np.asarray(s.joints_camera_m), axis=1))
+                    r["base"].setdefault(data.recordings[i], []).append(
+                        float(np.linalg.norm(est.base_camera_m - np.asarray(s.base_camera_m))))
+                    r["iou"].append(iou)
+                    r["type"].append(net.robot == s.robot)
+                done += 1
+                if progress:
+                    progress(done, len(flips) * len(indices))
+    finally:
+        cfg.test_time_flip, cfg.stage_mix = before
+    table = [{"test_time_flip": f, "stage_mix": m, "joint_median_cm": median_over_recordings(rows[(f, m)]["joints"]),
+              "base_median_cm": median_over_recordings(rows[(f, m)]["base"]),
+              "mask_iou_mean": float(np.mean(rows[(f, m)]["iou"])),
+              "type_accuracy": float(np.mean(rows[(f, m)]["type"]))} for f, m in candidates]
+    best = choose_candidate(table)
+    return InferenceChoice(bool(best["test_time_flip"]), float(best["stage_mix"]), table, len(indices),
+                           len({data.recordings[i] for i in indices}), protocol, str(dataset))
+
+
+def write_inference_choice(checkpoint: Path, choice: InferenceChoice) -> Path:
+    """Set the choice's ``test_time_flip`` and ``stage_mix`` in the checkpoint's model config and keep the
+    choice in its meta (``inference_choice``), atomically; returns the file written."""
+    from .checkpoint import write_model_settings
+
+    return write_model_settings(checkpoint, {"test_time_flip": choice.test_time_flip,
+                                             "stage_mix": choice.stage_mix},
+                                "inference_choice", choice.to_json(), "the test-time flip and stage mix")

@@ -1,0 +1,46 @@
+"""Test-time flip: the network's outputs averaged with those of the mirrored image, mirrored back.
+
+A horizontally mirrored image of a robot is an image of a (mirrored) robot with the same joints in the same
+order, at the same depths: joint k's heatmap of the mirrored image, mirrored back, is another estimate of
+joint k's heatmap. ``flip_averaged`` runs the network once on the batch [images, mirrored images] and
+averages, per image: the heatmap logits (mirrored back; the keypoints are then read out of the mean, as the
+network reads its own), the mask logits (mirrored back), and the per-image terms (type logits, in-frame
+logits, root depth term, relative depths). Exact for an input whose width is a multiple of the heatmap
+stride and of the trunk's padding multiple (the mirrored heatmap cell i is then cell w - 1 - i, whose
+centre is the mirrored pixel ``W - 1 - u``); ``KeypointNetConfig`` refuses ``test_time_flip`` otherwise.
+
+Chosen per model on its validation recordings (``inference_choice.py``), since it is not free (one more
+image per pass: about 15 % more time at batch 1 on this CPU) and need not help every model. Measured on 300
+images of the shipped UR model's validation recordings (2026-12-22): joint median of the pipeline
+21.9 -> 18.4 cm, of stage 1 19.5 -> 18.2 cm, mask IoU 89.2 -> 89.6 %.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .keypoint_model import KeypointOutput, soft_argmax_2d
+
+
+def mirrored_mean(a: torch.Tensor, b: torch.Tensor, spatial: bool) -> torch.Tensor:
+    """The mean of outputs ``a`` (of the images) and ``b`` (of the mirrored images), ``b`` mirrored back along
+    its last axis where the output is an image (``spatial``)."""
+    return (a + (b.flip(-1) if spatial else b)) / 2.0
+
+
+def flip_averaged(net, images: torch.Tensor, stride: int, window_cells: int) -> KeypointOutput:
+    """``net``'s outputs (a KeypointNet: images (B, 3, H, W) -> KeypointOutput) for ``images``, each the mean
+    of the image's and its mirror image's, mirrored back; keypoints read out of the mean heatmap logits with
+    the model's ``stride`` and ``window_cells`` (keypoint_model.soft_argmax_2d)."""
+    n = images.shape[0]
+    out = net(torch.cat([images, images.flip(-1)], dim=0))
+    a = KeypointOutput(*(t[:n] for t in out))
+    b = KeypointOutput(*(t[n:] for t in out))
+    heatmap_logits = mirrored_mean(a.heatmap_logits, b.heatmap_logits, spatial=True)
+    keypoints_px, confidence = soft_argmax_2d(heatmap_logits, stride, window_cells)
+    return KeypointOutput(heatmap_logits, keypoints_px, confidence,
+                          mirrored_mean(a.visibility_logits, b.visibility_logits, spatial=False),
+                          mirrored_mean(a.mask_logits, b.mask_logits, spatial=True),
+                          mirrored_mean(a.type_logits, b.type_logits, spatial=False),
+                          mirrored_mean(a.log_gamma, b.log_gamma, spatial=False),
+                          mirrored_mean(a.relative_depth, b.relative_depth, spatial=False))

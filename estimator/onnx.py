@@ -52,7 +52,10 @@ def _graph(model):
 
         K = torch.as_tensor(camera_for_input(preset("kinect_v2"), (cfg.input_width, cfg.input_height)).K,
                             dtype=torch.float32)
-        return _KeypointGraph(model), KEYPOINT_INPUTS, KEYPOINT_OUTPUTS, (x, K.expand(2, 3, 3).contiguous())
+        # in eval mode: the exporter puts a module back in the mode it found it in, and a new module is in
+        # training mode, which would leave ``model`` training (no test-time flip, another 2D readout)
+        return (_KeypointGraph(model).eval(), KEYPOINT_INPUTS, KEYPOINT_OUTPUTS,
+                (x, K.expand(2, 3, 3).contiguous()))
     return model, (INPUT_NAME,), OUTPUT_NAMES, (x,)
 
 

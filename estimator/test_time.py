@@ -32,10 +32,11 @@ def flip_averaged(net, images: torch.Tensor, stride: int, window_cells: int) -> 
     """``net``'s outputs (a KeypointNet: images (B, 3, H, W) -> KeypointOutput) for ``images``, each the mean
     of the image's and its mirror image's, mirrored back; keypoints read out of the mean heatmap logits with
     the model's ``stride`` and ``window_cells`` (keypoint_model.soft_argmax_2d)."""
-    n = images.shape[0]
     out = net(torch.cat([images, images.flip(-1)], dim=0))
-    a = KeypointOutput(*(t[:n] for t in out))
-    b = KeypointOutput(*(t[n:] for t in out))
+    # (2, B, ...) rather than slicing at B: an ONNX trace would keep the example's batch size as a constant
+    halves = [t.reshape(2, -1, *t.shape[1:]) for t in out]
+    a = KeypointOutput(*(h[0] for h in halves))
+    b = KeypointOutput(*(h[1] for h in halves))
     heatmap_logits = mirrored_mean(a.heatmap_logits, b.heatmap_logits, spatial=True)
     keypoints_px, confidence = soft_argmax_2d(heatmap_logits, stride, window_cells)
     return KeypointOutput(heatmap_logits, keypoints_px, confidence,

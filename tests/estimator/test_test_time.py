@@ -145,3 +145,16 @@ def test_the_choice_is_made_on_validation_images_and_kept_in_the_checkpoint(ur5_
     assert state["meta"]["inference_choice"]["table"] == choice.table
     model, _ = load_run(run)
     assert model.config.test_time_flip is choice.test_time_flip and model.config.stage_mix == choice.stage_mix
+
+
+def test_a_flipping_model_exports_to_onnx_with_a_dynamic_batch_and_stays_in_eval_mode(tmp_path):
+    from armsight.estimator.onnx import export_onnx, parity
+
+    torch.manual_seed(0)
+    model = KeypointEstimator(_config(test_time_flip=True)).eval()
+    path = tmp_path / "flip.onnx"
+    export_onnx(model, path)
+    assert not model.training                        # the flip and the windowed readout stay on
+    for batch in (1, 3):
+        diffs = parity(model, path, batch=batch)
+        assert max(diffs.values()) < 1e-3, diffs

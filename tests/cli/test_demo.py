@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from armsight.cli.demo import BASE_MODEL
 from armsight.cli.main import app
+from armsight.estimator.checkpoint import load_checkpoint
 
 runner = CliRunner()
 
@@ -56,6 +57,13 @@ def test_reduced_demo_end_to_end(tmp_path):
     assert run_config["train"]["transfer"] and run_config["train"]["base_run"] == str(BASE_MODEL)
     assert run_config["train"]["transfer_layers"] == report["transfer_layers"] == "all"   # every layer fine-tuned
     assert "every layer fine-tuned" in (out / "report.md").read_text()
+    # the transfer chose its own test-time flip and stage mix on its validation frames, before its threshold
+    choice = report["inference_choice"]
+    assert len(choice["table"]) == 4 and choice["protocol"] == "validation frames of the training recordings"
+    state = load_checkpoint(out / "runs/transfer")
+    assert state["model_config"]["test_time_flip"] is choice["test_time_flip"]
+    assert state["model_config"]["stage_mix"] == choice["stage_mix"]
+    assert "chosen on the same frames (`armsight tune-inference`)" in text
     for rec in report["calibration"].values():  # labels came through a calibration, close to the truth
         assert rec["error_mm"] < 10 and rec["labels_vs_truth"]["mask_iou_mean"] > 0.97
 

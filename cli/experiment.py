@@ -253,6 +253,8 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
             tests[label] = headline(m)
         rows[(mode, n, seed)] = {"mode": mode, "samples": n, "seed": seed, "silhouette": silhouette, "train": row,
                                  "mask_threshold": threshold.get("chosen"),
+                                 "inference": {k: (threshold.get("inference_choice") or {}).get(k)
+                                               for k in ("test_time_flip", "stage_mix")},
                                  "silhouette_min_iou": run_gate(Path(row["run"])), "test": tests,
                                  **({"measured": time.strftime("%Y-%m-%d")} if partial else {})}
         log(f"{mode} {n} samples, seed {seed}: held-out joint median "
@@ -517,6 +519,29 @@ def threshold_line(base: dict, rows: list[dict]) -> str:
             "loss inflates the probabilities): " + "; ".join(parts) + ".")
 
 
+def inference_line(base: dict, rows: list[dict]) -> str:
+    """The test-time flip and stage mix the models ran with (estimator/inference_choice.py): the base
+    model's (from its card) and the Table II transfers' (from the sweep's rows; runs from before the choice
+    existed ran without the flip, the crop stage's keypoints alone)."""
+    def words(flip, mix) -> str:
+        return f"flip {'on' if flip else 'off'}, stage 1's share {mix or 0.0:.2f}"
+
+    choice = base.get("inference_choice") or {}
+    parts = [f"the UR base model's {words(choice['test_time_flip'], choice.get('stage_mix'))} (chosen on "
+             f"{choice.get('images')} images of {choice.get('recordings')} {choice.get('protocol')})"
+             if choice.get("test_time_flip") is not None else f"the UR base model's {words(False, 0.0)} (not tuned)"]
+    chosen = [r["inference"] for r in rows if (r.get("inference") or {}).get("test_time_flip") is not None]
+    if rows and len(chosen) == len(rows):
+        parts.append("the transfers' " + "; ".join(sorted({words(c["test_time_flip"], c["stage_mix"])
+                                                           for c in chosen}))
+                     + " (each on its validation frames)")
+    elif rows:
+        parts.append(f"the transfers' {words(False, 0.0)} (runs from before the choice; "
+                     "`experiment transfer` re-chooses and re-measures them)")
+    return ("Test-time flip and stage mix (each pass averaged with the mirror image's; stage 1's share of the "
+            "pipeline's keypoints and depths): " + "; ".join(parts) + ".")
+
+
 def gate_line(base: dict, rows: list[dict]) -> str:
     """The silhouette gates the aligned rows ran with (estimator/silhouette_gate.py): the base model's (from
     its card) and the Table II transfers' (from the sweep's rows; not recorded in sweeps before 2026-12-21)."""
@@ -612,7 +637,8 @@ def write_report(root: Path, out: Path | None = None) -> Path:
              "frame). Cells: median [95 % bootstrap interval over recordings] for the full model; for the transfer, "
              "median over seeds [range over seeds]; the predict-the-training-mean baseline in parentheses (its median "
              "over recordings; for the robot type, right or wrong on a whole recording, its mean).", "",
-             threshold_line(base, t312 + f312), "", gate_line(base, t312 + f312), "", *([reruns, ""] if reruns else []),
+             inference_line(base, t312 + f312), "", threshold_line(base, t312 + f312), "",
+             gate_line(base, t312 + f312), "", *([reruns, ""] if reruns else []),
              *([stale, ""] if stale else []),
              f"## Table II (full: the UR base model; transfer: {n312} iiwa samples)", "", *table_ii(base, t312), "",
              *([tails, ""] if tails else []),

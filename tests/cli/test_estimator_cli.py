@@ -216,6 +216,20 @@ def test_experiment_report_names_the_gates_the_aligned_rows_ran_with():
     assert run_gate(BASE_MODEL) == model_gate(load_run(BASE_MODEL)[0])   # what the sweep's rows record
 
 
+def test_experiment_report_names_the_flip_and_stage_mix_the_models_ran_with():
+    from armsight.cli.experiment import inference_line
+
+    base = {"inference_choice": {"test_time_flip": True, "stage_mix": 0.5, "images": 300, "recordings": 30,
+                                 "protocol": "held-out recordings"}}
+    tuned = [{"inference": {"test_time_flip": f, "stage_mix": 0.5}} for f in (True, False)]
+    line = inference_line(base, tuned)
+    assert "the UR base model's flip on, stage 1's share 0.50 (chosen on 300 images of 30 held-out" in line
+    assert "flip off, stage 1's share 0.50; flip on, stage 1's share 0.50 (each on its validation frames)" in line
+    old = inference_line({}, [{"mask_threshold": 0.85}])          # a card and a sweep from before the choice
+    assert "the UR base model's flip off, stage 1's share 0.00 (not tuned)" in old
+    assert "runs from before the choice" in old
+
+
 def test_resume_extends_a_finished_run(run, tmp_path):
     copy = tmp_path / "run"
     shutil.copytree(run, copy)

@@ -6,8 +6,8 @@ placements and rooms; one with a camera model no training recording has), then t
 
     ROOT/corpus/{ur_train,ur_test,ur_test_d455}/   each keyed by its CorpusConfig (cli/stages.py)
     ROOT/runs/base_ur/                             keyed by the TrainConfig and the corpus's key
-    ROOT/runs/base_ur/inference_choice.json        test-time flip and stage mix chosen on its validation recordings (run's key)
-    ROOT/runs/base_ur/mask_threshold.json          the mask threshold chosen on its validation recordings (the choice's key)
+    ROOT/runs/base_ur/inference_choice.json        test-time flip and stage mix chosen on validation (run's key)
+    ROOT/runs/base_ur/mask_threshold.json          the mask threshold chosen on validation (the choice's key)
     ROOT/runs/base_ur/silhouette_gate.json         the gate chosen on its validation recordings (threshold's key)
     ROOT/reports/base_ur_{seen,unseen,trained}/    keyed by the gate's key and the test corpus's key
 """

@@ -8,8 +8,9 @@
    the intrinsics that crop has (``augment.crop_warp``: an exact new pinhole camera) and runs the same
    network on it; training crops the same way (``train.keypoint_augment``'s crop share), so the one network
    serves both stages. Its keypoints, mapped back to full-frame pixels, and its depths replace stage 1's
-   (with the config's ``stage_mix``, a share of stage 1's is mixed in: ``mixed_stages``); its mask (mapped back the same way) replaces stage 1's inside the crop, and the robot type is the mean of
-   the two stages' probabilities. Measured on 150 images of the shipped UR model's validation recordings:
+   (with the config's ``stage_mix``, a share of stage 1's is mixed in: ``mixed_stages``); its mask (mapped
+   back the same way) replaces stage 1's inside the crop, and the robot type is the mean of the two stages'
+   probabilities. Measured on 150 images of the shipped UR model's validation recordings:
    mask IoU 0.77 -> 0.84 (median over images), type 72 % (stage 1) / 77 % (stage 2) / 79 % (mean); the
    crop sees the thin links at up to a few times stage 1's resolution. With the config's ``test_time_flip``
    each pass is the mean of the image's and its mirror image's outputs (test_time.py).
@@ -186,7 +187,9 @@ def mixed_stages(first: StageOutput, second: StageOutput, share: float) -> Stage
     15.39 cm (half of each), 15.86 cm (stage 1 alone): the two stages' errors are partly independent."""
     if share == 0.0:
         return second
-    mix = lambda a, b: (1.0 - share) * b + share * a
+    def mix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return (1.0 - share) * b + share * a
+
     return replace(second, keypoints_px=mix(first.keypoints_px, second.keypoints_px),
                    depths_m=mix(first.depths_m, second.depths_m))
 

@@ -325,6 +325,8 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
             "stage_keys": {**keys, "run": run_key, "silhouette_gate": eval_key}, "train_config": config["train"],
             "silhouette_gate": gate, "mask_threshold": gate.get("mask_threshold"),
             "inference_choice": (gate.get("mask_threshold") or {}).get("inference_choice"),
+            "forward_ms_test_time_flip": bool(((gate.get("mask_threshold") or {}).get("inference_choice") or {})
+                                              .get("test_time_flip")),
             "train_images": len(config["meta"]["train_ids"]),
             "train_recordings": len(config["meta"]["train_sessions"]),
             "training_seconds": train_record.get("seconds"),
@@ -390,10 +392,11 @@ def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], no
             seconds[name] = made if made is not None else seconds[name]
         log(f"{name}: {seconds[name]:.0f} s")
     flipped = bool(torch.load(weights, map_location="cpu", weights_only=False)["model_config"].get("test_time_flip"))
+    same_pass = bool(card.get("forward_ms_test_time_flip", False)) == flipped
     for label, figures in card.get("held_out", {}).items():
-        # forward time: the original build's, measured without a job beside it, unless the weights now flip at
-        # test time (two images a pass: the time measured now stands)
-        if label in tests and figures.get("forward_ms_batch_1") is not None and not flipped:
+        # forward time: the one the card has (the original build's, measured without a job beside it) while the
+        # pass is the same; where the test-time flip was switched on or off since, the time measured now
+        if label in tests and figures.get("forward_ms_batch_1") is not None and same_pass:
             tests[label]["forward_ms_batch_1"] = figures["forward_ms_batch_1"]
     # re-running with the same note (e.g. after the weights' readout changed) keeps the figures from before it,
     # and so does a re-measurement that moved nothing (held_out_before: the figures before the last one that did)
@@ -405,7 +408,7 @@ def re_evaluate_card(weights: Path, root: Path, specs: dict[str, CorpusSpec], no
     moved = moved or any(r.get("moved") for r in history if r.get("note") == note)
     history = [r for r in history if r.get("note") != note] + [{"note": note, "moved": moved}]
     card.update(held_out=tests, held_out_before=before, re_evaluated=note, re_evaluate_seconds=seconds,
-                re_evaluations=history, size_bytes=weights.stat().st_size)
+                re_evaluations=history, size_bytes=weights.stat().st_size, forward_ms_test_time_flip=flipped)
     meta = torch.load(weights, map_location="cpu", weights_only=False)["meta"]
     if meta.get("silhouette_gate") is not None:
         card["silhouette_gate"] = gate_summary(meta["silhouette_gate"])

@@ -117,6 +117,8 @@ def make_transferred_model(root: Path, config: TransferShipConfig | None = None,
             "stage_keys": {**keys, "run": run_key, "silhouette_gate": eval_key},
             "silhouette_gate": gate, "mask_threshold": gate.get("mask_threshold"),
             "inference_choice": (gate.get("mask_threshold") or {}).get("inference_choice"),
+            "forward_ms_test_time_flip": bool(((gate.get("mask_threshold") or {}).get("inference_choice") or {})
+                                              .get("test_time_flip")),
             "train_config": run_config["train"], "train_images": len(run_config["meta"]["train_ids"]),
             "train_recordings": len(run_config["meta"]["train_sessions"]),
             "training_seconds": (stage_record(run) or {}).get("seconds"), "held_out": tests,

@@ -222,15 +222,20 @@ def demo_rows(report: dict) -> list[tuple[str, str, str, str, str, str]]:
         rows.append((label, fmt_figure(paper, pct), fmt_figure(across(m, key), pct),
                      fmt_figure((unseen or {}).get("model", {}).get(key), pct), fmt_figure(base, pct),
                      f"{fmt_figure(val.get(val_key), pct)} ({fmt_figure(val_base.get(key), pct)})" if val_key else "-"))
-    network = (m.get("pipeline") or {}).get("network") or {}
-    net_unseen = next((r for r in network.get("per_recording", []) if UNSEEN_CAMERA in r["recording"]), None)
-    for key, label, pct in (("mask_iou", "mask IoU, the pipeline's (crop stage, full resolution)", True),
-                            ("type_accuracy", "robot type, the pipeline's (both stages)", True),
-                            ("joint_error_median_cm", "joint median, the pipeline's (both stages; cm)", False),
-                            ("base_error_median_cm", "base median, the pipeline's (cm)", False)):
-        if across(network, key) is not None:
-            rows.append((label, "-", fmt_figure(across(network, key), pct),
-                         fmt_figure((net_unseen or {}).get("model", {}).get(key), pct), "-", "-"))
+    for variant, key, label, pct in (
+            ("network", "mask_iou", "mask IoU, the pipeline's (crop stage, full resolution)", True),
+            ("network", "type_accuracy", "robot type, the pipeline's (both stages)", True),
+            ("kinematic_fit", "joint_error_median_cm", "joint median, the pipeline's kinematic fit (what predict "
+                                                        "writes; cm)", False),
+            ("network", "joint_error_median_cm", "joint median, the pipeline's network keypoints (predict --no-fit; "
+                                                  "cm)", False),
+            ("kinematic_fit", "base_error_median_cm", "base median, the pipeline's kinematic fit (cm)", False),
+            ("network", "base_error_median_cm", "base median, the pipeline's network keypoints (cm)", False)):
+        block = (m.get("pipeline") or {}).get(variant) or {}
+        block_unseen = next((r for r in block.get("per_recording", []) if UNSEEN_CAMERA in r["recording"]), None)
+        if across(block, key) is not None:
+            rows.append((label, "-", fmt_figure(across(block, key), pct),
+                         fmt_figure((block_unseen or {}).get("model", {}).get(key), pct), "-", "-"))
     rows.append(("joint median, with joint readings (cm)", "-",
                  fmt_figure(across(readings, "joint_error_median_cm")),
                  fmt_figure((readings_unseen or {}).get("model", {}).get("joint_error_median_cm")), "-", "-"))
@@ -275,12 +280,16 @@ def report_lines(report: dict) -> list[str]:
     lines += [f"| {' | '.join(r)} |" for r in demo_rows(report)]
     lines += [f"| forward (ms, batch 1) | 13.5 (GPU) | {m['forward_ms_per_image']['batch_1']:.1f} (CPU) | | | |",
               f"| transfer training time | 2 h (GPU) | {row['wall_s'] / 60:.1f} min (2-core CPU) | | | |", ""]
-    # what the whole pipeline gives (both stages: what predict writes) where the evaluation has it
-    network = (m.get("pipeline") or {}).get("network")
-    goals = [(name, across(network, key) if across(network, key) is not None else across(m, key),
-              PAPER_TABLE_II["transfer"][key])
+    # what predict writes by default (the kinematic fit of both stages' keypoints) where the evaluation has it
+    pipeline = m.get("pipeline") or {}
+    source = next((v for v in ("kinematic_fit", "network") if across(pipeline.get(v), "joint_error_median_cm")
+                   is not None), None)
+    figures = pipeline.get(source) if source else m
+    goals = [(name, across(figures, key), PAPER_TABLE_II["transfer"][key])
              for name, key in (("joint median", "joint_error_median_cm"), ("base median", "base_error_median_cm"))]
-    lines.append("Against the paper's transfer (held-out, the pipeline's figures): " + "; ".join(
+    words = {"kinematic_fit": "the pipeline's kinematic fit, what `predict` writes",
+             "network": "the pipeline's network keypoints", None: "stage 1's"}[source]
+    lines.append(f"Against the paper's transfer (held-out, {words}): " + "; ".join(
         f"{name} {v:.2f} cm vs {g:.2f} cm ({'met' if v <= g else f'{v / g:.1f}x the paper'})"
         for name, v, g in goals if v is not None) + ".")
     readings = across(m.get("with_joint_readings"), "joint_error_median_cm")

@@ -294,12 +294,14 @@ def tune_inference_cmd(
                                   progress=lambda d, t: bar.update(task, completed=d, total=t))
     table = Table(title=f"test-time flip and stage mix: {choice.images} images of {choice.recordings} recordings "
                         f"of {dataset} ({choice.protocol})")
-    for column in ("flip", "stage 1 share", "joint median (cm)", "base median (cm)", "mask IoU (mean)", "type"):
+    for column in ("flip", "stage 1 share", "joint median, kinematic fit (cm)", "base median, kinematic fit (cm)",
+                   "joint median, network keypoints (cm)", "mask IoU (mean)", "type"):
         table.add_column(column, justify="right")
     for t in choice.table:
+        network = t.get("joint_median_cm_network")     # a choice from before 2026-12-23 lacks it
         table.add_row("yes" if t["test_time_flip"] else "no", f"{t['stage_mix']:.2f}", f"{t['joint_median_cm']:.2f}",
-                      f"{t['base_median_cm']:.2f}", f"{100 * t['mask_iou_mean']:.1f} %",
-                      f"{100 * t['type_accuracy']:.1f} %")
+                      f"{t['base_median_cm']:.2f}", "-" if network is None else f"{network:.2f}",
+                      f"{100 * t['mask_iou_mean']:.1f} %", f"{100 * t['type_accuracy']:.1f} %")
     out_console.print(table)
     typer.echo(f"chosen: flip {'on' if choice.test_time_flip else 'off'}, stage mix {choice.stage_mix:.2f} "
                f"({choice.rule})")

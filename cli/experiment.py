@@ -313,9 +313,13 @@ ROWS = (("mask_iou", "mask IoU", True), ("pipeline_mask_iou", "mask IoU, the pip
         ("mask_pixel_accuracy", "mask accuracy", True),
         ("type_accuracy", "robot type", True), ("pipeline_type_accuracy", "robot type, the pipeline's", True),
         ("joint_error_median_cm", "joint median (cm)", False),
-        ("joint_error_median_cm_network", "joint median, the pipeline's (both stages; cm)", False),
+        ("joint_error_median_cm_kinematic_fit", "joint median, the pipeline's kinematic fit (what predict writes; "
+                                                "cm)", False),
+        ("joint_error_median_cm_network", "joint median, the pipeline's network keypoints (predict --no-fit; cm)",
+         False),
         ("base_error_median_cm", "base median (cm)", False),
-        ("pipeline_base_error_median_cm", "base median, the pipeline's (cm)", False),
+        ("pipeline_base_error_median_cm_kinematic_fit", "base median, the pipeline's kinematic fit (cm)", False),
+        ("pipeline_base_error_median_cm", "base median, the pipeline's network keypoints (cm)", False),
         ("joint_error_median_cm_with_joint_readings", "joint median with joint readings, per image (cm)", False),
         ("joint_error_median_cm_with_joint_readings_recording",
          "joint median with joint readings, one pose per recording (cm)", False),
@@ -373,22 +377,56 @@ def recipes_table(rows: list[dict], n: int) -> list[str]:
     return lines
 
 
+# the image-only joint and base figures the goals take, the first a card or sweep row has: what predict writes by
+# default (the kinematic fit), then the pipeline's network keypoints (predict --no-fit), then stage 1's
+IMAGE_ONLY_JOINTS = (("joint_error_median_cm_kinematic_fit", "kinematic fit"),
+                     ("joint_error_median_cm_network", "network keypoints"), ("joint_error_median_cm", "stage 1"))
+IMAGE_ONLY_BASE = (("pipeline_base_error_median_cm_kinematic_fit", "kinematic fit"),
+                   ("pipeline_base_error_median_cm", "network keypoints"), ("base_error_median_cm", "stage 1"))
+
+
+def first_figure(test: dict | None, keys: tuple[tuple[str, str], ...]) -> tuple[float | None, str | None]:
+    """(median, source name) of the first of ``keys`` that ``test`` (a card's or a row's figures) has."""
+    for key, source in keys:
+        value = held(test, key)
+        if value is not None:
+            return value, source
+    return None, None
+
+
+def goals_sources(base: dict, transfer_rows: list[dict], fine_rows: list[dict] = ()) -> str:
+    """Which figure the goals' image-only joints and base are (the kinematic fit predict writes, or older ones)."""
+    seen = base["held_out"].get("seen", {})
+
+    def rows_source(rows):
+        names = sorted({first_figure(r["test"].get("seen"), IMAGE_ONLY_JOINTS)[1] for r in rows} - {None})
+        return " / ".join(names) or "-"
+
+    parts = [f"UR joints: {first_figure(seen, IMAGE_ONLY_JOINTS)[1] or '-'}",
+             f"UR base: {first_figure(seen, IMAGE_ONLY_BASE)[1] or '-'}",
+             f"iiwa transfer joints: {rows_source(transfer_rows)}"]
+    if fine_rows:
+        parts.append(f"fine-tuned: {rows_source(fine_rows)}")
+    return ("Image-only figures of the goals (the kinematic fit is what `predict` writes by default; the network's "
+            "keypoints are `predict --no-fit`): " + "; ".join(parts) + ".")
+
+
 def goals_lines(base: dict, transfer_rows: list[dict], fine_rows: list[dict] = ()) -> list[str]:
     """The issue's goals on the held-out protocol: target, ours, met or by how much it is missed; the iiwa's
     goals again for the transfer with every layer fine-tuned where the sweep has it (``fine_rows``)."""
     seen = base["held_out"].get("seen", {})
 
     def joints(test: dict | None):
-        # what the whole pipeline gives (both stages, what predict writes) where the evaluation has it
-        return held(test, "joint_error_median_cm_network") or held(test, "joint_error_median_cm")
+        return first_figure(test, IMAGE_ONLY_JOINTS)[0]
 
     tr = over_seeds(transfer_rows, lambda r: joints(r["test"].get("seen")))
     ours = {GOALS[0][0]: joints(seen), GOALS[1][0]: tr and tr["median"],
-            # what the whole pipeline gives where the card has it (both stages' keypoints, crop-stage mask, both
-            # stages' type, one pose per recording aligned to the masks), else stage 1's / the per-image rigid fit's
+            # what the whole pipeline gives where the card has it (the kinematic fit predict writes by default,
+            # crop-stage mask, both stages' type, one pose per recording aligned to the masks), else the older
+            # figures (the network's keypoints, stage 1's, the per-image rigid fit's)
             GOALS[2][0]: held(seen, "pipeline_mask_iou") or held(seen, "mask_iou"),
             GOALS[3][0]: held(seen, "pipeline_type_accuracy") or held(seen, "type_accuracy"),
-            GOALS[4][0]: held(seen, "pipeline_base_error_median_cm") or held(seen, "base_error_median_cm"),
+            GOALS[4][0]: first_figure(seen, IMAGE_ONLY_BASE)[0],
             GOALS[5][0]: (held(seen, "joint_error_median_cm_with_joint_readings_silhouette")
                           or held(seen, "joint_error_median_cm_with_joint_readings"))}
     # the goals again where joint readings are given (one pose per recording aligned to the masks)
@@ -646,7 +684,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
                 "training-mean baseline in parentheses)", "", "Each recipe is trained with the same samples "
                 "shown (the sweep's compute per run), from the same subsets and seeds.", "", *recipes, ""]
                if recipes else []),
-             "## Goals", "", *goals_lines(base, t312, f312), "",
+             "## Goals", "", goals_sources(base, t312, f312), "", *goals_lines(base, t312, f312), "",
              f"## Fig. 5c: sample-count sweep ({seeds} seeds; the same held-out iiwa recordings for every count)", "",
              "Loss: the multi-objective loss (mask, joints, base, type) on the fixed held-out iiwa set. Cells: "
              "median over seeds [range].", "", sweep_line(sweep.get("sweep") or {}) + silhouette_line(rows), "",

@@ -224,7 +224,8 @@ HEADLINE = (("mask_iou", "mask IoU"), ("mask_pixel_accuracy", "mask accuracy"), 
 
 def headline(metrics: dict) -> dict:
     """Median over recordings [95 % interval] and the training-mean baseline's median (the type's: its mean),
-    per headline figure, plus the whole pipeline's joint median (both stages, with joint readings)."""
+    per headline figure, plus the whole pipeline's joint medians (its network keypoints, the kinematic fit that
+    predict writes by default, with joint readings) and its mask, type and base (network keypoints and fit)."""
     across = metrics.get("across_recordings", {})
     out = {}
     for key, _ in HEADLINE:
@@ -247,6 +248,11 @@ def headline(metrics: dict) -> dict:
     for key in ("mask_iou", "type_accuracy", "base_error_median_cm"):   # the pipeline's: crop-stage mask,
         if network.get(key):                                               # both stages' type and keypoints
             out[f"pipeline_{key}"] = {"median": network[key]["median"], "ci95": network[key]["ci95"]}
+    # the base predict writes by default (the kinematic fit's; the network's keypoints with predict --no-fit)
+    fitted = (pipeline.get("kinematic_fit") or {}).get("across_recordings", {}).get("model", {})
+    if fitted.get("base_error_median_cm"):
+        block = fitted["base_error_median_cm"]
+        out["pipeline_base_error_median_cm_kinematic_fit"] = {"median": block["median"], "ci95": block["ci95"]}
     for name in ("recording", "silhouette"):
         errors = (pipeline.get(f"with_joint_readings_{name}") or {}).get("recording_pose_errors") or {}
         if "translation_error_cm" in errors:

@@ -6,9 +6,11 @@ Two inference settings of the keypoint arch cost no training and change every im
 ``stage_mix`` (the share of stage 1's 2D keypoints and depths mixed into the crop stage's,
 pipeline.mixed_stages). Whether they help depends on the model, so they are measured, not assumed: each
 candidate of ``CANDIDATES`` runs the whole pipeline (both stages, no joint readings, the robot type
-predicted) on the model's validation images, and the one with the lowest joint median of the network's
-keypoints (per recording the median of its joints' errors, then the median over recordings) is kept;
-within 0.01 cm the candidate listed first (the cheaper, the settings before 2026-12-22 first). The images
+predicted) on the model's validation images, and the one with the lowest joint median of what ``predict``
+writes by default, the kinematic fit of the keypoints (per recording the median of its joints' errors, then
+the median over recordings), is kept; within 0.01 cm the candidate listed first (the cheaper, the settings
+before 2026-12-22 first). Until 2026-12-23 the rule took the network's keypoints (``predict --no-fit``);
+the table keeps that figure too. The images
 are those the mask threshold is chosen on (mask_threshold.validation_items: the checkpoint's first
 validation recordings, or for a frame split its validation frames). Choose these before the mask threshold
 (the flip changes the masks) and the gate.
@@ -25,13 +27,15 @@ from pathlib import Path
 import numpy as np
 
 CANDIDATES = ((False, 0.0), (True, 0.0), (False, 0.5), (True, 0.5))   # (test_time_flip, stage_mix)
-RULE = "lowest pipeline joint median over the validation recordings (at 0.01 cm), then the first candidate"
+RULE = ("lowest joint median of the pipeline's kinematic fit (what predict writes) over the validation recordings "
+        "(at 0.01 cm), then the first candidate")
 
 
 @dataclass(frozen=True)
 class InferenceChoice:
-    """The chosen settings, the table (per candidate: joint and base median, cm; mask IoU mean at the
-    model's threshold; type accuracy), the images and recordings used, their protocol and the dataset."""
+    """The chosen settings, the table (per candidate: joint and base median, cm, of the kinematic fit and of
+    the network's keypoints; mask IoU mean at the model's threshold; type accuracy), the images and recordings
+    used, their protocol and the dataset."""
 
     test_time_flip: bool
     stage_mix: float
@@ -50,6 +54,13 @@ def median_over_recordings(errors_m: dict[str, list[float]]) -> float:
     """cm: the median over recordings of each recording's median error (errors in m; NaN skipped)."""
     per = [np.nanmedian(v) for v in errors_m.values() if np.any(np.isfinite(v))]
     return float(np.median(per) * 100.0) if per else float("nan")
+
+
+def _joints_of(joints_m: np.ndarray, dof: int) -> np.ndarray:
+    """(dof, 3) joints to score against a robot of ``dof`` joints: a predicted robot with fewer joints is
+    padded with NaN (skipped by the medians), one with more cut."""
+    joints_m = np.asarray(joints_m, float)[:dof]
+    return np.vstack([joints_m, np.full((dof - len(joints_m), 3), np.nan)])
 
 
 def choose_candidate(table: list[dict]) -> dict:
@@ -79,7 +90,8 @@ def choose_inference(checkpoint: Path, dataset: Path, recordings: int = 30, max_
     indices = spread(indices, max_images)
     cfg, threshold = model.config, model_mask_threshold(model)
     flips = list(dict.fromkeys(f for f, _ in candidates))
-    rows = {c: {"joints": {}, "base": {}, "iou": [], "type": []} for c in candidates}
+    rows = {c: {"joints": {}, "base": {}, "joints_network": {}, "base_network": {}, "iou": [], "type": []}
+            for c in candidates}
     done, before = 0, (cfg.test_time_flip, cfg.stage_mix)
     try:
         for flip in flips:
@@ -91,12 +103,14 @@ def choose_inference(checkpoint: Path, dataset: Path, recordings: int = 30, max_
                 iou, _ = mask_iou_accuracy(robot_mask(net.mask_prob, threshold), it.dataset.load_mask(s) > 0)
                 for c in (c for c in candidates if c[0] == flip):
                     mixed = replace(net, used=mixed_stages(net.first, net.used, c[1])) if net.stages == 2 else net
-                    est = lift(mixed, cam, None, fit=False)
                     r = rows[c]
-                    r["joints"].setdefault(data.recordings[i], []).extend(
-                        np.linalg.norm(est.joints_camera_m - np.asarray(s.joints_camera_m), axis=1))
-                    r["base"].setdefault(data.recordings[i], []).append(
-                        float(np.linalg.norm(est.base_camera_m - np.asarray(s.base_camera_m))))
+                    for suffix, fit in (("", True), ("_network", False)):
+                        est = lift(mixed, cam, None, fit=fit)
+                        joints = _joints_of(est.joints_camera_m, len(s.joints_camera_m))
+                        r["joints" + suffix].setdefault(data.recordings[i], []).extend(
+                            np.linalg.norm(joints - np.asarray(s.joints_camera_m), axis=1))
+                        r["base" + suffix].setdefault(data.recordings[i], []).append(
+                            float(np.linalg.norm(est.base_camera_m - np.asarray(s.base_camera_m))))
                     r["iou"].append(iou)
                     r["type"].append(net.robot == s.robot)
                 done += 1
@@ -106,6 +120,8 @@ def choose_inference(checkpoint: Path, dataset: Path, recordings: int = 30, max_
         cfg.test_time_flip, cfg.stage_mix = before
     table = [{"test_time_flip": f, "stage_mix": m, "joint_median_cm": median_over_recordings(rows[(f, m)]["joints"]),
               "base_median_cm": median_over_recordings(rows[(f, m)]["base"]),
+              "joint_median_cm_network": median_over_recordings(rows[(f, m)]["joints_network"]),
+              "base_median_cm_network": median_over_recordings(rows[(f, m)]["base_network"]),
               "mask_iou_mean": float(np.mean(rows[(f, m)]["iou"])),
               "type_accuracy": float(np.mean(rows[(f, m)]["type"]))} for f, m in candidates]
     best = choose_candidate(table)

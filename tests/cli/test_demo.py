@@ -48,6 +48,11 @@ def test_reduced_demo_end_to_end(tmp_path):
     assert {p["recording"] for p in rec["recording_poses"]} == {r["recording"] for r in m["per_recording"]}
     assert all(p["ok"] and math.isfinite(p["translation_error_cm"]) for p in rec["recording_poses"])
     assert "one pose per recording" in text
+    # the image-only figures against the paper's are what predict writes by default: the kinematic fit's
+    fitted = m["pipeline"]["kinematic_fit"]["across_recordings"]["model"]["joint_error_median_cm"]["median"]
+    assert f"Against the paper's transfer (held-out, the pipeline's kinematic fit, what `predict` writes): joint " \
+           f"median {fitted:.2f} cm" in text
+    assert "joint median, the pipeline's network keypoints (predict --no-fit; cm)" in text
     # the second held-out recording has the camera model the transfer data lacks
     assert {r["camera"] for r in report["calibration"].values()} == {"kinect_v2", "realsense_d455"}
     cameras = {r["recording"].split("/")[0]: r["camera_model"] for r in m["per_recording"]}

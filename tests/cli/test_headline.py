@@ -25,3 +25,19 @@ def test_the_type_baseline_is_the_mean_over_recordings_not_a_degenerate_median()
 def test_without_per_recording_baselines_the_median_stays():
     h = headline({**_metrics([], []), "per_recording": []})
     assert h["type_accuracy"]["baseline"] == 0.0 and "baseline_statistic" not in h["type_accuracy"]
+
+
+def _pipeline_block(joint_cm: float, base_cm: float) -> dict:
+    figure = lambda v: {"median": v, "ci95": [v - 1, v + 1]}      # noqa: E731
+    return {"across_recordings": {"model": {"joint_error_median_cm": figure(joint_cm),
+                                            "base_error_median_cm": figure(base_cm)}}}
+
+
+def test_the_card_keeps_the_kinematic_fit_that_predict_writes_beside_the_network_keypoints():
+    h = headline({**_metrics([0.9], [0.0]), "pipeline": {"network": _pipeline_block(21.0, 11.5),
+                                                         "kinematic_fit": _pipeline_block(18.3, 9.0)}})
+    assert h["joint_error_median_cm_network"]["median"] == 21.0
+    assert h["joint_error_median_cm_kinematic_fit"]["median"] == 18.3
+    assert h["pipeline_base_error_median_cm"]["median"] == 11.5                  # the network keypoints' base
+    assert h["pipeline_base_error_median_cm_kinematic_fit"] == {"median": 9.0, "ci95": [8.0, 10.0]}
+    assert "pipeline_base_error_median_cm_kinematic_fit" not in headline(_metrics([0.9], [0.0]))

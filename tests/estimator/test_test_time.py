@@ -136,6 +136,10 @@ def test_the_choice_is_made_on_validation_images_and_kept_in_the_checkpoint(ur5_
     flip_rows = [r for r in choice.table if r["test_time_flip"]]
     plain_rows = [r for r in choice.table if not r["test_time_flip"]]
     assert flip_rows[0]["joint_median_cm"] != plain_rows[0]["joint_median_cm"]     # the flip changes the answer
+    # the rule's figure is the kinematic fit's (what predict writes); the network keypoints' is kept beside it
+    assert all(np.isfinite(r["joint_median_cm_network"]) for r in choice.table)
+    assert any(r["joint_median_cm"] != r["joint_median_cm_network"] for r in choice.table)
+    assert "kinematic fit" in choice.rule
     assert 0 < choice.images <= 8 and choice.protocol
     best = choose_candidate(choice.table)
     assert (choice.test_time_flip, choice.stage_mix) == (best["test_time_flip"], best["stage_mix"])

@@ -6,11 +6,13 @@ Two inference settings of the keypoint arch cost no training and change every im
 ``stage_mix`` (the share of stage 1's 2D keypoints and depths mixed into the crop stage's,
 pipeline.mixed_stages). Whether they help depends on the model, so they are measured, not assumed: each
 candidate of ``CANDIDATES`` runs the whole pipeline (both stages, no joint readings, the robot type
-predicted) on the model's validation images, and the one with the lowest joint median of what ``predict``
-writes by default, the kinematic fit of the keypoints (per recording the median of its joints' errors, then
-the median over recordings), is kept; within 0.01 cm the candidate listed first (the cheaper, the settings
-before 2026-12-22 first). Until 2026-12-23 the rule took the network's keypoints (``predict --no-fit``);
-the table keeps that figure too. The images
+predicted) on the model's validation images and is scored by the joint median of what ``predict`` writes by
+default, the kinematic fit of the keypoints (per recording the median of its joints' errors, then the median
+over recordings). Of the candidates within ``JOINT_TOLERANCE`` (2 %) of the lowest, the one with the highest
+mean mask IoU is kept (at 0.001; then the candidate listed first, the cheaper, the settings before
+2026-12-22 first): 30 recordings' joint medians do not resolve differences of a few tenths of a cm, and the
+mask is a goal too. Until 2026-12-23 the rule took the lowest joint median of the network's keypoints
+(``predict --no-fit``) alone; the table keeps that figure too. The images
 are those the mask threshold is chosen on (mask_threshold.validation_items: the checkpoint's first
 validation recordings, or for a frame split its validation frames). Choose these before the mask threshold
 (the flip changes the masks) and the gate.
@@ -27,8 +29,9 @@ from pathlib import Path
 import numpy as np
 
 CANDIDATES = ((False, 0.0), (True, 0.0), (False, 0.5), (True, 0.5))   # (test_time_flip, stage_mix)
-RULE = ("lowest joint median of the pipeline's kinematic fit (what predict writes) over the validation recordings "
-        "(at 0.01 cm), then the first candidate")
+JOINT_TOLERANCE = 0.02     # candidates this close (relative) to the lowest joint median are compared by mask IoU
+RULE = ("the highest mean mask IoU (at 0.001) of the candidates whose joint median of the pipeline's kinematic fit "
+        "(what predict writes) over the validation recordings is within 2 % of the lowest, then the first candidate")
 
 
 @dataclass(frozen=True)
@@ -64,8 +67,10 @@ def _joints_of(joints_m: np.ndarray, dof: int) -> np.ndarray:
 
 
 def choose_candidate(table: list[dict]) -> dict:
-    """The row of ``RULE`` (rows in ``CANDIDATES`` order)."""
-    return min(enumerate(table), key=lambda r: (round(r[1]["joint_median_cm"], 2), r[0]))[1]
+    """The row of ``RULE`` (rows in ``CANDIDATES`` order; rows without a mask IoU compare as equal on it)."""
+    lowest = min(round(r["joint_median_cm"], 2) for r in table)
+    close = [(k, r) for k, r in enumerate(table) if round(r["joint_median_cm"], 2) <= lowest * (1 + JOINT_TOLERANCE)]
+    return min(close, key=lambda kr: (-round(kr[1].get("mask_iou_mean", 0.0), 3), kr[0]))[1]
 
 
 def choose_inference(checkpoint: Path, dataset: Path, recordings: int = 30, max_images: int = 300,

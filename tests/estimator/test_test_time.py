@@ -118,11 +118,18 @@ def test_the_stage_mix_weighs_stage_1_into_the_crop_stage():
     assert np.allclose(mixed_stages(first, second, 1.0).depths_m, 2.0)
 
 
-def test_the_rule_takes_the_lowest_median_and_ties_keep_the_first_candidate():
+def test_the_rule_takes_the_best_mask_of_the_candidates_close_to_the_lowest_joint_median():
     rows = [{"joint_median_cm": 16.004}, {"joint_median_cm": 15.999}, {"joint_median_cm": 17.0}]
-    assert choose_candidate(rows) is rows[0]                  # 16.00 against 16.00: the first
-    rows[1]["joint_median_cm"] = 15.9
+    assert choose_candidate(rows) is rows[0]                  # 16.00 against 16.00, no mask figure: the first
+    rows[1]["joint_median_cm"] = 15.0
+    assert choose_candidate(rows) is rows[1]                  # 16.00 is over 2 % above 15.00
+    rows = [{"joint_median_cm": 15.04, "mask_iou_mean": 0.869}, {"joint_median_cm": 15.21, "mask_iou_mean": 0.875},
+            {"joint_median_cm": 15.30, "mask_iou_mean": 0.880}, {"joint_median_cm": 15.10, "mask_iou_mean": 0.8751}]
+    assert choose_candidate(rows) is rows[2]          # 15.30 is 1.7 % over 15.04: in, and its mask is the best
+    rows[2]["joint_median_cm"] = 15.40                # 2.4 % over: out; 0.875 and 0.8751 tie, the earlier row
     assert choose_candidate(rows) is rows[1]
+    rows[1]["mask_iou_mean"] = 0.860
+    assert choose_candidate(rows) is rows[3]
     assert median_over_recordings({"a": [0.1, 0.3, 0.2], "b": [0.5, np.nan], "c": [np.nan]}) == pytest.approx(35.0)
 
 

@@ -559,8 +559,8 @@ def threshold_line(base: dict, rows: list[dict]) -> str:
 
 def inference_line(base: dict, rows: list[dict]) -> str:
     """The test-time flip and stage mix the models ran with (estimator/inference_choice.py): the base
-    model's (from its card) and the Table II transfers' (from the sweep's rows; runs from before the choice
-    existed ran without the flip, the crop stage's keypoints alone)."""
+    model's (from its card) and the Table II transfers' per mode (from the sweep's rows; runs from before the
+    choice existed ran without the flip, the crop stage's keypoints alone)."""
     def words(flip, mix) -> str:
         return f"flip {'on' if flip else 'off'}, stage 1's share {mix or 0.0:.2f}"
 
@@ -568,14 +568,19 @@ def inference_line(base: dict, rows: list[dict]) -> str:
     parts = [f"the UR base model's {words(choice['test_time_flip'], choice.get('stage_mix'))} (chosen on "
              f"{choice.get('images')} images of {choice.get('recordings')} {choice.get('protocol')})"
              if choice.get("test_time_flip") is not None else f"the UR base model's {words(False, 0.0)} (not tuned)"]
-    chosen = [r["inference"] for r in rows if (r.get("inference") or {}).get("test_time_flip") is not None]
-    if rows and len(chosen) == len(rows):
-        parts.append("the transfers' " + "; ".join(sorted({words(c["test_time_flip"], c["stage_mix"])
-                                                           for c in chosen}))
-                     + " (each on its validation frames)")
-    elif rows:
-        parts.append(f"the transfers' {words(False, 0.0)} (runs from before the choice; "
-                     "`experiment transfer` re-chooses and re-measures them)")
+    by_mode: dict[str, list[dict]] = {}
+    for r in rows:
+        by_mode.setdefault(r.get("mode", "transfer"), []).append(r)
+    for mode, runs in by_mode.items():
+        who = {"transfer": "the transfers'", "fine-tune": "the fine-tuned transfers'"}.get(mode, f"the {mode} runs'")
+        chosen = [r["inference"] for r in runs if (r.get("inference") or {}).get("test_time_flip") is not None]
+        if len(chosen) == len(runs):
+            parts.append(f"{who} " + "; ".join(sorted({words(c["test_time_flip"], c["stage_mix"]) for c in chosen}))
+                         + " (each on its validation frames)")
+        else:
+            some = f"; {len(chosen)} of {len(runs)} chosen" if chosen else ""
+            parts.append(f"{who} {words(False, 0.0)} (runs from before the choice; `experiment transfer` "
+                         f"re-chooses and re-measures them{some})")
     return ("Test-time flip and stage mix (each pass averaged with the mirror image's; stage 1's share of the "
             "pipeline's keypoints and depths): " + "; ".join(parts) + ".")
 

@@ -228,6 +228,10 @@ def test_experiment_report_names_the_flip_and_stage_mix_the_models_ran_with():
     old = inference_line({}, [{"mask_threshold": 0.85}])          # a card and a sweep from before the choice
     assert "the UR base model's flip off, stage 1's share 0.00 (not tuned)" in old
     assert "runs from before the choice" in old
+    fine = [{"mode": "fine-tune", "mask_threshold": 0.85}]           # the frozen-trunk rows re-run, these not
+    both = inference_line(base, [{**r, "mode": "transfer"} for r in tuned] + fine)
+    assert "the transfers' flip off, stage 1's share 0.50; flip on" in both
+    assert "the fine-tuned transfers' flip off, stage 1's share 0.00 (runs from before the choice" in both
 
 
 def test_resume_extends_a_finished_run(run, tmp_path):

@@ -314,11 +314,13 @@ def report_lines(report: dict) -> list[str]:
     card = report.get("shipped_model")
     if card:
         seen = card.get("held_out", {}).get("seen", {})
-        j = seen.get("joint_error_median_cm", {})
-        if j:
+        j, stage1 = seen.get("joint_error_median_cm_kinematic_fit") or {}, seen.get("joint_error_median_cm") or {}
+        if j or stage1:
+            what = ("the kinematic fit `predict` writes" if j else "stage 1's")
             lines += ["", f"The shipped model itself (Table II's \"full\" column; its card "
-                      f"`calibration_data/models/base_ur.json`): UR joint median {j['median']:.2f} cm on held-out "
-                      f"UR recordings (baseline {j['baseline']:.2f} cm; the paper's full training 2.46 cm), trained on "
+                      f"`calibration_data/models/base_ur.json`): UR joint median {(j or stage1)['median']:.2f} cm "
+                      f"({what}) on held-out UR recordings (baseline {stage1.get('baseline', float('nan')):.2f} cm; "
+                      f"the paper's full training 2.46 cm), trained on "
                       f"{card.get('train_images')} images of {card.get('train_recordings')} placements in "
                       f"{(card.get('training_seconds') or 0) / 60:.0f} min."]
     lines += ["", "| held-out recording | camera | images | joint median (cm) | with joint readings (cm) | "

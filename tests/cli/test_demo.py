@@ -53,6 +53,7 @@ def test_reduced_demo_end_to_end(tmp_path):
     assert f"Against the paper's transfer (held-out, the pipeline's kinematic fit, what `predict` writes): joint " \
            f"median {fitted:.2f} cm" in text
     assert "joint median, the pipeline's network keypoints (predict --no-fit; cm)" in text
+    assert "cm (the kinematic fit `predict` writes) on held-out UR recordings" in text     # the shipped card's
     # the second held-out recording has the camera model the transfer data lacks
     assert {r["camera"] for r in report["calibration"].values()} == {"kinect_v2", "realsense_d455"}
     cameras = {r["recording"].split("/")[0]: r["camera_model"] for r in m["per_recording"]}

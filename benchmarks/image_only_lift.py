@@ -70,6 +70,7 @@ def image_only_lift(run: str | Path, dataset: str | Path, validation: int | None
 
 def _fit_settings(model, data, contexts) -> list[dict]:
     """The kinematic fit with each of FIT_SETTINGS on the same network outputs: joint and base medians (cm)."""
+    from armsight.estimator.inference_choice import joints_to_score
     from armsight.estimator.lifting import fit_kinematics, points_from_depths
     from armsight.estimator.pipeline import MIN_CONFIDENCE, network_keypoints, robot_model
 
@@ -89,8 +90,7 @@ def _fit_settings(model, data, contexts) -> list[dict]:
             else:
                 points = points_from_depths(cam, kp, depths)
                 j, b = points[1:], points[0]
-            dof = len(s.joints_camera_m)
-            j = np.vstack([np.asarray(j)[:dof], np.full((max(0, dof - len(j)), 3), np.nan)])
+            j = joints_to_score(j, len(s.joints_camera_m))
             joints.setdefault(rec, []).extend(np.linalg.norm(j - np.asarray(s.joints_camera_m), axis=1))
             bases.setdefault(rec, []).append(float(np.linalg.norm(np.asarray(b) - np.asarray(s.base_camera_m))))
 

@@ -59,7 +59,7 @@ def median_over_recordings(errors_m: dict[str, list[float]]) -> float:
     return float(np.median(per) * 100.0) if per else float("nan")
 
 
-def _joints_of(joints_m: np.ndarray, dof: int) -> np.ndarray:
+def joints_to_score(joints_m: np.ndarray, dof: int) -> np.ndarray:
     """(dof, 3) joints to score against a robot of ``dof`` joints: a predicted robot with fewer joints is
     padded with NaN (skipped by the medians), one with more cut."""
     joints_m = np.asarray(joints_m, float)[:dof]
@@ -111,7 +111,7 @@ def choose_inference(checkpoint: Path, dataset: Path, recordings: int = 30, max_
                     r = rows[c]
                     for suffix, fit in (("", True), ("_network", False)):
                         est = lift(mixed, cam, None, fit=fit)
-                        joints = _joints_of(est.joints_camera_m, len(s.joints_camera_m))
+                        joints = joints_to_score(est.joints_camera_m, len(s.joints_camera_m))
                         r["joints" + suffix].setdefault(data.recordings[i], []).extend(
                             np.linalg.norm(joints - np.asarray(s.joints_camera_m), axis=1))
                         r["base" + suffix].setdefault(data.recordings[i], []).append(

@@ -272,7 +272,9 @@ def report_lines(report: dict) -> list[str]:
                 f"{report['mask_threshold']['images']} validation frames (`armsight mask-threshold`)."
                 if report.get("mask_threshold") else "")
              + (f" Test-time flip {'on' if report['inference_choice']['test_time_flip'] else 'off'}, stage mix "
-                f"{report['inference_choice']['stage_mix']:.2f}, chosen on the same frames (`armsight tune-inference`)."
+                f"{report['inference_choice']['stage_mix']:.2f}, fit depth weight "
+                f"{report['inference_choice'].get('fit_depth_weight', 0.3):g}, chosen on the same frames "
+                "(`armsight tune-inference`)."
                 if report.get("inference_choice") else ""), "",
              "| figure | paper, iiwa transfer | ours, held-out | ours, held-out, unseen camera | "
              "predict-the-training-mean, held-out | ours, paper's protocol (baseline) |",

@@ -283,9 +283,10 @@ def tune_inference_cmd(
     write: bool = typer.Option(True, help="set the chosen settings in the checkpoint (atomically); --no-write "
                                           "only prints the table"),
 ) -> None:
-    """Choose the model's test-time flip (each pass averaged with the mirrored image's) and stage mix (stage
-    1's share of the pipeline's keypoints and depths) on its validation images, and keep them in the
-    checkpoint. Run it before mask-threshold and silhouette-gate (the flip changes the masks)."""
+    """Choose the model's test-time flip (each pass averaged with the mirrored image's), stage mix (stage
+    1's share of the pipeline's keypoints and depths) and the kinematic fit's depth weight on its validation
+    images, and keep them in the checkpoint. Run it before mask-threshold and silhouette-gate (the flip
+    changes the masks)."""
     from armsight.estimator.inference_choice import choose_inference, write_inference_choice
 
     with _progress() as bar:
@@ -305,9 +306,16 @@ def tune_inference_cmd(
     out_console.print(table)
     typer.echo(f"chosen: flip {'on' if choice.test_time_flip else 'off'}, stage mix {choice.stage_mix:.2f} "
                f"({choice.rule})")
+    fits = Table(title="the kinematic fit's depth weight, at the chosen flip and stage mix")
+    for column in ("depth weight", "joint median (cm)", "base median (cm)"):
+        fits.add_column(column, justify="right")
+    for t in choice.fit_table:
+        fits.add_row(f"{t['fit_depth_weight']:g}", f"{t['joint_median_cm']:.2f}", f"{t['base_median_cm']:.2f}")
+    out_console.print(fits)
+    typer.echo(f"chosen: fit depth weight {choice.fit_depth_weight:g} ({choice.fit_rule})")
     if write:
-        typer.echo(f"wrote test_time_flip = {choice.test_time_flip}, stage_mix = {choice.stage_mix:.2f} into "
-                   f"{write_inference_choice(run, choice)}")
+        typer.echo(f"wrote test_time_flip = {choice.test_time_flip}, stage_mix = {choice.stage_mix:.2f}, "
+                   f"fit_depth_weight = {choice.fit_depth_weight:g} into {write_inference_choice(run, choice)}")
 
 
 @app.command("mask-threshold")

@@ -254,7 +254,7 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
         rows[(mode, n, seed)] = {"mode": mode, "samples": n, "seed": seed, "silhouette": silhouette, "train": row,
                                  "mask_threshold": threshold.get("chosen"),
                                  "inference": {k: (threshold.get("inference_choice") or {}).get(k)
-                                               for k in ("test_time_flip", "stage_mix")},
+                                               for k in ("test_time_flip", "stage_mix", "fit_depth_weight")},
                                  "silhouette_min_iou": run_gate(Path(row["run"])), "test": tests,
                                  **({"measured": time.strftime("%Y-%m-%d")} if partial else {})}
         log(f"{mode} {n} samples, seed {seed}: held-out joint median "
@@ -561,12 +561,15 @@ def inference_line(base: dict, rows: list[dict]) -> str:
     """The test-time flip and stage mix the models ran with (estimator/inference_choice.py): the base
     model's (from its card) and the Table II transfers' per mode (from the sweep's rows; runs from before the
     choice existed ran without the flip, the crop stage's keypoints alone)."""
-    def words(flip, mix) -> str:
-        return f"flip {'on' if flip else 'off'}, stage 1's share {mix or 0.0:.2f}"
+    def words(flip, mix, weight=None) -> str:
+        # a choice from before 2026-12-23 fitted at the fit's default depth weight, 0.3
+        return (f"flip {'on' if flip else 'off'}, stage 1's share {mix or 0.0:.2f}, fit depth weight "
+                f"{0.3 if weight is None else weight:g}")
 
     choice = base.get("inference_choice") or {}
-    parts = [f"the UR base model's {words(choice['test_time_flip'], choice.get('stage_mix'))} (chosen on "
-             f"{choice.get('images')} images of {choice.get('recordings')} {choice.get('protocol')})"
+    chosen_words = words(choice.get("test_time_flip"), choice.get("stage_mix"), choice.get("fit_depth_weight"))
+    parts = [f"the UR base model's {chosen_words} (chosen on {choice.get('images')} images of "
+             f"{choice.get('recordings')} {choice.get('protocol')})"
              if choice.get("test_time_flip") is not None else f"the UR base model's {words(False, 0.0)} (not tuned)"]
     by_mode: dict[str, list[dict]] = {}
     for r in rows:
@@ -575,14 +578,16 @@ def inference_line(base: dict, rows: list[dict]) -> str:
         who = {"transfer": "the transfers'", "fine-tune": "the fine-tuned transfers'"}.get(mode, f"the {mode} runs'")
         chosen = [r["inference"] for r in runs if (r.get("inference") or {}).get("test_time_flip") is not None]
         if len(chosen) == len(runs):
-            parts.append(f"{who} " + "; ".join(sorted({words(c["test_time_flip"], c["stage_mix"]) for c in chosen}))
+            parts.append(f"{who} " + "; ".join(sorted({words(c["test_time_flip"], c["stage_mix"],
+                                                             c.get("fit_depth_weight")) for c in chosen}))
                          + " (each on its validation frames)")
         else:
             some = f"; {len(chosen)} of {len(runs)} chosen" if chosen else ""
             parts.append(f"{who} {words(False, 0.0)} (runs from before the choice; `experiment transfer` "
                          f"re-chooses and re-measures them{some})")
-    return ("Test-time flip and stage mix (each pass averaged with the mirror image's; stage 1's share of the "
-            "pipeline's keypoints and depths): " + "; ".join(parts) + ".")
+    return ("Test-time flip, stage mix and fit depth weight (each pass averaged with the mirror image's; stage 1's "
+            "share of the pipeline's keypoints and depths; the kinematic fit's weight on the network's depths): "
+            + "; ".join(parts) + ".")
 
 
 def gate_line(base: dict, rows: list[dict]) -> str:

@@ -17,13 +17,21 @@ are those the mask threshold is chosen on (mask_threshold.validation_items: the 
 validation recordings, or for a frame split its validation frames). Choose these before the mask threshold
 (the flip changes the masks) and the gate.
 
+Then, with the chosen flip and mix, the kinematic fit's weight on the network's depths
+(``fit_depth_weight``, pipeline.lift): each of ``FIT_DEPTH_WEIGHTS`` fits the same keypoints again, and of
+the weights within ``JOINT_TOLERANCE`` of the lowest joint median the one with the lowest base median is
+kept (then the first, the fit's default 0.3). The weight moves no mask, and the base is a goal too: on the
+shipped UR model's validation recordings 0.1 took the base from 10.1 to 8.0 cm at +1.5 % joints
+(benchmarks/image_only_lift.py --fit-settings, 2026-12-23). The flip and mix are scored at the default
+weight, so a re-tuning does not depend on the weight chosen before.
+
 Measured on the shipped UR model's 30 first validation recordings (2026-12-22): the table the command
 prints, kept in the checkpoint's meta (``inference_choice``) and in README.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -32,13 +40,17 @@ CANDIDATES = ((False, 0.0), (True, 0.0), (False, 0.5), (True, 0.5))   # (test_ti
 JOINT_TOLERANCE = 0.02     # candidates this close (relative) to the lowest joint median are compared by mask IoU
 RULE = ("the highest mean mask IoU (at 0.001) of the candidates whose joint median of the pipeline's kinematic fit "
         "(what predict writes) over the validation recordings is within 2 % of the lowest, then the first candidate")
+FIT_DEPTH_WEIGHTS = (0.3, 0.1, 0.6)   # the fit's weight on the network's depths; the first is the fit's default
+FIT_RULE = ("with the chosen flip and mix, the lowest base median (at 0.01 cm) of the fit's depth weights whose joint "
+            "median is within 2 % of the lowest, then the first weight")
 
 
 @dataclass(frozen=True)
 class InferenceChoice:
     """The chosen settings, the table (per candidate: joint and base median, cm, of the kinematic fit and of
-    the network's keypoints; mask IoU mean at the model's threshold; type accuracy), the images and recordings
-    used, their protocol and the dataset."""
+    the network's keypoints; mask IoU mean at the model's threshold; type accuracy), the fit's table (per depth
+    weight: the fit's joint and base median, cm, at the chosen flip and mix), the images and recordings used,
+    their protocol and the dataset."""
 
     test_time_flip: bool
     stage_mix: float
@@ -48,6 +60,9 @@ class InferenceChoice:
     protocol: str
     dataset: str
     rule: str = RULE
+    fit_depth_weight: float = FIT_DEPTH_WEIGHTS[0]
+    fit_table: list[dict] = field(default_factory=list)
+    fit_rule: str = FIT_RULE
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -73,8 +88,31 @@ def choose_candidate(table: list[dict]) -> dict:
     return min(close, key=lambda kr: (-round(kr[1].get("mask_iou_mean", 0.0), 3), kr[0]))[1]
 
 
+def choose_fit_depth_weight(table: list[dict]) -> dict:
+    """The row of ``FIT_RULE`` (rows in ``FIT_DEPTH_WEIGHTS`` order)."""
+    lowest = min(round(r["joint_median_cm"], 2) for r in table)
+    close = [(k, r) for k, r in enumerate(table) if round(r["joint_median_cm"], 2) <= lowest * (1 + JOINT_TOLERANCE)]
+    return min(close, key=lambda kr: (round(kr[1]["base_median_cm"], 2), kr[0]))[1]
+
+
+def _errors(rows: dict, recording: str, est, sample) -> None:
+    """Add ``est``'s joint errors and base error (m) against ``sample``'s truth to ``rows`` under ``recording``."""
+    truth = np.asarray(sample.joints_camera_m)
+    joints = joints_to_score(est.joints_camera_m, len(truth))
+    rows["joints"].setdefault(recording, []).extend(np.linalg.norm(joints - truth, axis=1))
+    base_error = np.linalg.norm(est.base_camera_m - np.asarray(sample.base_camera_m))
+    rows["base"].setdefault(recording, []).append(float(base_error))
+
+
+def _light(net):
+    """``net`` without its mask probabilities (what the fit does not read), to keep for the depth weights."""
+    first = replace(net.first, mask_prob=None)
+    used = first if net.used is net.first else replace(net.used, mask_prob=None)
+    return replace(net, first=first, used=used)
+
+
 def choose_inference(checkpoint: Path, dataset: Path, recordings: int = 30, max_images: int = 300,
-                     candidates=CANDIDATES, progress=None) -> InferenceChoice:
+                     candidates=CANDIDATES, progress=None, fit_depth_weights=FIT_DEPTH_WEIGHTS) -> InferenceChoice:
     """The settings for the model in ``checkpoint`` (run folder or .pt) chosen on its validation images in
     ``dataset`` (the dataset it trained on; module docstring). ``progress(done, total)`` counts passes."""
     from armsight.labeler.errors import InputError
@@ -95,8 +133,11 @@ def choose_inference(checkpoint: Path, dataset: Path, recordings: int = 30, max_
     indices = spread(indices, max_images)
     cfg, threshold = model.config, model_mask_threshold(model)
     flips = list(dict.fromkeys(f for f, _ in candidates))
-    rows = {c: {"joints": {}, "base": {}, "joints_network": {}, "base_network": {}, "iou": [], "type": []}
+    rows = {c: {"fit": {"joints": {}, "base": {}}, "network": {"joints": {}, "base": {}}, "iou": [], "type": []}
             for c in candidates}
+    kept = {c: [] for c in candidates}          # (item, light net) for the depth weights, per candidate
+    weights = (FIT_DEPTH_WEIGHTS[0],) + tuple(w for w in fit_depth_weights if w != FIT_DEPTH_WEIGHTS[0])
+    total = (len(flips) + len(weights) - 1) * len(indices)      # network passes, then fits per weight
     done, before = 0, (cfg.test_time_flip, cfg.stage_mix)
     try:
         for flip in flips:
@@ -108,37 +149,51 @@ def choose_inference(checkpoint: Path, dataset: Path, recordings: int = 30, max_
                 iou, _ = mask_iou_accuracy(robot_mask(net.mask_prob, threshold), it.dataset.load_mask(s) > 0)
                 for c in (c for c in candidates if c[0] == flip):
                     mixed = replace(net, used=mixed_stages(net.first, net.used, c[1])) if net.stages == 2 else net
+                    mixed = replace(mixed, fit_depth_weight=weights[0])    # the candidates at the fit's default
                     r = rows[c]
-                    for suffix, fit in (("", True), ("_network", False)):
-                        est = lift(mixed, cam, None, fit=fit)
-                        joints = joints_to_score(est.joints_camera_m, len(s.joints_camera_m))
-                        r["joints" + suffix].setdefault(data.recordings[i], []).extend(
-                            np.linalg.norm(joints - np.asarray(s.joints_camera_m), axis=1))
-                        r["base" + suffix].setdefault(data.recordings[i], []).append(
-                            float(np.linalg.norm(est.base_camera_m - np.asarray(s.base_camera_m))))
+                    for name, fit in (("fit", True), ("network", False)):
+                        _errors(r[name], data.recordings[i], lift(mixed, cam, None, fit=fit), s)
                     r["iou"].append(iou)
                     r["type"].append(net.robot == s.robot)
+                    kept[c].append((i, _light(mixed)))
                 done += 1
                 if progress:
-                    progress(done, len(flips) * len(indices))
+                    progress(done, total)
     finally:
         cfg.test_time_flip, cfg.stage_mix = before
-    table = [{"test_time_flip": f, "stage_mix": m, "joint_median_cm": median_over_recordings(rows[(f, m)]["joints"]),
-              "base_median_cm": median_over_recordings(rows[(f, m)]["base"]),
-              "joint_median_cm_network": median_over_recordings(rows[(f, m)]["joints_network"]),
-              "base_median_cm_network": median_over_recordings(rows[(f, m)]["base_network"]),
-              "mask_iou_mean": float(np.mean(rows[(f, m)]["iou"])),
-              "type_accuracy": float(np.mean(rows[(f, m)]["type"]))} for f, m in candidates]
+    table = [{"test_time_flip": c[0], "stage_mix": c[1],
+              "joint_median_cm": median_over_recordings(rows[c]["fit"]["joints"]),
+              "base_median_cm": median_over_recordings(rows[c]["fit"]["base"]),
+              "joint_median_cm_network": median_over_recordings(rows[c]["network"]["joints"]),
+              "base_median_cm_network": median_over_recordings(rows[c]["network"]["base"]),
+              "mask_iou_mean": float(np.mean(rows[c]["iou"])),
+              "type_accuracy": float(np.mean(rows[c]["type"]))} for c in candidates]
     best = choose_candidate(table)
-    return InferenceChoice(bool(best["test_time_flip"]), float(best["stage_mix"]), table, len(indices),
-                           len({data.recordings[i] for i in indices}), protocol, str(dataset))
+    chosen = (best["test_time_flip"], best["stage_mix"])
+    fit_table = [{"fit_depth_weight": weights[0], "joint_median_cm": best["joint_median_cm"],
+                  "base_median_cm": best["base_median_cm"]}]
+    for w in weights[1:]:
+        errs = {"joints": {}, "base": {}}
+        for i, light in kept[chosen]:
+            _errors(errs, data.recordings[i], lift(replace(light, fit_depth_weight=w), contexts[i].camera, None),
+                    data.items[i].sample)
+            done += 1
+            if progress:
+                progress(done, total)
+        fit_table.append({"fit_depth_weight": w, "joint_median_cm": median_over_recordings(errs["joints"]),
+                          "base_median_cm": median_over_recordings(errs["base"])})
+    fit = choose_fit_depth_weight(fit_table)
+    return InferenceChoice(bool(chosen[0]), float(chosen[1]), table, len(indices),
+                           len({data.recordings[i] for i in indices}), protocol, str(dataset),
+                           fit_depth_weight=float(fit["fit_depth_weight"]), fit_table=fit_table)
 
 
 def write_inference_choice(checkpoint: Path, choice: InferenceChoice) -> Path:
-    """Set the choice's ``test_time_flip`` and ``stage_mix`` in the checkpoint's model config and keep the
-    choice in its meta (``inference_choice``), atomically; returns the file written."""
+    """Set the choice's ``test_time_flip``, ``stage_mix`` and ``fit_depth_weight`` in the checkpoint's model
+    config and keep the choice in its meta (``inference_choice``), atomically; returns the file written."""
     from .checkpoint import write_model_settings
 
     return write_model_settings(checkpoint, {"test_time_flip": choice.test_time_flip,
-                                             "stage_mix": choice.stage_mix},
-                                "inference_choice", choice.to_json(), "the test-time flip and stage mix")
+                                             "stage_mix": choice.stage_mix,
+                                             "fit_depth_weight": choice.fit_depth_weight},
+                                "inference_choice", choice.to_json(), "the inference settings")

@@ -78,6 +78,10 @@ class KeypointNetConfig:
     stage_mix: float = 0.0                 # the pipeline's 2D keypoints and depths: this share of stage 1's,
                                            # the rest the crop stage's (0: the crop stage's alone, as before
                                            # 2026-12-22; pipeline.py, chosen with test_time_flip)
+    fit_depth_weight: float = 0.3          # the image-only kinematic fit's weight on the network's depths
+                                           # (lifting.fit_kinematics; pipeline.lift): chosen with the flip and
+                                           # stage mix (inference_choice.py); a checkpoint from before
+                                           # 2026-12-23 has the fit's default, 0.3
 
     def __post_init__(self) -> None:
         if self.pool not in POOLS:
@@ -92,6 +96,8 @@ class KeypointNetConfig:
             raise ValueError(f"mask_threshold must be in (0, 1), got {self.mask_threshold}")
         if not 0.0 <= self.stage_mix <= 1.0:
             raise ValueError(f"stage_mix must be in [0, 1], got {self.stage_mix}")
+        if not self.fit_depth_weight >= 0.0:
+            raise ValueError(f"fit_depth_weight must be >= 0, got {self.fit_depth_weight}")
         if self.test_time_flip and (self.input_width % _PAD_MULTIPLE or self.input_width % self.stride):
             raise ValueError(f"test_time_flip needs an input width that is a multiple of {_PAD_MULTIPLE} and of "
                              f"the stride, got {self.input_width}")

@@ -227,6 +227,7 @@ class NetworkKeypoints:
     used: StageOutput
     stages: int
     notes: list[str]
+    fit_depth_weight: float = 0.3    # the model's weight on its depths in the image-only kinematic fit (lift)
 
     @property
     def mask_prob(self) -> np.ndarray:
@@ -285,7 +286,7 @@ def network_keypoints(model: KeypointEstimator, image_rgb: np.ndarray, camera: C
         else:
             notes.append("no robot found for the crop stage: whole-image keypoints kept")
     net = NetworkKeypoints(list(model.config.robots), predicted, model.config.dof(predicted), first, used, stages,
-                           notes)
+                           notes, float(getattr(model.config, "fit_depth_weight", 0.3)))
     both = model.config.robots[int(net.type_probabilities.argmax())]
     if both != predicted:      # the stages together name another type: its reach sets the depths
         net = _sized_as(net, both, model.config)
@@ -297,7 +298,8 @@ def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None =
     """Joints and base of the network's keypoints. With joint readings ``q``: FK(q), placed by ``readings``
     = "rigid" (weighted Kabsch of FK(q) onto the network's back-projected 3D keypoints, weights their
     in-frame probabilities; the default) or "pnp" (RANSAC PnP of the 2D keypoints against FK(q), DREAM's
-    way). Without: (``fit``) the kinematic fit of joint angles and pose to the 2D keypoints and depths. Else,
+    way). Without: (``fit``) the kinematic fit of joint angles and pose to the 2D keypoints and depths (the
+    depths weighted by ``net.fit_depth_weight``, the model's). Else,
     or where lifting fails or the robot is not in the registry: the back-projected keypoints.
 
     Why "rigid" by default: measured on held-out corpus recordings with the CPU-trained model (2D keypoints
@@ -340,7 +342,7 @@ def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None =
     elif fit:
         # one start (the network's 3D keypoints, Kabsch): four random restarts cost 5x the time for no gain
         result = fit_kinematics(kin, kp, camera, depths_m=depths, confidence=in_frame, min_confidence=MIN_CONFIDENCE,
-                                restarts=0, max_evaluations=50)
+                                depth_weight=net.fit_depth_weight, restarts=0, max_evaluations=50)
     else:
         return est
     if not result.ok:

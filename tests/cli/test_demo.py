@@ -69,7 +69,7 @@ def test_reduced_demo_end_to_end(tmp_path):
     state = load_checkpoint(out / "runs/transfer")
     assert state["model_config"]["test_time_flip"] is choice["test_time_flip"]
     assert state["model_config"]["stage_mix"] == choice["stage_mix"]
-    assert "chosen on the same frames (`armsight tune-inference`)" in text
+    assert "chosen on the same frames (`armsight tune-inference`)" in text and ", fit depth weight " in text
     for rec in report["calibration"].values():  # labels came through a calibration, close to the truth
         assert rec["error_mm"] < 10 and rec["labels_vs_truth"]["mask_iou_mean"] > 0.97
 

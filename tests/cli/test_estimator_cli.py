@@ -220,18 +220,21 @@ def test_experiment_report_names_the_flip_and_stage_mix_the_models_ran_with():
     from armsight.cli.experiment import inference_line
 
     base = {"inference_choice": {"test_time_flip": True, "stage_mix": 0.5, "images": 300, "recordings": 30,
-                                 "protocol": "held-out recordings"}}
+                                 "protocol": "held-out recordings", "fit_depth_weight": 0.1}}
     tuned = [{"inference": {"test_time_flip": f, "stage_mix": 0.5}} for f in (True, False)]
     line = inference_line(base, tuned)
-    assert "the UR base model's flip on, stage 1's share 0.50 (chosen on 300 images of 30 held-out" in line
-    assert "flip off, stage 1's share 0.50; flip on, stage 1's share 0.50 (each on its validation frames)" in line
+    assert ("the UR base model's flip on, stage 1's share 0.50, fit depth weight 0.1 (chosen on 300 images of 30 "
+            "held-out") in line
+    # choices from before the fit's weight was chosen fitted at its default
+    assert ("flip off, stage 1's share 0.50, fit depth weight 0.3; flip on, stage 1's share 0.50, fit depth weight "
+            "0.3 (each on its validation frames)") in line
     old = inference_line({}, [{"mask_threshold": 0.85}])          # a card and a sweep from before the choice
-    assert "the UR base model's flip off, stage 1's share 0.00 (not tuned)" in old
+    assert "the UR base model's flip off, stage 1's share 0.00, fit depth weight 0.3 (not tuned)" in old
     assert "runs from before the choice" in old
     fine = [{"mode": "fine-tune", "mask_threshold": 0.85}]           # the frozen-trunk rows re-run, these not
     both = inference_line(base, [{**r, "mode": "transfer"} for r in tuned] + fine)
-    assert "the transfers' flip off, stage 1's share 0.50; flip on" in both
-    assert "the fine-tuned transfers' flip off, stage 1's share 0.00 (runs from before the choice" in both
+    assert "the transfers' flip off, stage 1's share 0.50, fit depth weight 0.3; flip on" in both
+    assert "the fine-tuned transfers' flip off, stage 1's share 0.00, fit depth weight 0.3 (runs from before" in both
 
 
 def test_resume_extends_a_finished_run(run, tmp_path):

@@ -93,7 +93,8 @@ def test_a_base_key_ignores_the_settings_tuned_after_training(tmp_path):
     tuned, retrained = tmp_path / "tuned.pt", tmp_path / "retrained.pt"
     shutil.copy(BASE_MODEL, tuned)
     state = load_checkpoint(tuned)
-    state["model_config"] = {**state["model_config"], "mask_threshold": 0.6, "silhouette_min_iou": 0.3}
+    state["model_config"] = {**state["model_config"], "mask_threshold": 0.6, "silhouette_min_iou": 0.3,
+                             "test_time_flip": False, "stage_mix": 0.25, "fit_depth_weight": 0.1}
     save_checkpoint(tuned, state)
     assert file_key(tuned) != file_key(BASE_MODEL) and base_key(tuned) == base_key(BASE_MODEL)
     name = next(iter(state["model"]))

@@ -13,7 +13,9 @@ from torch.nn import functional as F
 from armsight.estimator.checkpoint import load_checkpoint, load_run
 from armsight.estimator.inference_choice import (
     CANDIDATES,
+    FIT_DEPTH_WEIGHTS,
     choose_candidate,
+    choose_fit_depth_weight,
     choose_inference,
     median_over_recordings,
     write_inference_choice,
@@ -133,6 +135,51 @@ def test_the_rule_takes_the_best_mask_of_the_candidates_close_to_the_lowest_join
     assert median_over_recordings({"a": [0.1, 0.3, 0.2], "b": [0.5, np.nan], "c": [np.nan]}) == pytest.approx(35.0)
 
 
+def test_the_fit_depth_weight_is_the_lowest_base_of_the_weights_close_to_the_lowest_joint_median():
+    rows = [{"fit_depth_weight": 0.3, "joint_median_cm": 15.21, "base_median_cm": 10.13},
+            {"fit_depth_weight": 0.1, "joint_median_cm": 15.43, "base_median_cm": 7.96},
+            {"fit_depth_weight": 0.6, "joint_median_cm": 15.02, "base_median_cm": 9.74}]
+    assert choose_fit_depth_weight(rows) is rows[2]           # 15.43 is 2.7 % over 15.02: out; 9.74 < 10.13
+    rows[2]["joint_median_cm"] = 15.20
+    assert choose_fit_depth_weight(rows) is rows[1]           # 15.43 is 1.5 % over 15.20: in, the lowest base
+    rows[1]["base_median_cm"] = 10.13
+    assert choose_fit_depth_weight(rows) is rows[2]
+    rows[2]["base_median_cm"] = 10.131                        # ties at 0.01 cm: the first, the fit's default
+    assert choose_fit_depth_weight(rows) is rows[0]
+    with pytest.raises(ValueError, match="fit_depth_weight"):
+        _config(fit_depth_weight=-0.1)
+
+
+def test_lift_fits_with_the_models_depth_weight(ur5_keypoint_run, sim_ur5_dataset):
+    from dataclasses import replace
+
+    from armsight.estimator.data import image_contexts, load_datasets
+    from armsight.estimator.lifting import fit_kinematics
+    from armsight.estimator.pipeline import MIN_CONFIDENCE, NetworkKeypoints, lift, network_keypoints, robot_model
+    from armsight.labeler.camera import project_points
+
+    model, _ = load_run(ur5_keypoint_run.run_dir)
+    model.config.fit_depth_weight = 0.1
+    data = load_datasets([sim_ur5_dataset])
+    it, cam = data.items[0], image_contexts(data)[0].camera
+    assert network_keypoints(model, it.dataset.load_rgb(it.sample), cam).fit_depth_weight == 0.1   # the model's
+    # true 2D keypoints and depths 10 % too far: the weight decides how far the fit follows the depths
+    points = np.vstack([it.sample.base_camera_m, it.sample.joints_camera_m])
+    stage = StageOutput(project_points(cam, points), points[:, 2] * 1.1, np.ones(len(points)), None, np.ones(1))
+    net = NetworkKeypoints(["ur5"], "ur5", 6, stage, stage, 1, [])
+    assert net.fit_depth_weight == 0.3                         # the fit's default where no model set it
+    kp, depths, in_frame = net.keypoints()
+    answers = []
+    for w in (0.1, 1.0):
+        est = lift(replace(net, fit_depth_weight=w), cam, None)
+        direct = fit_kinematics(robot_model("ur5"), kp, cam, depths_m=depths, confidence=in_frame,
+                                min_confidence=MIN_CONFIDENCE, depth_weight=w, restarts=0, max_evaluations=50)
+        assert direct.ok and est.mode == direct.mode
+        assert np.allclose(est.joints_camera_m, direct.joints_camera_m)
+        answers.append(np.linalg.norm(est.base_camera_m - it.sample.base_camera_m))
+    assert answers[0] < answers[1]              # following the biased depths less puts the base nearer the truth
+
+
 def test_the_choice_is_made_on_validation_images_and_kept_in_the_checkpoint(ur5_keypoint_run, sim_ur5_dataset,
                                                                            tmp_path):
     run = tmp_path / "run"
@@ -150,12 +197,20 @@ def test_the_choice_is_made_on_validation_images_and_kept_in_the_checkpoint(ur5_
     assert 0 < choice.images <= 8 and choice.protocol
     best = choose_candidate(choice.table)
     assert (choice.test_time_flip, choice.stage_mix) == (best["test_time_flip"], best["stage_mix"])
+    # then the fit's depth weight, at the chosen flip and mix: the default's row is the chosen candidate's
+    assert [r["fit_depth_weight"] for r in choice.fit_table] == list(FIT_DEPTH_WEIGHTS)
+    assert choice.fit_table[0]["joint_median_cm"] == best["joint_median_cm"]
+    assert choice.fit_table[0]["base_median_cm"] == best["base_median_cm"]
+    assert all(np.isfinite(r["base_median_cm"]) for r in choice.fit_table)
+    assert len({r["base_median_cm"] for r in choice.fit_table}) > 1               # the weight moves the base
+    assert choice.fit_depth_weight == choose_fit_depth_weight(choice.fit_table)["fit_depth_weight"]
     write_inference_choice(run, choice)
     state = load_checkpoint(run)
     assert state["model_config"]["test_time_flip"] is choice.test_time_flip
     assert state["meta"]["inference_choice"]["table"] == choice.table
     model, _ = load_run(run)
     assert model.config.test_time_flip is choice.test_time_flip and model.config.stage_mix == choice.stage_mix
+    assert model.config.fit_depth_weight == choice.fit_depth_weight
 
 
 def test_a_flipping_model_exports_to_onnx_with_a_dynamic_batch_and_stays_in_eval_mode(tmp_path):

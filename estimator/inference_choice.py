@@ -1,5 +1,5 @@
-"""Choose a keypoint model's test-time flip and stage mix on its validation recordings, and keep them in the
-checkpoint.
+"""Choose a keypoint model's test-time flip, stage mix and kinematic-fit depth weight on its validation
+recordings, and keep them in the checkpoint.
 
 Two inference settings of the keypoint arch cost no training and change every image-only figure:
 ``test_time_flip`` (each pass the mean of the image's and its mirror image's outputs, test_time.py) and

@@ -18,12 +18,14 @@ validation recordings, or for a frame split its validation frames). Choose these
 (the flip changes the masks) and the gate.
 
 Then, with the chosen flip and mix, the kinematic fit's weight on the network's depths
-(``fit_depth_weight``, pipeline.lift): each of ``FIT_DEPTH_WEIGHTS`` fits the same keypoints again, and of
-the weights within ``JOINT_TOLERANCE`` of the lowest joint median the one with the lowest base median is
-kept (then the first, the fit's default 0.3). The weight moves no mask, and the base is a goal too: on the
-shipped UR model's validation recordings 0.1 took the base from 10.1 to 8.0 cm at +1.5 % joints
-(benchmarks/image_only_lift.py --fit-settings, 2026-12-23). The flip and mix are scored at the default
-weight, so a re-tuning does not depend on the weight chosen before.
+(``fit_depth_weight``, pipeline.lift): each of ``FIT_DEPTH_WEIGHTS`` fits the same keypoints again, and the
+fit's default (the first, 0.3) is kept unless another weight's joint median is more than ``JOINT_TOLERANCE``
+under the default's with its base median at most that much over it (then the lowest joint median of those).
+The default stands unless validation says clearly otherwise because a choice inside the noise did harm: on
+the shipped UR model's validation recordings 0.6 was 1.2 % under the default on joints and 3.9 % on the
+base, and on its held-out recordings it took the kinematic fit's joint median from 18.34 to 20.60 cm (seen
+camera models) and 17.00 to 19.72 cm (D455) (2026-12-23, `experiment re-evaluate`, README). The flip and mix
+are scored at the default weight, so a re-tuning does not depend on the weight chosen before.
 
 Measured on the shipped UR model's 30 first validation recordings (2026-12-22): the table the command
 prints, kept in the checkpoint's meta (``inference_choice``) and in README.
@@ -41,8 +43,9 @@ JOINT_TOLERANCE = 0.02     # candidates this close (relative) to the lowest join
 RULE = ("the highest mean mask IoU (at 0.001) of the candidates whose joint median of the pipeline's kinematic fit "
         "(what predict writes) over the validation recordings is within 2 % of the lowest, then the first candidate")
 FIT_DEPTH_WEIGHTS = (0.3, 0.1, 0.6)   # the fit's weight on the network's depths; the first is the fit's default
-FIT_RULE = ("with the chosen flip and mix, the lowest base median (at 0.01 cm) of the fit's depth weights whose joint "
-            "median is within 2 % of the lowest, then the first weight")
+FIT_RULE = ("with the chosen flip and mix, the fit's default depth weight (the first) unless another's joint median is "
+            "more than 2 % under the default's and its base median at most 2 % over it; of those, the lowest joint "
+            "median (at 0.01 cm)")
 
 
 @dataclass(frozen=True)
@@ -89,10 +92,12 @@ def choose_candidate(table: list[dict]) -> dict:
 
 
 def choose_fit_depth_weight(table: list[dict]) -> dict:
-    """The row of ``FIT_RULE`` (rows in ``FIT_DEPTH_WEIGHTS`` order)."""
-    lowest = min(round(r["joint_median_cm"], 2) for r in table)
-    close = [(k, r) for k, r in enumerate(table) if round(r["joint_median_cm"], 2) <= lowest * (1 + JOINT_TOLERANCE)]
-    return min(close, key=lambda kr: (round(kr[1]["base_median_cm"], 2), kr[0]))[1]
+    """The row of ``FIT_RULE`` (rows in ``FIT_DEPTH_WEIGHTS`` order, the default first)."""
+    default = table[0]
+    joint, base = round(default["joint_median_cm"], 2), round(default["base_median_cm"], 2)
+    better = [r for r in table[1:] if round(r["joint_median_cm"], 2) < joint * (1 - JOINT_TOLERANCE)
+              and round(r["base_median_cm"], 2) <= base * (1 + JOINT_TOLERANCE)]
+    return min(better, key=lambda r: round(r["joint_median_cm"], 2)) if better else default
 
 
 def _errors(rows: dict, recording: str, est, sample) -> None:

@@ -135,17 +135,24 @@ def test_the_rule_takes_the_best_mask_of_the_candidates_close_to_the_lowest_join
     assert median_over_recordings({"a": [0.1, 0.3, 0.2], "b": [0.5, np.nan], "c": [np.nan]}) == pytest.approx(35.0)
 
 
-def test_the_fit_depth_weight_is_the_lowest_base_of_the_weights_close_to_the_lowest_joint_median():
+def test_the_fit_keeps_its_default_depth_weight_unless_another_is_clearly_better():
+    # the shipped UR model's validation figures (2026-12-23): 0.6 is 1.2 % under the default, inside the noise
     rows = [{"fit_depth_weight": 0.3, "joint_median_cm": 15.21, "base_median_cm": 10.13},
             {"fit_depth_weight": 0.1, "joint_median_cm": 15.43, "base_median_cm": 7.96},
             {"fit_depth_weight": 0.6, "joint_median_cm": 15.02, "base_median_cm": 9.74}]
-    assert choose_fit_depth_weight(rows) is rows[2]           # 15.43 is 2.7 % over 15.02: out; 9.74 < 10.13
-    rows[2]["joint_median_cm"] = 15.20
-    assert choose_fit_depth_weight(rows) is rows[1]           # 15.43 is 1.5 % over 15.20: in, the lowest base
-    rows[1]["base_median_cm"] = 10.13
-    assert choose_fit_depth_weight(rows) is rows[2]
-    rows[2]["base_median_cm"] = 10.131                        # ties at 0.01 cm: the first, the fit's default
     assert choose_fit_depth_weight(rows) is rows[0]
+    rows[2]["joint_median_cm"] = 14.80                        # 2.7 % under: clearly better, base not worse
+    assert choose_fit_depth_weight(rows) is rows[2]
+    rows[2]["base_median_cm"] = 10.40                         # but the base 2.7 % over the default's: out
+    assert choose_fit_depth_weight(rows) is rows[0]
+    rows[1]["joint_median_cm"] = 14.70                        # of those clearly better, the lowest joints
+    rows[2]["base_median_cm"] = 10.30
+    assert choose_fit_depth_weight(rows) is rows[1]
+    # the Panda model's (flip on, share 0): 0.6 10 % under on joints, its base 1.9 % over
+    panda = [{"fit_depth_weight": 0.3, "joint_median_cm": 20.53, "base_median_cm": 11.75},
+             {"fit_depth_weight": 0.1, "joint_median_cm": 20.98, "base_median_cm": 14.08},
+             {"fit_depth_weight": 0.6, "joint_median_cm": 18.40, "base_median_cm": 11.97}]
+    assert choose_fit_depth_weight(panda) is panda[2]
     with pytest.raises(ValueError, match="fit_depth_weight"):
         _config(fit_depth_weight=-0.1)
 

@@ -254,6 +254,8 @@ def demo_rows(report: dict) -> list[tuple[str, str, str, str, str, str]]:
 
 def report_lines(report: dict) -> list[str]:
     """The demo's report.md."""
+    from armsight.estimator.keypoint_model import FIT_DEPTH_WEIGHT  # for reports from before the choice
+
     m, row, robot = report["metrics"], report["train"], report["robot"]
     ep, frames = report["epochs"], report["frames"]
     lines = [f"# armsight demo: transfer to the {robot}", "",
@@ -273,7 +275,7 @@ def report_lines(report: dict) -> list[str]:
                 if report.get("mask_threshold") else "")
              + (f" Test-time flip {'on' if report['inference_choice']['test_time_flip'] else 'off'}, stage mix "
                 f"{report['inference_choice']['stage_mix']:.2f}, fit depth weight "
-                f"{report['inference_choice'].get('fit_depth_weight', 0.3):g}, chosen on the same frames "
+                f"{report['inference_choice'].get('fit_depth_weight', FIT_DEPTH_WEIGHT):g}, chosen on the same frames "
                 "(`armsight tune-inference`)."
                 if report.get("inference_choice") else ""), "",
              "| figure | paper, iiwa transfer | ours, held-out | ours, held-out, unseen camera | "

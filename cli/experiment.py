@@ -561,10 +561,12 @@ def inference_line(base: dict, rows: list[dict]) -> str:
     """The test-time flip and stage mix the models ran with (estimator/inference_choice.py): the base
     model's (from its card) and the Table II transfers' per mode (from the sweep's rows; runs from before the
     choice existed ran without the flip, the crop stage's keypoints alone)."""
+    from armsight.estimator.keypoint_model import FIT_DEPTH_WEIGHT
+
     def words(flip, mix, weight=None) -> str:
-        # a choice from before 2026-12-23 fitted at the fit's default depth weight, 0.3
+        # a choice from before 2026-12-23 fitted at the fit's default depth weight
         return (f"flip {'on' if flip else 'off'}, stage 1's share {mix or 0.0:.2f}, fit depth weight "
-                f"{0.3 if weight is None else weight:g}")
+                f"{FIT_DEPTH_WEIGHT if weight is None else weight:g}")
 
     choice = base.get("inference_choice") or {}
     chosen_words = words(choice.get("test_time_flip"), choice.get("stage_mix"), choice.get("fit_depth_weight"))

@@ -38,11 +38,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .keypoint_model import FIT_DEPTH_WEIGHT
+
 CANDIDATES = ((False, 0.0), (True, 0.0), (False, 0.5), (True, 0.5))   # (test_time_flip, stage_mix)
 JOINT_TOLERANCE = 0.02     # candidates this close (relative) to the lowest joint median are compared by mask IoU
 RULE = ("the highest mean mask IoU (at 0.001) of the candidates whose joint median of the pipeline's kinematic fit "
         "(what predict writes) over the validation recordings is within 2 % of the lowest, then the first candidate")
-FIT_DEPTH_WEIGHTS = (0.3, 0.1, 0.6)   # the fit's weight on the network's depths; the first is the fit's default
+FIT_DEPTH_WEIGHTS = (FIT_DEPTH_WEIGHT, 0.1, 0.6)   # the fit's weights on the network's depths; first the default
 FIT_RULE = ("with the chosen flip and mix, the fit's default depth weight (the first) unless another's joint median is "
             "more than 2 % under the default's and its base median at most 2 % over it; of those, the lowest joint "
             "median (at 0.01 cm)")

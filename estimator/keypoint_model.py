@@ -43,6 +43,8 @@ DEPTH_REF_PX = 100.0
 _PAD_MULTIPLE = 16  # the trunk's coarsest stride
 _STRIDES = (2, 4, 8)
 POOLS = ("robot", "image")
+# the image-only kinematic fit's default weight on the network's depths (lifting.fit_kinematics)
+FIT_DEPTH_WEIGHT = 0.3
 
 
 @dataclass
@@ -78,10 +80,10 @@ class KeypointNetConfig:
     stage_mix: float = 0.0                 # the pipeline's 2D keypoints and depths: this share of stage 1's,
                                            # the rest the crop stage's (0: the crop stage's alone, as before
                                            # 2026-12-22; pipeline.py, chosen with test_time_flip)
-    fit_depth_weight: float = 0.3          # the image-only kinematic fit's weight on the network's depths
+    fit_depth_weight: float = FIT_DEPTH_WEIGHT   # the image-only kinematic fit's weight on the network's depths
                                            # (lifting.fit_kinematics; pipeline.lift): chosen with the flip and
                                            # stage mix (inference_choice.py); a checkpoint from before
-                                           # 2026-12-23 has the fit's default, 0.3
+                                           # 2026-12-23 has the fit's default, FIT_DEPTH_WEIGHT
 
     def __post_init__(self) -> None:
         if self.pool not in POOLS:

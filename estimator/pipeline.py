@@ -40,6 +40,7 @@ from armsight.labeler.transforms import transform_points
 
 from .augment import crop_warp, warp_image, warp_points_px
 from .keypoint_model import (
+    FIT_DEPTH_WEIGHT,
     KeypointEstimator,
     KeypointNetConfig,
     KeypointOutput,
@@ -227,7 +228,7 @@ class NetworkKeypoints:
     used: StageOutput
     stages: int
     notes: list[str]
-    fit_depth_weight: float = 0.3    # the model's weight on its depths in the image-only kinematic fit (lift)
+    fit_depth_weight: float = FIT_DEPTH_WEIGHT    # the model's weight on its depths in the image-only fit (lift)
 
     @property
     def mask_prob(self) -> np.ndarray:
@@ -286,7 +287,7 @@ def network_keypoints(model: KeypointEstimator, image_rgb: np.ndarray, camera: C
         else:
             notes.append("no robot found for the crop stage: whole-image keypoints kept")
     net = NetworkKeypoints(list(model.config.robots), predicted, model.config.dof(predicted), first, used, stages,
-                           notes, float(getattr(model.config, "fit_depth_weight", 0.3)))
+                           notes, float(model.config.fit_depth_weight))
     both = model.config.robots[int(net.type_probabilities.argmax())]
     if both != predicted:      # the stages together name another type: its reach sets the depths
         net = _sized_as(net, both, model.config)

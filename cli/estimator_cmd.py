@@ -99,7 +99,8 @@ def train_cmd(
     resume: bool = typer.Option(False, "--resume", help="continue the run in --out from its checkpoint"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing run folder"),
     epochs: Optional[int] = typer.Option(None, help="epochs to train; with --resume, a new total (left out: the "
-                                                    "run's saved total)",
+                                                    "run's saved total), the learning rate then that of a run "
+                                                    "planned this long (a finished run's goes up again)",
                                          show_default="30, or with --resume the saved total"),
     batch_size: int = typer.Option(16, help="global mini-batch (shared by data-parallel processes)"),
     lr: float = typer.Option(1e-3, help="initial learning rate"),

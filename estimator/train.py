@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import shutil
 import time
@@ -510,6 +511,17 @@ def make_optimizer(config: TrainConfig, model: nn.Module, train_idx: list[int], 
     return optimizer, scheduler
 
 
+def stretch_cosine(optimizer, scheduler, t_max: int) -> None:
+    """Put a resumed cosine schedule on a new length ``t_max`` (steps): the learning rate becomes the one a run
+    planned for ``t_max`` steps has at this step. (The scheduler's own update is relative to the current rate,
+    so a finished run, at ``eta_min``, would otherwise stay there whatever the new --epochs.)"""
+    scheduler.T_max = t_max
+    step = min(scheduler.last_epoch, t_max)
+    for group, base_lr in zip(optimizer.param_groups, scheduler.base_lrs):
+        group["lr"] = scheduler.eta_min + (base_lr - scheduler.eta_min) * (1 + math.cos(math.pi * step / t_max)) / 2
+    scheduler._last_lr = [group["lr"] for group in optimizer.param_groups]
+
+
 def load_resume_state(state: dict | None, model: nn.Module, optimizer, scheduler) -> RunState:
     """On resume, the saved weights, optimizer and scheduler, and where the run stands; else a new RunState."""
     if state is None:
@@ -518,7 +530,8 @@ def load_resume_state(state: dict | None, model: nn.Module, optimizer, scheduler
     optimizer.load_state_dict(state["optimizer"])
     t_max = scheduler.T_max
     scheduler.load_state_dict(state["scheduler"])
-    scheduler.T_max = t_max   # a longer --epochs on resume stretches the schedule from here on
+    if scheduler.T_max != t_max:
+        stretch_cosine(optimizer, scheduler, t_max)
     return RunState(int(state["epoch"]), int(state["step"]), dict(state.get("partial") or {}),
                     list(state.get("log") or []))
 

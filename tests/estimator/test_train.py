@@ -123,6 +123,18 @@ def test_resume_after_interruption_gives_the_same_weights(synthetic_ur5, tmp_pat
                                                                      rel=1e-6)
 
 
+def test_resume_with_more_epochs_continues_the_longer_schedule(synthetic_ur5, tmp_path):
+    # a finished run is at lr_final: a longer --epochs on resume must lift it to where a run planned that long is
+    train(small_config(synthetic_ur5, tmp_path / "short", epochs=2, augment=False))
+    extended = train(resume_config(tmp_path / "short", epochs=4), resume=True)
+    planned = train(small_config(synthetic_ur5, tmp_path / "long", epochs=4, augment=False))
+    lr_extended = [r["lr"] for r in extended.log]
+    lr_planned = [r["lr"] for r in planned.log]
+    assert lr_extended[1] == pytest.approx(1e-6)
+    assert lr_extended[2:] == pytest.approx(lr_planned[2:], rel=1e-6)
+    assert lr_extended[2] > 100 * lr_extended[1]
+
+
 def test_resume_keeps_the_saved_split_whatever_the_options(synthetic_ur5, tmp_path):
     first = train(small_config(synthetic_ur5, tmp_path / "run", epochs=1))
     # another fraction and seed would draw another split: the resumed run keeps the checkpoint's samples

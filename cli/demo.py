@@ -298,17 +298,18 @@ def report_lines(report: dict) -> list[str]:
         for name, v, g in goals if v is not None) + ".")
     readings = across(m.get("with_joint_readings"), "joint_error_median_cm")
     if readings is not None:
-        verdict = "met" if readings <= READINGS_GOAL_CM else f"{readings / READINGS_GOAL_CM:.1f}x the goal"
-        lines.append(f"With joint readings: joint median {readings:.2f} cm against the goal of "
-                     f"{READINGS_GOAL_CM:.1f} cm ({verdict}).")
+        # not what the goal is scored on (the recording's pose aligned to the masks, the next line)
+        lines.append(f"With joint readings, each image on its own (the readings' forward kinematics placed on the "
+                     f"network's 3D keypoints): joint median {readings:.2f} cm.")
     recording = across((m.get("pipeline") or {}).get("with_joint_readings_recording"), "joint_error_median_cm")
     aligned = across((m.get("pipeline") or {}).get("with_joint_readings_silhouette"), "joint_error_median_cm")
     if recording is not None:
         line = (f"With joint readings and one `T_camera_base` fitted to each recording's frames (the camera is "
                 f"fixed; `armsight locate-camera`): joint median {recording:.2f} cm")
         if aligned is not None:
-            verdict = "met" if aligned <= READINGS_GOAL_CM else f"{aligned / READINGS_GOAL_CM:.1f}x the goal"
-            line += f", {aligned:.2f} cm after aligning the rendered robot to the masks ({verdict})"
+            verdict = "met" if aligned <= READINGS_GOAL_CM else f"missed, {aligned / READINGS_GOAL_CM:.1f}x"
+            line += (f", {aligned:.2f} cm after aligning the rendered robot to the masks (the "
+                     f"{READINGS_GOAL_CM:.1f} cm goal with joint readings: {verdict})")
         lines.append(line + ".")
     base_baseline = (row.get("val_baseline") or {}).get("base_error_median_cm")
     if base_baseline is not None and base_baseline < 0.5:

@@ -42,7 +42,13 @@ def test_reduced_demo_end_to_end(tmp_path):
     assert "\"held-out\" columns: held-out recordings" in text and "predict-the-training-mean" in text
     assert "paper's protocol" in text and "with joint readings" in text
     readings = m["with_joint_readings"]["across_recordings"]["model"]["joint_error_median_cm"]["median"]
-    assert f"With joint readings: joint median {readings:.2f} cm against the goal of 1.0 cm" in text
+    assert f"With joint readings, each image on its own (the readings' forward kinematics placed on the network's " \
+           f"3D keypoints): joint median {readings:.2f} cm." in text
+    # the goal with readings is scored on the recording's pose aligned to the masks, and said so on that line only
+    aligned = m["pipeline"]["with_joint_readings_silhouette"]["across_recordings"]["model"]["joint_error_median_cm"]
+    assert f"{aligned['median']:.2f} cm after aligning the rendered robot to the masks (the 1.0 cm goal with joint " \
+           f"readings: " in text
+    assert text.count("1.0 cm goal") == 1
     # one T_camera_base per held-out recording, each scored against the truth
     rec = m["pipeline"]["with_joint_readings_recording"]
     assert {p["recording"] for p in rec["recording_poses"]} == {r["recording"] for r in m["per_recording"]}

@@ -16,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from armsight.cli.demo import run_demo
+from armsight.cli.demo import across, run_demo
 from armsight.labeler.dataset import atomic_file
 
 GOAL_IMAGE_CM, GOAL_READINGS_CM = 2.87, 1.0
@@ -25,17 +25,13 @@ GOAL_IMAGE_CM, GOAL_READINGS_CM = 2.87, 1.0
 def figures(folder: Path) -> dict:
     """The held-out medians of one demo folder (its reports/held_out/metrics.json)."""
     m = json.loads((folder / "reports" / "held_out" / "metrics.json").read_text())
-    p = m["pipeline"]
-
-    def med(block: dict, key: str = "joint_error_median_cm") -> float:
-        return float(block["across_recordings"]["model"][key]["median"])
-
+    p, joints = m["pipeline"], "joint_error_median_cm"
     aligned = p["with_joint_readings_silhouette"]
-    return {"kinematic_fit_cm": med(p["kinematic_fit"]), "network_cm": med(p["network"]),
-            "stage1_cm": med(m), "base_kinematic_fit_cm": med(p["kinematic_fit"], "base_error_median_cm"),
-            "mask_iou": med(p["network"], "mask_iou"), "aligned_cm": med(aligned),
+    return {"kinematic_fit_cm": across(p["kinematic_fit"], joints), "network_cm": across(p["network"], joints),
+            "stage1_cm": across(m, joints), "base_kinematic_fit_cm": across(p["kinematic_fit"], "base_error_median_cm"),
+            "mask_iou": across(p["network"], "mask_iou"), "aligned_cm": across(aligned, joints),
             "aligned_per_recording_cm": [float(r["model"]["joint_error_median_cm"]) for r in aligned["per_recording"]],
-            "baseline_cm": float(m["across_recordings"]["baseline"]["joint_error_median_cm"]["median"])}
+            "baseline_cm": across(m, joints, "baseline")}
 
 
 def main() -> None:

@@ -329,6 +329,7 @@ def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_ru
     import re
 
     from armsight.estimator import recording_pose
+    from armsight.estimator.silhouette import MIN_IOU
     from armsight.labeler.transforms import pose_error
 
     session = next(p for p in (sim_ur5_dataset.parent / "ur5").iterdir() if (p / "joints.csv").is_file())
@@ -343,9 +344,9 @@ def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_ru
     from armsight.estimator.silhouette_gate import UNKNOWN_NOTE
     assert not any("that overlapped their masks" in n for r in one for n in r["notes"])
     assert all(UNKNOWN_NOTE in r["notes"] for r in one)
-    # the alignment to the masks keeps its optimum only where the IoU rose to the gate (0.65 without a chosen one)
+    # the alignment to the masks keeps its optimum only where the IoU rose to the gate (MIN_IOU without a chosen one)
     before, after = map(float, re.search(r"mask IoU ([0-9.]+) -> ([0-9.]+)", one[0]["notes"][0]).groups())
-    assert after == before or (after > before and after >= 0.65)
+    assert after == before or (after > before and after >= MIN_IOU)
     # the frames agree on one pose better than each frame alone: the keypoint fit the alignment starts from
     # (this toy model's masks are too poor to test the alignment by: the true pose overlaps them at ~0.28, and
     # on some machines the search ends 61 cm off at IoU 0.67; tests/estimator/test_silhouette.py tests it on

@@ -9,7 +9,8 @@ z_base(log gamma, reach) + relative depth x reach. Rows: the network as it is (t
 the true type's reach; the true root depth; the true 2D keypoints; the true relative depths. Each is the
 median over images of the per-image median joint error (cm), so a row far below the first names the term
 that costs the most. Also: 2D error (input px, in-frame keypoints), root depth error (ratio), relative depth
-error (cm) and the type confusion. Figures are per image, pooled over recordings (not evaluate's
+error (cm) and the type confusion. 2D errors are given in input px and in source-image px (scaled by the
+source camera's focal length over the input's). Figures are per image, pooled over recordings (not evaluate's
 across-recordings medians).
 """
 
@@ -31,7 +32,8 @@ def error_budget(run: str | Path, dataset: str | Path, batch_size: int = 32) -> 
     cfg, ds = model.config, loader.dataset
     rows: dict[str, list[float]] = {k: [] for k in ("network", "true type", "true root depth", "true 2D",
                                                     "true relative depths")}
-    px, depth_ratio, relative_cm, types, predicted = [], [], [], [], []
+    px, px_native, depth_ratio, relative_cm, types, predicted = [], [], [], [], [], []
+    first = 0
     with torch.no_grad():
         for b in loader:
             out = model.raw(b["image"])
@@ -55,7 +57,13 @@ def error_budget(run: str | Path, dataset: str | Path, batch_size: int = 32) -> 
                 for e, p in zip(err, present):
                     rows[name].append(float(e[1:][p[1:]].median()))       # the joints (the base is row 0)
             valid = present & (b["keypoint_valid"] > 0)
-            px += (out.keypoints_px - b["keypoints_px"]).norm(dim=-1)[valid].tolist()
+            err_px = (out.keypoints_px - b["keypoints_px"]).norm(dim=-1)
+            px += err_px[valid].tolist()
+            # source-image px: the input-px error times the source camera's focal length over the input's
+            cams = [ds.items[i].camera() for i in range(first, first + len(err_px))]
+            first += len(err_px)
+            scale = torch.tensor([np.sqrt(c["fx"] * c["fy"]) for c in cams], dtype=err_px.dtype) / torch.sqrt(fx * fy)
+            px_native += (err_px * scale[:, None])[valid].tolist()
             depth_ratio += torch.exp((out.log_gamma - log_gamma_from_depth(z_true[:, 0], fx, fy, reach)).abs()).tolist()
             rel_true = (z_true - z_true[:, :1]) / reach[:, None]
             rel_err = ((out.relative_depth - rel_true) * reach[:, None]).abs()
@@ -68,6 +76,8 @@ def error_budget(run: str | Path, dataset: str | Path, batch_size: int = 32) -> 
     return {"run": str(run), "dataset": str(dataset), "images": len(ds),
             "joint_median_cm": {k: 100 * float(np.median(v)) for k, v in rows.items()},
             "keypoint_2d_median_px": float(np.median(px)), "keypoint_2d_p90_px": float(np.percentile(px, 90)),
+            "keypoint_2d_median_px_native": float(np.median(px_native)),
+            "keypoint_2d_p90_px_native": float(np.percentile(px_native, 90)),
             "root_depth_error_ratio_median": float(np.median(depth_ratio)),
             "relative_depth_error_median_cm": float(np.median(relative_cm)),
             "type_accuracy": float(np.mean(np.array(types) == np.array(predicted))),
@@ -84,7 +94,8 @@ def main() -> None:
     for name, value in result["joint_median_cm"].items():
         print(f"  joint median, {name:<22} {value:6.2f} cm  ({value / base:.2f}x the network's)")
     print(f"  2D keypoints: median {result['keypoint_2d_median_px']:.2f} px, p90 {result['keypoint_2d_p90_px']:.1f} px "
-          "(input image)")
+          f"(input image); median {result['keypoint_2d_median_px_native']:.2f} px, p90 "
+          f"{result['keypoint_2d_p90_px_native']:.1f} px (source image)")
     print(f"  root depth: median error ratio {result['root_depth_error_ratio_median']:.3f}")
     print(f"  relative depths: median error {result['relative_depth_error_median_cm']:.2f} cm")
     print(f"  type accuracy {100 * result['type_accuracy']:.1f} %; confusion (rows true, cols predicted, "

@@ -66,7 +66,8 @@ def _robot_override(robot: Optional[str], urdf: Optional[Path], package_dir: Opt
 @app.command()
 @handles_input_errors
 def label(
-    sessions: list[Path] = typer.Argument(..., help="session folders (session.json, joints.csv, rgb/, depth/)"),
+    sessions: list[Path] = typer.Argument(..., help="session folders (session.json, joints.csv, rgb/, optional "
+                                                     "depth/)"),
     calibration: list[Path] = typer.Option(..., "--calibration", "-c",
                                            help="calibration.json: once for all sessions, or once per session"),
     out: Path = typer.Option(..., "--out", "-o", help="dataset folder to write"),
@@ -84,7 +85,8 @@ def label(
     package_dir: Optional[list[Path]] = typer.Option(None, help="package dirs for --urdf meshes"),
     flange: Optional[str] = typer.Option(None, help="flange frame of --urdf"),
 ) -> None:
-    """Label RGB-D sessions with a calibration into one training dataset (masks, joints, base, visibility)."""
+    """Label RGB-D (or RGB-only) sessions with a calibration into one training dataset (masks, joints, base,
+    visibility). Frames without a depth image keep the whole rendered mask and get visibility 'unknown'."""
     from armsight.labeler.calibration.result import load_calibration
     from armsight.labeler.labelling import LabelConfig, label_sessions
 
@@ -105,6 +107,9 @@ def label(
                                progress=lambda d, t: bar.update(task, completed=d, total=t))
     for msg in stats.skipped:
         typer.echo(f"warning: skipped {msg}", err=True)
+    if stats.frames_without_depth:
+        typer.echo(f"note: occlusion unknown for {stats.frames_without_depth} of {stats.frames} frames (no depth "
+                   "image): their masks are the whole rendered robot, in-frame joints 'unknown'", err=True)
     typer.echo(f"labelled {stats.frames} frames into {out} ({stats.frames_per_s:.1f} frames/s"
                + (f", {len(stats.skipped)} skipped" if stats.skipped else "") + ")")
 

@@ -19,9 +19,12 @@ maps the tangential and thin-prism terms to the same terms with their coefficien
 (s1, s3), (s2, s4) turned by theta, which ``rotated_distortion`` does. The sensor-tilt terms (tau_x, tau_y
 of the 14-coefficient model) do not transform that way: rotating such a camera raises ValueError.
 
-Order in ``augment_sample``: geometry, background, occluders, photometric (sensor effects act on the whole
-composed image). All draws come from the one ``rng`` passed in, so (seed, epoch, index) seeding reproduces a
-sample exactly.
+Order in ``augment_sample``: geometry, the robot's material (appearance.py: before the background, so the
+feathered edge blends the new colour, not the render's), background, occluders, lighting (appearance.py: on
+the whole composed scene), photometric (sensor effects on the whole image). All draws come from the one
+``rng`` passed in, so (seed, epoch, index) seeding reproduces a sample exactly. ``AugmentConfig()`` keeps the
+render's appearance (``NO_APPEARANCE``, the augmentation as it was); ``with_appearance(config, wide=True)``
+turns on the wide randomisation.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ import cv2
 import numpy as np
 
 from armsight.labeler.camera import CameraIntrinsics, in_image
+
+from .appearance import NO_APPEARANCE, AppearanceConfig, photo_background, photo_backgrounds, recolour_robot, relight
 
 VISIBLE, OCCLUDED, OUT_OF_FRAME = "visible", "occluded", "out_of_frame"
 BACKGROUND_KINDS = ("noise", "stripes", "tiles", "blobs")
@@ -486,6 +491,13 @@ class PhotometricConfig:
         _check_probabilities(self)
 
 
+# Wider jitter for the wide appearance: real webcams and phones swing exposure and contrast more than renders,
+# dim labs are noisier, and streamed video is compressed harder.
+WIDE_PHOTOMETRIC = PhotometricConfig(brightness=0.35, contrast=0.35, saturation=0.4, hue_deg=10.0,
+                                     gamma_range=(0.7, 1.4), blur_probability=0.35, blur_sigma_px_range=(0.5, 1.6),
+                                     noise_probability=0.6, noise_std_max=0.04, jpeg_probability=0.4,
+                                     jpeg_quality_range=(30, 95))
+
 NO_PHOTOMETRIC = PhotometricConfig(brightness=0.0, contrast=0.0, saturation=0.0, hue_deg=0.0, gamma_range=(1.0, 1.0),
                                    blur_probability=0.0, noise_probability=0.0, jpeg_probability=0.0)
 
@@ -532,8 +544,10 @@ def photometric(image: np.ndarray, rng: np.random.Generator, config: Photometric
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    """The whole augmentation: geometry, then background (with ``background_probability``), occluders
-    (with ``occluder_probability``), then photometric jitter."""
+    """The whole augmentation: geometry, the robot's material (``appearance``), background (with
+    ``background_probability``; a photograph with ``appearance.photo_background_probability`` when no
+    backgrounds are passed), occluders (with ``occluder_probability``), lighting (``appearance``), then
+    photometric jitter."""
 
     geometric: GeometricAugment = GeometricAugment()
     background_probability: float = 0.5
@@ -541,23 +555,43 @@ class AugmentConfig:
     occluder_probability: float = 0.3
     occluders: OccluderConfig = OccluderConfig()
     photometric: PhotometricConfig = PhotometricConfig()
+    appearance: AppearanceConfig = NO_APPEARANCE
 
     def __post_init__(self):
         _check_probabilities(self)
+        if not isinstance(self.appearance, AppearanceConfig):
+            raise TypeError(f"appearance must be an AppearanceConfig, got {type(self.appearance).__name__}")
+
+
+def with_appearance(config: AugmentConfig, wide: bool) -> AugmentConfig:
+    """``config`` with the wide appearance randomisation (``AppearanceConfig()`` and ``WIDE_PHOTOMETRIC``) when
+    ``wide``, else with the render's appearance (``NO_APPEARANCE``; its photometric jitter kept): on an
+    ``AugmentConfig()``-based config that is the augmentation as it was before appearance.py."""
+    if wide:
+        return replace(config, appearance=AppearanceConfig(), photometric=WIDE_PHOTOMETRIC)
+    return replace(config, appearance=NO_APPEARANCE)
 
 
 def augment_sample(sample: TrainingSample, rng: np.random.Generator, config: AugmentConfig = AugmentConfig(),
                    backgrounds: Sequence[np.ndarray] = ()) -> AugmentedSample:
-    """Augment one sample: exact camera change, new background (procedural or one of ``backgrounds``),
-    cut-out occluders, photometric jitter. Seed ``rng`` with (seed, epoch, index) to reproduce it."""
+    """Augment one sample: exact camera change, the robot's material, new background (procedural, one of
+    ``backgrounds`` or a photograph), cut-out occluders, lighting, photometric jitter. Seed ``rng`` with
+    (seed, epoch, index) to reproduce it; labels change only by the warp and the occluders."""
+    look = config.appearance
     out = config.geometric(sample, rng)
+    out = replace(out, image=recolour_robot(out.image, out.mask, rng, look))
     h, w = out.mask.shape
     if rng.random() < config.background_probability:
-        bg = random_background(rng, (w, h), backgrounds)
+        if not len(backgrounds) and look.photo_background_probability > 0 and \
+                rng.random() < look.photo_background_probability:
+            bg = photo_background(rng, (w, h), photo_backgrounds(), look.background_blur_probability)
+        else:
+            bg = random_background(rng, (w, h), backgrounds)
         out = replace(out, image=replace_background(out.image, out.mask, bg, rng, config.feather_px))
     if rng.random() < config.occluder_probability:
         occ = cutout_occluders(out.image, out.mask, out.keypoints_px, out.visibility, rng, config.occluders)
         out = replace(out, image=occ.image, mask=occ.mask, visibility=occ.visibility)
+    out = replace(out, image=relight(out.image, rng, look))
     return replace(out, image=photometric(out.image, rng, config.photometric))
 
 

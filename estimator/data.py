@@ -6,6 +6,13 @@ same way and thresholded at 0.5. Joint and base positions are 3D in the camera f
 leaves them unchanged. Robots with fewer joints than the model are padded with zeros and ``joint_valid``
 0, which the joints loss leaves out.
 
+Visibility: every target here asks only whether a keypoint is in frame (its pixel and 3D position are exact
+either way), so ``unknown`` (in frame, labelled without depth, occlusion not checked) is used exactly like
+``visible`` and ``occluded``: heatmap/pixel targets, ``keypoint_valid`` and the in-frame logit's target.
+Nothing here counts confirmed-visible keypoints; code that does (occlusion statistics, a visible-only loss)
+must not count ``unknown`` as visible (see ``labeler.frame_labels``). Masks of samples with
+``occlusion_checked`` False are the whole rendered robot, occluders included.
+
 Recordings: a sample's recording is its ``session`` (else its id's prefix before '/'). Two recordings are
 one when dataset.json's ``sessions`` gives both the same ``source`` path. Without a source, within one load
 the dataset folder and session name tell recordings apart; against a run's saved training recordings the
@@ -26,6 +33,7 @@ import torch
 from armsight.labeler.camera import CameraIntrinsics, in_image, project_points
 from armsight.labeler.dataset import Dataset, Sample, read_dataset
 from armsight.labeler.errors import InputError
+from armsight.labeler.frame_labels import OUT_OF_FRAME, VISIBILITIES, VISIBLE
 
 from .metrics import FRAME_SPLIT, HELD_OUT, Baseline, ImageContext, mean_baseline
 
@@ -163,6 +171,9 @@ def load_datasets(paths: list[str | Path], check_files: bool = True) -> LoadedDa
                                  f"{s.robot} has {n} joints")
             if np.shape(s.base_camera_m) != (3,):
                 raise InputError(f"{where}: base_camera_m must have 3 values")
+            bad = next((v for v in [s.base_visibility, *(s.joint_visibility or [])] if v not in VISIBILITIES), None)
+            if bad is not None:
+                raise InputError(f"{where}: visibility {bad!r} is not one of {', '.join(VISIBILITIES)}")
             if check_files:
                 for rel in (s.rgb, s.mask):
                     if not (path / rel).is_file():
@@ -325,7 +336,7 @@ DISTORTION_SLOTS = 14  # OpenCV's longest distortion vector; shorter ones are ze
 def keypoint_targets(ts, n_keypoints: int, reach_m: float) -> dict[str, torch.Tensor]:
     """Keypoint-network targets of a (possibly augmented) ``augment.TrainingSample``, base first, padded to
     ``n_keypoints``: ``keypoints_px`` (K, 2) the 3D points projected through the sample's camera (with its
-    distortion), ``keypoint_valid`` (in frame: visible or occluded), ``keypoint_present`` (not padding),
+    distortion), ``keypoint_valid`` (in frame: visible, occluded or unknown), ``keypoint_present`` (not padding),
     ``points_camera_m`` (K, 3), ``K_input`` (3, 3), ``distortion`` (14,), ``reach_m`` and
     ``undistort_offset_px`` (K, 2), the pinhole projection minus the distorted one (what undistortion adds
     at the true keypoint, so training back-projects distorted estimates to first order exactly)."""
@@ -342,7 +353,7 @@ def keypoint_targets(ts, n_keypoints: int, reach_m: float) -> dict[str, torch.Te
     uv[:n][finite] = projected[finite]
     offset[:n][finite] = (pinhole - projected)[finite]
     valid = np.zeros(n_keypoints, bool)
-    valid[:n] = finite & np.array([v != "out_of_frame" for v in ts.visibility]) & in_image(cam, projected)
+    valid[:n] = finite & np.array([v != OUT_OF_FRAME for v in ts.visibility]) & in_image(cam, projected)
     present = np.zeros(n_keypoints, bool)
     present[:n] = True
     dist = np.zeros(DISTORTION_SLOTS, np.float32)
@@ -411,15 +422,16 @@ def make_split(data: LoadedData, val_split: str, val_fraction: float, seed: int)
 
 
 def keypoints_px_of(sample: Sample) -> np.ndarray:
-    """(1 + J, 2) labelled pixels, base then joints; NaN where out of frame or not labelled."""
+    """(1 + J, 2) labelled pixels, base then joints; NaN where out of frame or not labelled (``unknown``
+    points are in frame: their pixels are kept)."""
     n = len(sample.joints_camera_m)
     out = np.full((1 + n, 2), np.nan)
     vis = list(sample.joint_visibility or [])
     rows = [(sample.base_px, sample.base_visibility)] + [
-        (sample.joints_px[j] if j < len(sample.joints_px or []) else None, vis[j] if j < len(vis) else "visible")
+        (sample.joints_px[j] if j < len(sample.joints_px or []) else None, vis[j] if j < len(vis) else VISIBLE)
         for j in range(n)]
     for k, (px, visibility) in enumerate(rows):
-        if visibility != "out_of_frame" and px is not None and len(px) == 2 and all(v is not None for v in px):
+        if visibility != OUT_OF_FRAME and px is not None and len(px) == 2 and all(v is not None for v in px):
             out[k] = px
     return out
 

@@ -38,6 +38,9 @@ from torch.nn import functional as F
 
 from armsight.labeler.camera import CameraIntrinsics
 
+from .encoders import ENCODERS, PretrainedEncoder
+from .encoders import PAD_MULTIPLE as _PRETRAINED_PAD_MULTIPLE
+
 # Reference apparent size (px) of the gamma depth term; any constant works, this keeps log_gamma near 0..3.
 DEPTH_REF_PX = 100.0
 _PAD_MULTIPLE = 16  # the trunk's coarsest stride
@@ -80,6 +83,13 @@ class KeypointNetConfig:
     stage_mix: float = 0.0                 # the pipeline's 2D keypoints and depths: this share of stage 1's,
                                            # the rest the crop stage's (0: the crop stage's alone, as before
                                            # 2026-12-22; pipeline.py, chosen with test_time_flip)
+    encoder: str = "small"                 # "small": the trunk written here (width ``width``, ``norm``); "lite0":
+                                           # EfficientNet-Lite0 (encoders.py), ImageNet weights loaded by
+                                           # training when ``encoder_pretrained``, with an FPN decoder
+    encoder_pretrained: bool = True        # a pretrained encoder's start: ImageNet weights (False: random)
+    encoder_bn: str = "frozen"             # its BatchNorm: "frozen" (ImageNet statistics) or "batch"
+    encoder_frozen_blocks: int = 0         # its stem and first N blocks get no gradient
+    decoder_width: int = 0                 # a pretrained encoder's decoder channels (0: 4 * width)
     fit_depth_weight: float = FIT_DEPTH_WEIGHT   # the image-only kinematic fit's weight on the network's depths
                                            # (lifting.fit_kinematics; pipeline.lift): chosen with the flip and
                                            # stage mix (inference_choice.py); a checkpoint from before
@@ -100,14 +110,32 @@ class KeypointNetConfig:
             raise ValueError(f"stage_mix must be in [0, 1], got {self.stage_mix}")
         if not self.fit_depth_weight >= 0.0:
             raise ValueError(f"fit_depth_weight must be >= 0, got {self.fit_depth_weight}")
-        if self.test_time_flip and (self.input_width % _PAD_MULTIPLE or self.input_width % self.stride):
-            raise ValueError(f"test_time_flip needs an input width that is a multiple of {_PAD_MULTIPLE} and of "
+        if self.test_time_flip and (self.input_width % self.pad_multiple or self.input_width % self.stride):
+            raise ValueError(f"test_time_flip needs an input width that is a multiple of {self.pad_multiple} and of "
                              f"the stride, got {self.input_width}")
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"encoder {self.encoder!r} is not one of {ENCODERS}")
+        if self.encoder_bn not in ("frozen", "batch"):
+            raise ValueError(f"encoder_bn {self.encoder_bn!r} is not 'frozen' or 'batch'")
+        if self.encoder_frozen_blocks < 0 or self.decoder_width < 0:
+            raise ValueError("encoder_frozen_blocks and decoder_width must be >= 0")
         if self.norm not in ("group", "batch"):
             raise ValueError(f"norm {self.norm!r} is not 'group' or 'batch'")
         missing = [r for r in self.robots if r not in self.joint_names or r not in self.reach_m]
         if missing:
             raise ValueError(f"robots {missing} have no joint_names or reach_m entry")
+
+    @property
+    def pad_multiple(self) -> int:
+        """The input is zero-padded on the right and bottom to a multiple of this (the encoder's coarsest stride)."""
+        return _PAD_MULTIPLE if self.encoder == "small" else _PRETRAINED_PAD_MULTIPLE
+
+    @property
+    def decoder_channels(self) -> int:
+        """Channels of the decoder features the heads read."""
+        if self.encoder == "small":
+            return 2 * self.width
+        return self.decoder_width or 4 * self.width
 
     @property
     def n_keypoints(self) -> int:
@@ -327,12 +355,22 @@ class KeypointNet(nn.Module):
         super().__init__()
         self.config = config
         w, n, k = config.width, config.norm, config.n_keypoints
-        chans = [w, 2 * w, 4 * w, 8 * w]                                   # /2 /4 /8 /16
-        self.stem = _conv(3, w, n, k=4, stride=2)
-        self.down = nn.ModuleList([_Down(chans[i], chans[i + 1], n) for i in range(3)])
+        d = config.decoder_channels
         n_up = 4 - int(math.log2(config.stride))                              # /16 -> /stride
-        d = 2 * w
-        self.up = nn.ModuleList([_Up(chans[3] if i == 0 else d, chans[2 - i], d, n) for i in range(n_up)])
+        if config.encoder == "small":
+            chans = [w, 2 * w, 4 * w, 8 * w]                                   # /2 /4 /8 /16
+            self.stem = _conv(3, w, n, k=4, stride=2)
+            self.down = nn.ModuleList([_Down(chans[i], chans[i + 1], n) for i in range(3)])
+            self.up = nn.ModuleList([_Up(chans[3] if i == 0 else d, chans[2 - i], d, n) for i in range(n_up)])
+            n_pooled = chans[3]
+        else:
+            # the pretrained encoder's features at /2 /4 /8 /16 /32; the decoder (GroupNorm: per image) climbs
+            # from /32 to /stride with a skip at each level
+            self.encoder = PretrainedEncoder(config.encoder, config.encoder_bn, config.encoder_frozen_blocks)
+            chans = list(self.encoder.channels)
+            self.up = nn.ModuleList([_Up(chans[4] if i == 0 else d, chans[3 - i], d, "group")
+                                     for i in range(n_up + 1)])
+            n_pooled = self.encoder.trunk._bn1.weight.shape[0]
         # heads at /stride: heatmaps, relative depth maps, mask
         self.heatmap_head = nn.Conv2d(d, k, 1)
         self.depth_head = nn.Conv2d(d, k, 1)
@@ -341,25 +379,36 @@ class KeypointNet(nn.Module):
         # the image: a mean over all of it drowns what tells a UR3 from a UR10 (link proportions) and how far
         # it is (its apparent size), so the "robot" pool adds the decoder features weighted by the predicted
         # mask and the log of the mask's area.
-        n_global = chans[3] + (d + 1 if config.pool == "robot" else 0)
+        n_global = n_pooled + (d + 1 if config.pool == "robot" else 0)
         self.global_head = nn.Sequential(nn.Linear(n_global, 64), nn.ReLU(inplace=True),
                                          nn.Linear(64, len(config.robots) + 1 + k))
+
+    def load_pretrained_encoder(self) -> None:
+        """Start a pretrained encoder from its packaged ImageNet weights (training's start, not loading)."""
+        if self.config.encoder != "small" and self.config.encoder_pretrained:
+            self.encoder.load_imagenet()
 
     def features(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The part transfer learning freezes: (decoder features before the last up block, that block's
         skip, globally pooled coarsest features)."""
         height, width = images.shape[-2:]
+        m = self.config.pad_multiple
         # written without negative floor division / modulo, which ONNX traces as truncation
-        pad_h = (_PAD_MULTIPLE - height % _PAD_MULTIPLE) % _PAD_MULTIPLE
-        pad_w = (_PAD_MULTIPLE - width % _PAD_MULTIPLE) % _PAD_MULTIPLE
+        pad_h = (m - height % m) % m
+        pad_w = (m - width % m) % m
         x = F.pad(images, (0, pad_w, 0, pad_h))          # right/bottom only: pixel coordinates unchanged
-        feats = [self.stem(x)]
-        for down in self.down:
-            feats.append(down(feats[-1]))
+        if self.config.encoder == "small":
+            feats = [self.stem(x)]
+            for down in self.down:
+                feats.append(down(feats[-1]))
+            pooled = feats[-1].mean(dim=(2, 3))
+        else:
+            feats, pooled = self.encoder(x)
         y = feats[-1]
+        top = len(feats) - 1
         for i, up in enumerate(self.up[:-1]):
-            y = up(y, feats[2 - i])
-        return y, feats[3 - len(self.up)], feats[-1].mean(dim=(2, 3))
+            y = up(y, feats[top - 1 - i])
+        return y, feats[top - len(self.up)], pooled
 
     def heads(self, y: torch.Tensor, skip: torch.Tensor, pooled: torch.Tensor) -> KeypointOutput:
         """The part transfer learning trains: the last up block, the heatmap/depth/mask heads, the global head."""

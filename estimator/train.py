@@ -41,7 +41,7 @@ from torch import nn
 from armsight.labeler.dataset import atomic_file
 from armsight.labeler.errors import InputError
 
-from .augment import AugmentConfig, GeometricAugment
+from .augment import AugmentConfig, GeometricAugment, with_appearance
 from .checkpoint import ARCHS, CHECKPOINT, load_checkpoint, model_from_checkpoint, save_checkpoint
 from .data import (
     ArmDataset,
@@ -57,6 +57,7 @@ from .data import (
     same_recording,
     warn_sizes,
 )
+from .encoders import ENCODERS
 from .keypoint_losses import TERMS as KEYPOINT_TERMS
 from .keypoint_losses import KeypointLossWeights, keypoint_loss
 from .keypoint_model import KeypointEstimator, KeypointNetConfig, log_gamma_from_depth
@@ -65,6 +66,7 @@ from .metrics import NOT_HELD_OUT, TRAINING_MEAN, Accumulator, Baseline, figures
 from .model import ModelConfig, MultiObjectiveNet, count_parameters
 from .transfer import FeatureCache, HeadsOnly, freeze_for_transfer, new_joint_rows, transfer_model
 
+APPEARANCES = ("render", "wide")
 PLOT_EVERY_S = 30.0  # loss_curves.png is redrawn after an epoch at most this often, and after the last
 
 
@@ -98,12 +100,20 @@ class TrainConfig:
     transfer_layers: str = "last"     # transfer: "last" (the paper's: the rest frozen) or "all" (fine-tune all)
     cache_mb: float = 1024.0          # feature cache memory budget; beyond it the cache goes to disk
     image_cache_mb: float = 512.0     # decoded, resized images kept in memory
+    encoder: str = "small"            # keypoint arch: "small" (width ``width``) or a pretrained one ("lite0")
+    encoder_pretrained: bool = True   # a pretrained encoder starts from its ImageNet weights (False: random)
+    encoder_frozen_blocks: int = 0    # its stem and first N blocks stay as loaded
+    appearance: str = "render"        # keypoint arch: "render" (the robot as rendered) or "wide" (appearance.py:
+                                      # random robot materials, lights, vignetting, photo backgrounds)
 
     def to_json(self) -> dict:
         data = asdict(self)
-        if data["transfer_layers"] == "last":
-            # the default is left out, so configs and stage keys from before the option stay as they were
-            del data["transfer_layers"]
+        # defaults of options added later are left out, so configs and stage keys from before them stay as
+        # they were
+        for name, default in (("transfer_layers", "last"), ("encoder", "small"), ("encoder_pretrained", True),
+                              ("encoder_frozen_blocks", 0), ("appearance", "render")):
+            if data[name] == default:
+                del data[name]
         return data
 
     @classmethod
@@ -401,6 +411,12 @@ def check_options(config: TrainConfig) -> None:
         raise InputError(f"input size must be at least 32x32, got {in_w}x{in_h}")
     if config.epochs < 1 or config.batch_size < 1:
         raise InputError("--epochs and --batch-size must be positive")
+    if config.encoder not in ENCODERS:
+        raise InputError(f"--encoder must be one of {', '.join(ENCODERS)}, got '{config.encoder}'")
+    if config.encoder != "small" and config.arch != "keypoint":
+        raise InputError(f"--encoder {config.encoder} needs the keypoint arch")
+    if config.appearance not in APPEARANCES:
+        raise InputError(f"--appearance must be one of {', '.join(APPEARANCES)}, got '{config.appearance}'")
 
 
 def new_model(config: TrainConfig, data: LoadedData) -> nn.Module:
@@ -409,9 +425,14 @@ def new_model(config: TrainConfig, data: LoadedData) -> nn.Module:
     in_w, in_h = config.input_size()
     robots = dict(data.robots)
     if config.arch == "keypoint":
-        return KeypointEstimator(KeypointNetConfig(
+        model = KeypointEstimator(KeypointNetConfig(
             robots=sorted(robots), joint_names=robots, reach_m=robot_sizes_m(data),
-            input_width=in_w, input_height=in_h, stride=config.stride, width=config.width))
+            input_width=in_w, input_height=in_h, stride=config.stride, width=config.width, encoder=config.encoder,
+            encoder_pretrained=config.encoder_pretrained,
+            encoder_bn="frozen" if config.encoder_pretrained else "batch",
+            encoder_frozen_blocks=config.encoder_frozen_blocks))
+        model.net.load_pretrained_encoder()
+        return model
     return MultiObjectiveNet(ModelConfig(robots=sorted(robots), joint_names=robots,
                                          input_width=in_w, input_height=in_h, width=config.width))
 
@@ -469,7 +490,8 @@ def build_data(config: TrainConfig, data: LoadedData, mcfg: ModelConfig, state: 
     if split.warning:
         warn_once("split", split.warning)
     keypoint = config.arch == "keypoint"
-    augment = (keypoint_augment(config.crop_probability) if keypoint else Augment()) if config.augment else None
+    augment = ((keypoint_augment(config.crop_probability, config.appearance == "wide") if keypoint else Augment())
+               if config.augment else None)
     use_cache, notes = config.transfer and config.feature_cache and config.transfer_layers == "last", []
     if use_cache and augment is not None:
         notes.append("augmentation is off with the feature cache (frozen features are computed once)")
@@ -860,10 +882,12 @@ def _reduce_losses(sums: dict, dist: DistInfo, device: torch.device, terms: tupl
     return {f"train_{k}": float(v) / n for k, v in zip(keys, values[:-1])}
 
 
-def keypoint_augment(crop_probability: float = 0.3) -> AugmentConfig:
+def keypoint_augment(crop_probability: float = 0.3, wide_appearance: bool = False) -> AugmentConfig:
     """The keypoint arch's training augmentation (augment.py): zoom, shift, turn, crops onto the robot (what
-    the second stage sees), new backgrounds, occluders, photometric jitter."""
-    return AugmentConfig(geometric=GeometricAugment(crop_probability=crop_probability, crop_fill_range=(0.5, 0.9)))
+    the second stage sees), new backgrounds, occluders, photometric jitter; with ``wide_appearance`` also random
+    robot materials, lights, vignetting, photo backgrounds and wider jitter (appearance.py)."""
+    return with_appearance(AugmentConfig(geometric=GeometricAugment(crop_probability=crop_probability,
+                                                                    crop_fill_range=(0.5, 0.9))), wide_appearance)
 
 
 def robot_sizes_m(data: LoadedData) -> dict[str, float]:

@@ -1,5 +1,6 @@
 """A contact sheet: a grid of a dataset's frames (each letterboxed to one tile size), with the labelled
-mask outlined and the joints dotted, so a person can judge a corpus at a glance."""
+mask outlined and the joints dotted (red visible, yellow occluded, blue unknown: labelled without depth), so
+a person can judge a corpus at a glance."""
 
 from __future__ import annotations
 
@@ -9,6 +10,9 @@ import cv2
 import numpy as np
 
 from .dataset import read_dataset
+from .frame_labels import OCCLUDED, UNKNOWN, VISIBLE
+
+JOINT_COLOURS = {VISIBLE: (255, 0, 0), OCCLUDED: (255, 200, 0), UNKNOWN: (0, 120, 255)}   # RGB
 
 
 def contact_sheet(dataset: str | Path, count: int = 64, seed: int = 0, tile_px: tuple[int, int] = (240, 180),
@@ -28,9 +32,9 @@ def contact_sheet(dataset: str | Path, count: int = 64, seed: int = 0, tile_px: 
             contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             cv2.drawContours(img, contours, -1, (0, 255, 0), max(1, img.shape[1] // 320))
             for uv, vis in zip(s.joints_px, s.joint_visibility):
-                if uv is None or vis == "out_of_frame":
+                if uv is None or vis not in JOINT_COLOURS:   # out of frame
                     continue
-                colour = (255, 0, 0) if vis == "visible" else (255, 200, 0)
+                colour = JOINT_COLOURS[vis]
                 cv2.circle(img, (int(round(uv[0])), int(round(uv[1]))), max(2, img.shape[1] // 160), colour, -1)
         h, w = img.shape[:2]
         f = min(tw / w, th / h)

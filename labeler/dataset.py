@@ -1,8 +1,11 @@
 """Labelled datasets (../shared/contract.md): dataset.json, samples.jsonl, rgb/ depth/ mask/.
 
 Extensions to the contract (all optional for readers): each sample also has ``session``, ``frame``,
-``base_px`` and ``base_visibility``; dataset.json has ``sessions`` (name -> source path, frames, skipped) and
-``label_config``. Image paths are ``rgb/<session>/<frame>.png`` so several sessions share one dataset.
+``base_px``, ``base_visibility`` and ``occlusion_checked`` (False for a frame labelled without a depth image:
+its mask is the whole rendered robot and its in-frame visibilities are ``unknown``; samples written before
+the key existed had depth and read as True); dataset.json has ``sessions`` (name -> source path, frames,
+skipped) and ``label_config``. Image paths are ``rgb/<session>/<frame>.png`` so several sessions share one
+dataset.
 """
 
 from __future__ import annotations
@@ -39,13 +42,17 @@ class Sample:
     frame: int = -1
     base_px: list[float | None] = field(default_factory=list)
     base_visibility: str = "visible"
+    occlusion_checked: bool = True       # False: no depth image, mask not cut, in-frame points "unknown"
 
     def to_json(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_json(cls, data: dict) -> "Sample":
+        """A sample from its samples.jsonl object; TypeError for a wrongly typed ``occlusion_checked``."""
         known = {k: data[k] for k in cls.__dataclass_fields__ if k in data}
+        if not isinstance(known.get("occlusion_checked", True), bool):
+            raise TypeError(f"'occlusion_checked' must be true or false, got {known['occlusion_checked']!r}")
         return cls(**known)
 
 

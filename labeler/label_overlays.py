@@ -5,13 +5,16 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-_VIS_COLOR = {"visible": (0, 255, 0), "occluded": (255, 160, 0), "out_of_frame": (255, 0, 0)}
+from .frame_labels import OCCLUDED, OUT_OF_FRAME, UNKNOWN, VISIBLE
+
+_VIS_COLOR = {VISIBLE: (0, 255, 0), OCCLUDED: (255, 160, 0), UNKNOWN: (0, 160, 255), OUT_OF_FRAME: (255, 0, 0)}
 
 
 def draw_label_overlay(rgb: np.ndarray, mask: np.ndarray, joints_px: np.ndarray, visibility: list[str],
                        base_px: np.ndarray | None = None, tint=(255, 0, 255), alpha: float = 0.45) -> np.ndarray:
     """RGB image with the mask tinted, the kinematic chain as lines and joints as discs coloured by visibility
-    (green visible, orange occluded; out-of-frame joints are not drawn). Base is a white square."""
+    (green visible, orange occluded, blue unknown: labelled without depth; out-of-frame joints are not drawn).
+    Base is a white square."""
     out = rgb.copy()
     tint_img = np.zeros_like(out)
     tint_img[:] = tint
@@ -26,7 +29,7 @@ def draw_label_overlay(rgb: np.ndarray, mask: np.ndarray, joints_px: np.ndarray,
         if fa and fb:
             cv2.line(out, _pt(a), _pt(b), (255, 255, 255), 1, cv2.LINE_AA)
     for i, (p, vis) in enumerate(zip(joints_px, visibility)):
-        if vis == "out_of_frame" or not np.all(np.isfinite(p)):
+        if vis == OUT_OF_FRAME or not np.all(np.isfinite(p)):
             continue
         cv2.circle(out, _pt(p), 4, _VIS_COLOR[vis], -1, cv2.LINE_AA)
         cv2.circle(out, _pt(p), 4, (0, 0, 0), 1, cv2.LINE_AA)

@@ -2,7 +2,10 @@
 
 Frames are labelled in worker processes (one renderer each, both cores by default); the dataset is written
 into a temporary folder and renamed into place only when every frame is done. The first bad frame (or
-Ctrl-C) stops the run: queued chunks are dropped and running ones stop before their next frame.
+Ctrl-C) stops the run: queued chunks are dropped and running ones stop before their next frame. A frame
+without a depth image (an RGB-only session, or a frame whose depth/ file is absent) is labelled without the
+occlusion check (``frame_labels``): whole rendered mask, in-frame points ``unknown``, ``occlusion_checked``
+False.
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ class LabelStats:
     """What a labelling run did, and where its time went (s, summed over workers)."""
 
     frames: int = 0
+    frames_without_depth: int = 0     # labelled without the occlusion check (no depth image)
     skipped: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=lambda: {"kinematics": 0.0, "render": 0.0,
                                                                "occlusion": 0.0, "io": 0.0})
@@ -167,7 +171,8 @@ def label_chunk(job: _Job, context: _Context, stop=None
             q=[float(v) for v in frame.q], joints_camera_m=_rows(label.joints_camera_m),
             base_camera_m=[float(v) for v in label.base_camera_m], joints_px=_rows(label.joints_px),
             joint_visibility=label.joint_visibility, session=job.session_name, frame=frame.index,
-            base_px=_rows(label.base_px[None])[0], base_visibility=base_vis).to_json())
+            base_px=_rows(label.base_px[None])[0], base_visibility=base_vis,
+            occlusion_checked=label.occlusion_checked).to_json())
         t5 = time.perf_counter()
         times["io"] += (t1 - t0) + (t5 - t4)
         times["kinematics"] += t2 - t1
@@ -297,6 +302,7 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], 
         if overlays is not None:
             _move_overlays(tmp / ".overlays", overlays, overwrite)
     stats.frames = len(all_samples)
+    stats.frames_without_depth = sum(not d["occlusion_checked"] for d in all_samples)
     stats.wall_s = time.perf_counter() - t_start
     return stats
 

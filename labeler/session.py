@@ -68,7 +68,8 @@ def read_json(path: Path, what: str) -> dict:
 def load_session(path: str | Path, robot_override: RobotSpec | None = None,
                  lower_limits: np.ndarray | None = None, upper_limits: np.ndarray | None = None,
                  need_depth: bool = True) -> Session:
-    """Read a session folder; joint values are checked against ``lower/upper_limits`` when given."""
+    """Read a session folder; joint values are checked against ``lower/upper_limits`` when given. With
+    ``need_depth`` a missing depth/ folder or depth image is an error, else such frames have ``depth`` None."""
     path = Path(path)
     if not path.is_dir():
         raise InputError("session folder not found", path=path)
@@ -93,7 +94,7 @@ def load_session(path: str | Path, robot_override: RobotSpec | None = None,
     if not rgb_dir.is_dir():
         raise InputError("session has no rgb/ folder", path=path)
     if need_depth and not depth_dir.is_dir():
-        raise InputError("session has no depth/ folder (labelling needs registered depth)", path=path)
+        raise InputError("session has no depth/ folder (registered depth is needed here)", path=path)
     listed = {f.index for f in frames} | set(bad)
     for image in sorted(rgb_dir.glob("*.png")):
         if image.stem.isdigit() and int(image.stem) not in listed:

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 
 from .dataset import read_dataset
+from .frame_labels import OCCLUDED, OUT_OF_FRAME, UNKNOWN, VISIBLE
 
 
 def compare_to_truth(dataset_path: Path, truth_path: Path) -> dict:
@@ -34,5 +35,5 @@ def compare_to_truth(dataset_path: Path, truth_path: Path) -> dict:
     vis = [v for s in ds.samples for v in s.joint_visibility]
     return {"frames": len(ds.samples), "mask_iou_mean": float(np.mean(ious)), "mask_iou_min": float(np.min(ious)),
             "joint_error_max_mm": float(np.max(joint_err) * 1000), "base_error_max_mm": float(np.max(base_err) * 1000),
-            "joints_visible": vis.count("visible"), "joints_occluded": vis.count("occluded"),
-            "joints_out_of_frame": vis.count("out_of_frame")}
+            "joints_visible": vis.count(VISIBLE), "joints_occluded": vis.count(OCCLUDED),
+            "joints_unknown": vis.count(UNKNOWN), "joints_out_of_frame": vis.count(OUT_OF_FRAME)}

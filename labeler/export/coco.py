@@ -8,10 +8,15 @@
   With an empty mask, ``area`` is 0 and ``bbox`` spans the labelled keypoints (``[0, 0, 0, 0]`` if none).
 - ``keypoints``: flat ``[x, y, v, ...]``, base first, in px with the pixel centre at integer coordinates
   (armsight's/OpenCV's convention, which is also how COCO's own keypoints are given). ``v``: 2 visible,
-  1 occluded (labelled, not visible), 0 out of frame or no projection (then x = y = 0).
-- Extensions (ignored by COCO tools): ``keypoints_camera_m`` (base then joints, [x, y, z] in the camera
-  frame, metres), ``q`` (joint positions, rad), ``sample_id``; ``info.camera`` the intrinsics,
-  ``info.source_dataset`` the dataset folder.
+  1 occluded (labelled, not visible), 0 out of frame or no projection (then x = y = 0). ``unknown`` (in frame,
+  labelled without depth, so not checked for occlusion) is 2: its position is exact, COCO has no "not
+  checked" flag, and v = 1 would claim an occlusion nobody saw; COCO's evaluation (OKS) and most trainers
+  treat v = 1 and v = 2 alike, and those that use v = 2 only should read ``keypoints_visibility``.
+- Extensions (ignored by COCO tools): ``keypoints_visibility`` (base then joints, armsight's strings
+  ``visible``/``occluded``/``unknown``/``out_of_frame``), ``occlusion_checked`` (False for a frame labelled
+  without depth: its mask is the whole rendered robot, occluders included), ``keypoints_camera_m`` (base then
+  joints, [x, y, z] in the camera frame, metres), ``q`` (joint positions, rad), ``sample_id``;
+  ``info.camera`` the intrinsics, ``info.source_dataset`` the dataset folder.
 """
 
 from __future__ import annotations
@@ -24,9 +29,10 @@ from pycocotools import mask as mask_utils
 
 from ..dataset import Dataset, Sample, atomic_file
 from ..errors import InputError
+from ..frame_labels import OCCLUDED, OUT_OF_FRAME, UNKNOWN, VISIBLE
 from . import dataset_camera, keypoint_names, sample_keypoints
 
-COCO_VISIBILITY = {"visible": 2, "occluded": 1, "out_of_frame": 0}
+COCO_VISIBILITY = {VISIBLE: 2, OCCLUDED: 1, UNKNOWN: 2, OUT_OF_FRAME: 0}
 
 
 def export_coco(dataset: Dataset, out: Path, overwrite: bool = False) -> Path:
@@ -116,5 +122,8 @@ def _annotation(dataset: Dataset, sample: Sample, mask: np.ndarray, image_id: in
         bbox = _keypoint_bbox(flat)
     return {"id": ann_id, "image_id": image_id, "category_id": category_id, "iscrowd": 0,
             "segmentation": rle, "area": area, "bbox": bbox, "keypoints": flat, "num_keypoints": labelled,
+            "keypoints_visibility": [kp["visibility"] if v > 0 else OUT_OF_FRAME
+                                     for kp, v in zip(keypoints, flat[2::3])],
+            "occlusion_checked": bool(sample.occlusion_checked),
             "keypoints_camera_m": [kp["camera_m"] for kp in keypoints],
             "q": [float(q) for q in sample.q], "sample_id": sample.id}

@@ -39,10 +39,13 @@ the distortion under ``armsight.distortion``. A camera without distortion is exp
 (images hard-linked, no resampling).
 
 Our choices where DREAM has nothing to follow: keypoints are ``"base"`` then the joint names (dataset.json
-order), base first; each keypoint has ``visibility`` (``visible``/``occluded``/``out_of_frame``, in the
-exported image); ``objects[i].visibility`` is 1 when any keypoint is ``visible``, else 0 (NDDS gives a
-visible fraction). Each frame's ``armsight`` key holds the sample as in samples.jsonl (metres, pixels of the
-source image, visibility strings, ids), so nothing is lost.
+order), base first; each keypoint has ``visibility`` (``visible``/``occluded``/``unknown``/``out_of_frame``,
+in the exported image; ``unknown``: in frame, labelled without depth, occlusion not checked);
+``objects[i].visibility`` is 1 when any keypoint is in frame and not known to be hidden (``visible``, or
+``unknown`` in a frame labelled without depth), else 0 (NDDS gives a visible fraction; DREAM's loaders do
+not read it); ``objects[i].occlusion_checked`` is the sample's flag (False: labelled without depth, the mask
+is the whole rendered robot). Each frame's ``armsight`` key holds the sample as in samples.jsonl (metres,
+pixels of the source image, visibility strings, ids), so nothing is lost.
 """
 
 from __future__ import annotations
@@ -57,11 +60,11 @@ import numpy as np
 from ..camera import CameraIntrinsics, in_image
 from ..dataset import Dataset, Sample, atomic_folder, link_or_copy, write_image
 from ..errors import InputError
+from ..frame_labels import OUT_OF_FRAME, UNKNOWN, VISIBLE
 from . import dataset_camera, sample_keypoints
 
 CM_PER_M = 100.0
 NO_PROJECTION_PX = [-999.99, -999.99]
-OUT_OF_FRAME = "out_of_frame"
 PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1]
 
 
@@ -191,7 +194,8 @@ def frame_json(dataset: Dataset, sample: Sample, undistorter: Undistorter | None
         keypoints = [_undistorted_keypoint(undistorter.camera, kp) for kp in keypoints]
     obj = {
         "class": sample.robot,
-        "visibility": int(any(kp["visibility"] == "visible" for kp in keypoints)),
+        "visibility": int(any(kp["visibility"] in (VISIBLE, UNKNOWN) for kp in keypoints)),
+        "occlusion_checked": bool(sample.occlusion_checked),
         "location": to_cm(sample.base_camera_m),
         "keypoints": [{"name": kp["name"], "location": to_cm(kp["camera_m"]),
                        "projected_location": list(kp["px"] or NO_PROJECTION_PX),

@@ -50,9 +50,11 @@ def test_occluder_in_measured_depth_removes_exactly_its_pixels(ur5_model):
     others = [vis for i, vis in enumerate(lab.joint_visibility) if i != 2
               and np.abs(joints_px[i] - joints_px[2]).max() > 16]
     assert others and all(vis == "visible" for vis in others)
-    # no depth at all: the rendered mask stands and every in-frame joint is visible
+    assert lab.occlusion_checked
+    # a depth image with no reading at all: the rendered mask stands and every in-frame joint is visible
     lab0 = label_frame(CAM, T_camera_base, fk.joints_base_m, depth_r, mask_r, np.zeros_like(measured))
     assert np.array_equal(lab0.mask, mask_r) and set(lab0.joint_visibility) == {"visible"}
+    assert lab0.occlusion_checked
 
 
 def test_joint_out_of_frame_and_behind_camera(ur5_model):
@@ -61,7 +63,7 @@ def test_joint_out_of_frame_and_behind_camera(ur5_model):
     T_camera_base = invert(look_at([0.0, -0.6, 0.1], [0.0, 0.0, 0.09]))
     depth = np.zeros((CAM.height, CAM.width), np.float32)
     lab = label_frame(CAM, T_camera_base, fk.joints_base_m, depth, depth > 0, None)
-    assert lab.joint_visibility[0] == "visible"
+    assert lab.joint_visibility[0] == "unknown" and not lab.occlusion_checked   # no depth image
     assert "out_of_frame" in lab.joint_visibility
     # camera between base and wrist, looking at the base: the wrist is behind it
     T_back = invert(look_at([0.4, 0.0, 0.09], [0.0, 0.0, 0.09], up=(0, 0, 1)))

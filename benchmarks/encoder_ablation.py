@@ -52,9 +52,8 @@ RESULTS = Path(__file__).resolve().parent / "results" / "encoder_ablation"
 
 
 def corpora_specs(scale: str) -> dict:
-    from armsight.labeler.simulate.corpus import CorpusConfig
-
     from armsight.cli.shipped_model import SEEN_CAMERAS, UNSEEN_CAMERA
+    from armsight.labeler.simulate.corpus import CorpusConfig
 
     n = {"bench": (120, 8, 6), "tiny": (4, 2, 2)}[scale]
     side = 512 if scale == "bench" else 160
@@ -140,7 +139,8 @@ def train_stage(variant: str, dataset: Path, corpus_key: str, root: Path, minute
     extra = {"plan_key": plan_key, "variant": variant, "epochs": epochs, "pilot_cpu_s_per_image": cpu_per_image,
              "train_images": n_train, "wall_min": (time.perf_counter() - t) / 60,
              "cpu_min": (time.process_time() - c) / 60, "log": result.log,
-             "parameters": result.meta.get("parameters"), "trainable_parameters": result.meta.get("trainable_parameters")}
+             "parameters": result.meta.get("parameters"),
+             "trainable_parameters": result.meta.get("trainable_parameters")}
     mark_stage(run, key, cfg, **extra)
     return key, stage_record(run)
 
@@ -184,7 +184,8 @@ def summary_row(variant: str, record: dict, results: dict) -> dict:
             "joint_median_cm_kinematic_fit": med(block, "joint_error_median_cm_kinematic_fit"),
             "joint_median_cm_with_readings": med(block, "joint_error_median_cm_with_joint_readings_recording"),
             "base_median_cm_kinematic_fit": med(block, "pipeline_base_error_median_cm_kinematic_fit"),
-            "keypoint_2d_median_px_input": b["keypoint_2d_median_px"], "keypoint_2d_p90_px_input": b["keypoint_2d_p90_px"],
+            "keypoint_2d_median_px_input": b["keypoint_2d_median_px"],
+            "keypoint_2d_p90_px_input": b["keypoint_2d_p90_px"],
             "keypoint_2d_median_px_native": b.get("keypoint_2d_median_px_native"),
             "keypoint_2d_p90_px_native": b.get("keypoint_2d_p90_px_native"),
             "root_depth_error_ratio_median": b["root_depth_error_ratio_median"],
@@ -246,7 +247,8 @@ def table(rows: list[dict], minutes: float) -> str:
         lines.append(
             f"| {r['variant']} | {_f(r['wall_min'], digits=1)} / {_f(r['cpu_min'], digits=1)} | {r['images_seen']} | "
             f"{_f(s.get('mask_iou'), True)} | {_f(s.get('type_accuracy'), True)} | "
-            f"{_f(s.get('keypoint_2d_median_px_native'), digits=1)} / {_f(s.get('keypoint_2d_p90_px_native'), digits=1)} | "
+            f"{_f(s.get('keypoint_2d_median_px_native'), digits=1)} / "
+            f"{_f(s.get('keypoint_2d_p90_px_native'), digits=1)} | "
             f"{_f(s.get('root_depth_error_ratio_median'), digits=3)} | {_f(s.get('joint_median_cm_kinematic_fit'))} | "
             f"{_f(s.get('base_median_cm_kinematic_fit'))} | {_f(d.get('joint_median_cm_kinematic_fit'))} | "
             f"{_f(q.get('mask_iou'), True)} | {_f(q.get('joint_median_cm_kinematic_fit'))} | "

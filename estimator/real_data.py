@@ -30,7 +30,8 @@ class RealData:
 
 def real_recordings(root: Path = REAL_ROOT) -> list[Path]:
     """The shipped real recordings (folders with session.json and calibration.json), sorted by name."""
-    return sorted(p for p in Path(root).iterdir() if (p / "session.json").is_file() and (p / "calibration.json").is_file())
+    return sorted(p for p in Path(root).iterdir()
+                  if (p / "session.json").is_file() and (p / "calibration.json").is_file())
 
 
 def real_datasets(folder: str | Path, root: Path = REAL_ROOT, workers: int = 1) -> RealData:

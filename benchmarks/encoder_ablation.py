@@ -194,6 +194,33 @@ def summary_row(variant: str, record: dict, results: dict) -> dict:
     return row
 
 
+def per_recording_fit_cm(report: Path) -> dict[str, float]:
+    """Recording -> its kinematic-fit joint median (cm) in an evaluation's metrics.json."""
+    m = json.loads((report / "metrics.json").read_text())
+    rows = ((m.get("pipeline") or {}).get("kinematic_fit") or {}).get("per_recording") or []
+    return {r["recording"]: r["model"]["joint_error_median_cm"] for r in rows
+            if r["model"].get("joint_error_median_cm") is not None}
+
+
+def paired_against(root: Path, variant: str, reference: str, parts=("sim", "d455")) -> dict | None:
+    """The variant's minus the reference's kinematic-fit joint median (cm), paired by held-out recording over
+    ``parts``: median difference with a 95 % bootstrap interval, and on how many recordings the variant is better."""
+    from armsight.estimator.metrics import bootstrap_median_ci
+
+    diffs = []
+    for part in parts:
+        a, b = (root / "reports" / v / part for v in (variant, reference))
+        if not ((a / "metrics.json").is_file() and (b / "metrics.json").is_file()):
+            return None
+        ra, rb = per_recording_fit_cm(a), per_recording_fit_cm(b)
+        diffs += [ra[k] - rb[k] for k in sorted(set(ra) & set(rb))]
+    if not diffs:
+        return None
+    med, lo, hi = bootstrap_median_ci(diffs)
+    return {"reference": reference, "parts": list(parts), "recordings": len(diffs), "median_diff_cm": med,
+            "ci95": [lo, hi], "better_on": int(sum(d < 0 for d in diffs))}
+
+
 def learning_curve(record: dict) -> list[tuple[float, float]]:
     """(CPU minutes, validation joint median cm) per epoch; CPU minutes spread in proportion to the epochs'
     wall seconds (the log keeps wall seconds only)."""
@@ -233,6 +260,14 @@ def _f(v, pct=False, digits=2):
     return f"{100 * v:.1f} %" if pct else f"{v:.{digits}f}"
 
 
+def paired_cell(p: dict | None) -> str:
+    if not p:
+        return "reference" if p is None else "-"
+    lo, hi = p["ci95"]
+    return (f"{p['median_diff_cm']:+.2f} [{lo:+.2f}, {hi:+.2f}] vs {p['reference']}, better on "
+            f"{p['better_on']}/{p['recordings']}")
+
+
 def table(rows: list[dict], minutes: float) -> str:
     lines = [f"Each variant: {minutes:g} planned minutes on 2 cores. sim = simulated held-out recordings (unseen "
              "placements and rooms, seen camera models); D455 = the same with an unseen camera model; real = the "
@@ -240,8 +275,8 @@ def table(rows: list[dict], minutes: float) -> str:
              "resolution.", "",
              "| variant | wall / CPU min | images seen | sim mask IoU | sim type | sim 2D px median / p90 | "
              "sim root depth ratio | sim joints fit (cm) | sim base fit (cm) | D455 joints fit (cm) | "
-             "real mask IoU | real joints fit (cm) | real with readings (cm) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "real mask IoU | real joints fit (cm) | real with readings (cm) | paired joints fit, sim + D455 (cm) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         s, d, q = r.get("sim") or {}, r.get("d455") or {}, r.get("real") or {}
         lines.append(
@@ -252,7 +287,7 @@ def table(rows: list[dict], minutes: float) -> str:
             f"{_f(s.get('root_depth_error_ratio_median'), digits=3)} | {_f(s.get('joint_median_cm_kinematic_fit'))} | "
             f"{_f(s.get('base_median_cm_kinematic_fit'))} | {_f(d.get('joint_median_cm_kinematic_fit'))} | "
             f"{_f(q.get('mask_iou'), True)} | {_f(q.get('joint_median_cm_kinematic_fit'))} | "
-            f"{_f(q.get('joint_median_cm_with_readings'))} |")
+            f"{_f(q.get('joint_median_cm_with_readings'))} | {paired_cell(r.get('paired'))} |")
     return "\n".join(lines)
 
 
@@ -265,6 +300,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--width", type=int, default=16)
     parser.add_argument("--no-real", action="store_true", help="skip the real protocol")
+    parser.add_argument("--reference", default="small", help="the variant the others are paired against")
     parser.add_argument("--out-dir", type=Path, default=RESULTS)
     args = parser.parse_args()
     torch.set_num_threads(2)
@@ -293,6 +329,8 @@ def main() -> None:
         if real is not None:
             results["real"] = measure(run, key, real.path, real.key, root / "reports" / variant / "real")
         rows.append(summary_row(variant, record, results))
+        if variant != args.reference:
+            rows[-1]["paired"] = paired_against(root, variant, args.reference) or {}
         curves[variant] = learning_curve(record)
         (root / "ablation.json").write_text(json.dumps({"rows": rows, "learning_curves": curves}, indent=1) + "\n")
         write_outputs(rows, curves, args.out_dir, args.minutes)

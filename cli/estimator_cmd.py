@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import re
 from enum import Enum
 from pathlib import Path
@@ -30,6 +31,18 @@ def _parse_size(text: str) -> tuple[int, int]:
 class Arch(str, Enum):
     keypoint = "keypoint"
     m18 = "m18"
+
+
+class Encoder(str, Enum):
+    """estimator.encoders.ENCODERS."""
+    small = "small"
+    lite0 = "lite0"
+
+
+class Appearance(str, Enum):
+    """estimator.train.APPEARANCES."""
+    render = "render"
+    wide = "wide"
 
 
 class Readings(str, Enum):
@@ -109,7 +122,17 @@ def train_cmd(
                                                         "(the paper's), m18 128x106"),
     crop_probability: float = typer.Option(0.3, help="keypoint arch: share of training images zoomed onto the "
                                                      "robot (what the second, crop stage sees)"),
-    width: int = typer.Option(16, help="channels of the first convolution (later layers are multiples)"),
+    width: int = typer.Option(16, help="channels of the first convolution (later layers are multiples; "
+                                       "a pretrained encoder's decoder has 4x this)"),
+    encoder: Encoder = typer.Option(Encoder.small, help="keypoint arch: small: the 0.4 M-parameter trunk written "
+                                    "here; lite0: EfficientNet-Lite0 (3.4 M) from its ImageNet weights"),
+    encoder_pretrained: bool = typer.Option(True, help="a pretrained encoder starts from its ImageNet weights "
+                                            "(BatchNorm statistics frozen); off: random weights, batch statistics"),
+    encoder_frozen_blocks: int = typer.Option(0, help="a pretrained encoder's stem and first N blocks stay as "
+                                              "loaded (3: everything to stride 4)"),
+    appearance: Appearance = typer.Option(Appearance.render, help="keypoint arch: render: the robot as "
+                                          "rendered; wide: random robot materials, lights, vignetting, photo "
+                                          "backgrounds, wider colour and sensor jitter (estimator/appearance.py)"),
     val_fraction: float = typer.Option(0.2, help="validation share of the seeded split (of the recordings, or of "
                                                  "the frames with --val-split frame)"),
     val_split: ValSplit = typer.Option(ValSplit.recording, help="recording: validate on whole held-out "
@@ -164,7 +187,9 @@ def train_cmd(
                              workers=loader_workers,
                              base_run=str(base_run) if base_run else None, transfer=transfer,
                              feature_cache=feature_cache, cache_mb=cache_mb,
-                             transfer_layers=transfer_layers.value)
+                             transfer_layers=transfer_layers.value, encoder=encoder.value,
+                             encoder_pretrained=encoder_pretrained, encoder_frozen_blocks=encoder_frozen_blocks,
+                             appearance=appearance.value)
         if transfer_layers is not TransferLayers.last and not transfer:
             raise InputError("--transfer-layers needs --transfer")
     if nproc < 1:
@@ -220,7 +245,10 @@ def train_cmd(
 @handles_input_errors
 def evaluate_cmd(
     run: Path = typer.Argument(..., help="run folder (or checkpoint.pt)"),
-    datasets: list[Path] = typer.Argument(..., help="labelled dataset folders to evaluate on"),
+    datasets: Optional[list[Path]] = typer.Argument(None, help="labelled dataset folders to evaluate on"),
+    real: bool = typer.Option(False, "--real", help="the real protocol: the real photos shipped in "
+                              "calibration_data/real/ (joint readings and calibration from their source), "
+                              "labelled RGB-only, instead of DATASETS"),
     out: Path = typer.Option(..., "--out", "-o", "--report", "-r",
                              help="report folder: metrics.json, report.md, plots, overlays"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing report folder"),
@@ -239,13 +267,25 @@ def evaluate_cmd(
     from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
     from armsight.estimator.silhouette import render_scale
 
-    config = EvaluateConfig(str(run), [str(d) for d in datasets], str(out), batch_size=batch_size,
-                            overlays=overlays, device=device, silhouette=silhouette,
-                            silhouette_scale=render_scale(full_resolution))
-    with _progress() as bar:
-        task = bar.add_task("evaluating", total=None)
-        m = evaluate_run(config, overwrite=overwrite, warn=_warn,
-                         progress=lambda d, t: bar.update(task, completed=d, total=t))
+    if real == bool(datasets):
+        raise InputError("give DATASETS or --real (the real protocol), not both" if real else
+                         "give at least one DATASET, or --real")
+    with contextlib.ExitStack() as stack:
+        source = None
+        if real:
+            import tempfile
+
+            from armsight.estimator.real_data import REAL_PROTOCOL, real_datasets
+
+            labelled = real_datasets(stack.enter_context(tempfile.TemporaryDirectory(prefix="armsight-real-")))
+            datasets, source = [labelled.path], f"{REAL_PROTOCOL}: real photos ({', '.join(labelled.recordings)})"
+        config = EvaluateConfig(str(run), [str(d) for d in datasets], str(out), batch_size=batch_size,
+                                overlays=overlays, device=device, silhouette=silhouette,
+                                silhouette_scale=render_scale(full_resolution), data_source=source)
+        with _progress() as bar:
+            task = bar.add_task("evaluating", total=None)
+            m = evaluate_run(config, overwrite=overwrite, warn=_warn,
+                             progress=lambda d, t: bar.update(task, completed=d, total=t))
     from armsight.estimator.evaluation_report import fmt_value
     from armsight.estimator.metrics import FIGURES
 

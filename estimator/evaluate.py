@@ -68,6 +68,7 @@ class EvaluateConfig:
     refine: bool = True           # keypoint arch: the pipeline's crop stage
     silhouette: bool = True       # keypoint arch: align each recording's pose to the masks (about 1 min a recording)
     silhouette_scale: float = 0.5  # the silhouette step's render scale (silhouette.STEP's; 1.0: the camera's, ~2x time)
+    data_source: str | None = None  # what the datasets are, for the report (e.g. the real protocol's photos)
 
 
 @torch.no_grad()
@@ -169,6 +170,8 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
         metrics["with_joint_readings"] = joint_reading_figures(acc, data, contexts, cfg.robots)
     metrics["arch"] = getattr(model, "arch", "m18")
     metrics["protocol"], overlap = evaluation_protocol(meta, data.recording_refs())
+    if config.data_source:
+        metrics["data_source"] = config.data_source
     metrics["protocol_detail"] = {"evaluated_recordings": [r["name"] for r in data.recording_refs()],
                                   "training_recordings_evaluated": overlap,
                                   "run_val_split": meta.get("val_split", UNKNOWN),

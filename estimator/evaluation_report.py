@@ -217,7 +217,8 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
              + ".** Evaluated recordings: "
              f"{', '.join(detail.get('evaluated_recordings', [])) or '-'}"
              + (f"; of them the run trained on: {', '.join(detail['training_recordings_evaluated'])}"
-                if detail.get("training_recordings_evaluated") else "") + ".", "",
+                if detail.get("training_recordings_evaluated") else "") + "."
+             + (f" Data: {m['data_source']}." if m.get("data_source") else ""), "",
              f"**Baseline: {source}.** For every image it predicts the same: the mean joint and base positions "
              "over all its samples (blind to the robot type), the per-pixel mean mask thresholded at 0.5 and the "
              f"majority robot type ({base.get('majority_robot', '-')}), scored with the same functions as the "

@@ -290,7 +290,8 @@ def _write_log(run: Path, rows: list[dict]) -> None:
     if not rows:
         return
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    names = list(dict.fromkeys(k for row in rows for k in row))   # rows of a resumed older run may lack some
+    writer = csv.DictWriter(buf, fieldnames=names)
     writer.writeheader()
     writer.writerows(rows)
     with atomic_file(run / "log.csv") as tmp:
@@ -687,9 +688,11 @@ def choose_keypoint_readout(loop: Loop) -> dict:
     return {"chosen": cfg.keypoint_window_cells, "val_joint_error_median_cm": {str(w): v for w, v in figures.items()}}
 
 
-def validate_and_log(loop: Loop, rs: RunState, epoch: int, train_seconds: float, t_epoch: float) -> None:
+def validate_and_log(loop: Loop, rs: RunState, epoch: int, train_seconds: float, t_epoch: float,
+                     c_epoch: float | None = None) -> None:
     """The epoch's end: its log row (training losses over all processes); on rank 0 validation, the
-    checkpoint (epoch + 1 is where a resume starts), log.csv and now and then the loss curves."""
+    checkpoint (epoch + 1 is where a resume starts), log.csv and now and then the loss curves. ``c_epoch``: the
+    process CPU clock at the epoch's start, for the log's running ``cpu_hours``."""
     config, dist = loop.config, loop.dist
     row = {"epoch": epoch + 1, "lr": loop.optimizer.param_groups[0]["lr"]}
     row.update(_reduce_losses(rs.sums, dist, loop.device, config.terms()))
@@ -704,6 +707,10 @@ def validate_and_log(loop: Loop, rs: RunState, epoch: int, train_seconds: float,
     row.update(evaluate_epoch(loop, rs))
     loop.progress(phase="validate", epoch=epoch, epochs=config.epochs, step=1, steps=1)
     row["seconds"] = time.perf_counter() - t_epoch
+    if c_epoch is not None:
+        # CPU time of this process (its threads; not DataLoader workers), summed over the run, resumes included
+        before = rs.log[-1].get("cpu_hours", 0.0) if rs.log else 0.0
+        row["cpu_hours"] = float(before) + (time.process_time() - c_epoch) / 3600.0
     rs.log.append(row)
     save_checkpoint_state(loop, rs, epoch + 1, 0, {}, finished=epoch + 1 == config.epochs)
     rs.saved_epoch = epoch
@@ -734,18 +741,20 @@ def run_epoch(loop: Loop, rs: RunState, epoch: int) -> None:
     if step0 == 0:
         rs.sums = {}
     t_epoch = time.perf_counter() - rs.sums.get("seconds", 0.0)
+    c_epoch = time.process_time() - rs.sums.get("cpu_seconds", 0.0)
     my_batches = [_share(b, dist) for b in index_batches[step0:]]
     after_step = partial(report_step, loop.progress, loop.on_step, epoch, config.epochs, len(index_batches),
                          config.terms())
     try:
         train_one_epoch(loop.module, loop.batches(my_batches), loop.optimizer, loop.scheduler, config.loss,
                         rs.sums, after_step)
-        validate_and_log(loop, rs, epoch, time.perf_counter() - t_epoch, t_epoch)
+        validate_and_log(loop, rs, epoch, time.perf_counter() - t_epoch, t_epoch, c_epoch)
     except KeyboardInterrupt:
         if rs.saved_epoch == epoch:
             raise TrainingInterrupted(loop.run / CHECKPOINT, epoch + 1, 0) from None
         done = rs.sums.get("steps", 0)
         rs.sums["seconds"] = time.perf_counter() - t_epoch
+        rs.sums["cpu_seconds"] = time.process_time() - c_epoch
         path = save_checkpoint_state(loop, rs, epoch, done, rs.sums)
         raise TrainingInterrupted(path, epoch, done) from None
     rs.sums = {}

@@ -146,9 +146,11 @@ def test_enums_match_the_library():
     from armsight.cli.app import Backend
     from armsight.cli.calibrate_cmd import Paper
     from armsight.cli.corpus_cmd import CameraModel, Family
-    from armsight.cli.estimator_cmd import ValSplit
+    from armsight.cli.estimator_cmd import Appearance, Encoder, ValSplit
     from armsight.cli.main import ExportFormat, SimMarker
     from armsight.estimator.data import VAL_SPLITS
+    from armsight.estimator.encoders import ENCODERS
+    from armsight.estimator.train import APPEARANCES
     from armsight.labeler.calibration.targets import PAPERS_MM
     from armsight.labeler.export import FORMATS
     from armsight.labeler.render import BACKENDS
@@ -157,7 +159,8 @@ def test_enums_match_the_library():
     from armsight.labeler.simulate.recorder import MARKERS
 
     for enum, values in ((Backend, BACKENDS), (Paper, PAPERS_MM), (CameraModel, CAMERA_MODELS), (Family, FAMILIES),
-                         (ValSplit, VAL_SPLITS), (ExportFormat, FORMATS), (SimMarker, MARKERS)):
+                         (ValSplit, VAL_SPLITS), (ExportFormat, FORMATS), (SimMarker, MARKERS), (Encoder, ENCODERS),
+                         (Appearance, APPEARANCES)):
         assert [e.value for e in enum] == list(values), enum
 
 

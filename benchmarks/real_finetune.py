@@ -42,10 +42,11 @@ def figures(run: Path, dataset: Path, report: Path, source: str) -> dict:
     from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
 
     m = evaluate_run(EvaluateConfig(str(run), [str(dataset)], str(report), overlays=6, timing_repeats=2,
-                                    silhouette=False, data_source=source), overwrite=True)
+                                    silhouette=False, data_source=source, own_mean_baseline=True), overwrite=True)
     h = headline(m)
     out = {name: (h.get(key) or {}).get("median") for name, key in FIGURES}
     out["baseline_joints_cm"] = (h.get("joint_error_median_cm") or {}).get("baseline")
+    out["own_mean_joints_cm"] = (m.get("own_mean_baseline") or {}).get("joint_error_median_cm")
     out["images"], out["protocol"] = m["images"], m["protocol"]
     return out
 

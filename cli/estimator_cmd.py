@@ -281,7 +281,8 @@ def evaluate_cmd(
             datasets, source = [labelled.path], f"{REAL_PROTOCOL}: real photos ({', '.join(labelled.recordings)})"
         config = EvaluateConfig(str(run), [str(d) for d in datasets], str(out), batch_size=batch_size,
                                 overlays=overlays, device=device, silhouette=silhouette,
-                                silhouette_scale=render_scale(full_resolution), data_source=source)
+                                silhouette_scale=render_scale(full_resolution), data_source=source,
+                                own_mean_baseline=real)
         with _progress() as bar:
             task = bar.add_task("evaluating", total=None)
             m = evaluate_run(config, overwrite=overwrite, warn=_warn,
@@ -302,6 +303,11 @@ def evaluate_cmd(
     table.add_row("forward batch 1 / 32 (ms/image)", f"{m['forward_ms_per_image']['batch_1']:.2f} / "
                                                      f"{m['forward_ms_per_image']['batch_32']:.2f}", "")
     out_console.print(table)
+    if m.get("own_mean_baseline"):
+        own = m["own_mean_baseline"]
+        typer.echo(f"the frames' own mean pose (optimistic: it knows them): joint median "
+                   f"{fmt_value('joint_error_median_cm', own.get('joint_error_median_cm'))} cm, mask IoU "
+                   f"{fmt_value('mask_iou', own.get('mask_iou'))}")
     for key, how in (("with_joint_readings_recording", "fitted to the keypoints"),
                      ("with_joint_readings_silhouette", "then aligned to the masks")):
         rec = (m.get("pipeline") or {}).get(key)

@@ -69,6 +69,8 @@ class EvaluateConfig:
     silhouette: bool = True       # keypoint arch: align each recording's pose to the masks (about 1 min a recording)
     silhouette_scale: float = 0.5  # the silhouette step's render scale (silhouette.STEP's; 1.0: the camera's, ~2x time)
     data_source: str | None = None  # what the datasets are, for the report (e.g. the real protocol's photos)
+    own_mean_baseline: bool = False  # also score the evaluated frames' own mean pose and mask (optimistic:
+                                     # it knows them; the real protocol's, whose frames share one camera)
 
 
 @torch.no_grad()
@@ -161,6 +163,11 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
                    keep_predictions=True)
     metrics = acc.summary()
     metrics.update(recording_figures(acc, baseline))
+    if config.own_mean_baseline:
+        own = baseline_from_items(data.items, cfg.robots, cfg.n_joints, size, TEST_SET_MEAN)
+        own_acc = validate(model, _Batches(dataset, device)(batches), cfg.robots, LossWeights(), contexts=contexts,
+                           baseline=own)
+        metrics["own_mean_baseline"] = {"source": TEST_SET_MEAN, **figures_of(own_acc.baseline_summary())}
     if keypoint:
         metrics["pipeline"] = pipeline_figures(model, data, contexts, config.refine,
                                                progress=progress, silhouette=config.silhouette,

@@ -254,6 +254,7 @@ def evaluate_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing report folder"),
     overlays: int = typer.Option(12, help="overlay images to write"),
     batch_size: int = typer.Option(16, help="images per forward pass"),
+    timing_repeats: int = typer.Option(20, min=1, help="forward passes timed per batch size (batch 1 and 32)"),
     device: str = _device_option("auto: CUDA when present, else the CPU"),
     silhouette: bool = typer.Option(True, help="with joint readings, align each recording's pose to the "
                                     "masks (keypoint arch; about 1 min a recording on a 2-core CPU)"),
@@ -282,6 +283,7 @@ def evaluate_cmd(
         config = EvaluateConfig(str(run), [str(d) for d in datasets], str(out), batch_size=batch_size,
                                 overlays=overlays, device=device, silhouette=silhouette,
                                 silhouette_scale=render_scale(full_resolution), data_source=source,
+                                timing_repeats=timing_repeats,
                                 own_mean_baseline=real)
         with _progress() as bar:
             task = bar.add_task("evaluating", total=None)

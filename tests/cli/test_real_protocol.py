@@ -41,7 +41,7 @@ def few_real_frames(tmp_path, monkeypatch) -> Path:
 def test_evaluate_real_labels_the_real_photos_and_says_so(tmp_path, few_real_frames):
     out = tmp_path / "report"
     result = runner.invoke(app, ["evaluate", str(PANDA), "--real", "--out", str(out), "--no-silhouette",
-                                 "--overlays", "2"])
+                                 "--overlays", "2", "--timing-repeats", "1"])
     assert result.exit_code == 0, result.output
     m = json.loads((out / "metrics.json").read_text())
     assert m["images"] == FRAMES and "panda" in m["robots"]

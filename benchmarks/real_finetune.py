@@ -61,6 +61,8 @@ def main() -> None:
     parser.add_argument("--train-frames", type=int, default=35)
     parser.add_argument("--epochs", type=int, default=30)
     parser.add_argument("--out-dir", type=Path, default=RESULTS)
+    parser.add_argument("--name", help="results file real_finetune_NAME.json (default: the model's file stem, or its "
+                                       "run folder's name for a checkpoint.pt)")
     args = parser.parse_args()
     torch.set_num_threads(2)
     real = real_datasets(args.root / "real")
@@ -80,7 +82,8 @@ def main() -> None:
     text = json.dumps(result, indent=1) + "\n"
     (args.root / "real_finetune.json").write_text(text)
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    (args.out_dir / f"real_finetune_{Path(args.model).stem}.json").write_text(text)
+    name = args.name or (args.model.parent.name if args.model.stem == "checkpoint" else args.model.stem)
+    (args.out_dir / f"real_finetune_{name}.json").write_text(text)
     for name in ("before_all_frames", "before_test_frames", "after_test_frames"):
         r = result[name]
         print(f"{name:20s} " + "  ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in r.items()))

@@ -31,7 +31,6 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -67,17 +66,9 @@ def corpora_specs(scale: str) -> dict:
 
 
 def corpus_stage(config, folder: Path) -> str:
-    from armsight.cli.stages import is_current, mark_stage, stage_key
-    from armsight.labeler.meshes import SIMPLIFIED_MESHES
-    from armsight.labeler.simulate.corpus import make_corpus
+    from armsight.cli.shipped_model import corpus_stage as stage
 
-    key = stage_key({"stage": "corpus", **asdict(config), "workers": None, "robot_meshes": SIMPLIFIED_MESHES})
-    if not is_current(folder, key):
-        t = time.perf_counter()
-        make_corpus(config, folder, overwrite=True)
-        mark_stage(folder, key, {"robots": list(config.robots), "placements": config.placements},
-                   seconds=time.perf_counter() - t)
-    return key
+    return stage(config, folder, {"robots": list(config.robots), "placements": config.placements})
 
 
 def train_config(variant: str, dataset: Path, run: Path, epochs: int, batch_size: int, width: int):

@@ -68,16 +68,24 @@ SCALES = {"paper": ShipConfig(),
 
 def make_corpus_stage(spec: CorpusSpec, folder: Path, workers: int = 2, progress=None) -> str:
     """The corpus of ``spec`` in ``folder`` (remade when its key changed); returns its key."""
-    from armsight.labeler.meshes import SIMPLIFIED_MESHES
-    from armsight.labeler.simulate.corpus import FAMILIES, CorpusConfig, make_corpus
+    from armsight.labeler.simulate.corpus import FAMILIES, CorpusConfig
 
     config = CorpusConfig(robots=FAMILIES[spec.family], placements=spec.placements, frames=spec.frames, seed=spec.seed,
                           cameras=spec.cameras, max_side_px=spec.max_side_px, workers=workers)
+    return corpus_stage(config, folder, asdict(spec), progress)
+
+
+def corpus_stage(config, folder: Path, record: dict, progress=None) -> str:
+    """The corpus of a ``CorpusConfig`` in ``folder`` (remade when its key changed; ``record`` goes into the
+    stage record); returns its key."""
+    from armsight.labeler.meshes import SIMPLIFIED_MESHES
+    from armsight.labeler.simulate.corpus import make_corpus
+
     key = stage_key({"stage": "corpus", **asdict(config), "workers": None, "robot_meshes": SIMPLIFIED_MESHES})
     if not is_current(folder, key):
         t = time.perf_counter()
         make_corpus(config, folder, overwrite=True, progress=progress)
-        mark_stage(folder, key, asdict(spec), seconds=time.perf_counter() - t)
+        mark_stage(folder, key, record, seconds=time.perf_counter() - t)
     return key
 
 

@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from .app import _progress, app, handles_input_errors, out_console
+from .estimator_cmd import Encoder
 
 experiment_app = typer.Typer(no_args_is_help=True, help="The paper's experiment: data, base model, transfer sweep.")
 app.add_typer(experiment_app, name="experiment")
@@ -76,12 +77,17 @@ def data_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS) ->
 @handles_input_errors
 def base_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
              ship: bool = typer.Option(False, "--ship", help="also write the model and its card to "
-                                                             "calibration_data/models/base_ur.{pt,json}")) -> None:
+                                                             "calibration_data/models/base_ur.{pt,json}"),
+             encoder: Encoder = typer.Option(Encoder.small, help="the keypoint network's encoder"),
+             epochs: Optional[int] = typer.Option(None, min=1, help="training epochs (default: the scale's)")) -> None:
     """The UR base model: simulate its corpora, train the keypoint arch, evaluate on held-out corpora."""
+    from dataclasses import replace
+
     from .shipped_model import BASE_MODEL, SCALES, make_shipped_model
 
+    recipe = replace(SCALES[scale.value], encoder=encoder.value, **({"epochs": epochs} if epochs else {}))
     with _progress() as bar:
-        card = make_shipped_model(root, SCALES[scale.value], dest=BASE_MODEL if ship else None, workers=workers,
+        card = make_shipped_model(root, recipe, dest=BASE_MODEL if ship else None, workers=workers,
                                   progress=training_progress(bar, "base model", "train"),
                                   log=lambda m: bar.console.print(m))
     print_held_out(card)

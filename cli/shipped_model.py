@@ -55,6 +55,7 @@ class ShipConfig:
     batch_size: int = 16
     width: int = 16
     seed: int = 0
+    encoder: str = "small"      # train --encoder: small (width ``width``) or lite0 (ImageNet-pretrained)
 
 
 SCALES = {"paper": ShipConfig(),
@@ -95,7 +96,8 @@ def train_config(ship: ShipConfig, dataset: Path, run: Path, input_size: tuple[i
 
     w, h = input_size or (None, None)
     return TrainConfig([str(dataset)], str(run), arch="keypoint", epochs=ship.epochs, batch_size=ship.batch_size,
-                       width=ship.width, seed=ship.seed, val_split="recording", input_width=w, input_height=h)
+                       width=ship.width, seed=ship.seed, val_split="recording", input_width=w, input_height=h,
+                       encoder=ship.encoder)
 
 
 def train_stage(ship: ShipConfig, dataset: Path, corpus_key: str, run: Path, progress=None,
@@ -304,7 +306,7 @@ def ship_base_model(run: Path, dest: Path | None = None, card: dict | None = Non
 def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | None = None, workers: int = 2,
                        log=print, progress=None, input_size: tuple[int, int] | None = None) -> dict:
     """Every stage into ``root``; ships the model to ``dest`` (None: don't ship). Returns the card."""
-    ship = ship or SCALES["ship"]
+    ship = ship or SCALES["paper"]
     root = Path(root)
     keys, seconds = {}, {}
     for name, spec in (("ur_train", ship.train), ("ur_test", ship.test_seen), ("ur_test_d455", ship.test_unseen)):
@@ -335,7 +337,9 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
         log(f"evaluate {label}: {seconds[f'evaluate {label}']:.0f} s")
     config = json.loads((run / "config.json").read_text())
     train_record = stage_record(run) or {}
-    card = {"command": f"armsight experiment base --ship --root {root}", "ship_config": asdict(ship),
+    flags = (f" --encoder {ship.encoder}" if ship.encoder != "small" else "") + \
+        (f" --epochs {ship.epochs}" if ship.epochs != SCALES["paper"].epochs else "")
+    card = {"command": f"armsight experiment base --ship --root {root}{flags}", "ship_config": asdict(ship),
             "stage_keys": {**keys, "run": run_key, "silhouette_gate": eval_key}, "train_config": config["train"],
             "silhouette_gate": gate, "mask_threshold": gate.get("mask_threshold"),
             "inference_choice": (gate.get("mask_threshold") or {}).get("inference_choice"),
@@ -344,6 +348,7 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
             "train_images": len(config["meta"]["train_ids"]),
             "train_recordings": len(config["meta"]["train_sessions"]),
             "training_seconds": train_record.get("seconds"),
+            "training_cpu_hours": _cpu_hours(run),
             "held_out": tests, "held_out_sets": {"seen": "ur_test: unseen placements and rooms, camera models "
                                                  "seen in training", "unseen": f"ur_test_d455: unseen placements, "
                                                  f"rooms and camera model ({UNSEEN_CAMERA})",
@@ -356,6 +361,18 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
     if dest is not None:
         ship_base_model(run, dest, card)
     return card
+
+
+def _cpu_hours(run: Path) -> float | None:
+    """The CPU-hours the run's training log adds up (its last row; None for a log without the column)."""
+    import csv
+
+    log = Path(run) / "log.csv"
+    if not log.is_file():
+        return None
+    rows = list(csv.DictReader(log.open()))
+    value = rows[-1].get("cpu_hours") if rows else None
+    return float(value) if value else None
 
 
 def gate_summary(gate: dict) -> dict:

@@ -258,6 +258,10 @@ def evaluate_cmd(
     device: str = _device_option("auto: CUDA when present, else the CPU"),
     silhouette: bool = typer.Option(True, help="with joint readings, align each recording's pose to the "
                                     "masks (keypoint arch; about 1 min a recording on a 2-core CPU)"),
+    fixed_camera: bool = typer.Option(False, "--fixed-camera",
+                                      help="keypoint arch: the images are of one fixed camera: one robot type and "
+                                           "one T_camera_base fitted to all of them, then each image's joints with "
+                                           "it held fixed (with --joints: what --readings recording does)"),
     full_resolution: bool = typer.Option(False, "--full-resolution",
                                          help="render the silhouette step at the camera's resolution, not half "
                                               "of it: about twice the time, closer on the held-out recordings "
@@ -440,9 +444,9 @@ def predict_cmd(
     camera: Optional[Path] = typer.Option(None, help="camera JSON (or a session.json) of the images: the keypoint "
                                                      "arch back-projects with it (any calibrated camera); default: "
                                                      "the training dataset's camera"),
-    joints: Optional[Path] = typer.Option(None, help="joints.csv (contract.md) of joint readings, matched to images "
-                                                     "by frame number (the last number in the file name): keypoints "
-                                                     "lifted by PnP against the robot's kinematics"),
+    joints: Optional[Path] = typer.Option(None, help="joints.csv (docs/formats.md) of joint readings, matched to "
+                                                     "images by frame number (the last number in the file name): "
+                                                     "keypoints lifted with the robot's kinematics"),
     readings: Readings = typer.Option(Readings.rigid, help="with --joints: rigid (FK at the readings placed on the "
                                                           "network's 3D keypoints; default) or pnp (RANSAC PnP of "
                                                           "its 2D keypoints against FK), per image; recording: "
@@ -454,6 +458,10 @@ def predict_cmd(
     refine: bool = typer.Option(True, help="keypoint arch: second stage on a full-resolution crop of the robot"),
     fit: bool = typer.Option(True, help="keypoint arch, images without readings: fit joint angles and pose to the "
                                         "keypoints (also gives the joint angles)"),
+    fixed_camera: bool = typer.Option(False, "--fixed-camera",
+                                      help="keypoint arch: the images are of one fixed camera: one robot type and "
+                                           "one T_camera_base fitted to all of them, then each image's joints with "
+                                           "it held fixed (with --joints: what --readings recording does)"),
     full_resolution: bool = typer.Option(False, "--full-resolution",
                                          help="with --readings recording: render the silhouette step at the "
                                               "camera's resolution, not half of it (about twice the time)"),
@@ -478,7 +486,7 @@ def predict_cmd(
         records = predict_images(run, images, out, cam, overwrite=overwrite, device=device, warn=_warn,
                                  progress=lambda d, t: bar.update(task, completed=d, total=t), joints=joints,
                                  refine=refine, fit=fit, readings=readings.value, robot=robot,
-                                 full_resolution=full_resolution)
+                                 full_resolution=full_resolution, fixed_camera=fixed_camera)
     for r in records:
         mode = f", {r['mode']}" if "mode" in r else ""
         out_console.print(f"{Path(r['image']).name}: {r['robot']} ({r['type_probabilities'][r['robot']]:.2f}), "

@@ -275,7 +275,15 @@ def main() -> None:
 
 
 # Commands registered by their own modules (one per capability).
-from . import bag_cmd, calibrate_cmd, corpus_cmd, estimator_cmd, experiment_cmd, markerless_cmd  # noqa: E402,F401
+from . import (  # noqa: E402,F401
+    bag_cmd,
+    calibrate_cmd,
+    corpus_cmd,
+    estimator_cmd,
+    experiment_cmd,
+    markerless_cmd,
+    results_doc_cmd,
+)
 
 if __name__ == "__main__":
     main()

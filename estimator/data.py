@@ -1,4 +1,4 @@
-"""Labelled datasets (../shared/contract.md) as torch tensors: loading, validation, resizing, augmentation,
+"""Labelled datasets (docs/formats.md) as torch tensors: loading, validation, resizing, augmentation,
 the training/validation split and the predict-the-mean baseline.
 
 Images are resized to the model's input size (cv2 INTER_AREA) and scaled to 0..1; masks are resized the

@@ -247,10 +247,11 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
 
     robots = model.config.robots
     threshold = model_mask_threshold(model)
-    out: dict[str, list] = {"network": [], "kinematic_fit": [], "with_joint_readings": [],
+    out: dict[str, list] = {"network": [], "kinematic_fit": [], "fixed_camera": [], "with_joint_readings": [],
                             "with_joint_readings_pnp": [], "with_joint_readings_recording": [],
                             "with_joint_readings_silhouette": []}
     recording_frames: dict[str, list] = {}
+    image_only_frames: dict[str, list] = {}     # per recording: (index, network keypoints, kinematic fit, seconds)
     modes: dict[str, dict[str, int]] = {k: {} for k in out}
     times = {f"{k}_ms": [] for k in out}
     empty = np.zeros((1, 1), bool)
@@ -271,6 +272,7 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
         variants = [("network", lift(net, cam, None, fit=False), t1 - t0)]
         t2 = time.perf_counter()
         variants.append(("kinematic_fit", lift(net, cam, None, fit=True), t1 - t0 + time.perf_counter() - t2))
+        image_only_frames.setdefault(data.recordings[i], []).append((i, net, variants[-1][1], variants[-1][2]))
         dof = len(s.joints_camera_m)
         # joint readings come from a known robot: its size and kinematics, not the predicted type's
         known = as_robot(net, s.robot, model.config) if s.robot in robots else net
@@ -306,6 +308,14 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
             for mode, count in modes_of.items():
                 modes[key][mode] = modes[key].get(mode, 0) + count
             times[f"{key}_ms"] += seconds
+    fixed_poses = []
+    for name, frames in image_only_frames.items():
+        scored, modes_of, seconds, summary = _fixed_camera_scores(model, frames, data, contexts, seg)
+        fixed_poses.append({"recording": name, **summary})
+        out["fixed_camera"] += scored
+        for mode, count in modes_of.items():
+            modes["fixed_camera"][mode] = modes["fixed_camera"].get(mode, 0) + count
+        times["fixed_camera_ms"] += seconds
     note = "network keypoints after the crop stage" if refine else "network keypoints of the whole image"
     result = {"refine": refine, "silhouette": silhouette, "silhouette_scale": silhouette_scale, "stages_note": note}
     for key, scores in out.items():
@@ -318,7 +328,86 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
         if result.get(key) is not None:
             result[key]["recording_poses"] = poses
             result[key]["recording_pose_errors"] = _pose_error_summary(poses)
+    if result.get("fixed_camera") is not None:
+        result["fixed_camera"]["recording_poses"] = fixed_poses
+        result["fixed_camera"]["recording_pose_errors"] = _fixed_pose_summary(fixed_poses)
     return result
+
+
+MODE_FIXED_CAMERA = "fixed camera (shared base)"
+
+
+def _fixed_camera_scores(model, frames: list, data: LoadedData, contexts, seg: dict) -> tuple:
+    """One recording lifted image-only as one fixed camera (fixed_camera.py): the frames' type together,
+    one ``T_camera_base`` for all of them, each frame's q with it held fixed; a frame the shared pose gives no
+    q keeps its own kinematic fit. Returns (scores, modes, per-frame ms, summary: the shared base's error
+    against the truth, the type and whether it is right)."""
+    from dataclasses import replace as dc_replace
+
+    from .fixed_camera import FrameObservation, fixed_camera_pose, recording_type
+    from .lifting import MODE_FIT, points_from_depths
+    from .metrics import score_image
+    from .pipeline import as_robot, lift, robot_model
+
+    t = time.perf_counter()
+    robots = list(model.config.robots)
+    robot, evidence = recording_type([net.type_probabilities for _, net, _, _ in frames], robots)
+    kin, cam = robot_model(robot), contexts[frames[0][0]].camera
+    lifted, observations, frames_net = [], [], {}
+    for i, net, est, _ in frames:
+        if net.robot != robot:          # the recording's type: its size sets the depths, its kinematics the fit
+            net = as_robot(net, robot, model.config)
+            est = lift(net, cam, None, fit=True)
+        lifted.append(est)
+        frames_net[i] = net
+        kp, depths, in_frame = net.keypoints()
+        ok = est.mode == MODE_FIT
+        observations.append(FrameObservation(i, kp, depths, in_frame, est.q if ok else None,
+                                             est.T_camera_base if ok else None))
+    pose = fixed_camera_pose(kin, observations, cam, depth_weight=frames[0][1].fit_depth_weight) \
+        if kin is not None else None
+    fit_ms = (time.perf_counter() - t) * 1000.0 / len(frames)
+    empty = np.zeros((1, 1), bool)
+    scores, modes = [], {}
+    for (i, _, _, net_s), est in zip(frames, lifted):
+        s = data.items[i].sample
+        if pose is not None and pose.ok and i in pose.q:
+            points, mode = pose.joints_camera_m(kin, i), MODE_FIXED_CAMERA
+        else:
+            points, mode = np.vstack([est.base_camera_m[None], est.joints_camera_m]), est.mode
+        dof = len(s.joints_camera_m)
+        joints = points[1:1 + dof]
+        if len(joints) < dof:      # a robot with fewer joints: the network's own keypoints for the rest
+            used = frames_net[i].used
+            joints = np.vstack([joints, points_from_depths(cam, used.keypoints_px[len(points):1 + dof],
+                                                           used.depths_m[len(points):1 + dof])])
+        scored = score_image(joints, points[0], empty, robot, np.asarray(s.joints_camera_m),
+                             np.asarray(s.base_camera_m), empty, s.robot, contexts[i], i)
+        scores.append(dc_replace(scored, **{**seg[i], "type_correct": robot == s.robot}))
+        modes[mode] = modes.get(mode, 0) + 1
+    first = data.items[frames[0][0]].sample
+    summary = {"ok": bool(pose is not None and pose.ok), "frames": len(frames), "robot": robot,
+               "true_robot": first.robot, "type_correct": robot == first.robot, "type_evidence": evidence}
+    if pose is not None and pose.ok:
+        summary.update(base_error_cm=100.0 * float(np.linalg.norm(pose.T_camera_base[:3, 3]
+                                                                  - np.asarray(first.base_camera_m))),
+                       support=pose.support, shared_frames=len(pose.shared_frames),
+                       outlier_frames=len(pose.outlier_frames))
+    else:
+        summary["reason"] = pose.reason if pose is not None else f"'{robot}' is not a registry robot"
+    return scores, modes, [net_s * 1000.0 + fit_ms for *_, net_s in frames], summary
+
+
+def _fixed_pose_summary(poses: list[dict]) -> dict:
+    """Over recordings: the shared base's error (median, p75, max), the recordings whose type is right."""
+    ok = [p for p in poses if p["ok"]]
+    out = {"recordings": len(poses), "failed": len(poses) - len(ok),
+           "type_correct": sum(bool(p["type_correct"]) for p in poses)}
+    if ok:
+        v = np.array([p["base_error_cm"] for p in ok])
+        out["base_error_cm"] = {"median": float(np.median(v)), "p75": float(np.percentile(v, 75)),
+                                "max": float(v.max())}
+    return out
 
 
 MODE_RECORDING = "recording pose (hybrid)"

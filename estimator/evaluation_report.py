@@ -253,6 +253,23 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
                                                                     for _, p in parts) + " |")
         lines.append("| modes | " + " | ".join(", ".join(f"{a}: {b}" for a, b in p["modes"].items())
                                                for _, p in parts) + " |")
+    fixed = (pipe or {}).get("fixed_camera")
+    if fixed:
+        errors = fixed.get("recording_pose_errors", {})
+        base = errors.get("base_error_cm")
+        lines += ["", "## Image only, one fixed camera", "",
+                  "No joint readings; each recording is one fixed camera, so its frames share one robot type (the "
+                  "frames' type probabilities together) and one `T_camera_base` (fitted to all frames' keypoints "
+                  "together, robust to frames whose keypoints are wrong), then each frame's joint angles with that "
+                  "base held fixed (`estimator/fixed_camera.py`, `predict --fixed-camera`). Its own protocol: not "
+                  "the per-image figures above. Cells: median over recordings [95 % interval].", ""]
+        lines += _pose_figure_rows([("fixed camera", fixed)])
+        lines.append("| the shared base's error (cm): median / p75 / max | "
+                     + (f"{base['median']:.2f} / {base['p75']:.2f} / {base['max']:.2f}" if base else "-") + " |")
+        lines.append(f"| recordings whose type is right | {errors.get('type_correct', 0)} of "
+                     f"{errors.get('recordings', 0)} |")
+        lines.append(f"| recordings whose shared fit failed | {errors.get('failed', 0)} |")
+        lines.append(f"| time per image (median, ms) | {fixed['ms_per_image_median']:.1f} |")
     lifted = m.get("with_joint_readings")
     if lifted:
         modes = ", ".join(f"{k}: {v}" for k, v in lifted["modes"].items())

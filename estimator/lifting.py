@@ -404,7 +404,7 @@ def pnp_with_joints(model: RobotModel, q: np.ndarray, keypoints_px: np.ndarray, 
 # ------------------------------------------------------------------------------------------ kinematic fit
 
 @dataclass(frozen=True)
-class _FitProblem:
+class FitProblem:
     """What the fit's residuals need. x = [q (dof), rotvec of R_camera_base (3), t_camera_base (3)]."""
 
     model: RobotModel
@@ -417,7 +417,7 @@ class _FitProblem:
     prior_px_per_rad: float
 
 
-def _keypoint_residuals(x: np.ndarray, p: _FitProblem) -> tuple[np.ndarray, np.ndarray]:
+def keypoint_residuals(x: np.ndarray, p: FitProblem) -> tuple[np.ndarray, np.ndarray]:
     """Per keypoint (u, v, depth) residuals (px; depth as px-equivalent, 0 without a depth), (1 + dof, 3),
     unweighted, and their analytic Jacobian wrt x, (1 + dof, 3, dof + 6).
 
@@ -448,11 +448,11 @@ def _keypoint_residuals(x: np.ndarray, p: _FitProblem) -> tuple[np.ndarray, np.n
     return E, J
 
 
-def _residuals_and_jacobian(x: np.ndarray, p: _FitProblem) -> tuple[np.ndarray, np.ndarray]:
+def fit_residuals(x: np.ndarray, p: FitProblem) -> tuple[np.ndarray, np.ndarray]:
     """The least-squares residuals: keypoint residuals times sqrt(weight) (weighted least squares), over
     the keypoints with weight > 0 (depth rows only where a depth is given), then the prior on q."""
     n = p.model.dof
-    E, J = _keypoint_residuals(x, p)
+    E, J = keypoint_residuals(x, p)
     rows = np.zeros(E.shape, dtype=bool)
     rows[:, :2] = (p.weights > 0)[:, None]
     rows[:, 2] = (p.weights > 0) & np.isfinite(p.depths_m)
@@ -464,7 +464,7 @@ def _residuals_and_jacobian(x: np.ndarray, p: _FitProblem) -> tuple[np.ndarray, 
     return res, jac
 
 
-def _robust(loss: str, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def robust_loss(loss: str, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """scipy's loss rho(z) and its derivative (the IRLS weight) at z = (residual / scale)^2."""
     if loss == "linear":
         return z, np.ones_like(z)
@@ -485,7 +485,7 @@ class _Fit:
     evaluations: int
 
 
-def _fit_start_pose(problem: _FitProblem, q0: np.ndarray, init_T: np.ndarray | None) -> np.ndarray | None:
+def _fit_start_pose(problem: FitProblem, q0: np.ndarray, init_T: np.ndarray | None) -> np.ndarray | None:
     """x0's pose part: the given T, else Kabsch on the depth-lifted points, else PnP against FK(q0)."""
     if init_T is not None:
         T = init_T
@@ -503,7 +503,7 @@ def _fit_start_pose(problem: _FitProblem, q0: np.ndarray, init_T: np.ndarray | N
     return np.concatenate([rotvec_from_matrix(T[:3, :3]), T[:3, 3]])
 
 
-def _solve(problem: _FitProblem, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray, loss: str,
+def _solve(problem: FitProblem, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray, loss: str,
            loss_scale_px: float, max_evaluations: int) -> _Fit:
     """Iteratively reweighted least squares: each keypoint's weight is rho'(|e_k|^2 / scale^2) of its whole
     residual (u, v, depth), scipy's loss formulas applied per keypoint (scipy's own ``loss`` acts on each
@@ -511,8 +511,8 @@ def _solve(problem: _FitProblem, x0: np.ndarray, lower: np.ndarray, upper: np.nd
     region least squares with the q bounds. Stops when the weights settle or after ``max_evaluations``."""
     x, evaluations, weights, converged = x0, 0, None, False
     for _ in range(IRLS_ROUNDS):
-        e = np.linalg.norm(_keypoint_residuals(x, problem)[0], axis=1)
-        new = _robust(loss, (e / loss_scale_px) ** 2)[1]
+        e = np.linalg.norm(keypoint_residuals(x, problem)[0], axis=1)
+        new = robust_loss(loss, (e / loss_scale_px) ** 2)[1]
         if weights is not None and np.max(np.abs(new - weights)) < 1e-3:
             converged = True
             break
@@ -520,8 +520,8 @@ def _solve(problem: _FitProblem, x0: np.ndarray, lower: np.ndarray, upper: np.nd
             break
         weights = new
         weighted = replace(problem, weights=problem.weights * weights)
-        sol = least_squares(lambda v: _residuals_and_jacobian(v, weighted)[0], x,
-                            jac=lambda v: _residuals_and_jacobian(v, weighted)[1], bounds=(lower, upper),
+        sol = least_squares(lambda v: fit_residuals(v, weighted)[0], x,
+                            jac=lambda v: fit_residuals(v, weighted)[1], bounds=(lower, upper),
                             method="trf", tr_solver="exact", max_nfev=max_evaluations - evaluations)
         x, evaluations = sol.x, evaluations + sol.nfev
         if loss == "linear":
@@ -530,18 +530,18 @@ def _solve(problem: _FitProblem, x0: np.ndarray, lower: np.ndarray, upper: np.nd
     return _Fit(x, _robust_cost(problem, x, loss, loss_scale_px), converged, evaluations)
 
 
-def _robust_cost(problem: _FitProblem, x: np.ndarray, loss: str, loss_scale_px: float) -> float:
-    e = np.linalg.norm(_keypoint_residuals(x, problem)[0], axis=1)
-    rho = _robust(loss, (e / loss_scale_px) ** 2)[0] * loss_scale_px ** 2
+def _robust_cost(problem: FitProblem, x: np.ndarray, loss: str, loss_scale_px: float) -> float:
+    e = np.linalg.norm(keypoint_residuals(x, problem)[0], axis=1)
+    rho = robust_loss(loss, (e / loss_scale_px) ** 2)[0] * loss_scale_px ** 2
     prior = problem.prior_px_per_rad * (x[:problem.model.dof] - problem.q_prior)
     return float(0.5 * np.sum(problem.weights * rho) + 0.5 * np.sum(prior ** 2))
 
 
-def _observability(model: RobotModel, problem: _FitProblem, x: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
+def _observability(model: RobotModel, problem: FitProblem, x: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
     """Which joints the keypoints determine at ``x`` (the data Jacobian's null space has no component
     along them), with a warning per undetermined joint and for a non-unique ``T_camera_base``."""
     n = model.dof
-    J = _residuals_and_jacobian(x, replace(problem, prior_px_per_rad=0.0))[1]
+    J = fit_residuals(x, replace(problem, prior_px_per_rad=0.0))[1]
     _, s, Vt = np.linalg.svd(J)
     rank = int(np.sum(s > NULL_SPACE_RTOL * s[0]))
     null = Vt[rank:]
@@ -601,7 +601,7 @@ def fit_kinematics(model: RobotModel, keypoints_px: np.ndarray, camera: CameraIn
             init_T_camera_base = as_matrix(init_T_camera_base, "init_T_camera_base")
         except ValueError as exc:
             raise InputError(str(exc)) from None
-    _robust(loss, np.zeros(1))    # InputError for an unknown loss
+    robust_loss(loss, np.zeros(1))    # InputError for an unknown loss
     if depth_weight < 0 or loss_scale_px <= 0 or prior_px_per_rad < 0:
         raise InputError("depth_weight and prior_px_per_rad must be >= 0, loss_scale_px > 0")
     if usable.sum() < MIN_KEYPOINTS:
@@ -617,7 +617,7 @@ def fit_kinematics(model: RobotModel, keypoints_px: np.ndarray, camera: CameraIn
     seeds = [first] + [rng.uniform(sample_lo, sample_hi) for _ in range(count)]
     lower = np.concatenate([lo_q, np.full(6, -np.inf)])
     upper = np.concatenate([hi_q, np.full(6, np.inf)])
-    base_problem = _FitProblem(model, camera, np.where(usable[:, None], keypoints_px, 0.0), depths, weights,
+    base_problem = FitProblem(model, camera, np.where(usable[:, None], keypoints_px, 0.0), depths, weights,
                                depth_weight, first, prior_px_per_rad)
 
     best, problem, evaluations = None, base_problem, 0

@@ -3,7 +3,7 @@
 The keypoint network runs on every frame of a session that has joint readings (both stages with
 ``refine``); its keypoints, depths and in-frame probabilities, put against FK at each frame's readings, give
 one ``T_camera_base`` for the recording (``recording_pose.camera_base_from_recording``). The result is a
-calibration.json (contract.md, ``"method": "markerless"``) that ``armsight label`` reads.
+calibration.json (docs/formats.md, ``"method": "markerless"``) that ``armsight label`` reads.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ circles, base magenta). Joints are the predicted robot's own (its joint count).
 
 The keypoint arch back-projects with ``camera`` (``--camera``, default: the training dataset's), so any
 calibrated camera works; an image of another size than the camera's is accepted when the aspect ratio is
-the same (the camera is scaled, with a warning). With ``joints`` (a joints.csv, contract.md), an image's
+the same (the camera is scaled, with a warning). With ``joints`` (a joints.csv, docs/formats.md), an image's
 frame number is the last number in its file name, and the robot's kinematics at that row's readings is
 placed on the keypoints (pipeline.lift: a rigid fit, or RANSAC PnP; or, ``readings="recording"``, one
 ``T_camera_base`` fitted to all the images with readings, for images of one fixed camera:
@@ -94,14 +94,16 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
                    overwrite: bool = False, device: str = "auto", warn=None, progress=None,
                    joints: str | Path | None = None, refine: bool = True, fit: bool = True,
                    readings: str = "rigid", robot: str | None = None,
-                   full_resolution: bool = False) -> list[dict]:
+                   full_resolution: bool = False, fixed_camera: bool = False) -> list[dict]:
     """Run the model on every image; writes ``out`` atomically and returns the per-image records.
     ``joints``: a joints.csv of readings; ``refine``: the crop stage; ``fit``: the kinematic fit where an
     image has no readings; ``readings``: how readings place the robot, "rigid" or "pnp" per image
     (pipeline.lift) or "recording" (one pose for all images: a fixed camera);
     ``robot``: the robot known to be in the images (its size sets the depths, its kinematics the lifting;
     default: the predicted type) (keypoint arch); ``full_resolution``: with "recording", render the silhouette
-    step at the camera's resolution instead of half of it (about twice the time)."""
+    step at the camera's resolution instead of half of it (about twice the time); ``fixed_camera``: the
+    images are of one fixed camera: without ``joints`` one type and one ``T_camera_base`` fitted to all of
+    them (fixed_camera.py), with ``joints`` what ``readings="recording"`` does."""
     warn_once = WarnOnce(warn)
     out = Path(out)
     if full_resolution and readings != READINGS_RECORDING:
@@ -118,8 +120,8 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
         from .silhouette import render_scale
 
         return _predict_keypoint(model, meta, images, out, camera, overwrite, warn_once, progress, joints, refine,
-                                 fit, readings, robot, render_scale(full_resolution))
-    for given, flag in ((joints, "--joints"), (robot, "--robot")):
+                                 fit, readings, robot, render_scale(full_resolution), fixed_camera)
+    for given, flag in ((joints, "--joints"), (robot, "--robot"), (fixed_camera or None, "--fixed-camera")):
         if given is not None:
             raise InputError(f"{flag} needs a keypoint-arch run (this run is the paper's m18 network)", path=run)
     cfg = model.config
@@ -163,7 +165,60 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
 
 
 MODE_RECORDING = "joint readings (recording pose)"
+MODE_FIXED_CAMERA = "kinematic fit (fixed camera)"
 READINGS_RECORDING = "recording"
+
+
+def _place_by_fixed_camera(results: list[list], config) -> None:
+    """``--fixed-camera`` without readings: the images are of one fixed camera, so they share one robot type
+    (their type probabilities together) and one ``T_camera_base`` (fixed_camera.py); each image's joints
+    are fitted with it held fixed. Images of another size than the first are refused (InputError); where the
+    shared fit fails the per-image fits stay, with a note."""
+    from .fixed_camera import FrameObservation, fixed_camera_pose, recording_type
+    from .lifting import MODE_FIT
+    from .pipeline import as_robot, lift, robot_model
+
+    if not results:
+        return
+    cam = results[0][2]
+    for path, _, c, *_ in results:
+        if (c.width, c.height) != (cam.width, cam.height):
+            raise InputError(f"--fixed-camera fits one camera to all images: this one is {c.width}x{c.height}, "
+                             f"the first {cam.width}x{cam.height} (predict each camera's images separately)",
+                             path=path)
+    robot, _ = recording_type([r[4].type_probabilities for r in results], list(config.robots))
+    kin = robot_model(robot)
+    if kin is None:
+        for r in results:
+            r[6].append(f"'{robot}' is not a registry robot: no fixed-camera fit")
+        return
+    observations = []
+    for k, r in enumerate(results):
+        if r[4].robot != robot:      # the images' type together: its size sets the depths, its kinematics the fit
+            r[4] = as_robot(r[4], robot, config)
+            r[5] = lift(r[4], cam, None, fit=True)
+            r[6] = [*r[6], *r[5].notes]
+        est = r[5]
+        ok = est.mode == MODE_FIT
+        observations.append(FrameObservation(k, *r[4].keypoints(), est.q if ok else None,
+                                             est.T_camera_base if ok else None))
+    pose = fixed_camera_pose(kin, observations, cam, depth_weight=results[0][4].fit_depth_weight)
+    if not pose.ok:
+        for r in results:
+            r[6].append(f"fixed-camera fit failed ({pose.reason}): per-image fit kept")
+        return
+    for k, r in enumerate(results):
+        est = r[5]
+        if k not in pose.q:
+            r[6].append("too few keypoints for the fixed-camera fit: per-image result kept")
+            continue
+        points = pose.joints_camera_m(kin, k)
+        est.robot, est.joints_camera_m, est.base_camera_m = robot, points[1:], points[0]
+        est.mode, est.q, est.T_camera_base = MODE_FIXED_CAMERA, pose.q[k], pose.T_camera_base
+        est.reprojection_rms_px = pose.reprojection_median_px[k]
+        r[6].append(f"one T_camera_base and one type ({robot}) fitted to {len(results)} images ({pose.support} "
+                    f"agreeing, {len(pose.shared_frames) - len(pose.outlier_frames)} in the shared fit); "
+                    "reprojection_rms_px is this image's median")
 
 
 def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: dict | None = None,
@@ -218,7 +273,8 @@ def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: d
 
 def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: CameraIntrinsics, overwrite: bool,
                       warn_once, progress, joints, refine: bool, fit: bool, readings_lift: str,
-                      robot: str | None = None, silhouette_scale: float = 0.5) -> list[dict]:
+                      robot: str | None = None, silhouette_scale: float = 0.5,
+                      fixed_camera: bool = False) -> list[dict]:
     from armsight.labeler.session import joints_csv_columns, read_joint_readings
 
     from .pipeline import MODE_PNP, MODE_READINGS, lift, network_keypoints
@@ -232,9 +288,13 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
             raise InputError("joints file not found", path=joints)
         n_q = joints_csv_columns(joints)
         readings = read_joint_readings(joints, n_q, f"a {n_q}-joint robot")
+    if fixed_camera and joints is not None:
+        readings_lift = READINGS_RECORDING      # readings and a fixed camera: one pose for all images
     recording = readings_lift == READINGS_RECORDING
     if recording and joints is None:
         raise InputError("--readings recording needs --joints (joint readings of the images)")
+    if fixed_camera and not fit:
+        raise InputError("--fixed-camera fits the images' joints; it cannot go with --no-fit")
     results = []
     for k, path in enumerate(images):
         rgb = read_image_rgb(path)
@@ -252,6 +312,8 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
         results.append([path, frame, cam, q, net, est, notes + est.notes])
         if progress:
             progress(k + 1, len(images))
+    if fixed_camera and not recording:
+        _place_by_fixed_camera(results, cfg)
     if recording:
         from .silhouette import model_gate
 

@@ -4,7 +4,7 @@ A lab's camera does not move while the robot does, so every frame of a recording
 ``T_camera_base``. One frame's keypoints pin it down poorly (5-8 nearly coplanar points, some coinciding);
 a recording's frames put the same pose against FK(q) of many configurations, spread through the robot's
 workspace, and the network's per-frame keypoint errors average out. This is markerless hand-eye
-calibration: the result has calibration.json's shape (contract.md) with ``"method": "markerless"``.
+calibration: the result has calibration.json's shape (docs/formats.md) with ``"method": "markerless"``.
 
 Methods (``METHODS``):
 
@@ -88,7 +88,7 @@ class RecordingPose:
         return transform_points(self.T_camera_base, keypoints_base_m(model, np.asarray(q, float)))
 
     def to_calibration_json(self) -> dict:
-        """calibration.json (contract.md) with this method's extensions; ``armsight label`` reads it."""
+        """calibration.json (docs/formats.md) with this method's extensions; ``armsight label`` reads it."""
         return {"T_camera_base": None if self.T_camera_base is None else self.T_camera_base.tolist(),
                 "method": "markerless", "solver": self.method,
                 "reprojection_rms_px": self.reprojection_rms_px,

@@ -1,4 +1,4 @@
-"""Labelled datasets (../shared/contract.md): dataset.json, samples.jsonl, rgb/ depth/ mask/.
+"""Labelled datasets (docs/formats.md): dataset.json, samples.jsonl, rgb/ depth/ mask/.
 
 Extensions to the contract (all optional for readers): each sample also has ``session``, ``frame``,
 ``base_px``, ``base_visibility`` and ``occlusion_checked`` (False for a frame labelled without a depth image:

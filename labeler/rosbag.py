@@ -1,4 +1,4 @@
-"""Import a ROS bag (ROS1 ``.bag`` file, ROS2 folder with sqlite3 or mcap) as a session (../shared/contract.md).
+"""Import a ROS bag (ROS1 ``.bag`` file, ROS2 folder with sqlite3 or mcap) as a session (docs/formats.md).
 
 Reads with ``rosbags`` (no ROS installation): ``sensor_msgs/Image`` or ``sensor_msgs/CompressedImage`` colour,
 ``sensor_msgs/Image`` depth (16UC1 mm or 32FC1 m), ``sensor_msgs/CameraInfo`` and ``sensor_msgs/JointState``.

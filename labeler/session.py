@@ -1,4 +1,4 @@
-"""Read and validate a recording session (../shared/contract.md): session.json, joints.csv, rgb/, depth/.
+"""Read and validate a recording session (docs/formats.md): session.json, joints.csv, rgb/, depth/.
 
 Errors are ``InputError`` naming the file, the frame and the problem. Session-level problems always raise;
 frame-level problems (a bad row, a missing or unreadable image) are collected per frame so a caller can
@@ -127,7 +127,7 @@ def joints_csv_columns(csv_path: Path) -> int:
 
 
 def read_joint_readings(csv_path: str | Path, dof: int, robot_name: str = "the robot") -> dict[int, np.ndarray]:
-    """frame -> q (rad) of a joints.csv (contract.md) with ``dof`` joint columns; InputError naming the file
+    """frame -> q (rad) of a joints.csv (docs/formats.md) with ``dof`` joint columns; InputError naming the file
     and line for any bad row."""
     csv_path = Path(csv_path)
     frames, bad = _read_joints(csv_path, dof, robot_name, tuple(f"q{i}" for i in range(dof)), None, None)

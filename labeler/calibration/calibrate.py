@@ -1,6 +1,6 @@
 """The calibrate job: capture folder -> detections -> closed-form starts -> refinement -> verdict -> Calibration.
 
-A capture is a session (../shared/contract.md) with a ``marker`` in session.json and no depth needed.
+A capture is a session (docs/formats.md) with a ``marker`` in session.json and no depth needed.
 Frames are ordered by their joint values (not their file names) before anything order-sensitive, so the
 result does not depend on the order the frames were recorded or named in.
 """

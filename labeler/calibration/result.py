@@ -1,4 +1,4 @@
-"""The calibration record of ../shared/contract.md (calibration.json)."""
+"""The calibration record of docs/formats.md (calibration.json)."""
 
 from __future__ import annotations
 

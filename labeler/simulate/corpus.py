@@ -1,5 +1,5 @@
 """Training corpora of many short simulated recordings (``armsight simulate-corpus``), written straight as a
-labelled dataset (../shared/contract.md) with labels from the simulation's truth.
+labelled dataset (docs/formats.md) with labels from the simulation's truth.
 
 Each *placement* is one recording: its own camera model and intrinsics, camera pose, closed lab room
 (``lab.py``: walls, ceiling, posters, furniture, clutter, cables, shadows), lights, people and maybe a

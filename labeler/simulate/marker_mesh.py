@@ -1,4 +1,4 @@
-"""Calibration targets as textured meshes in the marker's own frame (contract.md), for rendering.
+"""Calibration targets as textured meshes in the marker's own frame (docs/formats.md), for rendering.
 
 Frames are OpenCV's, as its estimators return them: ArUco origin at the marker's centre, x right, y up on
 the printed image, z out of the face; ChArUco origin at the board's top-left outer corner, x right, y down

@@ -2,7 +2,7 @@
 
 One recording, in ``OUT/`` (or ``OUT/recording_NNN/`` for each of several)::
 
-    session/               RGB-D session (contract.md): rgb/, depth/ (uint16 mm), joints.csv, session.json
+    session/               RGB-D session (docs/formats.md): rgb/, depth/ (uint16 mm), joints.csv, session.json
     calibration_capture/   marker on the flange at 15-40 poses: rgb/, joints.csv, session.json with ``marker``
     truth/mask/            robot pixels the camera sees (people and other objects in front removed)
     truth/full_mask/       the robot's whole silhouette (what it would cover with nothing in front)

@@ -27,10 +27,11 @@ def _commands(group, prefix: tuple[str, ...] = ()):
 
 
 COMMANDS = {" ".join(path): command for path, command in _commands(typer.main.get_command(app))}
-# commands without an output to name: they print, write into the experiment's --root folder, or set a value
-# in the checkpoint they are given (silhouette-gate, mask-threshold, tune-inference)
+# commands without an output to name: they print, write into the experiment's --root folder, set a value
+# in the checkpoint they are given (silhouette-gate, mask-threshold, tune-inference), or rewrite the
+# repository's own generated documents (results-doc: docs/results.md and README's headline)
 NO_OUTPUT = {"robots", "experiment data", "experiment base", "experiment panda", "experiment transfer",
-             "experiment re-evaluate", "silhouette-gate", "mask-threshold", "tune-inference"}
+             "experiment re-evaluate", "silhouette-gate", "mask-threshold", "tune-inference", "results-doc"}
 
 
 def _options(command):
@@ -59,7 +60,8 @@ def help_text(name: str, monkeypatch) -> str:
 
 def test_every_command_is_covered():
     assert {"label", "export", "simulate", "simulate-corpus", "import-bag", "calibrate", "make-target", "plan-poses",
-            "calibrate-check", "train", "evaluate", "predict", "export-model", "demo", "experiment report"} \
+            "calibrate-check", "train", "evaluate", "predict", "export-model", "demo", "experiment report",
+            "results-doc"} \
         <= set(COMMANDS) and NO_OUTPUT <= set(COMMANDS)
 
 

@@ -363,6 +363,54 @@ def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_ru
         predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "nope", readings="recording")
 
 
+def test_predict_fixed_camera_without_readings_fits_one_base_and_one_type(ur5_keypoint_run, sim_ur5_dataset,
+                                                                          tmp_path):
+    """``--fixed-camera``: every image gets the same robot and T_camera_base, its joints FK at its own fitted q;
+    with --joints it is what --readings recording does."""
+    from armsight.labeler.kinematics import RobotModel
+    from armsight.labeler.robots import robot_spec
+    from armsight.labeler.transforms import transform_points
+
+    session = next(p for p in (sim_ur5_dataset.parent / "ur5").iterdir() if (p / "joints.csv").is_file())
+    images = sorted((session / "rgb").glob("*.png"))[:6]
+    fixed = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "fixed", fixed_camera=True)
+    modes = {r["mode"] for r in fixed}
+    assert modes == {"kinematic fit (fixed camera)"}, "\n".join(n for r in fixed for n in r["notes"])
+    assert len({r["robot"] for r in fixed}) == 1
+    T = np.asarray(fixed[0]["T_camera_base"])
+    assert all(np.allclose(r["T_camera_base"], T) for r in fixed)
+    kin = RobotModel(robot_spec(fixed[0]["robot"]))
+    for r in fixed:
+        assert r["q_source"] == "kinematic fit"
+        fk = transform_points(T, kin.fk(np.asarray(r["q"])).joints_base_m)
+        assert np.allclose(fk, r["joints_camera_m"], atol=1e-6)
+        assert any("one T_camera_base and one type" in n for n in r["notes"])
+    with_readings = predict_images(ur5_keypoint_run.run_dir, images[:3], tmp_path / "with", fixed_camera=True,
+                                   joints=session / "joints.csv")
+    assert {r["mode"] for r in with_readings} == {"joint readings (recording pose)"}
+    with pytest.raises(InputError, match="--no-fit"):
+        predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "nope", fixed_camera=True, fit=False)
+
+
+def test_evaluate_reports_the_fixed_camera_as_its_own_protocol(ur5_keypoint_run, sim_ur5_dataset, tmp_path):
+    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+
+    m = evaluate_run(EvaluateConfig(str(ur5_keypoint_run.run_dir), [str(sim_ur5_dataset)], str(tmp_path / "r"),
+                                    overlays=0, timing_repeats=1, silhouette=False))
+    fixed = m["pipeline"]["fixed_camera"]
+    poses = fixed["recording_poses"]
+    assert {p["recording"] for p in poses} == {r["recording"] for r in m["per_recording"]}
+    assert all(p["ok"] and np.isfinite(p["base_error_cm"]) and p["robot"] == "ur5" for p in poses)
+    assert fixed["recording_pose_errors"]["type_correct"] == len(poses)
+    # one type per recording: every image of it scored with the recording's type
+    assert fixed["type_accuracy"] in (0.0, 1.0) or len(poses) > 1
+    assert fixed["across_recordings"]["model"]["joint_error_median_cm"]["median"] > 0
+    text = (tmp_path / "r" / "report.md").read_text()
+    assert "## Image only, one fixed camera" in text
+    # the per-image headline is not the fixed camera's
+    assert m["pipeline"]["kinematic_fit"]["modes"].get("fixed camera (shared base)") is None
+
+
 def _scale_spy(monkeypatch) -> list[float]:
     """Record the render scale of every silhouette search, each cut short (the scale is what is checked)."""
     from armsight.estimator import silhouette

@@ -12,10 +12,10 @@ import pytest
 from armsight.estimator.lifting import (
     MODE_FIT,
     MODE_PNP,
+    FitProblem,
     LiftResult,
-    _FitProblem,
-    _residuals_and_jacobian,
     fit_kinematics,
+    fit_residuals,
     initial_pose_from_points,
     keypoints_base_m,
     pnp_with_joints,
@@ -298,13 +298,13 @@ def test_fit_jacobian_matches_finite_differences(robots):
     q, T, points_camera, uv = make_scene(model, camera, rng)
     depths = points_camera[:, 2] + 0.02
     depths[2] = np.nan
-    problem = _FitProblem(model, camera, uv + 3.0, depths, rng.uniform(0.5, 1.0, model.dof + 1), 0.3,
+    problem = FitProblem(model, camera, uv + 3.0, depths, rng.uniform(0.5, 1.0, model.dof + 1), 0.3,
                           q - 0.1, 0.1)
     x = np.concatenate([q, rotvec_from_matrix(T[:3, :3]), T[:3, 3]])
-    _, J = _residuals_and_jacobian(x, problem)
+    _, J = fit_residuals(x, problem)
     step = 1e-6
-    J_fd = np.column_stack([(_residuals_and_jacobian(x + step * e, problem)[0]
-                             - _residuals_and_jacobian(x - step * e, problem)[0]) / (2 * step)
+    J_fd = np.column_stack([(fit_residuals(x + step * e, problem)[0]
+                             - fit_residuals(x - step * e, problem)[0]) / (2 * step)
                             for e in np.eye(len(x))])
     assert np.abs(J - J_fd).max() < 1e-5 * np.abs(J).max()
 

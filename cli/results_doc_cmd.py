@@ -1,0 +1,36 @@
+"""`armsight results-doc [--check]`: docs/results.md and README's headline table from the committed JSON."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from .app import app, handles_input_errors
+
+
+@app.command("results-doc")
+@handles_input_errors
+def results_doc(
+    check: bool = typer.Option(False, "--check", help="write nothing: print what differs from the committed files "
+                                                      "and exit 1 if anything does"),
+    root: Path = typer.Option(Path("."), "--root", help="the repository's root folder"),
+) -> None:
+    """Write docs/results.md and README's headline table (between its results:headline markers) from the
+    committed JSON (model cards, benchmarks/results/); a missing source file reads "not measured"."""
+    from armsight.estimator import results_doc as doc
+    from armsight.labeler.dataset import atomic_file
+
+    if check:
+        problems = doc.check(root)
+        for problem in problems:
+            typer.echo(problem)
+        if problems:
+            raise typer.Exit(1)
+        typer.echo(f"{doc.RESULTS_MD} and the headline of {doc.README_MD} are up to date")
+        return
+    files = doc.generated_files(root)          # everything made before anything is written
+    for rel, text in files.items():
+        with atomic_file(root / rel) as tmp:
+            tmp.write_text(text)
+    typer.echo("wrote " + ", ".join(str(rel) for rel in files))

@@ -1,0 +1,613 @@
+"""docs/results.md and README's headline table, made from committed JSON only.
+
+The sources are the model cards (calibration_data/models/*.json) and benchmarks/results/. `armsight
+results-doc` writes both documents; `armsight results-doc --check` and tests/test_results_doc.py fail when
+the committed ones differ from what this module makes now, so no figure is copied by hand. A missing file
+gives "not measured" where its figures would be: a fresh or partial checkout never fails here.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import statistics
+from pathlib import Path
+
+from armsight.labeler.errors import InputError
+
+RESULTS_MD = Path("docs/results.md")
+README_MD = Path("README.md")
+HEADLINE_START = "<!-- results:headline:start -->"
+HEADLINE_END = "<!-- results:headline:end -->"
+
+BASE_CARD = Path("calibration_data/models/base_ur.json")
+PANDA_CARD = Path("calibration_data/models/panda.json")
+TRANSFER = Path("benchmarks/results/experiment/transfer.json")
+EXPERIMENT = Path("benchmarks/results/experiment/results.json")       # {"base": card, "transfer": sweep}
+REAL_FINETUNE = Path("benchmarks/results/real_finetune")
+REAL_PANDA = REAL_FINETUNE / "real_finetune_panda.json"
+ABLATIONS = (Path("benchmarks/results/encoder_ablation/ablation.json"),
+             Path("benchmarks/results/encoder_ablation_20min/ablation.json"))
+ERROR_BUDGET = Path("benchmarks/results/error_budget")
+PIPELINE_SPEED = Path("benchmarks/results/pipeline_speed.json")
+HANDEYE = Path("benchmarks/results/handeye/handeye.json")            # benchmarks/handeye.py --out <its folder>
+LABEL_CHAIN = Path("benchmarks/results/experiment_m18/data.json")     # `armsight experiment data`: calibrate + label
+
+NOT_MEASURED = "not measured"
+NOT_REPORTED = "-"
+
+# Mišeikis et al., Table II ("Summary of the Transfer Learning results"): full training on UR3/UR5/UR10 and the
+# transfer to the KUKA LBR iiwa from 312 samples, on the paper's protocol (a random 80/20 split of the frames of
+# the same recordings). The forward pass (GTX 1080 Ti) is from the text of its results section. The paper gives
+# no mask IoU and no type accuracy for the transfer.
+PAPER = {
+    "ur_mask_accuracy": 0.98, "ur_type_accuracy": 0.983, "ur_joint_median_cm": 2.46, "ur_base_median_cm": 2.13,
+    "iiwa_mask_accuracy": 0.973, "iiwa_joint_median_cm": 2.87, "iiwa_base_median_cm": 2.02,
+    "ur_training_h": 60.0, "iiwa_training_h": 2.0, "forward_ms": 13.5,
+}
+
+# the protocol of each figure; the cards' set names (held_out.seen / unseen / trained) are the keys
+PROTOCOLS = {
+    "seen": "recordings whose camera placement and room no training recording has, camera models seen in training",
+    "unseen": "the same with a camera model no training recording has (RealSense D455)",
+    "trained": "frames of the training recordings (not held-out; a corpus has no unseen frames of them)",
+    "real": "47 real photos of a Franka Panda from one fixed Azure Kinect (calibration_data/real/)",
+    "paper": "a random 80/20 split of the frames of the same recordings (not held-out)",
+}
+SHORT_PROTOCOLS = {"seen": "held-out", "unseen": "held-out, unseen camera (D455)", "trained": "training frames",
+                   "real": "real photos", "paper": "the paper's"}
+
+# (card key, label, unit, the card key whose "baseline" is the predict-the-training-mean figure beside it)
+CARD_ROWS = (
+    ("pipeline_mask_iou", "mask IoU, the pipeline's (what `predict` writes)", "pct", "mask_iou"),
+    ("mask_iou", "mask IoU, stage 1 (input size)", "pct", "mask_iou"),
+    ("mask_pixel_accuracy", "mask pixel accuracy, stage 1 (the paper's mask figure)", "pct", "mask_pixel_accuracy"),
+    ("pipeline_type_accuracy", "robot type, the pipeline's", "pct", "type_accuracy"),
+    ("type_accuracy", "robot type, stage 1", "pct", "type_accuracy"),
+    ("joint_error_median_cm_kinematic_fit", "joint median, image only: kinematic fit (what `predict` writes)", "cm",
+     "joint_error_median_cm"),
+    ("joint_error_median_cm_network", "joint median, image only: network keypoints (`predict --no-fit`)", "cm",
+     "joint_error_median_cm"),
+    ("joint_error_median_cm", "joint median, image only: stage 1", "cm", "joint_error_median_cm"),
+    ("pipeline_base_error_median_cm_kinematic_fit", "base median, image only: kinematic fit", "cm",
+     "base_error_median_cm"),
+    ("pipeline_base_error_median_cm", "base median, image only: network keypoints", "cm", "base_error_median_cm"),
+    ("base_error_median_cm", "base median, image only: stage 1", "cm", "base_error_median_cm"),
+    ("joint_error_median_cm_with_joint_readings", "joint median, joint readings: rigid fit per image", "cm",
+     "joint_error_median_cm"),
+    ("joint_error_median_cm_with_joint_readings_pnp", "joint median, joint readings: PnP per image", "cm",
+     "joint_error_median_cm"),
+    ("joint_error_median_cm_with_joint_readings_recording",
+     "joint median, joint readings, fixed camera: one pose per recording", "cm", "joint_error_median_cm"),
+    ("joint_error_median_cm_with_joint_readings_silhouette",
+     "joint median, joint readings, fixed camera: one pose per recording aligned to the masks", "cm",
+     "joint_error_median_cm"),
+    ("keypoint_error_median_px", "2D keypoint median, stage 1", "px", "keypoint_error_median_px"),
+)
+# {"median", "p75", "max"} figures of a card's set: T_camera_base of a recording against the truth
+POSE_ROWS = (
+    ("recording_pose_translation_error_cm", "`T_camera_base` translation error, fixed camera: keypoint fit"),
+    ("silhouette_pose_translation_error_cm", "`T_camera_base` translation error, fixed camera: aligned to the masks"),
+)
+SWEEP_MODES = {"transfer": "transfer, trunk frozen (the paper's recipe)",
+               "fine-tune": "transfer, every layer fine-tuned", "scratch": "trained from scratch"}
+PAPER_COUNT = 312
+# the sweep's columns for every sample count: (set, card key, label)
+SWEEP_COLUMNS = (
+    ("seen", "joint_error_median_cm", "joint median, stage 1, held-out"),
+    ("seen", "joint_error_median_cm_kinematic_fit", "joint median, kinematic fit, held-out"),
+    ("unseen", "joint_error_median_cm", "joint median, stage 1, unseen camera"),
+    ("seen", "joint_error_median_cm_with_joint_readings_recording", "joint readings, one pose per recording, held-out"),
+    ("seen", "base_error_median_cm", "base median, stage 1, held-out"),
+)
+BUDGET_TERMS = {"network": "the network", "true type": "with the true type's reach",
+                "true 2D": "with the true 2D keypoints"}
+
+
+# --- reading ---------------------------------------------------------------------------------------------------
+
+def load_json(repo_root: Path, rel: Path) -> dict | None:
+    """The JSON object at ``repo_root / rel``, None when the file is missing."""
+    path = Path(repo_root) / rel
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON ({exc})", path=rel) from exc
+
+
+def card_figure(card: dict | None, split: str, key: str) -> dict | None:
+    """``card["held_out"][split][key]`` when it is a figure ({"median": number, ...}), else None."""
+    fig = ((card or {}).get("held_out") or {}).get(split, {}).get(key)
+    return fig if isinstance(fig, dict) and isinstance(fig.get("median"), (int, float)) else None
+
+
+def card_baseline(card: dict | None, split: str, key: str) -> float | None:
+    """The predict-the-training-mean value stored beside ``key`` (None when there is none)."""
+    value = (card_figure(card, split, key) or {}).get("baseline")
+    return value if isinstance(value, (int, float)) else None
+
+
+def transfer_sweep(repo_root: Path) -> dict | None:
+    """The iiwa sweep (`armsight experiment transfer`): transfer.json, else the experiment's results.json."""
+    sweep = load_json(repo_root, TRANSFER)
+    return sweep if sweep is not None else (load_json(repo_root, EXPERIMENT) or {}).get("transfer")
+
+
+def sweep_runs(sweep: dict | None, mode: str, samples: int) -> list[dict]:
+    """The sweep's runs of one mode and sample count, the last row kept per seed."""
+    runs = {}
+    for run in (sweep or {}).get("runs", []):
+        if run.get("mode") == mode and run.get("samples") == samples:
+            runs[run.get("seed")] = run
+    return [runs[s] for s in sorted(runs, key=str)]
+
+
+def paper_count(sweep: dict | None) -> int:
+    """The sweep's sample count nearest the paper's 312."""
+    counts = sorted({run.get("samples") for run in (sweep or {}).get("runs", []) if run.get("samples")})
+    return min(counts, key=lambda c: (abs(c - PAPER_COUNT), c)) if counts else PAPER_COUNT
+
+
+def seed_figure(runs: list[dict], split: str, key: str) -> dict | None:
+    """Median over seeds of each run's figure, with the seeds' range and the median baseline."""
+    figs = [f for f in (((r.get("test") or {}).get(split) or {}).get(key) for r in runs)
+            if isinstance(f, dict) and isinstance(f.get("median"), (int, float))]
+    if not figs:
+        return None
+    medians = [f["median"] for f in figs]
+    baselines = [f["baseline"] for f in figs if isinstance(f.get("baseline"), (int, float))]
+    return {"median": statistics.median(medians), "range": [min(medians), max(medians)], "seeds": len(figs),
+            "baseline": statistics.median(baselines) if baselines else None}
+
+
+# --- formatting ------------------------------------------------------------------------------------------------
+
+def number(value: float, unit: str) -> str:
+    """A figure's number without its unit: fractions as percent, cm to 0.01, px and ms to 0.1."""
+    if unit == "pct":
+        return f"{100 * value:.1f}"
+    return f"{value:.2f}" if unit == "cm" else f"{value:.1f}"
+
+
+def with_unit(value: float | None, unit: str) -> str:
+    """``value`` with its unit ("88.7 %", "18.34 cm"); "not measured" for None."""
+    if value is None:
+        return NOT_MEASURED
+    return number(value, unit) + {"pct": " %", "cm": " cm", "px": " px", "ms": " ms", "min": " min"}[unit]
+
+
+def figure_text(fig: dict | None, unit: str, interval: bool = True) -> str:
+    """Median with its 95 % interval (a card's ``ci95``) or seed range (``range``) in brackets."""
+    if fig is None:
+        return NOT_MEASURED
+    text = with_unit(fig["median"], unit)
+    bounds = fig.get("ci95") or fig.get("range")
+    if interval and bounds and len(bounds) == 2:
+        text += f" [{number(bounds[0], unit)}, {number(bounds[1], unit)}]"
+    return text
+
+
+def paper_text(value: float | None, unit: str) -> str:
+    return NOT_REPORTED if value is None else with_unit(value, unit)
+
+
+def table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> str:
+    """A markdown table."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+# --- the headline ----------------------------------------------------------------------------------------------
+
+def _card_row(label: str, card: dict | None, split: str, key: str, unit: str, paper: float | None) -> tuple:
+    base_key = {k: b for k, _, _, b in CARD_ROWS}[key]
+    return (label, figure_text(card_figure(card, split, key), unit, interval=False),
+            with_unit(card_baseline(card, split, base_key), unit), paper_text(paper, unit), SHORT_PROTOCOLS[split])
+
+
+def _sweep_row(label: str, sweep: dict | None, key: str, paper: float | None) -> tuple:
+    runs = sweep_runs(sweep, "transfer", paper_count(sweep))
+    fig = seed_figure(runs, "seen", key)
+    base = seed_figure(runs, "seen", "joint_error_median_cm")
+    return (label, figure_text(fig, "cm", interval=False), with_unit((base or {}).get("baseline"), "cm"),
+            paper_text(paper, "cm"), f"held-out, median of {(fig or {}).get('seeds', 3)} seeds")
+
+
+def _real_row(label: str, real: dict | None, key: str, unit: str, baseline_key: str | None) -> tuple:
+    frames = (real or {}).get("before_all_frames") or {}
+    value, base = frames.get(key), frames.get(baseline_key) if baseline_key else None
+    return (label, with_unit(value, unit), with_unit(base, unit), NOT_REPORTED, "real photos")
+
+
+def headline_rows(repo_root: Path) -> list[tuple[str, ...]]:
+    """The README's headline: figure | ours | predict the training mean | paper | protocol."""
+    ur, panda = load_json(repo_root, BASE_CARD), load_json(repo_root, PANDA_CARD)
+    sweep, real = transfer_sweep(repo_root), load_json(repo_root, REAL_PANDA)
+    readings = "joint readings, fixed camera"
+    return [
+        _card_row("UR3/UR5/UR10 mask IoU", ur, "seen", "pipeline_mask_iou", "pct", None),
+        _card_row("UR mask pixel accuracy", ur, "seen", "mask_pixel_accuracy", "pct", PAPER["ur_mask_accuracy"]),
+        _card_row("UR robot type", ur, "seen", "pipeline_type_accuracy", "pct", PAPER["ur_type_accuracy"]),
+        _card_row("UR joint median, image only", ur, "seen", "joint_error_median_cm_kinematic_fit", "cm",
+                  PAPER["ur_joint_median_cm"]),
+        _card_row("UR joint median, image only, unseen camera model", ur, "unseen",
+                  "joint_error_median_cm_kinematic_fit", "cm", None),
+        _card_row("UR base median, image only", ur, "seen", "pipeline_base_error_median_cm_kinematic_fit", "cm",
+                  PAPER["ur_base_median_cm"]),
+        _card_row(f"UR joint median, {readings}", ur, "seen", "joint_error_median_cm_with_joint_readings_silhouette",
+                  "cm", None),
+        _sweep_row(f"iiwa after transfer from {paper_count(sweep)} samples (trunk frozen), joint median, image only",
+                   sweep, "joint_error_median_cm_kinematic_fit", PAPER["iiwa_joint_median_cm"]),
+        _sweep_row(f"iiwa after that transfer, joint median, {readings}", sweep,
+                   "joint_error_median_cm_with_joint_readings_silhouette", None),
+        _card_row("Franka Panda (shipped transfer), joint median, image only", panda, "seen",
+                  "joint_error_median_cm_kinematic_fit", "cm", None),
+        _card_row(f"Franka Panda, joint median, {readings}", panda, "seen",
+                  "joint_error_median_cm_with_joint_readings_silhouette", "cm", None),
+        _real_row("Franka Panda on real photos, mask IoU", real, "mask_iou", "pct", None),
+        _real_row("Franka Panda on real photos, joint median, image only", real, "joints_fit_cm", "cm",
+                  "baseline_joints_cm"),
+        _real_row("Franka Panda on real photos, joint median, joint readings, fixed camera (not aligned)",
+                  real, "joints_with_readings_cm", "cm", "baseline_joints_cm"),
+    ]
+
+
+def headline_table(repo_root: Path) -> str:
+    """The README's headline table (markdown) and its legend."""
+    own_mean = ((load_json(repo_root, REAL_PANDA) or {}).get("before_all_frames") or {}).get("own_mean_joints_cm")
+    legend = [
+        "Image only: the kinematic fit that `predict` writes by default. Joint readings, fixed camera: one "
+        "`T_camera_base` per recording fitted to all its frames and aligned to the network's masks (`predict "
+        "--readings recording`). Medians over recordings (the iiwa: the median over seeds of each seed's median).",
+        f"**held-out**: {PROTOCOLS['seen']}; **unseen camera (D455)**: {PROTOCOLS['unseen']}; **real photos**: "
+        f"{PROTOCOLS['real']}. Everything but the real photos is simulated.",
+        "The baseline predicts the training set's mean pose (mean mask, majority type) for every image"
+        + ("" if own_mean is None else f"; on the real photos their own mean pose, which knows them, is at "
+           f"{with_unit(own_mean, 'cm')}") + ". The paper's figures (its Table II) are on its own protocol, "
+        f"{PROTOCOLS['paper']}; \"-\": not reported there. 95 % intervals and every other figure: "
+        "`docs/results.md`.",
+    ]
+    header = ("figure", "ours", "predict the training mean", "paper", "protocol")
+    return table(header, headline_rows(repo_root)) + "\n\n" + "\n\n".join(legend) + "\n"
+
+
+# --- docs/results.md sections ----------------------------------------------------------------------------------
+
+def card_section(title: str, card: dict | None, source: Path, splits: tuple[str, ...]) -> str:
+    """A model card's held-out figures: median [95 % interval] per set, the baseline in its own column."""
+    lines = [f"## {title}", "", f"`{source}`: median over recordings [95 % bootstrap interval over recordings]."]
+    if card is None:
+        return "\n".join(lines + ["", NOT_MEASURED + ".", ""])
+    present = [s for s in splits if s in (card.get("held_out") or {})]
+    for split in present:
+        ho = card["held_out"][split]
+        lines.append(f"- **{SHORT_PROTOCOLS[split]}**: {PROTOCOLS[split]}; {ho.get('recordings', '?')} recordings, "
+                     f"{ho.get('images', '?')} images.")
+    header = ("figure", *(f"{SHORT_PROTOCOLS[s]}" for s in present),
+              *(f"predict the training mean, {SHORT_PROTOCOLS[s]}" for s in present))
+    rows = []
+    for key, label, unit, base_key in CARD_ROWS:
+        rows.append((label, *(figure_text(card_figure(card, s, key), unit) for s in present),
+                     *(with_unit(card_baseline(card, s, base_key), unit) for s in present)))
+    for key, label in POSE_ROWS:
+        cells = []
+        for s in present:
+            pose = (card["held_out"][s] or {}).get(key)
+            cells.append(NOT_MEASURED if not isinstance(pose, dict) else
+                         f"{number(pose['median'], 'cm')} cm (p75 {number(pose['p75'], 'cm')}, "
+                         f"worst {number(pose['max'], 'cm')})")
+        rows.append((label + ": median (p75, worst)", *cells, *(NOT_REPORTED for _ in present)))
+    speed = [with_unit((card["held_out"][s] or {}).get("forward_ms_batch_1"), "ms") for s in present]
+    rows.append(("network forward pass, batch 1 (CPU)", *speed, *(NOT_REPORTED for _ in present)))
+    train = [f"training: {card.get('train_images', '?')} images of {card.get('train_recordings', '?')} recordings"]
+    if isinstance(card.get("training_seconds"), (int, float)):
+        train.append(f"{card['training_seconds'] / 60:.0f} min on the CPU")
+    return "\n".join(lines + ["", table(header, rows), "", "; ".join(train) + f"; remade by `{card.get('command')}`.",
+                              ""])
+
+
+def sweep_section(sweep: dict | None) -> str:
+    """The iiwa transfer (`armsight experiment transfer`): Table II's count per mode, then the sweep."""
+    lines = ["## The iiwa transfer (the paper's experiment)", "",
+             f"`{TRANSFER}`: median over seeds [range of the seeds]. The base is the shipped UR model."]
+    if sweep is None:
+        return "\n".join(lines + ["", NOT_MEASURED + ".", ""])
+    count = paper_count(sweep)
+    keys = [r for r in CARD_ROWS if r[0] in {"pipeline_mask_iou", "mask_pixel_accuracy", "pipeline_type_accuracy",
+                                             "joint_error_median_cm_kinematic_fit", "joint_error_median_cm_network",
+                                             "joint_error_median_cm", "pipeline_base_error_median_cm_kinematic_fit",
+                                             "base_error_median_cm", "joint_error_median_cm_with_joint_readings",
+                                             "joint_error_median_cm_with_joint_readings_recording",
+                                             "joint_error_median_cm_with_joint_readings_silhouette"}]
+    paper = {"mask_pixel_accuracy": PAPER["iiwa_mask_accuracy"],
+             "joint_error_median_cm_kinematic_fit": PAPER["iiwa_joint_median_cm"],
+             "pipeline_base_error_median_cm_kinematic_fit": PAPER["iiwa_base_median_cm"]}
+    for split in ("seen", "unseen"):
+        modes = [m for m in SWEEP_MODES if sweep_runs(sweep, m, count)]
+        header = ("figure", *(SWEEP_MODES[m] for m in modes), "predict the training mean", "paper (its protocol)")
+        rows = []
+        for key, label, unit, base_key in keys:
+            figs = [seed_figure(sweep_runs(sweep, m, count), split, key) for m in modes]
+            base = seed_figure(sweep_runs(sweep, modes[0], count), split, base_key) if modes else None
+            rows.append((label, *(figure_text(f, unit) for f in figs), with_unit((base or {}).get("baseline"), unit),
+                         paper_text(paper.get(key), unit)))
+        lines += ["", f"### {count} samples, {SHORT_PROTOCOLS[split]}: {PROTOCOLS[split]}", "", table(header, rows)]
+    counts = sorted({r.get("samples") for r in sweep.get("runs", []) if r.get("samples")})
+    rows = []
+    for c in counts:
+        for m in SWEEP_MODES:
+            runs = sweep_runs(sweep, m, c)
+            if runs:
+                rows.append((str(c), m, *(figure_text(seed_figure(runs, s, k), "cm") for s, k, _ in SWEEP_COLUMNS)))
+    header = ("samples", "mode", *(label for _, _, label in SWEEP_COLUMNS))
+    lines += ["", "### Every sample count (Fig. 5c)", "", table(header, rows), "",
+              "![Fig. 5c](../benchmarks/results/experiment/fig5c.png)", ""]
+    return "\n".join(lines)
+
+
+def real_section(repo_root: Path) -> str:
+    """The real protocol, and what fine-tuning on the first real frames buys (benchmarks/real_finetune.py)."""
+    lines = ["## Real photos", "", f"{PROTOCOLS['real']}; `armsight evaluate MODEL --real`. Files: "
+             f"`{REAL_FINETUNE}/*.json` (`python benchmarks/real_finetune.py`). Joint readings: one pose per "
+             "recording, not aligned to the masks. \"own mean pose\": the scored frames' own mean pose, a baseline "
+             "that knows them."]
+    folder = Path(repo_root) / REAL_FINETUNE
+    # the shipped model first, then the others by name
+    files = sorted(folder.glob("*.json"), key=lambda p: (p != Path(repo_root) / REAL_PANDA, p.name)) \
+        if folder.is_dir() else []
+    if not files:
+        return "\n".join(lines + ["", NOT_MEASURED + ".", ""])
+    cols = (("mask_iou", "pct"), ("joints_fit_cm", "cm"), ("joints_network_cm", "cm"),
+            ("joints_with_readings_cm", "cm"), ("base_fit_cm", "cm"), ("baseline_joints_cm", "cm"),
+            ("own_mean_joints_cm", "cm"))
+    header = ("model", "frames scored", "mask IoU", "joint median, image only (kinematic fit)",
+              "network keypoints", "joint readings, fixed camera", "base median, image only",
+              "predict the training mean (joints)", "own mean pose (joints)")
+    before, tuned = [], []
+    for path in files:
+        data = load_json(repo_root, REAL_FINETUNE / path.name)
+        model = f"`{data.get('model', path.stem)}`"
+        for part, rows, what in (("before_all_frames", before, "all"), ("before_test_frames", tuned, "last, before"),
+                                 ("after_test_frames", tuned, "last, after fine-tuning")):
+            frames = data.get(part)
+            if frames:
+                rows.append((model, f"{frames.get('images', '?')} ({what})",
+                             *(with_unit(frames.get(k), u) for k, u in cols)))
+    train = {load_json(repo_root, REAL_FINETUNE / p.name).get("train_frames") for p in files} - {None}
+    lines += ["", "### The real protocol (every photo, the model as shipped or trained)", "", table(header, before),
+              "", f"### Fine-tuned (every layer) on the first {', '.join(map(str, sorted(train)))} frames, scored on "
+              "the rest", "",
+              "One recording, split by time: the scored frames are nearly one pose, so the own mean pose is a very "
+              "strong baseline there.", "", table(header, tuned), ""]
+    return "\n".join(lines)
+
+
+def ablation_section(repo_root: Path) -> str:
+    """The encoder / appearance ablation (benchmarks/encoder_ablation.py)."""
+    lines = ["## Encoder and appearance ablation", "",
+             "Each variant trained for the same planned CPU budget on one simulated UR3/UR5/UR10 + Panda corpus; "
+             "scored on simulated held-out recordings (\"sim\"), on an unseen camera model (D455) and on the real "
+             "photos. Joints: the kinematic fit, median over recordings. Paired: the variant's minus `small`'s "
+             "per-recording joint median over the simulated held-out recordings [95 % bootstrap interval]. "
+             "The ablation files hold no predict-the-training-mean baseline."]
+    header = ("variant", "config", "CPU min", "images seen", "sim mask IoU", "sim joints", "D455 joints",
+              "real mask IoU", "real joints", "real joints, joint readings", "paired vs small")
+    for rel in ABLATIONS:
+        data = load_json(repo_root, rel)
+        lines += ["", f"### `{rel}`", ""]
+        if data is None:
+            lines.append(NOT_MEASURED + ".")
+            continue
+        rows = []
+        for row in data.get("rows", []):
+            sim, d455, real = row.get("sim") or {}, row.get("d455") or {}, row.get("real") or {}
+            paired = row.get("paired")
+            paired_text = "reference" if not paired else (
+                f"{paired['median_diff_cm']:+.2f} cm [{paired['ci95'][0]:+.2f}, {paired['ci95'][1]:+.2f}], "
+                f"better on {paired['better_on']} of {paired['recordings']}")
+            config = ", ".join(f"{k}={v}" for k, v in (row.get("config") or {}).items())
+            rows.append((row.get("variant", "?"), config, with_unit(row.get("cpu_min"), "min"),
+                         str(row.get("images_seen", "?")), with_unit(sim.get("mask_iou"), "pct"),
+                         with_unit(sim.get("joint_median_cm_kinematic_fit"), "cm"),
+                         with_unit(d455.get("joint_median_cm_kinematic_fit"), "cm"),
+                         with_unit(real.get("mask_iou"), "pct"),
+                         with_unit(real.get("joint_median_cm_kinematic_fit"), "cm"),
+                         with_unit(real.get("joint_median_cm_with_readings"), "cm"), paired_text))
+        minutes = data.get("minutes_per_variant")
+        lines += [f"Planned budget: {minutes} CPU minutes of both cores per variant.", "", table(header, rows)]
+    return "\n".join(lines + [""])
+
+
+def error_budget_section(repo_root: Path) -> str:
+    """Stage 1's joint error with one term replaced by the truth (benchmarks/error_budget.py)."""
+    lines = ["## Error budget (image only, stage 1)", "",
+             f"`{ERROR_BUDGET}/*.json` (`python benchmarks/error_budget.py RUN DATASET`): stage 1's outputs with one "
+             "term at a time replaced by the truth; median over images of the per-image joint median (pooled, not "
+             "over recordings). Measured on held-out recordings with the whole-heatmap 2D readout."]
+    folder = Path(repo_root) / ERROR_BUDGET
+    files = sorted(folder.glob("*.json")) if folder.is_dir() else []
+    if not files:
+        return "\n".join(lines + ["", NOT_MEASURED + ".", ""])
+    data = [load_json(repo_root, ERROR_BUDGET / p.name) for p in files]
+    terms = list(dict.fromkeys(t for d in data for t in d.get("joint_median_cm", {})))
+    header = ("joint median (cm)", *(f"`{d.get('run')}` on `{Path(str(d.get('dataset'))).name}` "
+                                     f"({d.get('images', '?')} images)" for d in data))
+    rows = [(BUDGET_TERMS.get(t, f"with the {t}"),
+             *(with_unit(d.get("joint_median_cm", {}).get(t), "cm") for d in data)) for t in terms]
+    rows += [("2D keypoints, median / p90", *(f"{number(d['keypoint_2d_median_px'], 'px')} / "
+                                              f"{number(d['keypoint_2d_p90_px'], 'px')} px" for d in data)),
+             ("root depth error (ratio), relative depth error", *(
+                 f"{d['root_depth_error_ratio_median']:.3f}, {number(d['relative_depth_error_median_cm'], 'cm')} cm"
+                 for d in data)),
+             ("robot type (per image)", *(with_unit(d.get("type_accuracy"), "pct") for d in data))]
+    return "\n".join(lines + ["", table(header, rows), ""])
+
+
+def speed_section(repo_root: Path) -> str:
+    """The whole pipeline's time per image (benchmarks/pipeline_speed.py)."""
+    data = load_json(repo_root, PIPELINE_SPEED)
+    lines = ["## Speed", "", f"`{PIPELINE_SPEED}` (`python benchmarks/pipeline_speed.py RUN DATASET`): batch 1, "
+             "one CPU thread, median (p90) over images."]
+    if data is None:
+        return "\n".join(lines + ["", NOT_MEASURED + ".", ""])
+    labels = (("stage1", "stage 1 (whole image)"), ("stage2", "stage 2 (crop)"), ("fit", "kinematic fit"),
+              ("readings_rigid", "rigid fit with joint readings"), ("image_only_total", "image only, in all"),
+              ("with_readings_total", "with joint readings, in all"),
+              ("forward_onnxruntime", "network forward pass, onnxruntime"),
+              ("forward_torch", "network forward pass, torch"))
+    ms = data.get("ms", {})
+    rows = []
+    for key, label in labels:
+        t = ms.get(key)
+        if isinstance(t, dict):
+            p90 = f" ({number(t['p90'], 'ms')})" if "p90" in t else ""
+            rows.append((label, with_unit(t.get("median"), "ms") + p90))
+    goal = data.get("goal_ms")
+    size = "x".join(map(str, data.get("input_size", [])))
+    lines += ["", f"{data.get('images', '?')} images at input {size}; the goal is {with_unit(goal, 'ms')} an image "
+              f"(the paper's forward pass: {with_unit(PAPER['forward_ms'], 'ms')} on a GTX 1080 Ti).", "",
+              table(("step", "ms an image"), rows), ""]
+    return "\n".join(lines)
+
+
+def calibration_section(repo_root: Path, ur: dict | None, panda: dict | None) -> str:
+    """Marker hand-eye calibration (simulated captures, the hand-eye benchmark) and the markerless pose."""
+    lines = ["## Calibration", ""]
+    chain = load_json(repo_root, LABEL_CHAIN)
+    lines += [f"### Marker calibration and labels on simulated recordings (`{LABEL_CHAIN}`)", ""]
+    recs = (chain or {}).get("recordings") or []
+    if not recs:
+        lines.append(NOT_MEASURED + ".")
+    else:
+        err = [r["calibration_error_mm"] for r in recs]
+        verdicts = [r.get("calibration_verdict") for r in recs]
+        labels = [r.get("labels_vs_truth") or {} for r in recs]
+        rows = [("recordings (each calibrated from its own simulated capture)", str(len(recs))),
+                ("`T_camera_base` translation error, median / worst", f"{statistics.median(err):.2f} / "
+                 f"{max(err):.2f} mm"),
+                ("verdict `good`", f"{verdicts.count('good')} of {len(recs)}"),
+                ("labels vs the truth: mask IoU, lowest recording mean",
+                 with_unit(min(x.get("mask_iou_mean", 1.0) for x in labels), "pct")),
+                ("labels vs the truth: joint error, worst frame",
+                 f"{max(x.get('joint_error_max_mm', 0.0) for x in labels):.2f} mm")]
+        lines += ["`armsight experiment data`: simulate, `calibrate` from the capture, `label` with that "
+                  "calibration, compared with the simulation's truth.", "", table(("figure", "value"), rows)]
+    lines += ["", f"### Hand-eye benchmark (`{HANDEYE}`)", ""]
+    lines += handeye_lines(load_json(repo_root, HANDEYE))
+    lines += ["", "### Markerless (`armsight locate-camera`, from the model cards)", "",
+              "One `T_camera_base` per recording fitted to the network's keypoints and the joint readings, then "
+              "aligned to its masks; translation error against the truth over recordings."]
+    rows = []
+    for name, card in (("UR model", ur), ("Panda model", panda)):
+        for split in ("seen", "unseen"):
+            cells = []
+            for key, _ in POSE_ROWS:
+                pose = ((card or {}).get("held_out") or {}).get(split, {}).get(key)
+                cells.append(NOT_MEASURED if not isinstance(pose, dict) else
+                             f"{number(pose['median'], 'cm')} / {number(pose['p75'], 'cm')} / "
+                             f"{number(pose['max'], 'cm')} cm")
+            rows.append((name, SHORT_PROTOCOLS[split], *cells))
+    lines += ["", table(("model", "protocol", "keypoint fit: median / p75 / worst",
+                         "aligned to the masks: median / p75 / worst"), rows), ""]
+    return "\n".join(lines)
+
+
+def handeye_lines(data: dict | None) -> list[str]:
+    """The hand-eye benchmark's cells (benchmarks/handeye.py): best OpenCV method against armsight."""
+    if data is None:
+        return [NOT_MEASURED + " (no committed JSON; `python benchmarks/handeye.py --out benchmarks/results/handeye` "
+                "writes it)."]
+    rows = []
+    for cell in (data.get("cells") or {}).values():
+        methods = {k: v for k, v in cell.items() if isinstance(v, dict) and "median_mm" in v}
+        ours = methods.pop("armsight", None)
+        best_name = min(methods, key=lambda m: methods[m]["median_mm"]) if methods else None
+        best = methods.get(best_name) if best_name else None
+        crb = (cell.get("crb") or {}).get("armsight_over_crb_mm")
+
+        def mm(m):
+            return NOT_MEASURED if m is None else (f"{m['median_mm']:.3g} / {m['p95_mm']:.3g} mm "
+                                                   f"({100 * m['failure_rate']:.0f} % failed)")
+        rows.append((f"{cell.get('noise_px')} px", str(cell.get("poses")), f"{best_name}: {mm(best)}", mm(ours),
+                     NOT_REPORTED if crb is None else f"{crb:.2f}"))
+    header = ("pixel noise", "poses", "best OpenCV method, median / p95", "armsight, median / p95",
+              "armsight / Cramér-Rao bound")
+    return [f"{data.get('trials_per_cell', '?')} trials per cell; errors of `T_camera_base` (translation).", "",
+            table(header, rows)]
+
+
+def sources_section(repo_root: Path) -> str:
+    """Which committed files the figures come from, and which are missing."""
+    rels = [BASE_CARD, PANDA_CARD, TRANSFER, REAL_FINETUNE, *ABLATIONS, ERROR_BUDGET, PIPELINE_SPEED, HANDEYE,
+            LABEL_CHAIN]
+    rows = [(f"`{rel}`", "present" if (Path(repo_root) / rel).exists() else "missing: " + NOT_MEASURED)
+            for rel in rels]
+    return "\n".join(["## Sources", "", table(("file", "state"), rows), ""])
+
+
+def results_markdown(repo_root: Path) -> str:
+    """The whole of docs/results.md."""
+    repo_root = Path(repo_root)
+    ur, panda = load_json(repo_root, BASE_CARD), load_json(repo_root, PANDA_CARD)
+    parts = [
+        "# armsight: results",
+        "",
+        "Generated by `armsight results-doc` from committed JSON; do not edit by hand (`armsight results-doc "
+        "--check` and the tests fail when this file and its sources disagree). \"not measured\": the source file "
+        "is missing. How the figures were measured over time: [history.md](history.md).",
+        "",
+        "Protocols: " + "; ".join(f"**{SHORT_PROTOCOLS.get(k, k)}**: {v}" for k, v in PROTOCOLS.items()) + ".",
+        "",
+        "## Headline",
+        "",
+        headline_table(repo_root),
+        card_section("The shipped UR3/UR5/UR10 model", ur, BASE_CARD, ("seen", "unseen", "trained")),
+        card_section("The shipped Franka Panda model (transferred from the UR model)", panda, PANDA_CARD,
+                     ("seen", "unseen")),
+        sweep_section(transfer_sweep(repo_root)),
+        real_section(repo_root),
+        ablation_section(repo_root),
+        error_budget_section(repo_root),
+        speed_section(repo_root),
+        calibration_section(repo_root, ur, panda),
+        sources_section(repo_root),
+    ]
+    return "\n".join(parts).rstrip("\n") + "\n"
+
+
+# --- writing and checking --------------------------------------------------------------------------------------
+
+def readme_with_headline(readme: str, headline: str) -> str:
+    """``readme`` with the text between the headline markers replaced by ``headline``."""
+    start, end = readme.find(HEADLINE_START), readme.find(HEADLINE_END)
+    if start < 0 or end < start:
+        raise InputError(f"no {HEADLINE_START} ... {HEADLINE_END} block", path=README_MD)
+    return readme[:start + len(HEADLINE_START)] + "\n" + headline + readme[end:]
+
+
+def generated_files(repo_root: Path) -> dict[Path, str]:
+    """What docs/results.md and README.md must hold (paths relative to ``repo_root``)."""
+    repo_root = Path(repo_root)
+    readme = repo_root / README_MD
+    if not readme.is_file():
+        raise InputError("missing: not an armsight checkout?", path=readme)
+    return {RESULTS_MD: results_markdown(repo_root),
+            README_MD: readme_with_headline(readme.read_text(), headline_table(repo_root))}
+
+
+def check(repo_root: Path, context_lines: int = 40) -> list[str]:
+    """One message per file that differs from what the generator makes now (empty: all up to date)."""
+    problems = []
+    for rel, want in generated_files(repo_root).items():
+        path = Path(repo_root) / rel
+        have = path.read_text() if path.is_file() else ""
+        if have != want:
+            diff = list(difflib.unified_diff(have.splitlines(), want.splitlines(), f"{rel} (committed)",
+                                             f"{rel} (generated)", lineterm="", n=0))
+            more = f"\n... {len(diff) - context_lines} more diff lines" if len(diff) > context_lines else ""
+            problems.append(f"{rel} differs from what `armsight results-doc` makes now:\n"
+                            + "\n".join(diff[:context_lines]) + more)
+    return problems

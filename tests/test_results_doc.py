@@ -1,0 +1,148 @@
+"""docs/results.md and README's headline table are what estimator/results_doc.py makes from the committed JSON
+(`armsight results-doc` writes them), so no figure in them is copied by hand; the generator itself on a
+small synthetic card."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from armsight.cli.main import app
+from armsight.estimator import results_doc as doc
+from armsight.labeler.errors import InputError
+
+REPO = Path(__file__).resolve().parents[1]
+README_STUB = f"# armsight\n\nintro\n\n{doc.HEADLINE_START}\nold table\n{doc.HEADLINE_END}\n\n## Licence\n"
+
+
+def test_the_committed_results_are_what_the_generator_makes():
+    problems = doc.check(REPO)
+    assert not problems, "run `armsight results-doc`:\n" + "\n\n".join(problems)
+
+
+def test_readme_holds_the_headline_block_once():
+    readme = (REPO / doc.README_MD).read_text()
+    assert readme.count(doc.HEADLINE_START) == 1 and readme.count(doc.HEADLINE_END) == 1
+    assert doc.headline_table(REPO) in readme
+
+
+def _figure(median: float, ci95: tuple[float, float], baseline: float | None = None) -> dict:
+    fig = {"median": median, "ci95": list(ci95)}
+    return fig if baseline is None else {**fig, "baseline": baseline}
+
+
+def _card(joint_fit_cm: float) -> dict:
+    seen = {"pipeline_mask_iou": _figure(0.5, (0.4, 0.6)), "mask_iou": _figure(0.4, (0.3, 0.5), 0.0),
+            "joint_error_median_cm": _figure(30.0, (25.0, 35.0), 60.0),
+            "joint_error_median_cm_kinematic_fit": _figure(joint_fit_cm, (joint_fit_cm - 1, joint_fit_cm + 1)),
+            "protocol": "held-out recordings", "recordings": 3, "images": 30}
+    return {"command": "armsight experiment base --ship", "held_out": {"seen": seen}}
+
+
+def _repo(tmp_path: Path, joint_fit_cm: float = 12.34) -> Path:
+    card = tmp_path / doc.BASE_CARD
+    card.parent.mkdir(parents=True)
+    card.write_text(json.dumps(_card(joint_fit_cm)))
+    (tmp_path / doc.README_MD).write_text(README_STUB)
+    return tmp_path
+
+
+def _row(table: str, label: str) -> list[str]:
+    """The cells of the headline row whose figure is ``label``."""
+    for line in table.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if cells[0] == label:
+            return cells
+    raise AssertionError(f"no row {label!r} in\n{table}")
+
+
+def test_a_figure_in_the_card_is_the_figure_in_the_table(tmp_path):
+    repo = _repo(tmp_path, joint_fit_cm=12.34)
+    row = _row(doc.headline_table(repo), "UR joint median, image only")
+    assert row == ["UR joint median, image only", "12.34 cm", "60.00 cm", "2.46 cm", "held-out"]
+    before = doc.results_markdown(repo)
+    assert "12.34 cm [11.34, 13.34]" in before
+
+    (repo / doc.BASE_CARD).write_text(json.dumps(_card(15.0)))
+    assert _row(doc.headline_table(repo), "UR joint median, image only")[1] == "15.00 cm"
+    assert doc.results_markdown(repo) != before
+
+
+def test_missing_files_read_not_measured(tmp_path):
+    repo = _repo(tmp_path)
+    table = doc.headline_table(repo)
+    assert _row(table, "UR robot type")[1:3] == ["not measured", "not measured"]            # not in the card
+    assert _row(table, "Franka Panda (shipped transfer), joint median, image only")[1] == "not measured"
+    assert _row(table, "Franka Panda on real photos, mask IoU")[1] == "not measured"
+    assert any(line.startswith("| iiwa after transfer") and "not measured" in line for line in table.splitlines())
+    text = doc.results_markdown(repo)
+    assert "`benchmarks/results/pipeline_speed.json` | missing: not measured" in text
+    assert text.count(doc.NOT_MEASURED) > 20
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert doc.results_markdown(empty).startswith("# armsight: results")          # nothing there: no crash
+
+
+def test_check_names_what_differs_and_the_command_writes_both_files(tmp_path, monkeypatch):
+    repo = _repo(tmp_path)
+    problems = doc.check(repo)
+    assert len(problems) == 2 and problems[0].startswith(f"{doc.RESULTS_MD} differs")
+    assert problems[1].startswith(f"{doc.README_MD} differs") and "-old table" in problems[1]
+
+    runner = CliRunner()
+    result = runner.invoke(app, ["results-doc", "--check", "--root", str(repo)])
+    assert result.exit_code == 1 and "differs" in result.output
+    result = runner.invoke(app, ["results-doc", "--root", str(repo)])
+    assert result.exit_code == 0, result.output
+    assert doc.check(repo) == []
+    readme = (repo / doc.README_MD).read_text()
+    assert readme.startswith("# armsight\n\nintro\n") and readme.endswith(f"{doc.HEADLINE_END}\n\n## Licence\n")
+    assert "old table" not in readme and "12.34 cm" in readme
+    result = runner.invoke(app, ["results-doc", "--check", "--root", str(repo)])
+    assert result.exit_code == 0 and "up to date" in result.output
+
+
+def test_a_readme_without_the_markers_is_refused(tmp_path):
+    repo = _repo(tmp_path)
+    (repo / doc.README_MD).write_text("# armsight\n")
+    with pytest.raises(InputError, match="results:headline:start"):
+        doc.generated_files(repo)
+    result = CliRunner().invoke(app, ["results-doc", "--root", str(repo)])
+    assert result.exit_code == 2 and "results:headline:start" in result.output
+    assert not (repo / doc.RESULTS_MD).exists()
+
+
+def test_the_sweep_gives_the_median_and_range_over_seeds(tmp_path):
+    repo = _repo(tmp_path)
+    runs = [{"mode": "transfer", "samples": 312, "seed": seed,
+             "test": {"seen": {"joint_error_median_cm_kinematic_fit": {"median": v},
+                               "joint_error_median_cm": {"median": 30.0, "baseline": b}}}}
+            for seed, v, b in ((0, 21.0, 50.0), (1, 19.0, 52.0), (2, 20.0, 51.0))]
+    sweep = tmp_path / doc.TRANSFER
+    sweep.parent.mkdir(parents=True)
+    sweep.write_text(json.dumps({"runs": runs}))
+    fig = doc.seed_figure(doc.sweep_runs(doc.transfer_sweep(repo), "transfer", 312), "seen",
+                          "joint_error_median_cm_kinematic_fit")
+    assert fig == {"median": 20.0, "range": [19.0, 21.0], "seeds": 3, "baseline": None}
+    row = _row(doc.headline_table(repo), "iiwa after transfer from 312 samples (trunk frozen), joint median, "
+                                         "image only")
+    assert row[1:] == ["20.00 cm", "51.00 cm", "2.87 cm", "held-out, median of 3 seeds"]
+
+
+def test_the_real_repository_copies_into_a_fresh_folder_unchanged(tmp_path):
+    """The generator reads only the committed files it names: a copy of them makes the same documents."""
+    for rel in (doc.BASE_CARD, doc.PANDA_CARD, doc.TRANSFER, doc.REAL_FINETUNE, *doc.ABLATIONS, doc.ERROR_BUDGET,
+                doc.PIPELINE_SPEED, doc.HANDEYE, doc.LABEL_CHAIN, doc.README_MD):
+        src = REPO / rel
+        if src.is_dir():
+            shutil.copytree(src, tmp_path / rel)
+        elif src.is_file():
+            (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, tmp_path / rel)
+    assert doc.results_markdown(tmp_path) == doc.results_markdown(REPO)
+    assert doc.headline_table(tmp_path) == doc.headline_table(REPO)

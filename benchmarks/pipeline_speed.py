@@ -1,7 +1,10 @@
 """Time of the keypoint arch's whole pipeline per image (batch 1, one CPU thread): stage 1 on the whole
 image, stage 2 on the crop, and the lifting (kinematic fit without readings, PnP with them), against the
 issue's goal of 25 ms (faster than the Kinect's 30 Hz). The network's forward pass is also timed in
-onnxruntime (one thread).
+onnxruntime (one thread). The fit is also run as before its stopping rule (``FIT_FTOL`` 1e-8: each
+reweighting round to scipy's default tolerance) on the same images, paired by image against the truth, and
+warm-started from the previous frame on a simulated UR5 recording (continuous motion, made and labelled once
+under ``--sequence-root``).
 
     .venv/bin/python benchmarks/pipeline_speed.py RUN_DIR DATASET [--images 40]
 
@@ -24,6 +27,7 @@ import torch  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 GOAL_MS = 25.0
+WARM_GOAL_MS = 15.0        # with a recording's warm start
 
 
 def main() -> None:
@@ -38,6 +42,7 @@ def main() -> None:
     parser.add_argument("dataset", type=Path)
     parser.add_argument("--images", type=int, default=40)
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "pipeline_speed.json")
+    parser.add_argument("--sequence-root", type=Path, default=REPO / "out" / "speed_sequence")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model, _ = load_run(args.run)
@@ -66,6 +71,13 @@ def main() -> None:
         t["image_only_total"].append(t1 - t0 + t2 - t1 + t4 - t3)
         t["with_readings_total"].append(t1 - t0 + t2 - t1 + t5 - t4)
     ms = {k: {"median": float(np.median(v) * 1000), "p90": float(np.percentile(v, 90) * 1000)} for k, v in t.items()}
+    paired = paired_fit(model, frames_truth(items), args.images)
+    ms["fit_before_stopping_rule"] = paired.pop("ms_before")
+    warm = warm_start(model, sequence_dataset(args.sequence_root))
+    ms["fit_warm_start"] = warm.pop("ms_warm")
+    ms["fit_cold_on_sequence"] = warm.pop("ms_cold")
+    ms["image_only_warm_total"] = {"median": ms["stage1"]["median"] + ms["stage2"]["median"]
+                                   + ms["fit_warm_start"]["median"]}
     # onnxruntime: the network's forward pass alone
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "m.onnx"
@@ -93,14 +105,107 @@ def main() -> None:
     result = {"run": str(args.run), "dataset": str(args.dataset), "images": len(frames), "threads": 1,
               "input_size": [model.config.input_width, model.config.input_height], "ms": ms, "goal_ms": GOAL_MS,
               "image_only_vs_goal": ms["image_only_total"]["median"] / GOAL_MS,
-              "with_readings_vs_goal": ms["with_readings_total"]["median"] / GOAL_MS}
+              "with_readings_vs_goal": ms["with_readings_total"]["median"] / GOAL_MS,
+              "image_only_warm_vs_goal": ms["image_only_warm_total"]["median"] / WARM_GOAL_MS,
+              "warm_goal_ms": WARM_GOAL_MS, "fit_paired_against_before": paired, "warm_start": warm}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"pipeline per image, batch 1, 1 thread ({len(frames)} images of {args.dataset}):")
     for k, v in ms.items():
         print(f"  {k:22s} {v['median']:7.1f} ms median" + (f", p90 {v['p90']:.1f}" if "p90" in v else ""))
     print(f"  image only: {result['image_only_vs_goal']:.2f}x the {GOAL_MS:.0f} ms goal; with readings: "
-          f"{result['with_readings_vs_goal']:.2f}x")
+          f"{result['with_readings_vs_goal']:.2f}x; warm-started image only: {result['image_only_warm_vs_goal']:.2f}x "
+          f"the {WARM_GOAL_MS:.0f} ms goal")
+    print(f"  fit now against before its stopping rule, paired by image ({paired['images']} images): joint error "
+          f"{paired['median_diff_cm']:+.2f} cm median [{paired['ci95'][0]:+.2f}, {paired['ci95'][1]:+.2f}]")
+    print(f"  warm start against cold on the sequence ({warm['images']} frames): joint median "
+          f"{warm['joint_median_cm_warm']:.2f} vs {warm['joint_median_cm_cold']:.2f} cm, paired "
+          f"{warm['median_diff_cm']:+.2f} [{warm['ci95'][0]:+.2f}, {warm['ci95'][1]:+.2f}]")
+
+
+def _bootstrap_ci(diff: np.ndarray, resamples: int = 2000) -> list[float]:
+    rng = np.random.default_rng(0)
+    meds = [np.median(rng.choice(diff, len(diff))) for _ in range(resamples)]
+    return [float(np.percentile(meds, 2.5)), float(np.percentile(meds, 97.5))]
+
+
+def _joint_error_cm(est, joints_true) -> float:
+    n = len(joints_true)
+    return float(np.median(np.linalg.norm(est.joints_camera_m[:n] - np.asarray(joints_true), axis=1)) * 100)
+
+
+def frames_truth(items) -> list:
+    from armsight.labeler.camera import CameraIntrinsics
+
+    return [(it.dataset.load_rgb(it.sample), CameraIntrinsics.from_json(it.camera()), it.sample) for it in items]
+
+
+def paired_fit(model, frames: list, count: int) -> dict:
+    """The fit with its stopping rule against before it (FIT_FTOL 1e-8), same images, against the truth."""
+    from armsight.estimator import lifting
+    from armsight.estimator.pipeline import lift, network_keypoints
+
+    now, before, t_before = [], [], []
+    keep = lifting.FIT_FTOL
+    for rgb, cam, s in frames[:count]:
+        net = network_keypoints(model, rgb, cam)
+        if net.robot != s.robot:
+            continue
+        now.append(_joint_error_cm(lift(net, cam, None, fit=True), s.joints_camera_m))
+        lifting.FIT_FTOL = 1e-8
+        t0 = time.perf_counter()
+        est = lift(net, cam, None, fit=True)
+        t_before.append(time.perf_counter() - t0)
+        lifting.FIT_FTOL = keep
+        before.append(_joint_error_cm(est, s.joints_camera_m))
+    diff = np.array(now) - np.array(before)
+    return {"images": len(diff), "median_diff_cm": float(np.median(diff)), "ci95": _bootstrap_ci(diff),
+            "joint_median_cm_now": float(np.median(now)), "joint_median_cm_before": float(np.median(before)),
+            "ms_before": {"median": float(np.median(t_before) * 1000),
+                          "p90": float(np.percentile(t_before, 90) * 1000)}}
+
+
+def sequence_dataset(root: Path) -> Path:
+    """A simulated UR5 recording (60 frames of continuous motion) labelled with its true calibration, once."""
+    from armsight.labeler.labelling import LabelConfig, label_sessions
+    from armsight.labeler.simulate.recorder import SimulateConfig, simulate_session
+
+    dataset = root / "dataset"
+    if not (dataset / "dataset.json").is_file():
+        simulate_session(SimulateConfig(robot="ur5", frames=60, seed=5), root / "ur5", overwrite=True)
+        T = np.array(json.loads((root / "ur5" / "truth.json").read_text())["T_camera_base"])
+        label_sessions([root / "ur5" / "session"], [T], dataset, LabelConfig(workers=1), overwrite=True)
+    return dataset
+
+
+def warm_start(model, dataset: Path) -> dict:
+    """The fit of each frame warm-started from the previous frame's estimate against a cold start, same frames."""
+    from armsight.estimator.data import load_datasets
+    from armsight.estimator.pipeline import lift, network_keypoints
+
+    data = load_datasets([dataset])
+    frames = frames_truth(data.items)
+    cold, warm, t_cold, t_warm, previous = [], [], [], [], None
+    for rgb, cam, s in frames:
+        net = network_keypoints(model, rgb, cam)
+        t0 = time.perf_counter()
+        a = lift(net, cam, None, fit=True)
+        t1 = time.perf_counter()
+        b = lift(net, cam, None, fit=True, start=previous)
+        t2 = time.perf_counter()
+        previous = b
+        if previous.robot != s.robot:
+            continue
+        t_cold.append(t1 - t0)
+        t_warm.append(t2 - t1)
+        cold.append(_joint_error_cm(a, s.joints_camera_m))
+        warm.append(_joint_error_cm(b, s.joints_camera_m))
+    diff = np.array(warm) - np.array(cold)
+    return {"images": len(diff), "dataset": str(dataset), "median_diff_cm": float(np.median(diff)),
+            "ci95": _bootstrap_ci(diff), "joint_median_cm_warm": float(np.median(warm)),
+            "joint_median_cm_cold": float(np.median(cold)),
+            "ms_warm": {"median": float(np.median(t_warm) * 1000), "p90": float(np.percentile(t_warm, 90) * 1000)},
+            "ms_cold": {"median": float(np.median(t_cold) * 1000), "p90": float(np.percentile(t_cold, 90) * 1000)}}
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ from .lifting import (
     IRLS_ROUNDS,
     MIN_KEYPOINTS,
     FitProblem,
+    cached_residuals,
     fit_residuals,
     keypoint_residuals,
     keypoints_base_m,
@@ -171,8 +172,8 @@ def _irls(problems: list[FitProblem], x0: np.ndarray, dof: int, lower: np.ndarra
             break
         weights = new
         weighted = [replace(p, weights=p.weights * w) for p, w in zip(problems, weights)]
-        sol = least_squares(lambda v: _stacked(v, weighted, dof)[0], x, jac=lambda v: _stacked(v, weighted, dof)[1],
-                            bounds=(lower, upper), method="trf", tr_solver="exact",
+        fun, jac = cached_residuals(lambda v: _stacked(v, weighted, dof))
+        sol = least_squares(fun, x, jac=jac, bounds=(lower, upper), method="trf", tr_solver="exact",
                             max_nfev=max(1, max_evaluations - evaluations))
         x, evaluations = sol.x, evaluations + sol.nfev
     return x, evaluations
@@ -238,9 +239,9 @@ def fit_joints_at_pose(model: RobotModel, obs: FrameObservation, camera: CameraI
             break
         weights = new
         weighted = replace(p, weights=p.weights * weights)
-        sol = least_squares(lambda v: res(v, weighted)[0], q, jac=lambda v: res(v, weighted)[1][:, :dof],
-                            bounds=(model.lower_limits, model.upper_limits), method="trf", tr_solver="exact",
-                            max_nfev=max(1, max_evaluations - evaluations))
+        fun, jac = cached_residuals(lambda v, w=weighted: (lambda r: (r[0], r[1][:, :dof]))(res(v, w)))
+        sol = least_squares(fun, q, jac=jac, bounds=(model.lower_limits, model.upper_limits), method="trf",
+                            tr_solver="exact", max_nfev=max(1, max_evaluations - evaluations))
         q, evaluations = sol.x, evaluations + sol.nfev
     return q
 
@@ -252,41 +253,79 @@ def _spread(indices: list[int], count: int) -> list[int]:
     return [indices[int(k)] for k in np.linspace(0, len(indices) - 1, count).round()]
 
 
+def loose_start(model: RobotModel, obs: FrameObservation, camera: CameraIntrinsics,
+                depth_weight: float = 0.3) -> FrameObservation:
+    """``obs`` with a start from the kinematic fit whatever its residuals (a frame whose own image-only fit was
+    refused, e.g. fewer than 4 keypoints within its inlier threshold, still gives a start to try)."""
+    from .lifting import fit_kinematics
+
+    usable = np.nan_to_num(obs.confidence) >= 0.5
+    if usable.sum() < MIN_KEYPOINTS:
+        return obs
+    r = fit_kinematics(model, obs.keypoints_px, camera, depths_m=obs.depths_m, confidence=obs.confidence,
+                       depth_weight=depth_weight, restarts=0, max_evaluations=50, inlier_threshold_px=1e9)
+    return replace(obs, q_start=r.q, T_start=r.T_camera_base) if r.ok else obs
+
+
+def _joints_at(model: RobotModel, f: FrameObservation, camera: CameraIntrinsics, T: np.ndarray,
+               starts: list[np.ndarray], depth_weight: float) -> tuple[np.ndarray, float] | None:
+    """The frame's q at the pose ``T`` from each start, the lowest median reprojection residual (px) kept."""
+    p = _problem(model, camera, f, np.zeros(model.dof), depth_weight, 0.0)
+    if p is None:
+        return None
+    best = None
+    for start in starts:
+        q = fit_joints_at_pose(model, f, camera, T, start, depth_weight=depth_weight)
+        err = _median_residual_px(model, p, q, T)
+        if best is None or err < best[1]:
+            best = (q, err)
+    return best
+
+
 def fixed_camera_pose(model: RobotModel, frames: list[FrameObservation], camera: CameraIntrinsics, *,
                       depth_weight: float = 0.3, max_shared_frames: int = MAX_SHARED_FRAMES, restarts: int = 4,
                       seed: int = 0) -> FixedCameraPose:
     """The shared ``T_camera_base`` of ``frames`` (one fixed camera, one robot ``model``) and each frame's q
-    with it held fixed; the shared fit starts from the frames' own image-only fits (``q_start``, ``T_start``).
-    A frame outside the shared fit (disagreeing or dropped) is fitted from its own start and ``restarts``
-    random ones (seeded), the lowest median reprojection residual kept."""
+    with it held fixed. The shared fit starts from the frames' own image-only fits (``q_start``, ``T_start``;
+    a frame without one gets ``loose_start``) on the frames that agree with the consensus start; then every
+    other frame's q is fitted at that pose (from its own start and ``restarts`` random ones, seeded, the lowest
+    median reprojection residual kept), the frames it explains as well as the shared ones join (RANSAC's
+    refit on all inliers), and the shared fit is made again on them."""
+    frames = [f if f.q_start is not None and f.T_start is not None else loose_start(model, f, camera, depth_weight)
+              for f in frames]
     started = [k for k, f in enumerate(frames) if f.q_start is not None and f.T_start is not None]
     if not started:
         return FixedCameraPose(False, "no frame has an image-only fit to start the shared pose from")
     T0, support = consensus([frames[k].T_start for k in started])
     support = [started[k] for k in support]
-    shared = _spread(support, max_shared_frames)
-    q0 = [_yaw_matched_q(model, frames[k].q_start, frames[k].T_start, T0) for k in shared]
-    T, qs, dropped = fit_shared_pose(model, [frames[k] for k in shared], camera, T0, q0, depth_weight=depth_weight)
-    result = FixedCameraPose(True, T_camera_base=T, shared_frames=[frames[k].frame for k in shared],
-                             outlier_frames=[frames[shared[j]].frame for j in dropped], support=len(support))
-    fitted = {k: q for k, q in zip(shared, qs)}
     rng = np.random.default_rng(seed)
     lo, hi = np.maximum(model.lower_limits, -np.pi), np.minimum(model.upper_limits, np.pi)
-    for k, f in enumerate(frames):
-        p = _problem(model, camera, f, np.zeros(model.dof), depth_weight, 0.0)
-        if p is None:
-            continue
-        if k in fitted and k not in [shared[j] for j in dropped]:
-            starts = [fitted[k]]
-        else:   # a frame the shared fit did not explain: its own start and a few others, the best kept
-            starts = [] if f.q_start is None else [_yaw_matched_q(model, f.q_start, f.T_start, T)]
-            starts += [rng.uniform(lo, hi) for _ in range(restarts)]
-        best = None
-        for start in starts:
-            q = fit_joints_at_pose(model, f, camera, T, start, depth_weight=depth_weight)
-            err = _median_residual_px(model, p, q, T)
-            if best is None or err < best[1]:
-                best = (q, err)
-        if best is not None:
-            result.q[f.frame], result.reprojection_median_px[f.frame] = best
+
+    def other_starts(f: FrameObservation, T: np.ndarray) -> list[np.ndarray]:
+        own = [] if f.q_start is None else [_yaw_matched_q(model, f.q_start, f.T_start, T)]
+        return own + [rng.uniform(lo, hi) for _ in range(restarts)]
+
+    shared = _spread(support, max_shared_frames)
+    q0 = [_yaw_matched_q(model, frames[k].q_start, frames[k].T_start, T0) for k in shared]
+    fitted: dict[int, tuple[np.ndarray, float]] = {}
+    for _ in range(2):
+        T, qs, dropped = fit_shared_pose(model, [frames[k] for k in shared], camera, T0, q0,
+                                         depth_weight=depth_weight)
+        kept = [k for j, k in enumerate(shared) if j not in dropped]
+        fitted = {k: _joints_at(model, frames[k], camera, T, [qs[shared.index(k)]], depth_weight) for k in kept}
+        for k in range(len(frames)):
+            if k not in fitted:
+                fitted[k] = _joints_at(model, frames[k], camera, T, other_starts(frames[k], T), depth_weight)
+        fitted = {k: v for k, v in fitted.items() if v is not None}
+        limit = max(MIN_OUTLIER_PX, OUTLIER_FACTOR * float(np.median([fitted[k][1] for k in kept if k in fitted]
+                                                                    or [MIN_OUTLIER_PX])))
+        inliers = sorted(k for k, (_, err) in fitted.items() if err <= limit)
+        if set(inliers) <= set(kept):
+            break
+        shared = _spread(inliers, max_shared_frames)
+        T0, q0 = T, [fitted[k][0] for k in shared]
+    result = FixedCameraPose(True, T_camera_base=T, shared_frames=[frames[k].frame for k in shared],
+                             outlier_frames=[frames[shared[j]].frame for j in dropped], support=len(support))
+    for k, (q, err) in fitted.items():
+        result.q[frames[k].frame], result.reprojection_median_px[frames[k].frame] = q, err
     return result

@@ -41,6 +41,7 @@ MIN_KEYPOINTS = 4                # PnP's minimum; the fit asks the same
 DISTINCT_M = 1e-3                # keypoints closer than this count as one point
 UNOBSERVABLE_PX_PER_RAD = 1e-2   # a joint moving no residual by more than this moves nothing
 IRLS_ROUNDS = 10                 # reweightings of the robust fit, at most
+FIT_FTOL = 1e-3                  # each round stops when the cost falls by less than this fraction (scipy's ftol)
 NULL_SPACE_RTOL = 1e-6           # singular values under this times the largest span the null space
 
 
@@ -464,6 +465,20 @@ def fit_residuals(x: np.ndarray, p: FitProblem) -> tuple[np.ndarray, np.ndarray]
     return res, jac
 
 
+def cached_residuals(residuals_and_jacobian):
+    """(fun, jac) for scipy's least_squares from one function of x giving both: each x is evaluated once
+    (scipy asks for the Jacobian at an x whose residuals it has just computed)."""
+    last: dict = {}
+
+    def both(x: np.ndarray):
+        key = x.tobytes()
+        if last.get("key") != key:
+            last["key"], last["value"] = key, residuals_and_jacobian(x)
+        return last["value"]
+
+    return (lambda x: both(x)[0]), (lambda x: both(x)[1])
+
+
 def robust_loss(loss: str, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """scipy's loss rho(z) and its derivative (the IRLS weight) at z = (residual / scale)^2."""
     if loss == "linear":
@@ -520,9 +535,9 @@ def _solve(problem: FitProblem, x0: np.ndarray, lower: np.ndarray, upper: np.nda
             break
         weights = new
         weighted = replace(problem, weights=problem.weights * weights)
-        sol = least_squares(lambda v: fit_residuals(v, weighted)[0], x,
-                            jac=lambda v: fit_residuals(v, weighted)[1], bounds=(lower, upper),
-                            method="trf", tr_solver="exact", max_nfev=max_evaluations - evaluations)
+        fun, jac = cached_residuals(lambda v: fit_residuals(v, weighted))
+        sol = least_squares(fun, x, jac=jac, bounds=(lower, upper), method="trf", tr_solver="exact",
+                            max_nfev=max_evaluations - evaluations, ftol=FIT_FTOL)
         x, evaluations = sol.x, evaluations + sol.nfev
         if loss == "linear":
             converged = sol.status > 0

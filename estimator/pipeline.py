@@ -295,12 +295,14 @@ def network_keypoints(model: KeypointEstimator, image_rgb: np.ndarray, camera: C
 
 
 def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None = None, fit: bool = True,
-         readings: str = "rigid") -> Estimate:
+         readings: str = "rigid", start: Estimate | None = None) -> Estimate:
     """Joints and base of the network's keypoints. With joint readings ``q``: FK(q), placed by ``readings``
     = "rigid" (weighted Kabsch of FK(q) onto the network's back-projected 3D keypoints, weights their
     in-frame probabilities; the default) or "pnp" (RANSAC PnP of the 2D keypoints against FK(q), DREAM's
     way). Without: (``fit``) the kinematic fit of joint angles and pose to the 2D keypoints and depths (the
-    depths weighted by ``net.fit_depth_weight``, the model's). Else,
+    depths weighted by ``net.fit_depth_weight``, the model's), from ``start``'s joint angles and pose where it
+    has them for the same robot (the previous frame of a video: a warm start), else from the network's 3D
+    keypoints. Else,
     or where lifting fails or the robot is not in the registry: the back-projected keypoints.
 
     Why "rigid" by default: measured on held-out corpus recordings with the CPU-trained model (2D keypoints
@@ -342,8 +344,11 @@ def lift(net: NetworkKeypoints, camera: CameraIntrinsics, q: np.ndarray | None =
                                  min_confidence=MIN_CONFIDENCE)
     elif fit:
         # one start (the network's 3D keypoints, Kabsch): four random restarts cost 5x the time for no gain
+        warm = start is not None and start.robot == robot and start.q is not None and start.T_camera_base is not None
         result = fit_kinematics(kin, kp, camera, depths_m=depths, confidence=in_frame, min_confidence=MIN_CONFIDENCE,
-                                depth_weight=net.fit_depth_weight, restarts=0, max_evaluations=50)
+                                depth_weight=net.fit_depth_weight, restarts=0, max_evaluations=50,
+                                init_q=start.q if warm else None,
+                                init_T_camera_base=start.T_camera_base if warm else None)
     else:
         return est
     if not result.ok:

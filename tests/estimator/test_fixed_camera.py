@@ -117,12 +117,12 @@ def test_the_recording_type_weighs_every_frame_and_one_confident_frame_cannot_ve
     assert recording_type(split, robots)[0] == "ur5"
 
 
-def test_no_frame_with_a_start_is_a_clear_failure_and_one_is_enough(ur5):
+def test_frames_without_their_own_fit_get_a_start_and_unusable_frames_fail_clearly(ur5):
     T, frames, _ = recording(ur5, seed=2, frames=4)
     obs = [FrameObservation(k, uv, d, np.ones(len(uv))) for k, (uv, d, _) in enumerate(frames)]
-    pose = fixed_camera_pose(ur5, obs, CAMERA)
-    assert not pose.ok and "image-only fit" in pose.reason
-    # one frame's own fit starts the shared pose; the others are fitted to it
-    started, _ = observations(ur5, frames[:1])
-    pose = fixed_camera_pose(ur5, started + obs[1:], CAMERA)
-    assert pose.ok and pose.support == 1 and set(pose.q) == {0, 1, 2, 3}
+    pose = fixed_camera_pose(ur5, obs, CAMERA)        # no image-only fit given: each frame gets a loose start
+    assert pose.ok and set(pose.q) == {0, 1, 2, 3}
+    assert np.linalg.norm(pose.T_camera_base[:3, 3] - T[:3, 3]) < 0.03
+    blind = [FrameObservation(k, uv, d, np.zeros(len(uv))) for k, (uv, d, _) in enumerate(frames)]
+    pose = fixed_camera_pose(ur5, blind, CAMERA)      # no keypoint confident enough anywhere
+    assert not pose.ok and "image-only fit" in pose.reason and not pose.q

@@ -20,6 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from armsight.labeler.dataset import write_image
+
 SIZE = (256, 212)
 OUT = Path(__file__).parent / "results" / "appearance" / "contact_sheet.png"
 
@@ -143,7 +145,7 @@ def main() -> None:
     tile = (args.tile, round(args.tile * SIZE[1] / SIZE[0]))
     sheet = appearance_sheet(samples, wide, args.columns, args.seed, real, tile, args.labels)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(args.out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    write_image(args.out, cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
     print(f"wrote {args.out} ({sheet.shape[1]}x{sheet.shape[0]}, {args.out.stat().st_size / 1e6:.2f} MB)")
     if args.timing:
         old_ms, wide_ms = time_augment(samples, base, args.timing), time_augment(samples, wide, args.timing)

@@ -1,6 +1,6 @@
 """A fixed camera without joint readings against each image alone, on held-out simulated recordings.
 
-``python benchmarks/fixed_camera.py [--model calibration_data/models/base_ur.pt] [--root out/fixed_camera]``
+``python benchmarks/fixed_camera.py [--model calibration_data/models/base_ur.pt] [--root out/fixed_camera] [--reuse]``
 
 Makes (once) the shipped UR model's held-out corpora (cli/shipped_model.py: 30 placements and rooms of the
 training camera models, seed 1; 15 of the RealSense D455, seed 2), runs ``armsight evaluate`` on each without
@@ -32,6 +32,32 @@ def _median(block: dict | None, key: str) -> dict | None:
     return None if fig is None else {"median": fig["median"], "ci95": fig["ci95"]}
 
 
+def _paired(a: list[float], b: list[float]) -> dict:
+    """Median of b - a over recordings with a 95 % bootstrap interval, and how many recordings b is lower on."""
+    d = np.asarray([np.nan if v is None else v for v in b], float) - \
+        np.asarray([np.nan if v is None else v for v in a], float)
+    missing = int(np.sum(~np.isfinite(d)))      # a recording whose per-image figure is undefined (NaN joints)
+    d = d[np.isfinite(d)]
+    rng = np.random.default_rng(0)
+    meds = [np.median(rng.choice(d, len(d))) for _ in range(2000)]
+    return {"median_diff_cm": float(np.median(d)), "ci95": [float(np.percentile(meds, 2.5)),
+                                                           float(np.percentile(meds, 97.5))],
+            "lower_on": int(np.sum(d < 0)), "recordings": len(d), "recordings_undefined": missing}
+
+
+def paired(metrics: dict) -> dict:
+    """Fixed camera minus per image, paired by recording: the joint median and the base."""
+    pipe = metrics["pipeline"]
+    per = {r["recording"]: r["model"] for r in pipe["kinematic_fit"]["per_recording"]}
+    fixed = {r["recording"]: r["model"] for r in pipe["fixed_camera"]["per_recording"]}
+    poses = {p["recording"]: p for p in pipe["fixed_camera"]["recording_poses"] if p["ok"]}
+    names = sorted(set(per) & set(poses))
+    return {"joint_error_median_cm": _paired([per[n]["joint_error_median_cm"] for n in names],
+                                             [fixed[n]["joint_error_median_cm"] for n in names]),
+            "base_error_cm": _paired([per[n]["base_error_median_cm"] for n in names],
+                                     [poses[n]["base_error_cm"] for n in names])}
+
+
 def summary(metrics: dict) -> dict:
     """The per-image and fixed-camera figures of one evaluation (median over recordings)."""
     pipe = metrics["pipeline"]
@@ -49,7 +75,8 @@ def summary(metrics: dict) -> dict:
                              "failed": fixed["recording_pose_errors"]["failed"],
                              "ms_per_image_median": fixed["ms_per_image_median"]},
             "baseline": {k: (metrics["across_recordings"]["baseline"].get(k) or {}).get("median")
-                         for k in ("joint_error_median_cm", "base_error_median_cm")}}
+                         for k in ("joint_error_median_cm", "base_error_median_cm")},
+            "paired_fixed_minus_per_image": paired(metrics)}
 
 
 def table(name: str, s: dict) -> list[str]:
@@ -68,13 +95,17 @@ def table(name: str, s: dict) -> list[str]:
             f"{100 * right:.0f} % of recordings | - | 99 % of recordings | "
             f"{right / GOALS['type_recordings']:.2f} | - |",
             f"| time per image (ms, median) | {per['ms_per_image_median']:.1f} | {fixed['ms_per_image_median']:.1f} "
-            f"| - | - | - | - |", ""]
+            f"| - | - | - | - |", ""] + [
+            f"paired by recording, fixed camera - per image, {k}: {v['median_diff_cm']:+.2f} cm "
+            f"[{v['ci95'][0]:+.2f}, {v['ci95'][1]:+.2f}], lower on {v['lower_on']} of {v['recordings']}"
+            for k, v in s["paired_fixed_minus_per_image"].items()] + [""]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--model", type=Path, default=BASE_MODEL)
     ap.add_argument("--root", type=Path, default=Path("out/fixed_camera"))
+    ap.add_argument("--reuse", action="store_true", help="summarise the reports already in ROOT/reports")
     args = ap.parse_args()
     ship = SCALES["paper"]
     sets = {"seen": ("ur_test", ship.test_seen), "unseen": ("ur_test_d455", ship.test_unseen)}
@@ -83,10 +114,13 @@ def main() -> None:
     lines = []
     for label, (name, spec) in sets.items():
         corpus = args.root / "corpus" / name
-        make_corpus_stage(spec, corpus)
         report = args.root / "reports" / f"{args.model.stem}_{label}"
-        metrics = evaluate_run(EvaluateConfig(str(args.model), [str(corpus)], str(report), overlays=0,
-                                              timing_repeats=1, silhouette=False), overwrite=True)
+        if args.reuse and (report / "metrics.json").is_file():
+            metrics = json.loads((report / "metrics.json").read_text())
+        else:
+            make_corpus_stage(spec, corpus)
+            metrics = evaluate_run(EvaluateConfig(str(args.model), [str(corpus)], str(report), overlays=0,
+                                                  timing_repeats=1, silhouette=False), overwrite=True)
         result["sets"][label] = summary(metrics)
         lines += table(label, result["sets"][label])
     print("\n".join(lines))

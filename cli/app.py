@@ -82,6 +82,66 @@ def handles_input_errors(fn):
     return wrapper
 
 
-def _progress() -> Progress:
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    console=console)
+LOG_EVERY_S = 15.0   # a log's progress line per running task at most this often (seconds)
+
+
+def _count(value: float) -> str:
+    return f"{value:.0f}" if float(value).is_integer() else f"{value:.1f}"
+
+
+def progress_line(description: str, completed: float, total: float | None, elapsed_s: float) -> str:
+    """A plain progress line for a log, e.g. ``epoch 3/40: 1200/3840, 45 s`` (no total: ``labelling: 12, 3 s``)."""
+    done = _count(completed) if total is None else f"{_count(completed)}/{_count(total)}"
+    return f"{description}: {done}, {elapsed_s:.0f} s"
+
+
+class LogProgress(Progress):
+    """rich progress bars on a terminal; on anything else (a log file, a pipe) a plain line per task when it
+    starts, at most every ``every_s`` seconds while it moves, when it finishes and, if it has not, at the end."""
+
+    def __init__(self, *columns, console: Console, every_s: float = LOG_EVERY_S, get_time=None):
+        self.plain = not console.is_terminal
+        super().__init__(*columns, console=console, get_time=get_time, disable=self.plain)
+        self.every_s = every_s
+        self._logged: dict = {}      # task id -> (time of its last line, that line's state, finished)
+
+    def add_task(self, description: str, *args, **kwargs):
+        task_id = super().add_task(description, *args, **kwargs)
+        self._log(task_id)
+        return task_id
+
+    def update(self, task_id, **kwargs) -> None:
+        super().update(task_id, **kwargs)
+        self._log(task_id)
+
+    def advance(self, task_id, advance: float = 1) -> None:
+        super().advance(task_id, advance)
+        self._log(task_id)
+
+    def stop(self) -> None:
+        for task_id in list(self._tasks):
+            self._log(task_id, final=True)
+        super().stop()
+
+    def _log(self, task_id, final: bool = False) -> None:
+        if not self.plain:
+            return
+        task = self._tasks[task_id]
+        if not task.visible:
+            return
+        now, state = self.get_time(), (task.description, task.completed, task.total)
+        finished = task.total is not None and task.completed >= task.total
+        last = self._logged.get(task_id)
+        due = (last is None or (finished and not last[2]) or (final and state != last[1])
+               or (not final and state != last[1] and now - last[0] >= self.every_s))
+        if due:
+            elapsed = task.finished_time if finished and task.finished_time is not None else task.elapsed or 0.0
+            self.console.print(progress_line(task.description, task.completed, task.total, elapsed),
+                               markup=False, highlight=False, soft_wrap=True)
+            self._logged[task_id] = (now, state, finished)
+
+
+def _progress(out: Console | None = None, every_s: float = LOG_EVERY_S, get_time=None) -> LogProgress:
+    """The commands' progress display on ``out`` (default: stderr): bars on a terminal, plain lines in a log."""
+    return LogProgress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                       console=out or console, every_s=every_s, get_time=get_time)

@@ -90,9 +90,11 @@ def write_contact_sheet(dataset: Path, png: Path, count: int = 64, seed: int = 0
     import cv2
 
     from armsight.labeler.contact_sheet import contact_sheet
-    from armsight.labeler.dataset import atomic_file
+    from armsight.labeler.dataset import atomic_file, write_image
 
     sheet = contact_sheet(dataset, count, seed)
     with atomic_file(png) as tmp:
-        if not cv2.imwrite(str(tmp), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
-            raise InputError("cannot write the contact sheet", path=png)
+        try:
+            write_image(tmp, cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+        except InputError as exc:                  # named after the sheet, not its temporary file
+            raise InputError(exc.problem, path=png) from None

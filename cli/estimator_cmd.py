@@ -158,8 +158,11 @@ def train_cmd(
     cache_mb: float = typer.Option(1024.0, help="feature cache memory budget (MB); beyond it, on disk"),
     nproc: int = typer.Option(1, help="data-parallel CPU processes on this machine (gloo); for GPUs or "
                                       "several machines use torchrun (README)"),
+    tune: bool = typer.Option(True, help="keypoint arch: at the end, choose the inference settings, mask "
+                                         "threshold and silhouette gate on the validation data (armsight tune)"),
 ) -> None:
-    """Train the estimator on labelled datasets, transfer it to a new robot, or resume a run."""
+    """Train the estimator on labelled datasets, transfer it to a new robot, or resume a run; then tune it on
+    its validation data (keypoint arch)."""
     from armsight.estimator.distributed import dist_from_env, spawn_train, train_from_env
     from armsight.estimator.evaluation_report import fmt_value
     from armsight.estimator.losses import LossWeights
@@ -239,6 +242,10 @@ def train_cmd(
                               f"accuracy {beside('mask_pixel_accuracy', last['val_mask_accuracy'])}; "
                               f"{last['images_per_s']:.1f} images/s")
     typer.echo(f"wrote {out}/checkpoint.pt, log.csv, loss_curves.png ({result.epochs_done} epochs)")
+    if tune and config.arch == "keypoint" and result.meta.get("val_sessions"):
+        from armsight.estimator.tune import STEPS
+
+        _tune(out, Path(config.datasets[0]), 30, STEPS, write=True)
 
 
 @app.command("evaluate")
@@ -258,14 +265,10 @@ def evaluate_cmd(
     device: str = _device_option("auto: CUDA when present, else the CPU"),
     silhouette: bool = typer.Option(True, help="with joint readings, align each recording's pose to the "
                                     "masks (keypoint arch; about 1 min a recording on a 2-core CPU)"),
-    fixed_camera: bool = typer.Option(False, "--fixed-camera",
-                                      help="keypoint arch: the images are of one fixed camera: one robot type and "
-                                           "one T_camera_base fitted to all of them, then each image's joints with "
-                                           "it held fixed (with --joints: what --readings recording does)"),
     full_resolution: bool = typer.Option(False, "--full-resolution",
                                          help="render the silhouette step at the camera's resolution, not half "
                                               "of it: about twice the time, closer on the held-out recordings "
-                                              "(benchmarks/silhouette_limits.py)"),
+                                              "(docs/benchmarks.md)"),
 ) -> None:
     """Mask IoU/accuracy, type accuracy, 3D joint and base errors (depth, lateral), ADD/AUC, 2D px error/PCK,
     per recording and across recordings beside the predict-the-training-mean baseline; report and overlays."""
@@ -326,33 +329,14 @@ def evaluate_cmd(
     typer.echo(f"wrote {out}/metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/")
 
 
-@app.command("tune-inference")
-@handles_input_errors
-def tune_inference_cmd(
-    run: Path = typer.Argument(..., help="keypoint-arch run folder (or checkpoint.pt) to tune"),
-    dataset: Path = typer.Argument(..., help="the labelled dataset it trained on (its validation recordings, "
-                                             "or for a frame split its validation frames, are used)"),
-    recordings: int = typer.Option(30, min=1, help="validation recordings to choose on (the first, sorted)"),
-    write: bool = typer.Option(True, help="set the chosen settings in the checkpoint (atomically); --no-write "
-                                          "only prints the table"),
-) -> None:
-    """Choose the model's test-time flip (each pass averaged with the mirrored image's), stage mix (stage
-    1's share of the pipeline's keypoints and depths) and the kinematic fit's depth weight on its validation
-    images, and keep them in the checkpoint. Run it before mask-threshold and silhouette-gate (the flip
-    changes the masks)."""
-    from armsight.estimator.inference_choice import choose_inference, write_inference_choice
-
-    with _progress() as bar:
-        task = bar.add_task("validation images", total=None)
-        choice = choose_inference(run, dataset, recordings,
-                                  progress=lambda d, t: bar.update(task, completed=d, total=t))
+def _print_inference(choice, dataset: Path) -> None:
     table = Table(title=f"test-time flip and stage mix: {choice.images} images of {choice.recordings} recordings "
                         f"of {dataset} ({choice.protocol})")
     for column in ("flip", "stage 1 share", "joint median, kinematic fit (cm)", "base median, kinematic fit (cm)",
                    "joint median, network keypoints (cm)", "mask IoU (mean)", "type"):
         table.add_column(column, justify="right")
     for t in choice.table:
-        network = t.get("joint_median_cm_network")     # a choice from before 2026-12-23 lacks it
+        network = t.get("joint_median_cm_network")     # an older choice lacks it
         table.add_row("yes" if t["test_time_flip"] else "no", f"{t['stage_mix']:.2f}", f"{t['joint_median_cm']:.2f}",
                       f"{t['base_median_cm']:.2f}", "-" if network is None else f"{network:.2f}",
                       f"{100 * t['mask_iou_mean']:.1f} %", f"{100 * t['type_accuracy']:.1f} %")
@@ -366,30 +350,9 @@ def tune_inference_cmd(
         fits.add_row(f"{t['fit_depth_weight']:g}", f"{t['joint_median_cm']:.2f}", f"{t['base_median_cm']:.2f}")
     out_console.print(fits)
     typer.echo(f"chosen: fit depth weight {choice.fit_depth_weight:g} ({choice.fit_rule})")
-    if write:
-        typer.echo(f"wrote test_time_flip = {choice.test_time_flip}, stage_mix = {choice.stage_mix:.2f}, "
-                   f"fit_depth_weight = {choice.fit_depth_weight:g} into {write_inference_choice(run, choice)}")
 
 
-@app.command("mask-threshold")
-@handles_input_errors
-def mask_threshold_cmd(
-    run: Path = typer.Argument(..., help="keypoint-arch run folder (or checkpoint.pt) to tune"),
-    dataset: Path = typer.Argument(..., help="the labelled dataset it trained on (its validation recordings, "
-                                             "or for a frame split its validation frames, are used)"),
-    recordings: int = typer.Option(30, min=1, help="validation recordings to choose on (the first, sorted)"),
-    write: bool = typer.Option(True, help="set the chosen threshold in the checkpoint (atomically); --no-write "
-                                          "only prints the table"),
-) -> None:
-    """Choose the model's mask threshold (the mask probability from which a pixel is the robot's) on its
-    validation images, and keep it in the checkpoint: evaluate, predict, locate-camera and the silhouette
-    step use it. Run it before silhouette-gate (the gate is chosen on the thresholded masks)."""
-    from armsight.estimator.mask_threshold import choose_mask_threshold, write_mask_threshold
-
-    with _progress() as bar:
-        task = bar.add_task("validation images", total=None)
-        choice = choose_mask_threshold(run, dataset, recordings,
-                                       progress=lambda d, t: bar.update(task, completed=d, total=t))
+def _print_threshold(choice, dataset: Path) -> None:
     table = Table(title=f"mask threshold: {choice.images} images of {choice.recordings} recordings of {dataset} "
                         f"({choice.protocol})")
     for column in ("threshold", "mean IoU", "median IoU", "mask area / label area (median)"):
@@ -400,29 +363,9 @@ def mask_threshold_cmd(
                       "-" if ratio is None else f"{ratio:.3f}")
     out_console.print(table)
     typer.echo(f"chosen threshold: {choice.chosen:.2f} ({choice.rule})")
-    if write:
-        typer.echo(f"wrote mask_threshold = {choice.chosen:.2f} into {write_mask_threshold(run, choice)}")
 
 
-@app.command("silhouette-gate")
-@handles_input_errors
-def silhouette_gate_cmd(
-    run: Path = typer.Argument(..., help="keypoint-arch run folder (or checkpoint.pt) to tune"),
-    dataset: Path = typer.Argument(..., help="the labelled dataset it trained on (its validation recordings "
-                                             "are used, never a test set)"),
-    recordings: int = typer.Option(30, min=1, help="validation recordings to choose on (the first, sorted)"),
-    write: bool = typer.Option(True, help="set the chosen gate in the checkpoint (atomically); --no-write only "
-                                          "prints the table"),
-) -> None:
-    """Choose the model's silhouette gate (the mask IoU a refined T_camera_base must reach to be kept) on its
-    validation recordings, and keep it in the checkpoint: predict --readings recording, locate-camera and
-    evaluate use it."""
-    from armsight.estimator.silhouette_gate import choose_silhouette_gate, write_gate
-
-    with _progress() as bar:
-        task = bar.add_task("validation recordings", total=None)
-        choice = choose_silhouette_gate(run, dataset, recordings,
-                                        progress=lambda d, t: bar.update(task, completed=d, total=t))
+def _print_gate(choice, dataset: Path) -> None:
     table = Table(title=f"silhouette gate: {len(choice.recordings)} validation recordings of {dataset}")
     for column in ("gate", "refinements kept", "median (cm)", "p75 (cm)", "worst (cm)"):
         table.add_column(column, justify="right")
@@ -431,8 +374,70 @@ def silhouette_gate_cmd(
                       f"{t['max_cm']:.1f}")
     out_console.print(table)
     typer.echo(f"chosen gate: {choice.chosen:.2f} ({choice.rule})")
-    if write:
-        typer.echo(f"wrote silhouette_min_iou = {choice.chosen:.2f} into {write_gate(run, choice)}")
+
+
+PRINTERS = {"tune-inference": _print_inference, "mask-threshold": _print_threshold, "silhouette-gate": _print_gate}
+
+
+def _tune(run: Path, dataset: Path, recordings: int, steps: tuple[str, ...], write: bool) -> None:
+    """Run the tuning ``steps`` (estimator/tune.py) with progress, print each table, say what was written."""
+    from armsight.estimator.tune import tune_run
+
+    with _progress() as bar:
+        tasks: dict[str, int] = {}
+
+        def progress(step: str, done: int, total: int) -> None:
+            if step not in tasks:
+                tasks[step] = bar.add_task(step, total=None)
+            bar.update(tasks[step], completed=done, total=total)
+
+        result = tune_run(run, dataset, recordings, steps, write=write, progress=progress)
+    for step, choice in result.choices.items():
+        PRINTERS[step](choice, dataset)
+    for step, reason in result.skipped.items():
+        console.print(f"{step}: skipped ({reason}); the checkpoint keeps its setting")
+    if write and result.choices:
+        typer.echo(f"wrote {', '.join(result.choices)} into {run}")
+
+
+RECORDINGS = typer.Option(30, min=1, help="validation recordings to choose on (the first, sorted)")
+
+
+@app.command("tune")
+@handles_input_errors
+def tune_cmd(
+    run: Path = typer.Argument(..., help="keypoint-arch run folder (or checkpoint.pt) to tune"),
+    dataset: Path = typer.Argument(..., help="the labelled dataset it trained on (its validation recordings, "
+                                             "or for a frame split its validation frames, are used)"),
+    recordings: int = RECORDINGS,
+) -> None:
+    """Choose the model's inference settings (test-time flip, stage mix, the fit's depth weight), then its mask
+    threshold, then its silhouette gate, each on its validation data and kept in the checkpoint (train runs
+    this at its end)."""
+    from armsight.estimator.tune import STEPS
+
+    _tune(run, dataset, recordings, STEPS, write=True)
+
+
+def _single_step(name: str, help_text: str):
+    """An expert command for one tuning step (hidden from --help: ``armsight tune`` runs them all in order)."""
+    @app.command(name, hidden=True, help=help_text)
+    @handles_input_errors
+    def command(run: Path = typer.Argument(..., help="keypoint-arch run folder (or checkpoint.pt) to tune"),
+                dataset: Path = typer.Argument(..., help="the labelled dataset it trained on"),
+                recordings: int = RECORDINGS,
+                write: bool = typer.Option(True, help="set the chosen setting in the checkpoint (atomically); "
+                                                      "--no-write only prints the table")) -> None:
+        _tune(run, dataset, recordings, (name,), write)
+    return command
+
+
+tune_inference_cmd = _single_step("tune-inference", "Expert step of `armsight tune`: choose the test-time flip, "
+                                  "stage mix and the fit's depth weight on validation images.")
+mask_threshold_cmd = _single_step("mask-threshold", "Expert step of `armsight tune`: choose the mask threshold "
+                                  "on validation images (after tune-inference).")
+silhouette_gate_cmd = _single_step("silhouette-gate", "Expert step of `armsight tune`: choose the silhouette "
+                                   "gate on validation recordings (after mask-threshold).")
 
 
 @app.command("predict")

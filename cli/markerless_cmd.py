@@ -64,7 +64,7 @@ def locate_camera_cmd(
     full_resolution: bool = typer.Option(False, "--full-resolution",
                                          help="render the silhouette step at the camera's resolution, not half "
                                               "of it: about twice the time, closer on the held-out recordings "
-                                              "(benchmarks/silhouette_limits.py)"),
+                                              "(docs/benchmarks.md)"),
     overlays: Optional[Path] = typer.Option(None, help="folder for each frame with FK at the fitted pose and "
                                                        "the network's keypoints drawn"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing calibration.json (and "

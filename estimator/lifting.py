@@ -22,18 +22,16 @@ values and says so (``q_observable``, ``warnings``); the camera-frame keypoints 
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 
 from armsight.labeler.camera import CameraIntrinsics
 from armsight.labeler.errors import InputError
 from armsight.labeler.kinematics import RobotModel
-from armsight.labeler.transforms import as_matrix, make_transform, rotvec_from_matrix, transform_points
+from armsight.labeler.transforms import as_matrix, make_transform, rigid_transform, rotvec_from_matrix, transform_points
 
 MODE_PNP = "pnp+joints"
 MODE_FIT = "kinematic fit"
@@ -128,12 +126,7 @@ def initial_pose_from_points(model: RobotModel, points_camera_m: np.ndarray, q: 
     good = np.all(np.isfinite(points_camera_m), axis=1) & np.isfinite(w) & (w > 0)
     if good.sum() < 3:
         raise InputError(f"initial_pose_from_points needs 3 points, got {int(good.sum())} finite ones")
-    a, b, w = points_camera_m[good], keypoints_base_m(model, q)[good], w[good]
-    ca, cb = np.average(a, axis=0, weights=w), np.average(b, axis=0, weights=w)
-    with warnings.catch_warnings():    # collinear points: any rotation about their line is as good
-        warnings.simplefilter("ignore", UserWarning)
-        R = Rotation.align_vectors(a - ca, b - cb, weights=w)[0].as_matrix()
-    return make_transform(R, ca - R @ cb)
+    return rigid_transform(points_camera_m[good], keypoints_base_m(model, q)[good], w[good])
 
 
 def _line_offset_m(points: np.ndarray) -> float:

@@ -110,11 +110,17 @@ def mask_scores(mask_logits: torch.Tensor, mask_true: torch.Tensor) -> tuple[np.
     return accuracy.cpu().numpy(), iou.cpu().numpy()
 
 
+def mask_iou(pred: np.ndarray, true: np.ndarray, both_empty: float = 1.0) -> float:
+    """IoU of two boolean masks of one image; ``both_empty`` when neither has a pixel (1: an image without the
+    robot scored as right when nothing is predicted; the silhouette search passes 0: a robot rendered nowhere
+    overlaps nothing)."""
+    union = np.count_nonzero(pred | true)
+    return float(np.count_nonzero(pred & true) / union) if union else float(both_empty)
+
+
 def mask_iou_accuracy(pred: np.ndarray, true: np.ndarray) -> tuple[float, float]:
     """(IoU, pixel accuracy) of two boolean masks of one image (IoU 1 when both are empty)."""
-    union = np.count_nonzero(pred | true)
-    iou = np.count_nonzero(pred & true) / union if union else 1.0
-    return float(iou), float(np.mean(pred == true))
+    return mask_iou(pred, true), float(np.mean(pred == true))
 
 
 def depth_lateral_errors(pred_camera_m: np.ndarray, true_camera_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -36,7 +36,7 @@ from scipy.spatial.transform import Rotation
 from armsight.labeler.camera import CameraIntrinsics
 from armsight.labeler.errors import InputError
 from armsight.labeler.kinematics import RobotModel
-from armsight.labeler.transforms import make_transform, rotvec_from_matrix, transform_points
+from armsight.labeler.transforms import make_transform, rigid_transform, rotvec_from_matrix, transform_points
 
 from .lifting import keypoints_base_m, points_from_depths
 
@@ -159,26 +159,19 @@ def _T_of(x: np.ndarray) -> np.ndarray:
     return make_transform(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:])
 
 
-def _kabsch(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """T (4x4) minimising sum w |a - T b|^2 (no scale)."""
-    ca, cb = np.average(a, axis=0, weights=w), np.average(b, axis=0, weights=w)
-    R = Rotation.align_vectors(a - ca, b - cb, weights=w)[0].as_matrix()
-    return make_transform(R, ca - R @ cb)
-
-
 def _rigid(camera, obj, img, depth, conf, usable) -> np.ndarray | None:
     pts = points_from_depths(camera, img, depth)
     good = usable & np.all(np.isfinite(pts), axis=1) & (depth > 0)
     if good.sum() < 3:
         return None
-    T = _kabsch(pts[good], obj[good], np.clip(conf[good], 0.05, 1.0))
+    T = rigid_transform(pts[good], obj[good], np.clip(conf[good], 0.05, 1.0))
     # a few rounds of trimming: points more than 3 robust sigmas off leave the fit
     for _ in range(3):
         r = np.linalg.norm(transform_points(T, obj[good]) - pts[good], axis=1)
         keep = r <= max(3.0 * 1.4826 * np.median(r), 0.02)
         if keep.sum() < 3:
             break
-        T = _kabsch(pts[good][keep], obj[good][keep], np.clip(conf[good][keep], 0.05, 1.0))
+        T = rigid_transform(pts[good][keep], obj[good][keep], np.clip(conf[good][keep], 0.05, 1.0))
     return T
 
 

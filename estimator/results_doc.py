@@ -30,6 +30,7 @@ ABLATIONS = (Path("benchmarks/results/encoder_ablation/ablation.json"),
              Path("benchmarks/results/encoder_ablation_20min/ablation.json"))
 ERROR_BUDGET = Path("benchmarks/results/error_budget")
 PIPELINE_SPEED = Path("benchmarks/results/pipeline_speed.json")
+FIXED_CAMERA = Path("benchmarks/results/fixed_camera/base_ur.json")   # benchmarks/fixed_camera.py
 HANDEYE = Path("benchmarks/results/handeye/handeye.json")            # benchmarks/handeye.py --out <its folder>
 LABEL_CHAIN = Path("benchmarks/results/experiment_m18/data.json")     # `armsight experiment data`: calibrate + label
 
@@ -222,6 +223,21 @@ def _real_row(label: str, real: dict | None, key: str, unit: str, baseline_key: 
     return (label, with_unit(value, unit), with_unit(base, unit), NOT_REPORTED, "real photos")
 
 
+def _fixed_rows(repo_root: Path) -> list[tuple[str, ...]]:
+    """The UR model image-only on a fixed camera (benchmarks/fixed_camera.py, held-out set)."""
+    data = (load_json(repo_root, FIXED_CAMERA) or {}).get("sets", {}).get("seen")
+    fixed, base = (data or {}).get("fixed_camera") or {}, (data or {}).get("baseline") or {}
+    right = fixed.get("recordings_type_right")
+    share = None if right is None else right / max(data.get("recordings", 1), 1)
+    label = "image only, fixed camera (one base and type per recording)"
+    return [(f"UR joint median, {label}", figure_text(fixed.get("joint_error_median_cm"), "cm", interval=False),
+             with_unit(base.get("joint_error_median_cm"), "cm"), NOT_REPORTED, "held-out"),
+            (f"UR base median, {label}", with_unit(fixed.get("base_error_median_cm"), "cm"),
+             with_unit(base.get("base_error_median_cm"), "cm"), NOT_REPORTED, "held-out"),
+            (f"UR robot type right, {label}", with_unit(share, "pct") + " of recordings", NOT_REPORTED,
+             NOT_REPORTED, "held-out")]
+
+
 def headline_rows(repo_root: Path) -> list[tuple[str, ...]]:
     """The README's headline: figure | ours | predict the training mean | paper | protocol."""
     ur, panda = load_json(repo_root, BASE_CARD), load_json(repo_root, PANDA_CARD)
@@ -237,6 +253,7 @@ def headline_rows(repo_root: Path) -> list[tuple[str, ...]]:
                   "joint_error_median_cm_kinematic_fit", "cm", None),
         _card_row("UR base median, image only", ur, "seen", "pipeline_base_error_median_cm_kinematic_fit", "cm",
                   PAPER["ur_base_median_cm"]),
+        *_fixed_rows(repo_root),
         _card_row(f"UR joint median, {readings}", ur, "seen", "joint_error_median_cm_with_joint_readings_silhouette",
                   "cm", None),
         _sweep_row(f"iiwa after transfer from {paper_count(sweep)} samples (trunk frozen), joint median, image only",
@@ -446,6 +463,41 @@ def error_budget_section(repo_root: Path) -> str:
     return "\n".join(lines + ["", table(header, rows), ""])
 
 
+def fixed_camera_section(repo_root: Path) -> str:
+    """Image only on a fixed camera against each image alone (benchmarks/fixed_camera.py)."""
+    data = load_json(repo_root, FIXED_CAMERA)
+    lines = ["## Fixed camera without joint readings", "",
+             f"`{FIXED_CAMERA}` (`python benchmarks/fixed_camera.py`): the shipped UR model, image only; per image "
+             "(each image's own kinematic fit) against one fixed camera (one robot type and one `T_camera_base` "
+             "per recording, then each frame's joints with it held fixed: `predict --fixed-camera`). Median over "
+             "recordings [95 % interval]; the base of the fixed camera is the recording's one base."]
+    if data is None:
+        return "\n".join(lines + ["", NOT_MEASURED + ".", ""])
+    rows = []
+    for name, s in data.get("sets", {}).items():
+        per, fixed, base = s["per_image"], s["fixed_camera"], s["baseline"]
+        right = fixed["recordings_type_right"] / max(s["recordings"], 1)
+        rows.append((f"{SHORT_PROTOCOLS.get(name, name)} ({s['recordings']} recordings)",
+                     figure_text(per["joint_error_median_cm"], "cm"), figure_text(fixed["joint_error_median_cm"], "cm"),
+                     figure_text(per["base_error_median_cm"], "cm"), with_unit(fixed["base_error_median_cm"], "cm"),
+                     with_unit(per["type_accuracy"]["median"], "pct") + " of images",
+                     with_unit(right, "pct") + " of recordings",
+                     with_unit(base["joint_error_median_cm"], "cm") + " / "
+                     + with_unit(base["base_error_median_cm"], "cm")))
+    header = ("set", "joints, per image", "joints, fixed camera", "base, per image", "base, fixed camera",
+              "type, per image", "type, fixed camera", "mean pose: joints / base")
+    notes = []
+    for name, s in data.get("sets", {}).items():
+        for key, what in (("joint_error_median_cm", "joint median"), ("base_error_cm", "base")):
+            d = (s.get("paired_fixed_minus_per_image") or {}).get(key)
+            if d:
+                notes.append(f"{SHORT_PROTOCOLS.get(name, name)}, {what}: fixed camera minus per image, paired by "
+                             f"recording, {d['median_diff_cm']:+.2f} cm [{d['ci95'][0]:+.2f}, {d['ci95'][1]:+.2f}], "
+                             f"lower on {d['lower_on']} of {d['recordings']} recordings")
+    extra = ["", "Paired by recording (95 % bootstrap interval):", ""] + [f"- {n}" for n in notes] if notes else []
+    return "\n".join(lines + ["", table(header, rows)] + extra + [""])
+
+
 def speed_section(repo_root: Path) -> str:
     """The whole pipeline's time per image (benchmarks/pipeline_speed.py)."""
     data = load_json(repo_root, PIPELINE_SPEED)
@@ -570,6 +622,7 @@ def results_markdown(repo_root: Path) -> str:
         sweep_section(transfer_sweep(repo_root)),
         real_section(repo_root),
         ablation_section(repo_root),
+        fixed_camera_section(repo_root),
         error_budget_section(repo_root),
         speed_section(repo_root),
         calibration_section(repo_root, ur, panda),

@@ -6,7 +6,7 @@ mask. So the components that an in-frame segment of the skeleton touches are kep
 Where the skeleton touches no component (keypoints off the mask), the mask stands as predicted: this step
 only ever removes pixels.
 
-Measured on held-out recordings (``benchmarks/mask_components.py``): the iiwa demo model on its
+Measured on held-out recordings (docs/benchmarks.md, "Answered investigations"): the iiwa demo model on its
 RealSense D455 recording, median IoU 28 % -> 91 %; the shipped UR model on its held-out corpus, 76 % -> 79 %.
 
 Pixels: the mask's own (keypoints in the same image's pixels, OpenCV convention: pixel centres at integers).

@@ -22,11 +22,11 @@ says why), so its gate is 0: any refinement that raises the IoU is kept.
 Rendering runs at ``scale`` of the camera's resolution (masks resampled to it) on at most ``max_frames``
 frames spread over the recording, so a refinement costs up to ``(2 x (coarse_evaluations + max_evaluations) +
 candidates) x frames`` renders. Measured on held-out recordings before the search of 2026-12-22 (below;
-``benchmarks/silhouette_limits.py``, joint median with readings): the whole step at ``scale`` 1.0 gives 0.34
+docs/benchmarks.md, "Answered investigations", joint median with readings): the whole step at ``scale`` 1.0 gives 0.34
 against 0.55 cm for the shipped UR model and 1.78 against 2.20 cm for an iiwa transfer, at about twice the
 time (``locate-camera --full-resolution``; not yet the default, since STEP keys the gates and evaluations);
-the labels' masks instead of the network's 0.51 and 1.34 cm; twice the evaluations nothing; ``polish_scale``
-(the half-resolution optimum searched again at a higher resolution) nothing either (2.38 cm for the iiwa).
+the labels' masks instead of the network's 0.51 and 1.34 cm; twice the evaluations nothing; the half-resolution
+optimum searched again at full resolution nothing either (2.38 cm for the iiwa; that option was removed).
 
 Starts: Nelder-Mead only searches near its start (a few cm, a degree), and a keypoint fit can be off by more
 than that: in distance (its errors shrink the skeleton: the robot fitted too far, its silhouette too small)
@@ -37,8 +37,8 @@ same place in the image) and the other poses the keypoint fit considered (``star
 Kabsch starts and the optima it did not choose, ``RecordingPose.alternatives``), one render per frame each.
 The search runs from the keypoint fit and, where a candidate overlaps the masks better, from the best one
 too; the optimum with the higher IoU is returned (ties: the keypoint fit's). From the best candidate alone it
-was sometimes worse, since Nelder-Mead ends in the optimum nearest its start (``benchmarks/
-silhouette_starts.py``). ``depth_scales=(1.0,)`` without ``starts`` is the single search of before
+was sometimes worse, since Nelder-Mead ends in the optimum nearest its start (docs/benchmarks.md, "Answered
+investigations"). ``depth_scales=(1.0,)`` without ``starts`` is the single search of before
 2026-12-19. The IoU "before", which a kept refinement must beat, is the keypoint fit's own.
 
 Search (since 2026-12-22): the correction's rotation turns the pose about the robot's centre (the mean of
@@ -46,7 +46,7 @@ its keypoints through the start, camera frame), not the camera's: about the came
 moves a robot 2 m away by 3.5 cm, so rotation and translation are coupled and the simplex crawls along that
 valley. And each search first runs with ``COARSE_FACTOR`` times the start simplex (up to
 ``COARSE_EVALUATIONS``), then with the start simplex from there. On 13 held-out iiwa recordings (a demo
-transfer; ``benchmarks/silhouette_search.py``) the optimum's IoU fell short of the true pose's on 8 with the
+transfer; docs/benchmarks.md, "Answered investigations") the optimum's IoU fell short of the true pose's on 8 with the
 search before and on 1 now; joint median with readings 1.40 -> 0.64 cm, p75 3.21 -> 1.20 cm, at 62 against
 37 s a recording; on 6 held-out UR recordings (the shipped model) 1.09 -> 0.48 cm, worst 2.32 -> 0.77 cm.
 Where the masks are poor it cannot help: one iiwa recording's true pose overlaps them at 0.54, and both
@@ -67,6 +67,8 @@ from armsight.labeler.camera import CameraIntrinsics
 from armsight.labeler.kinematics import RobotModel
 from armsight.labeler.transforms import make_transform
 
+from .metrics import mask_iou
+
 MIN_IOU = 0.65                 # a refined pose is kept only where the rendered robot overlaps the masks this well
 STEP_ROTATION_RAD = 0.02       # the start simplex: +-1.1 deg about each camera axis
 STEP_TRANSLATION_M = (0.03, 0.03, 0.05)   # and 3 / 3 / 5 cm (depth is the loosest)
@@ -80,7 +82,6 @@ STEP = {"depth_scales": DEPTH_SCALES, "searches": "keypoint fit + best of depth 
         "scale": 0.5, "max_frames": 10, "max_evaluations": 200, "mesh_set": "collision",
         "simplex": (STEP_ROTATION_RAD, STEP_TRANSLATION_M), "coarse_factor": COARSE_FACTOR,
         "coarse_evaluations": COARSE_EVALUATIONS, "rotation_pivot": "robot"}
-PIVOTS = ("robot", "camera")   # the searches rotate about the robot's centre, or (before 2026-12-22) the camera's
 
 
 @dataclass(frozen=True)
@@ -117,15 +118,10 @@ def spread_frames(n: int, max_frames: int) -> list[int]:
     return sorted({int(round(i)) for i in np.linspace(0, n - 1, max_frames)})
 
 
-def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
-    """IoU of two boolean masks (0 when both are empty)."""
-    union = np.count_nonzero(a | b)
-    return float(np.count_nonzero(a & b) / union) if union else 0.0
-
-
 def _mean_iou(renderer, T_camera_base: np.ndarray, geometries, targets: list[np.ndarray]) -> float:
     """Mean over frames of the IoU between the robot rendered through ``T_camera_base`` and the target."""
-    return float(np.mean([mask_iou(renderer.render(T_camera_base, g)[1], t) for g, t in zip(geometries, targets)]))
+    return float(np.mean([mask_iou(renderer.render(T_camera_base, g)[1], t, both_empty=0.0)
+                          for g, t in zip(geometries, targets)]))
 
 
 def _correction(x: np.ndarray, T0: np.ndarray, pivot: np.ndarray) -> np.ndarray:
@@ -147,20 +143,15 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
                          mesh_set: str = "collision", max_frames: int = 10, max_evaluations: int = 200,
                          min_iou: float = MIN_IOU, depth_scales: tuple[float, ...] = DEPTH_SCALES,
                          starts: Sequence[np.ndarray] = (), backend: str | None = None,
-                         polish_scale: float | None = None, polish_evaluations: int = 100,
-                         coarse_factor: float = COARSE_FACTOR, coarse_evaluations: int = COARSE_EVALUATIONS,
-                         rotation_pivot: str = "robot") -> SilhouetteResult:
+                         coarse_factor: float = COARSE_FACTOR,
+                         coarse_evaluations: int = COARSE_EVALUATIONS) -> SilhouetteResult:
     """Maximise the mean IoU between the robot rendered at FK(q) through ``T_camera_base`` and the predicted
     ``masks`` (bool or probability >= 0.5, each at ``camera``'s resolution), one pair per frame, searching
     from ``T_camera_base`` and from the best of the candidates: ``depth_scales`` and the poses ``starts``
     (4x4 ``T_camera_base``; e.g. ``RecordingPose.alternatives``; module docstring). Each search runs first
     with ``coarse_factor`` times the start simplex for up to ``coarse_evaluations`` evaluations, then
     with the start simplex from that optimum (``coarse_evaluations=0``: the fine search alone). The searches
-    rotate the pose about the robot's centre (``rotation_pivot="robot"``) or the camera's (``"camera"``;
-    with ``coarse_evaluations=0`` the step before 2026-12-22). With ``polish_scale``
-    (e.g. 1.0) the optimum is then searched again from where it is, rendered at that fraction of the
-    camera's resolution (a quarter of the start simplex, up to ``polish_evaluations``), and the IoUs
-    before and after, and the gate, are measured at that scale."""
+    rotate the pose about the robot's centre (the mean of its keypoints through ``T_camera_base``)."""
     from armsight.labeler.render import RobotRenderer
     from armsight.labeler.transforms import transform_points
 
@@ -180,16 +171,13 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
         raise ValueError(f"depth_scales must be positive, got {depth_scales}")
     if coarse_factor <= 0:
         raise ValueError(f"coarse_factor must be positive, got {coarse_factor}")
-    if rotation_pivot not in PIVOTS:
-        raise ValueError(f"rotation_pivot must be one of {PIVOTS}, got {rotation_pivot!r}")
     centre = np.mean([transform_points(T0, keypoints_base_m(model, np.asarray(qs[i], float))) for i in picked],
                      axis=(0, 1))
     # moving the robot by centre * (s - 1) in the camera frame puts it s times as far along that ray
     candidates = {START: np.zeros(6)}
     candidates |= {f"depth x{s:g}": np.r_[np.zeros(3), centre * (float(s) - 1.0)] for s in depth_scales if s != 1.0}
-    pivot = centre if rotation_pivot == "robot" else np.zeros(3)
-    candidates |= {f"fit candidate {k}": _x_towards(T, T0, pivot) for k, T in enumerate(starts)}
-    mean_iou = _Overlap(RobotRenderer(model, small, mesh_set=mesh_set, backend=backend), T0, pivot, geometries,
+    candidates |= {f"fit candidate {k}": _x_towards(T, T0, centre) for k, T in enumerate(starts)}
+    mean_iou = _Overlap(RobotRenderer(model, small, mesh_set=mesh_set, backend=backend), T0, centre, geometries,
                         targets)
     try:
         ious = {label: mean_iou(x) for label, x in candidates.items()}
@@ -203,13 +191,8 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
     # the higher IoU; ties keep the search from the keypoint fit
     start = min(searches, key=lambda label: (searches[label].fun, label != START))
     found = searches[start]
-    after, x_found = float(-found.fun), found.x
-    if polish_scale is not None and polish_evaluations > 0:
-        before, after, x_found, n = _polish(model, camera, [masks[i] for i in picked], geometries, T0, pivot,
-                                            x_found, polish_scale, polish_evaluations, mesh_set, backend)
-        evaluations += n
-        start = f"{start}, polished"
-    T_found = _correction(x_found, T0, pivot)
+    after = float(-found.fun)
+    T_found = _correction(found.x, T0, centre)
     kept = after > before and after >= min_iou
     return SilhouetteResult(T_found if kept else T0, kept, before, after if kept else before, evaluations,
                             tuple(picked), T_found, after, start)
@@ -221,22 +204,6 @@ def _targets(camera: CameraIntrinsics, masks: list[np.ndarray], scale: float):
     size = (small.width, small.height)
     return small, [cv2.resize(np.asarray(m).astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
                    for m in masks]
-
-
-def _polish(model: RobotModel, camera: CameraIntrinsics, masks: list[np.ndarray], geometries, T0: np.ndarray,
-            pivot: np.ndarray, x: np.ndarray, scale: float, max_evaluations: int, mesh_set: str, backend: str | None):
-    """Nelder-Mead from the correction ``x`` rendered at ``scale``: (IoU of ``T0``, IoU of the optimum, the
-    optimum's correction, renders used), all at that scale."""
-    from armsight.labeler.render import RobotRenderer
-
-    big, targets = _targets(camera, masks, scale)
-    mean_iou = _Overlap(RobotRenderer(model, big, mesh_set=mesh_set, backend=backend), T0, pivot, geometries, targets)
-    try:
-        before = mean_iou(np.zeros(6))
-        found = _search(mean_iou, x, _STEPS / 4.0, max_evaluations, 1e-5)
-    finally:
-        mean_iou.renderer.close()
-    return before, float(-found.fun), found.x, mean_iou.evaluations
 
 
 class _Overlap:

@@ -56,18 +56,6 @@ def by_recording(data, indices: list[int]) -> dict[str, list[int]]:
     return out
 
 
-def held_out_recordings(checkpoint, dataset, recordings: int):
-    """For measuring on a labelled corpus: the model of ``checkpoint``, the dataset, its image contexts and
-    its first ``recordings`` recordings (name -> item indices, in order)."""
-    from .checkpoint import load_run
-    from .data import image_contexts, load_datasets
-
-    model, _ = load_run(checkpoint)
-    data = load_datasets([str(dataset)])
-    groups = dict(list(by_recording(data, list(range(len(data.items)))).items())[:recordings])
-    return model, data, image_contexts(data), groups
-
-
 def recording_inputs(model, data, contexts, items: list[int]):
     """One recording's items through the pipeline with their joint readings (both stages, the robot known):
     (FrameKeypoints per item, predicted masks at the model's mask_threshold, the robot's RobotModel, the camera,
@@ -212,7 +200,7 @@ def validation_error_at(gate_record: dict | None, iou: float) -> dict | None:
 
 
 UNKNOWN_NOTE = ("how far off: unknown (the model's gate was not chosen on validation recordings; a transfer has "
-                "none, and its base's do not bound it: benchmarks/results/silhouette_trust/)")
+                "none, and its base's do not bound it: docs/benchmarks.md, answered investigations)")
 
 
 def validation_note(v: dict | None) -> str | None:

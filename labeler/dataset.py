@@ -215,7 +215,10 @@ def link_or_copy(src: Path, dst: Path) -> None:
 def write_image(path: str | Path, image: np.ndarray, params: list[int] | None = None) -> None:
     """cv2.imwrite that fails loudly: InputError naming the file when it cannot be written."""
     path = Path(path)
-    ok = cv2.imwrite(str(path), image, params or [])
+    try:
+        ok = cv2.imwrite(str(path), image, params or [])
+    except cv2.error:                      # an unknown extension raises instead of returning False
+        ok = False
     if not ok:
         raise InputError("cannot write image (missing folder, no permission, full disk or unknown extension)",
                          path=path)
@@ -224,8 +227,7 @@ def write_image(path: str | Path, image: np.ndarray, params: list[int] | None = 
 def write_mask(path: Path, mask: np.ndarray) -> None:
     """8-bit PNG, 255 robot, 0 not robot."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
-        raise InputError("cannot write mask", path=path)
+    write_image(path, mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 1])
 
 
 def write_dataset_files(folder: Path, meta: dict, samples: list[Sample]) -> None:

@@ -209,15 +209,22 @@ def _check_rgb_header(path: Path, camera: CameraIntrinsics, frame: int) -> None:
 
 
 def unique_session_names(paths: list[Path]) -> list[str]:
-    """Dataset-wide names for sessions: the folder name, made unique with its parent's name or a number."""
+    """Dataset-wide names for sessions: each folder's shortest path suffix that no other session shares.
+
+    A lone ``a/session`` stays ``session``; ``rec_0/session`` and ``rec_1/session`` become ``rec_0-session`` and
+    ``rec_1-session`` (all of them, not only the later ones). The same folder twice gets ``-2``, ``-3``, ...
+    """
+    parts = [p.resolve().parts[1:] or (p.resolve().name,) for p in paths]
     names: list[str] = []
-    for p in paths:
-        name = p.resolve().name
-        if name in names:
-            name = f"{p.resolve().parent.name}-{name}"
-        base, k = name, 2
+    for i, own in enumerate(parts):
+        others = [q for j, q in enumerate(parts) if j != i and q != own]
+        k = 1
+        while k < len(own) and any(q[-k:] == own[-k:] for q in others):
+            k += 1
+        name = base = "-".join(own[-k:])
+        n = 2
         while name in names:
-            name, k = f"{base}-{k}", k + 1
+            name, n = f"{base}-{n}", n + 1
         names.append(name)
     return names
 

@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from .camera import CameraIntrinsics
-from .dataset import atomic_folder
+from .dataset import atomic_folder, write_image
 from .errors import InputError
 from .robots import RobotSpec, robot_spec
 
@@ -346,8 +346,7 @@ def _write_frames(reader, connections, topics: BagTopics, frames: _Frames, camer
                              f"{camera.height}" + ("" if is_color else " (depth must be registered to colour)"),
                              path=bag)
         path = folder / ("rgb" if is_color else "depth") / f"{frame:06d}.png"
-        if not cv2.imwrite(str(path), image):
-            raise InputError("cannot write image", path=path)
+        write_image(path, image)
     if len(written) != sum(len(v) for v in wanted.values()):
         raise InputError("the second read of the bag did not return every image of the first", path=bag)
 

@@ -30,6 +30,20 @@ def transform_points(T_a_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
     return points_b @ T_a_b[:3, :3].T + T_a_b[:3, 3]
 
 
+def rigid_transform(points_a: np.ndarray, points_b: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """``T_a_b`` minimising sum_i w_i |a_i - T_a_b b_i|^2 (weighted Kabsch, no scale) over (N, 3) point pairs,
+    N >= 3; collinear points leave the rotation about their line arbitrary (scipy's warning silenced)."""
+    import warnings
+
+    a, b = np.asarray(points_a, float).reshape(-1, 3), np.asarray(points_b, float).reshape(-1, 3)
+    w = np.ones(len(a)) if weights is None else np.asarray(weights, float).reshape(-1)
+    ca, cb = np.average(a, axis=0, weights=w), np.average(b, axis=0, weights=w)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        R = Rotation.align_vectors(a - ca, b - cb, weights=w)[0].as_matrix()
+    return make_transform(R, ca - R @ cb)
+
+
 def matrix_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
     """3x3 rotation matrix from an axis-angle vector (rad)."""
     return Rotation.from_rotvec(np.asarray(rotvec, dtype=float)).as_matrix()

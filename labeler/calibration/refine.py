@@ -275,9 +275,10 @@ def polish(obs, object_points, camera, start: HandEye, sigma_px: float, k: float
     """A few vectorised Levenberg-Marquardt steps (Huber IRLS) on X, Y from a closed-form start: cheap
     screening of the starts, so gtsam's solve runs once from the best basin.
 
-    Kept beside gtsam on purpose (benchmarks/polish.py): ranking the raw starts instead sends gtsam into a
-    wrong minimum (1.6-2.5 m off) on 4 of 56 few-pose captures where this finds the right one, and running
-    gtsam from every start instead gives the same results at about 5.7x the time (1.59 vs 0.28 s each)."""
+    Kept beside gtsam on purpose (docs/benchmarks.md, "Answered investigations"): ranking the raw starts
+    instead sends gtsam into a wrong minimum (1.6-2.5 m off) on 4 of 56 few-pose captures where this finds the
+    right one, and running gtsam from every start instead gives the same results at about 5.7x the time (1.59
+    vs 0.28 s each)."""
     X, Y = start.T_camera_base.copy(), start.T_flange_marker.copy()
     cost = _robust_cost(obs, object_points, X, Y, camera, sigma_px, k)
     lam = 1e-3

@@ -34,7 +34,7 @@ import trimesh
 
 from ..camera import CameraIntrinsics, in_image, project_points
 from ..collision import SelfCollision
-from ..dataset import Sample, atomic_folder, write_dataset_files
+from ..dataset import Sample, atomic_folder, write_dataset_files, write_image, write_mask
 from ..errors import InputError
 from ..kinematics import RobotModel
 from ..robots import registry_names, robot_spec
@@ -341,10 +341,8 @@ class CorpusRenderer:
             mask = index == 1
             name = f"{i:06d}.png"
             rgb_rel, mask_rel = f"rgb/{plan.session}/{name}", f"mask/{plan.session}/{name}"
-            if not cv2.imwrite(str(root / rgb_rel), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
-                raise OSError(f"{root / rgb_rel}: cannot write image")
-            if not cv2.imwrite(str(root / mask_rel), mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
-                raise OSError(f"{root / mask_rel}: cannot write mask")
+            write_image(root / rgb_rel, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+            write_mask(root / mask_rel, mask)
             joints_cam = transform_points(T_camera_base, fk.joints_base_m)
             base_cam = T_camera_base[:3, 3]
             px, vis = keypoint_labels(plan.camera, np.vstack([base_cam[None], joints_cam]), index, depth, margin_m)

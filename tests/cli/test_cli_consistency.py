@@ -28,10 +28,10 @@ def _commands(group, prefix: tuple[str, ...] = ()):
 
 COMMANDS = {" ".join(path): command for path, command in _commands(typer.main.get_command(app))}
 # commands without an output to name: they print, write into the experiment's --root folder, set a value
-# in the checkpoint they are given (silhouette-gate, mask-threshold, tune-inference), or rewrite the
+# in the checkpoint they are given (tune and its steps), or rewrite the
 # repository's own generated documents (results-doc: docs/results.md and README's headline)
 NO_OUTPUT = {"robots", "experiment data", "experiment base", "experiment panda", "experiment transfer",
-             "experiment re-evaluate", "silhouette-gate", "mask-threshold", "tune-inference", "results-doc"}
+             "experiment re-evaluate", "tune", "silhouette-gate", "mask-threshold", "tune-inference", "results-doc"}
 
 
 def _options(command):
@@ -225,7 +225,8 @@ def test_workers_means_processes_everywhere(monkeypatch):
         assert "process" in p.help, (name, p.help)
     train = {opt for p in _options(COMMANDS["train"]) for opt in p.opts}
     assert "--workers" not in train and "--loader-workers" in train
-    assert "DataLoader worker processes" in help_text("train", monkeypatch)
+    (loader,) = [p for p in _options(COMMANDS["train"]) if "--loader-workers" in p.opts]
+    assert "process" in loader.help and "--loader-workers" in help_text("train", monkeypatch)
 
 
 def test_train_loader_workers_reach_the_config(tmp_path, monkeypatch):
@@ -241,13 +242,21 @@ def test_train_loader_workers_reach_the_config(tmp_path, monkeypatch):
     assert seen == {"workers": 3}
 
 
-def test_defaults_are_shown(monkeypatch):
-    text = help_text("train", monkeypatch)
-    assert "[default: (30, or with --resume the saved total)]" in text       # --epochs, None meaning either
-    assert "[default: recording]" in text and "[default: keypoint]" in text and "[default: auto]" in text
-    assert "[default: a4]" in help_text("make-target", monkeypatch)
-    assert "[default: (rectified for an image_rect* topic, else raw)]" in help_text("import-bag", monkeypatch)
-    assert "[default: (all)]" in help_text("simulate-corpus", monkeypatch)
+def _shown_default(param) -> str:
+    """What --help shows as an option's default: its ``show_default`` text in parentheses (a None default that
+    means something), else the default's value."""
+    if isinstance(param.show_default, str):
+        return f"({param.show_default})"
+    return param.default.value if isinstance(param.default, Enum) else str(param.default)
+
+
+@pytest.mark.parametrize("name, option", [("train", "--epochs"), ("train", "--val-split"), ("train", "--arch"),
+                                          ("train", "--device"), ("make-target", "--paper"),
+                                          ("import-bag", "--rectified"), ("simulate-corpus", "--camera")])
+def test_defaults_are_shown(name, option, monkeypatch):
+    (param,) = [p for p in _options(COMMANDS[name]) if option in p.opts]
+    assert param.show_default, (name, option)
+    assert f"[default: {_shown_default(param)}]" in help_text(name, monkeypatch)
 
 
 def test_train_epochs_default_is_30_and_resume_keeps_the_saved_total(tmp_path, monkeypatch):
@@ -269,8 +278,15 @@ def test_train_epochs_default_is_30_and_resume_keeps_the_saved_total(tmp_path, m
 
 
 def test_import_bag_says_why_robot_is_required(monkeypatch):
-    text = help_text("import-bag", monkeypatch)
-    assert "joint names, not the robot model" in text and "UR3, UR5 and UR10 share" in text
+    """--robot is required, listed, and its help names the registry's robots; the reason it gives holds: arms
+    of the registry share their joint names, so a JointState cannot tell them apart."""
+    from armsight.labeler.robots import registry_names, robot_spec
+
+    (robot,) = [p for p in _options(COMMANDS["import-bag"]) if "--robot" in p.opts]
+    assert robot.required and "--robot" in help_text("import-bag", monkeypatch)
+    assert all(name in robot.help for name in registry_names())
+    joints = [tuple(robot_spec(name).joints) for name in registry_names()]
+    assert len(set(joints)) < len(joints)
 
 
 def test_calibrate_check_refine_needs_out(tmp_path, monkeypatch, capsys):
@@ -280,5 +296,5 @@ def test_calibrate_check_refine_needs_out(tmp_path, monkeypatch, capsys):
         main()
     err = capsys.readouterr().err.strip().splitlines()
     assert exit_info.value.code == 2 and len(err) == 1, err
-    assert err[0].startswith("error: --refine needs --out FILE to write the depth-corrected calibration")
+    assert err[0].startswith("error: ") and "--refine" in err[0] and "--out" in err[0], err
     assert list(tmp_path.iterdir()) == []

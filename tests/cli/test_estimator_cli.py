@@ -17,7 +17,7 @@ from tests.estimator.conftest import _one_thread  # noqa: F401  (the autouse fix
 from tests.estimator.synthetic import write_synthetic_dataset
 
 runner = CliRunner()
-SMALL = ["--input-size", "64x53", "--batch-size", "4", "--width", "8"]
+SMALL = ["--input-size", "64x53", "--batch-size", "4", "--width", "8", "--no-tune"]
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +101,7 @@ def test_evaluate_predict_and_export_through_the_cli(run, data, tmp_path):
 
 def test_val_split_option(data, tmp_path):
     result = runner.invoke(app, ["train", "--help"], terminal_width=200)
-    assert "--val-split" in result.output and "recording" in result.output
+    assert "--val-split" in result.output                                  # listed; its choices: below
     assert_choice_refused(runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "r"),
                                               "--val-split", "session", *SMALL]), tmp_path / "r", "session",
                           "recording", "frame")
@@ -109,11 +109,13 @@ def test_val_split_option(data, tmp_path):
     result = runner.invoke(app, ["train", str(ds), "--out", str(tmp_path / "f"), "--epochs", "1",
                                  "--val-split", "frame", *SMALL])
     assert result.exit_code == 0, result.output
-    assert "frames of the training recordings (not held-out)" in result.output
-    assert json.loads((tmp_path / "f" / "config.json").read_text())["meta"]["val_split"] == "frame"
+    frame = json.loads((tmp_path / "f" / "config.json").read_text())["meta"]
+    assert frame["val_split"] == "frame" and frame["val_protocol"] in result.output     # the output says which
     result = runner.invoke(app, ["train", str(ds), "--out", str(tmp_path / "h"), "--epochs", "1", *SMALL])
     assert result.exit_code == 0, result.output
-    assert "validation on held-out recordings (1 recording(s))" in result.output
+    held = json.loads((tmp_path / "h" / "config.json").read_text())["meta"]
+    assert held["val_split"] == "recording" and len(held["val_sessions"]) == 1       # the default: held-out
+    assert held["val_protocol"] in result.output and held["val_protocol"] != frame["val_protocol"]
 
 
 def test_one_recording_warns_that_validation_is_not_held_out(data, tmp_path):
@@ -364,3 +366,23 @@ def test_overwrite_keeps_the_old_run_until_the_new_one_has_a_checkpoint(run, dat
     result = runner.invoke(app, ["train", str(data["ur5"]), "--out", str(old), "--overwrite", "--epochs", "1", *SMALL])
     assert result.exit_code == 0, result.output
     assert len((old / "log.csv").read_text().splitlines()) == 2
+
+
+def test_train_tunes_the_keypoint_model_at_its_end_unless_told_not_to(data, tmp_path):
+    """``train`` runs ``armsight tune`` on its validation data: each step's table, or the step skipped with
+    its reason (a frame split has no validation recording for the silhouette gate); --no-tune leaves the
+    checkpoint's settings as trained."""
+    import torch
+
+    small = [a for a in SMALL if a != "--no-tune"]
+    result = runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "t"), "--epochs", "1", *small])
+    assert result.exit_code == 0, result.output
+    meta = torch.load(tmp_path / "t" / "checkpoint.pt", map_location="cpu", weights_only=False)["meta"]
+    tuned = [k for k in ("inference_choice", "mask_threshold", "silhouette_gate") if k in meta]
+    skipped = [line for line in result.output.splitlines() if ": skipped (" in line]
+    assert len(tuned) + len(skipped) == 3, result.output
+    assert "inference_choice" in meta and "test-time flip and stage mix" in result.output
+    plain = runner.invoke(app, ["train", str(data["ur5"]), "--out", str(tmp_path / "p"), "--epochs", "1", *SMALL])
+    assert plain.exit_code == 0, plain.output
+    meta = torch.load(tmp_path / "p" / "checkpoint.pt", map_location="cpu", weights_only=False)["meta"]
+    assert "inference_choice" not in meta and "test-time flip" not in plain.output

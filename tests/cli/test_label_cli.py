@@ -37,6 +37,7 @@ def test_label_writes_dataset_and_overlays(case, tmp_path):
     result = run_label(session, calib, out, "--overlays", str(tmp_path / "over"))
     assert result.exit_code == 0, result.output
     assert "labelled 6 frames" in result.output
+    assert any(line.startswith("labelling: 6/6, ") for line in result.output.splitlines())   # no terminal: lines
     lines = (out / "samples.jsonl").read_text().splitlines()
     assert len(lines) == 6 and json.loads(lines[0])["robot"] == "ur5"
     assert len(list((tmp_path / "over").rglob("*.png"))) == 6

@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 from armsight.cli.main import app
 from armsight.cli.markerless_cmd import Method
 from armsight.estimator.recording_pose import METHODS
+from armsight.estimator.silhouette_gate import validation_note
 from armsight.labeler.calibration.result import load_calibration
 from armsight.labeler.transforms import pose_error
 from tests.conftest import assert_clean_failure, truth_T_camera_base
@@ -44,9 +45,10 @@ def test_locate_camera_writes_calibration_json(recording, tmp_path):
                                  str(tmp_path / "overlays")])
     assert result.exit_code == 0, result.output
     assert f"wrote {out}" in result.output and "T_camera_base translation" in result.output
-    assert "how far off: " in result.output and "of the model's 30 validation recordings" in result.output
     calib = load_calibration(out)
-    assert calib.extra["silhouette"]["validation"]["of"] == 30     # the trust figure is in the file too
+    validation = calib.extra["silhouette"]["validation"]
+    assert validation["of"] == 30                                  # the shipped model's validation recordings
+    assert validation_note(validation) in result.output           # the trust figure printed is the file's
     assert calib.extra["method"] == "markerless" and calib.extra["frames_used"] == FRAMES
     assert np.all(np.isfinite(calib.extra["std_translation_mm"]))
     t_err, _ = pose_error(calib.T_camera_base, truth_T_camera_base(recording))

@@ -14,7 +14,7 @@ from armsight.cli.main import app
 from tests.estimator.conftest import _one_thread  # noqa: F401  (the autouse fixture: one torch thread)
 
 runner = CliRunner()
-SMALL = ["--input-size", "64x53", "--batch-size", "4", "--width", "8"]
+SMALL = ["--input-size", "64x53", "--batch-size", "4", "--width", "8", "--no-tune"]
 
 
 @pytest.fixture()

@@ -329,13 +329,22 @@ def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_ru
     import re
 
     from armsight.estimator import recording_pose
-    from armsight.estimator.silhouette import MIN_IOU
+    from armsight.estimator.silhouette import MIN_IOU, STEP, _mean_iou, _targets, spread_frames
+    from armsight.labeler.render import RobotRenderer
     from armsight.labeler.transforms import pose_error
 
     session = next(p for p in (sim_ur5_dataset.parent / "ur5").iterdir() if (p / "joints.csv").is_file())
     images = sorted((session / "rgb").glob("*.png"))[:8]
     truth = np.array(json.loads((sim_ur5_dataset.parent / "ur5" / "truth.json").read_text())["T_camera_base"])
     joints = session / "joints.csv"
+    real_with_silhouette, step = recording_pose.with_silhouette, {}
+
+    def spy(pose, kin, frames, camera, masks, **options):       # what the alignment was given, and its start
+        step.update(start=pose.T_camera_base, kin=kin, qs=[f.q for f in frames], camera=camera, masks=masks,
+                    scale=options.get("scale", STEP["scale"]), gate=options.get("min_iou", MIN_IOU))
+        return real_with_silhouette(pose, kin, frames, camera, masks, **options)
+
+    monkeypatch.setattr(recording_pose, "with_silhouette", spy)
     one = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "rec", joints=joints, readings="recording")
     assert {r["mode"] for r in one} == {"joint readings (recording pose)"}
     T = np.asarray(one[0]["T_camera_base"])
@@ -344,15 +353,32 @@ def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_ru
     from armsight.estimator.silhouette_gate import UNKNOWN_NOTE
     assert not any("that overlapped their masks" in n for r in one for n in r["notes"])
     assert all(UNKNOWN_NOTE in r["notes"] for r in one)
-    # the alignment to the masks keeps its optimum only where the IoU rose to the gate (MIN_IOU without a chosen one)
+    # the alignment to the masks: re-measured here, the pose kept overlaps them no worse than its start, the
+    # IoUs the notes report are those of the start and of the T_camera_base kept, and the pose moved only if
+    # the IoU rose to the gate (the run's: MIN_IOU, none was chosen)
     before, after = map(float, re.search(r"mask IoU ([0-9.]+) -> ([0-9.]+)", one[0]["notes"][0]).groups())
-    assert after == before or (after > before and after >= MIN_IOU)
+    kin, qs = step["kin"], step["qs"]
+    picked = spread_frames(len(qs), STEP["max_frames"])
+    small, targets = _targets(step["camera"], [step["masks"][i] for i in picked], step["scale"])
+    renderer = RobotRenderer(kin, small, mesh_set=STEP["mesh_set"])
+    try:
+        geometries = [kin.fk(np.asarray(qs[i], float), STEP["mesh_set"]).T_base_geometries for i in picked]
+        iou_start, iou_kept = (_mean_iou(renderer, pose, geometries, targets) for pose in (step["start"], T))
+    finally:
+        renderer.close()
+    assert iou_kept >= iou_start - 1e-9
+    assert abs(before - iou_start) <= 6e-4 and abs(after - iou_kept) <= 6e-4      # the notes round to 0.001
+    if np.allclose(T, step["start"]):
+        assert after == before
+    else:
+        assert after > before and after >= step["gate"] - 6e-4
     # the frames agree on one pose better than each frame alone: the keypoint fit the alignment starts from
-    # (this toy model's masks are too poor to test the alignment by: the true pose overlaps them at ~0.28, and
-    # on some machines the search ends 61 cm off at IoU 0.67; tests/estimator/test_silhouette.py tests it on
-    # known masks, the benchmarks on the shipped models)
+    # (this toy model's masks are too poor to test the alignment against the truth: the true pose overlaps
+    # them at ~0.28, and on some machines the search ends 61 cm off at IoU 0.67; tests/estimator/
+    # test_silhouette.py tests it on known masks, docs/benchmarks.md on the shipped models)
     monkeypatch.setattr(recording_pose, "with_silhouette", lambda pose, *args, **kwargs: pose)
     fitted = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "fit", joints=joints, readings="recording")
+    assert np.allclose(fitted[0]["T_camera_base"], step["start"])        # the alignment's start is this fit
     each = predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "each", joints=joints)
     err_fit = pose_error(np.asarray(fitted[0]["T_camera_base"]), truth)[0]
     err_each = np.median([pose_error(np.asarray(r["T_camera_base"]), truth)[0] for r in each])

@@ -7,7 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from armsight.estimator.lifting import keypoints_base_m
-from armsight.estimator.silhouette import _correction, _x_towards, mask_iou, refine_by_silhouette, spread_frames
+from armsight.estimator.metrics import mask_iou
+from armsight.estimator.silhouette import _correction, _x_towards, refine_by_silhouette, spread_frames
 from armsight.labeler.camera import CameraIntrinsics
 from armsight.labeler.kinematics import RobotModel
 from armsight.labeler.render import RobotRenderer
@@ -58,7 +59,8 @@ def test_frames_are_spread_and_inputs_checked(scene):
     model, T_true, qs, masks = scene
     assert spread_frames(4, 10) == [0, 1, 2, 3]
     assert spread_frames(100, 5) == [0, 25, 50, 74, 99]
-    assert mask_iou(np.zeros((2, 2), bool), np.zeros((2, 2), bool)) == 0.0
+    assert mask_iou(np.zeros((2, 2), bool), np.zeros((2, 2), bool), both_empty=0.0) == 0.0
+    assert mask_iou(np.zeros((2, 2), bool), np.zeros((2, 2), bool)) == 1.0
     assert mask_iou(np.eye(2, dtype=bool), np.ones((2, 2), bool)) == 0.5
     with pytest.raises(ValueError, match="3 joint readings for 4 masks"):
         refine_by_silhouette(model, qs[:3], masks, CAMERA, T_true)
@@ -108,24 +110,6 @@ def test_a_mirrored_start_is_recovered_from_the_fits_other_candidates(scene):
     assert t < 0.01 and r < 0.03 < pose_error(T_ransac, T_true)[1]
     alone = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=1.0, max_evaluations=150)
     assert alone.start != "fit candidate 0" and pose_error(alone.T_found, T_true)[1] > 0.3
-
-
-def test_a_coarse_optimum_is_polished_at_full_resolution(scene):
-    model, T_true, qs, masks = scene
-    T_start = make_transform(np.eye(3), [0.03, -0.02, 0.10]) @ T_true
-    coarse = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=0.25, max_evaluations=150)
-    polished = refine_by_silhouette(model, qs, masks, CAMERA, T_start, scale=0.25, max_evaluations=150,
-                                    polish_scale=1.0, polish_evaluations=120)
-    assert polished.kept and polished.start == f"{coarse.start}, polished"
-    assert coarse.evaluations < polished.evaluations <= coarse.evaluations + 1 + 120
-    # the IoUs are the full resolution's: re-render the pose returned and the start there
-    renderer = RobotRenderer(model, CAMERA, mesh_set="collision")
-    iou = [np.mean([mask_iou(renderer.render(T, model.fk(q, "collision").T_base_geometries)[1], m)
-                    for q, m in zip(qs, masks)]) for T in (T_start, polished.T_camera_base, coarse.T_camera_base)]
-    renderer.close()
-    assert polished.iou_before == pytest.approx(iou[0]) and polished.iou_after == pytest.approx(iou[1])
-    assert iou[1] > iou[2]
-    assert pose_error(polished.T_camera_base, T_true)[0] < pose_error(coarse.T_camera_base, T_true)[0]
 
 
 def test_a_start_rotated_about_the_robot_is_recovered_by_the_coarse_search(scene):

@@ -87,3 +87,22 @@ def test_an_image_that_cannot_be_written_is_named(tmp_path):
     assert "missing_folder" in str(info.value)
     write_image(tmp_path / "a.png", np.zeros((4, 4), np.uint8))
     assert (tmp_path / "a.png").stat().st_size > 0
+
+
+def test_checked_writers_write_what_cv2_imwrite_writes(tmp_path):
+    """write_image and write_mask only add the failure check: the bytes are cv2's own (docs/formats.md PNGs)."""
+    import cv2
+    import numpy as np
+
+    from armsight.labeler.dataset import write_image, write_mask
+    from armsight.labeler.errors import InputError
+
+    rgb = np.random.default_rng(0).integers(0, 255, (12, 16, 3), dtype=np.uint8)
+    mask = rgb[..., 0] > 127
+    write_image(tmp_path / "rgb.png", rgb)
+    write_mask(tmp_path / "sub" / "mask.png", mask)
+    assert (tmp_path / "rgb.png").read_bytes() == cv2.imencode(".png", rgb)[1].tobytes()
+    assert (tmp_path / "sub" / "mask.png").read_bytes() == cv2.imencode(
+        ".png", mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 1])[1].tobytes()
+    with pytest.raises(InputError, match="cannot write image"):
+        write_mask(tmp_path / "mask.unknown_extension", mask)

@@ -4,6 +4,7 @@ oracle that shares none of its code (URDF chain in numpy, open3d ray casting, th
 from __future__ import annotations
 
 import json
+import shutil
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -16,7 +17,7 @@ import trimesh
 from armsight.labeler.camera import CameraIntrinsics, project_points
 from armsight.labeler.dataset import read_dataset
 from armsight.labeler.frame_labels import label_frame
-from armsight.labeler.labelling import LabelConfig, label_sessions
+from armsight.labeler.labelling import LabelConfig, label_sessions, unique_session_names
 from armsight.labeler.render import RobotRenderer
 from armsight.labeler.robots import robot_spec
 from armsight.labeler.transforms import invert, look_at, transform_points
@@ -114,6 +115,33 @@ def test_two_sessions_into_one_dataset_with_workers(sim_ur5, tmp_path):
     # samples in session then frame order, whatever order the chunks finished in
     assert [(s.session, s.frame) for s in ds.samples] == [(n, f) for n in ds.meta["sessions"] for f in range(6)]
 
+
+
+def test_sessions_sharing_a_folder_name_are_all_named_by_their_recording(sim_ur5, tmp_path):
+    """``simulate --recordings 2`` folders: every sample id names its recording, the first one's too."""
+    paths = []
+    for k in range(2):
+        dst = tmp_path / f"recording_{k:03d}" / "session"
+        shutil.copytree(sim_ur5 / "session", dst)
+        paths.append(dst)
+    T = truth_T_camera_base(sim_ur5)
+    label_sessions(paths, [T, T], tmp_path / "ds", LabelConfig(workers=1))
+    ds = read_dataset(tmp_path / "ds")
+    assert list(ds.meta["sessions"]) == ["recording_000-session", "recording_001-session"]
+    assert {s.id.split("/")[0] for s in ds.samples} == {s.session for s in ds.samples} == set(ds.meta["sessions"])
+    assert all((tmp_path / "ds" / s.rgb).parts[-2] == s.session for s in ds.samples)
+
+
+@pytest.mark.parametrize("paths, names", [
+    (["/d/a/session"], ["session"]),                                           # one session: its folder name
+    (["/d/a/s1", "/d/b/s2"], ["s1", "s2"]),                                   # distinct names stay as they are
+    (["/d/rec_0/session", "/d/rec_1/session", "/d/other"], ["rec_0-session", "rec_1-session", "other"]),
+    (["/a/r/s", "/b/r/s", "/c/q/s"], ["a-r-s", "b-r-s", "q-s"]),               # each its own shortest suffix
+    (["/x/session", "/y/x/session"], ["x-session", "y-x-session"]),            # one path a suffix of the other
+    (["/d/a/session", "/d/a/session"], ["session", "session-2"]),              # the same folder twice
+])
+def test_unique_session_names_use_the_shortest_distinguishing_suffix(paths, names):
+    assert unique_session_names([Path(p) for p in paths]) == names
 
 # ---------------------------------------------------------------- an independent oracle for the labels
 # The simulator and the labeller share RobotModel (Pinocchio) and the renderer, so matching truth.json only

@@ -160,7 +160,8 @@ def test_joint_noise_option_absorbs_small_joint_errors(charuco_scene, ur5_model)
 
 def test_polished_starts_find_the_basin_the_raw_starts_miss(aruco_scene):
     """Few poses: the closed-form start with the lowest raw cost leads gtsam to a wrong minimum (2.5 m off,
-    RMS 11.5 px); ranking the starts after refine's polish picks the right one (benchmarks/polish.py)."""
+    RMS 11.5 px); ranking the starts after refine's polish picks the right one (docs/benchmarks.md, "Answered
+    investigations")."""
     obs = observations(aruco_scene, poses(aruco_scene, 4, seed=104)[1], 1.0, seed=204)
     run = calibrate(aruco_scene, obs)
     assert run.calibration.extra["reprojection_rms_px"] < 1.5

@@ -508,6 +508,10 @@ def speed_section(repo_root: Path) -> str:
     labels = (("stage1", "stage 1 (whole image)"), ("stage2", "stage 2 (crop)"), ("fit", "kinematic fit"),
               ("readings_rigid", "rigid fit with joint readings"), ("image_only_total", "image only, in all"),
               ("with_readings_total", "with joint readings, in all"),
+              ("fit_before_stopping_rule", "kinematic fit, each round to scipy's default tolerance (before)"),
+              ("fit_cold_on_sequence", "kinematic fit on a video's frames, cold start"),
+              ("fit_warm_start", "kinematic fit on a video's frames, warm start from the previous frame"),
+              ("image_only_warm_total", "image only, warm start, in all"),
               ("forward_onnxruntime", "network forward pass, onnxruntime"),
               ("forward_torch", "network forward pass, torch"))
     ms = data.get("ms", {})
@@ -519,9 +523,23 @@ def speed_section(repo_root: Path) -> str:
             rows.append((label, with_unit(t.get("median"), "ms") + p90))
     goal = data.get("goal_ms")
     size = "x".join(map(str, data.get("input_size", [])))
-    lines += ["", f"{data.get('images', '?')} images at input {size}; the goal is {with_unit(goal, 'ms')} an image "
-              f"(the paper's forward pass: {with_unit(PAPER['forward_ms'], 'ms')} on a GTX 1080 Ti).", "",
+    lines += ["", f"{data.get('images', '?')} images at input {size} (`{data.get('run')}`); the goal is "
+              f"{with_unit(goal, 'ms')} an image, {with_unit(data.get('warm_goal_ms'), 'ms')} with a video's warm "
+              f"start (the paper's forward pass: {with_unit(PAPER['forward_ms'], 'ms')} on a GTX 1080 Ti). Each "
+              "stage runs the network twice where validation chose the test-time flip.", "",
               table(("step", "ms an image"), rows), ""]
+    for key, what in (("fit_paired_against_before", "the fit against the fit before its stopping rule, same images"),
+                      ("warm_start", "the warm-started fit against the cold one, same frames")):
+        d = data.get(key)
+        if d:
+            lines.append(f"- {what}: joint error {d['median_diff_cm']:+.2f} cm median difference "
+                         f"[{d['ci95'][0]:+.2f}, {d['ci95'][1]:+.2f}] over {d['images']} images.")
+    if data.get("image_only_vs_goal") is not None:
+        lines.append(f"- image only: {data['image_only_vs_goal']:.2f}x the goal; with joint readings "
+                     f"{data['with_readings_vs_goal']:.2f}x"
+                     + (f"; warm-started {data['image_only_warm_vs_goal']:.2f}x its goal"
+                        if data.get("image_only_warm_vs_goal") is not None else "") + ".")
+    lines.append("")
     return "\n".join(lines)
 
 

@@ -256,7 +256,7 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
     fixed = (pipe or {}).get("fixed_camera")
     if fixed:
         errors = fixed.get("recording_pose_errors", {})
-        base = errors.get("base_error_cm")
+        shared_base = errors.get("base_error_cm")
         lines += ["", "## Image only, one fixed camera", "",
                   "No joint readings; each recording is one fixed camera, so its frames share one robot type (the "
                   "frames' type probabilities together) and one `T_camera_base` (fitted to all frames' keypoints "
@@ -265,7 +265,8 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
                   "the per-image figures above. Cells: median over recordings [95 % interval].", ""]
         lines += _pose_figure_rows([("fixed camera", fixed)])
         lines.append("| the shared base's error (cm): median / p75 / max | "
-                     + (f"{base['median']:.2f} / {base['p75']:.2f} / {base['max']:.2f}" if base else "-") + " |")
+                     + (f"{shared_base['median']:.2f} / {shared_base['p75']:.2f} / {shared_base['max']:.2f}"
+                        if shared_base else "-") + " |")
         lines.append(f"| recordings whose type is right | {errors.get('type_correct', 0)} of "
                      f"{errors.get('recordings', 0)} |")
         lines.append(f"| recordings whose shared fit failed | {errors.get('failed', 0)} |")

@@ -33,6 +33,8 @@ PIPELINE_SPEED = Path("benchmarks/results/pipeline_speed.json")
 FIXED_CAMERA = Path("benchmarks/results/fixed_camera/base_ur.json")   # benchmarks/fixed_camera.py
 HANDEYE = Path("benchmarks/results/handeye/handeye.json")            # benchmarks/handeye.py --out <its folder>
 LABEL_CHAIN = Path("benchmarks/results/experiment_m18/data.json")     # `armsight experiment data`: calibrate + label
+SOURCES = (BASE_CARD, PANDA_CARD, TRANSFER, EXPERIMENT, REAL_FINETUNE, *ABLATIONS, ERROR_BUDGET, PIPELINE_SPEED,
+           FIXED_CAMERA, HANDEYE, LABEL_CHAIN)     # every file or folder the documents are made from
 
 NOT_MEASURED = "not measured"
 NOT_REPORTED = "-"

@@ -136,8 +136,7 @@ def test_the_sweep_gives_the_median_and_range_over_seeds(tmp_path):
 
 def test_the_real_repository_copies_into_a_fresh_folder_unchanged(tmp_path):
     """The generator reads only the committed files it names: a copy of them makes the same documents."""
-    for rel in (doc.BASE_CARD, doc.PANDA_CARD, doc.TRANSFER, doc.REAL_FINETUNE, *doc.ABLATIONS, doc.ERROR_BUDGET,
-                doc.PIPELINE_SPEED, doc.HANDEYE, doc.LABEL_CHAIN, doc.README_MD):
+    for rel in (*doc.SOURCES, doc.README_MD):
         src = REPO / rel
         if src.is_dir():
             shutil.copytree(src, tmp_path / rel)

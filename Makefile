@@ -22,3 +22,4 @@ bench: setup
 	$(PY) benchmarks/simulate_speed.py
 	$(PY) benchmarks/handeye.py --quick
 	$(PY) benchmarks/inference_speed.py
+	.venv/bin/armsight results-doc --goals

@@ -15,12 +15,17 @@ def results_doc(
     check: bool = typer.Option(False, "--check", help="write nothing: print what differs from the committed files "
                                                       "and exit 1 if anything does"),
     root: Path = typer.Option(Path("."), "--root", help="the repository's root folder"),
+    goals: bool = typer.Option(False, "--goals", help="write nothing: print each goal beside our figure, its ratio "
+                                                      "to the goal and to the paper's (make bench)"),
 ) -> None:
     """Write docs/results.md and README's headline table (between its results:headline markers) from the
     committed JSON (model cards, benchmarks/results/); a missing source file reads "not measured"."""
     from armsight.estimator import results_doc as doc
     from armsight.labeler.dataset import atomic_file
 
+    if goals:
+        typer.echo(doc.goals_table(root))
+        return
     if check:
         problems = doc.check(root)
         for problem in problems:

@@ -2,7 +2,7 @@
 recordings, and keep them in the checkpoint.
 
 Two inference settings of the keypoint arch cost no training and change every image-only figure:
-``test_time_flip`` (each pass the mean of the image's and its mirror image's outputs, test_time.py) and
+``test_time_flip`` (each pass the mean of the image's and its mirror image's outputs, flip.py) and
 ``stage_mix`` (the share of stage 1's 2D keypoints and depths mixed into the crop stage's,
 pipeline.mixed_stages). Whether they help depends on the model, so they are measured, not assumed: each
 candidate of ``CANDIDATES`` runs the whole pipeline (both stages, no joint readings, the robot type

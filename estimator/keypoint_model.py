@@ -78,7 +78,7 @@ class KeypointNetConfig:
                                            # class-weighted mask loss inflates the probabilities; a checkpoint
                                            # from before it, and one not yet tuned, has 0.5)
     test_time_flip: bool = False           # at inference, each output the mean of the image's and its mirror
-                                           # image's (test_time.py; chosen on the validation recordings by
+                                           # image's (flip.py; chosen on the validation recordings by
                                            # inference_choice.py; training never flips this way)
     stage_mix: float = 0.0                 # the pipeline's 2D keypoints and depths: this share of stage 1's,
                                            # the rest the crop stage's (0: the crop stage's alone, as before
@@ -477,9 +477,9 @@ class KeypointEstimator(nn.Module):
 
     def raw(self, image: torch.Tensor) -> KeypointOutput:
         """The network's outputs; in eval mode with the config's ``test_time_flip``, each the mean of the
-        image's and its mirror image's (test_time.py)."""
+        image's and its mirror image's (flip.py)."""
         if self.config.test_time_flip and not self.training:
-            from .test_time import flip_averaged
+            from .flip import flip_averaged
 
             return flip_averaged(self.net, image, self.config.stride, self.config.keypoint_window_cells)
         return self.net(image)

@@ -13,7 +13,7 @@
    probabilities. Measured on 150 images of the shipped UR model's validation recordings:
    mask IoU 0.77 -> 0.84 (median over images), type 72 % (stage 1) / 77 % (stage 2) / 79 % (mean); the
    crop sees the thin links at up to a few times stage 1's resolution. With the config's ``test_time_flip``
-   each pass is the mean of the image's and its mirror image's outputs (test_time.py).
+   each pass is the mean of the image's and its mirror image's outputs (flip.py).
 3. **Lifting** with the robot's kinematics (``lifting.py``): with joint readings ``q``, RANSAC PnP against
    FK(q) placed on the network's 3D keypoints by a weighted rigid fit (``MODE_READINGS``; RANSAC PnP
    against FK(q), ``MODE_PNP``, on request); without, joint angles and ``T_camera_base`` fitted to the

@@ -293,6 +293,62 @@ def headline_table(repo_root: Path) -> str:
     return table(header, headline_rows(repo_root)) + "\n\n" + "\n\n".join(legend) + "\n"
 
 
+# --- the goals table (make bench) ------------------------------------------------------------------------------
+
+def goal_rows(repo_root: Path) -> list[tuple[str, float | None, str, float, bool, float | None]]:
+    """(figure, ours, unit, goal, lower is better, paper) for each goal the project set itself."""
+    ur, sweep = load_json(repo_root, BASE_CARD), transfer_sweep(repo_root)
+    real = ((load_json(repo_root, REAL_PANDA) or {}).get("before_all_frames") or {})
+    fixed = (((load_json(repo_root, FIXED_CAMERA) or {}).get("sets") or {}).get("seen") or {})
+    speed = (load_json(repo_root, PIPELINE_SPEED) or {}).get("ms", {})
+
+    def card(key: str) -> float | None:
+        return (card_figure(ur, "seen", key) or {}).get("median")
+
+    iiwa = seed_figure(sweep_runs(sweep, "transfer", paper_count(sweep)), "seen", "joint_error_median_cm_kinematic_fit")
+    shared = fixed.get("fixed_camera") or {}
+    right = shared.get("recordings_type_right")
+    return [
+        ("UR joint median, image only (cm)", card("joint_error_median_cm_kinematic_fit"), "cm", 2.46, True,
+         PAPER["ur_joint_median_cm"]),
+        ("UR base median, image only (cm)", card("pipeline_base_error_median_cm_kinematic_fit"), "cm", 2.0, True,
+         PAPER["ur_base_median_cm"]),
+        ("UR mask IoU", card("pipeline_mask_iou"), "pct", 0.90, False, None),
+        ("UR robot type", card("pipeline_type_accuracy"), "pct", 0.99, False, PAPER["ur_type_accuracy"]),
+        ("UR joint median, joint readings, fixed camera (cm)",
+         card("joint_error_median_cm_with_joint_readings_silhouette"), "cm", 1.0, True, None),
+        ("UR joint median, image only, fixed camera (cm)", (shared.get("joint_error_median_cm") or {}).get("median"),
+         "cm", 2.0, True, None),
+        ("UR base median, image only, fixed camera (cm)", shared.get("base_error_median_cm"), "cm", 2.0, True, None),
+        ("UR type right per recording, image only, fixed camera",
+         None if right is None else right / max(fixed.get("recordings", 1), 1), "pct", 0.99, False, None),
+        ("iiwa joint median after the 312-sample transfer, image only (cm)", (iiwa or {}).get("median"), "cm", 2.87,
+         True, PAPER["iiwa_joint_median_cm"]),
+        ("real Panda photos, mask IoU", real.get("mask_iou"), "pct", 0.85, False, None),
+        ("real Panda photos, joint median, image only (cm)", real.get("joints_fit_cm"), "cm", 5.0, True, None),
+        ("real Panda photos, joint median, joint readings (cm)", real.get("joints_with_readings_cm"), "cm", 1.0,
+         True, None),
+        ("whole pipeline, image only, one CPU thread (ms)", (speed.get("image_only_total") or {}).get("median"), "ms",
+         25.0, True, None),
+        ("whole pipeline, image only, warm start (ms)", (speed.get("image_only_warm_total") or {}).get("median"),
+         "ms", 15.0, True, None),
+    ]
+
+
+def goals_table(repo_root: Path) -> str:
+    """Each goal: ours, the goal, ours / goal, met or not, the paper's figure and ours / paper."""
+    rows = []
+    for label, ours, unit, goal, lower, paper in goal_rows(repo_root):
+        if ours is None:
+            rows.append((label, NOT_MEASURED, with_unit(goal, unit), "-", "-", paper_text(paper, unit), "-"))
+            continue
+        met = ours <= goal if lower else ours >= goal
+        rows.append((label, with_unit(ours, unit), with_unit(goal, unit), f"{ours / goal:.2f}",
+                     "met" if met else "missed", paper_text(paper, unit),
+                     "-" if paper is None else f"{ours / paper:.2f}"))
+    return table(("figure", "ours", "goal", "ours / goal", "", "paper", "ours / paper"), rows)
+
+
 # --- docs/results.md sections ----------------------------------------------------------------------------------
 
 def card_section(title: str, card: dict | None, source: Path, splits: tuple[str, ...]) -> str:
@@ -636,6 +692,13 @@ def results_markdown(repo_root: Path) -> str:
         "## Headline",
         "",
         headline_table(repo_root),
+        "## Goals",
+        "",
+        "The project's goals beside our figures (`armsight results-doc --goals`, the end of `make bench`); "
+        "ours / goal above 1 is a miss for errors and times, below 1 for IoU and type.",
+        "",
+        goals_table(repo_root),
+        "",
         card_section("The shipped UR3/UR5/UR10 model", ur, BASE_CARD, ("seen", "unseen", "trained")),
         card_section("The shipped Franka Panda model (transferred from the UR model)", panda, PANDA_CARD,
                      ("seen", "unseen")),

@@ -145,3 +145,21 @@ def test_the_real_repository_copies_into_a_fresh_folder_unchanged(tmp_path):
             shutil.copy2(src, tmp_path / rel)
     assert doc.results_markdown(tmp_path) == doc.results_markdown(REPO)
     assert doc.headline_table(tmp_path) == doc.headline_table(REPO)
+
+
+def test_the_goals_table_says_met_or_missed_from_the_figures(tmp_path):
+    """A figure under its goal is met, over it missed (errors); a missing source reads "not measured"."""
+    assert all(doc.NOT_MEASURED in line for line in doc.goals_table(tmp_path).splitlines()[2:])
+    card = tmp_path / doc.BASE_CARD
+    card.parent.mkdir(parents=True, exist_ok=True)
+    card.write_text(json.dumps({"held_out": {"seen": {
+        "joint_error_median_cm_kinematic_fit": {"median": 1.5, "ci95": [1.0, 2.0]},
+        "pipeline_mask_iou": {"median": 0.5, "ci95": [0.4, 0.6]}}}}))
+    rows = {r[0]: r for r in (_cells(line) for line in doc.goals_table(tmp_path).splitlines())}
+    joints, mask = rows["UR joint median, image only (cm)"], rows["UR mask IoU"]
+    assert joints[1:5] == ["1.50 cm", "2.46 cm", "0.61", "met"]
+    assert mask[1] == "50.0 %" and mask[4] == "missed"
+
+
+def _cells(line: str) -> list[str]:
+    return [c.strip() for c in line.strip("|").split("|")]

@@ -1,4 +1,4 @@
-"""Test-time flip (estimator/test_time.py), the stage mix (pipeline.mixed_stages) and their choice on
+"""Test-time flip (estimator/flip.py), the stage mix (pipeline.mixed_stages) and their choice on
 validation images (estimator/inference_choice.py)."""
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import torch
 from torch.nn import functional as F
 
 from armsight.estimator.checkpoint import load_checkpoint, load_run
+from armsight.estimator.flip import flip_averaged
 from armsight.estimator.inference_choice import (
     CANDIDATES,
     FIT_DEPTH_WEIGHTS,
@@ -22,7 +23,6 @@ from armsight.estimator.inference_choice import (
 )
 from armsight.estimator.keypoint_model import KeypointEstimator, KeypointNetConfig, KeypointOutput
 from armsight.estimator.pipeline import StageOutput, mixed_stages
-from armsight.estimator.test_time import flip_averaged
 
 STRIDE = 4
 

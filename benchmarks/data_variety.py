@@ -72,8 +72,8 @@ def corpus_stage(out: Path, placements: int, frames: int, seed: int) -> Path:
 
 
 def kinect_stage(root: Path) -> list[Path]:
-    from armsight.cli.experiment import experiment_recordings
-    from armsight.cli.orchestration import build_recording
+    from armsight.estimator.workflows.experiment import experiment_recordings
+    from armsight.estimator.workflows.orchestration import build_recording
 
     specs = [s for s in experiment_recordings("paper") if s.split == "test" and s.robot in ("ur3", "ur5", "ur10")]
 
@@ -87,7 +87,7 @@ def kinect_stage(root: Path) -> list[Path]:
 
 
 def train_stage(root: Path, corpus: Path, epochs: int) -> Path:
-    from armsight.cli.orchestration import train_run
+    from armsight.estimator.workflows.orchestration import train_run
 
     def build(folder: Path) -> None:
         folder.mkdir(parents=True)
@@ -144,7 +144,7 @@ def report(results: dict) -> str:
 
 
 def main() -> None:
-    from armsight.cli.orchestration import evaluate_summary
+    from armsight.estimator.workflows.orchestration import evaluate_summary
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--root", type=Path, default=REPO / "out" / "data_variety")

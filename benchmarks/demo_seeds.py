@@ -16,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from armsight.cli.demo import across, run_demo
+from armsight.estimator.workflows.demo import across, run_demo
 from armsight.labeler.dataset import atomic_file
 
 GOAL_IMAGE_CM, GOAL_READINGS_CM = 2.87, 1.0

@@ -20,7 +20,7 @@ its planned training takes ``--minutes`` on the machine's two cores; the figures
 minutes each actually took. The learning curve is the validation recordings' joint median (held out by
 recording from the training corpus) against CPU minutes, per epoch.
 
-Stages are keyed (cli/stages.py): a re-run skips what is done, so the benchmark can be stopped and resumed.
+Stages are keyed (workflows/stages.py): a re-run skips what is done, so the benchmark can be stopped and resumed.
 Results: ROOT/ablation.json; --out-dir (default benchmarks/results/encoder_ablation/) gets ablation.json, the
 table (ablation.md) and the learning curves (learning_curve.png).
 """
@@ -51,7 +51,7 @@ RESULTS = Path(__file__).resolve().parent / "results" / "encoder_ablation"
 
 
 def corpora_specs(scale: str) -> dict:
-    from armsight.cli.shipped_model import SEEN_CAMERAS, UNSEEN_CAMERA
+    from armsight.estimator.workflows.shipped_model import SEEN_CAMERAS, UNSEEN_CAMERA
     from armsight.labeler.simulate.corpus import CorpusConfig
 
     n = {"bench": (120, 8, 6), "tiny": (4, 2, 2)}[scale]
@@ -66,7 +66,7 @@ def corpora_specs(scale: str) -> dict:
 
 
 def corpus_stage(config, folder: Path) -> str:
-    from armsight.cli.shipped_model import corpus_stage as stage
+    from armsight.estimator.workflows.shipped_model import corpus_stage as stage
 
     return stage(config, folder, {"robots": list(config.robots), "placements": config.placements})
 
@@ -105,9 +105,9 @@ def pilot_cpu_s_per_image(variant: str, dataset: Path, folder: Path, batch_size:
 
 def train_stage(variant: str, dataset: Path, corpus_key: str, root: Path, minutes: float, batch_size: int,
                 width: int, cores: int = 2) -> tuple[str, dict]:
-    from armsight.cli.stages import is_current, mark_stage, stage_key, stage_record
     from armsight.estimator.data import load_datasets, make_split
     from armsight.estimator.train import train
+    from armsight.estimator.workflows.stages import is_current, mark_stage, stage_key, stage_record
 
     run = root / "runs" / variant
     plan_key = stage_key({"stage": "plan", "variant": VARIANTS[variant], "corpus": corpus_key, "minutes": minutes,
@@ -141,8 +141,8 @@ def measure(run: Path, run_key: str, dataset: Path, corpus_key: str, report: Pat
     error budget's (2D px at input and native resolution, root depth ratio, type)."""
     from error_budget import error_budget
 
-    from armsight.cli.shipped_model import evaluate_stage, headline
-    from armsight.cli.stages import is_current, mark_stage, stage_key
+    from armsight.estimator.workflows.shipped_model import evaluate_stage, headline
+    from armsight.estimator.workflows.stages import is_current, mark_stage, stage_key
 
     metrics = evaluate_stage(run, run_key, dataset, corpus_key, report, silhouette=False)
     key = stage_key({"stage": "budget", "run": run_key, "corpus": corpus_key})

@@ -2,7 +2,7 @@
 
 ``python benchmarks/fixed_camera.py [--model calibration_data/models/base_ur.pt] [--root out/fixed_camera] [--reuse]``
 
-Makes (once) the shipped UR model's held-out corpora (cli/shipped_model.py: 30 placements and rooms of the
+Makes (once) the shipped UR model's held-out corpora (workflows/shipped_model.py: 30 placements and rooms of the
 training camera models, seed 1; 15 of the RealSense D455, seed 2), runs ``armsight evaluate`` on each without
 the silhouette step, and prints per held-out set, median over recordings: the image-only kinematic fit per
 image and the fixed-camera fit (one type and one ``T_camera_base`` per recording, estimator/fixed_camera.py)
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from armsight.cli.shipped_model import BASE_MODEL, SCALES, make_corpus_stage
 from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+from armsight.estimator.workflows.shipped_model import BASE_MODEL, SCALES, make_corpus_stage
 from armsight.labeler.dataset import atomic_file
 
 RESULTS = Path(__file__).parent / "results" / "fixed_camera"

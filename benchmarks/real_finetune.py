@@ -38,8 +38,8 @@ def split_frames(dataset: Path, out: Path, n_train: int) -> tuple[Path, Path]:
 
 
 def figures(run: Path, dataset: Path, report: Path, source: str) -> dict:
-    from armsight.cli.shipped_model import headline
     from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.workflows.shipped_model import headline
 
     m = evaluate_run(EvaluateConfig(str(run), [str(dataset)], str(report), overlays=6, timing_repeats=2,
                                     silhouette=False, data_source=source, own_mean_baseline=True), overwrite=True)

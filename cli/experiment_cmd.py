@@ -1,4 +1,4 @@
-"""`armsight experiment data|base|transfer|report`: the paper's UR -> iiwa experiment (see cli/experiment.py)."""
+"""`armsight experiment data|base|transfer|report`: the paper's UR -> iiwa experiment (see workflows/experiment.py)."""
 
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ def training_progress(bar, label: str, phase: str):
 
 def print_held_out(card: dict) -> None:
     """A model card's held-out headline figures, one line per set."""
-    from .shipped_model import HEADLINE
+    from armsight.estimator.workflows.shipped_model import HEADLINE
 
     for part, figures in card["held_out"].items():
         text = ", ".join(f"{name} {figures[key]['median']:.3g}" for key, name in HEADLINE if key in figures)
@@ -64,7 +64,7 @@ def print_held_out(card: dict) -> None:
 @handles_input_errors
 def data_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS) -> None:
     """Simulate every recording, calibrate each from its capture, label with that calibration."""
-    from .experiment import build_data
+    from armsight.estimator.workflows.experiment import build_data
 
     with _progress() as bar:
         task = bar.add_task("recordings", total=None)
@@ -83,7 +83,7 @@ def base_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
     """The UR base model: simulate its corpora, train the keypoint arch, evaluate on held-out corpora."""
     from dataclasses import replace
 
-    from .shipped_model import BASE_MODEL, SCALES, make_shipped_model
+    from armsight.estimator.workflows.shipped_model import BASE_MODEL, SCALES, make_shipped_model
 
     recipe = replace(SCALES[scale.value], encoder=encoder.value, **({"epochs": epochs} if epochs else {}))
     with _progress() as bar:
@@ -102,7 +102,7 @@ def panda_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
               ship: bool = typer.Option(False, "--ship", help="also write the model and its card to "
                                                               "calibration_data/models/panda.{pt,json}")) -> None:
     """The Franka Panda model: simulate Panda corpora, transfer the base model, evaluate on held-out corpora."""
-    from .shipped_transfer import PANDA_MODEL, TRANSFER_SCALES, make_transferred_model
+    from armsight.estimator.workflows.shipped_transfer import PANDA_MODEL, TRANSFER_SCALES, make_transferred_model
 
     with _progress() as bar:
         card = make_transferred_model(root, TRANSFER_SCALES[scale.value], base=base,
@@ -131,9 +131,9 @@ def re_evaluate_cmd(root: Path = ROOT, workers: int = WORKERS,
     test corpora are made in ROOT/corpus/ when missing, the card beside the weights is updated (the previous
     figures under held_out_before); for the base model also ROOT/base_ur.json, and the report when ROOT has
     the sweep's transfer.json."""
-    from .experiment import write_report
-    from .shipped_model import BASE_MODEL, SCALES, re_evaluate_card
-    from .shipped_transfer import PANDA_MODEL, TRANSFER_SCALES
+    from armsight.estimator.workflows.experiment import write_report
+    from armsight.estimator.workflows.shipped_model import BASE_MODEL, SCALES, re_evaluate_card
+    from armsight.estimator.workflows.shipped_transfer import PANDA_MODEL, TRANSFER_SCALES
 
     if model is ShippedModel.base:
         ship = SCALES["paper"]
@@ -170,7 +170,7 @@ def transfer_cmd(root: Path = ROOT,
                  ) -> None:
     """Transfer to the iiwa for each sample count and seed (frozen trunk, every layer fine-tuned, and from
     scratch); evaluate on held-out corpora."""
-    from .experiment import SWEEP_SCALES, transfer_sweep, write_report
+    from armsight.estimator.workflows.experiment import SWEEP_SCALES, transfer_sweep, write_report
 
     with _progress() as bar:
         rows = transfer_sweep(root, base, SWEEP_SCALES[scale.value], workers, log=lambda m: bar.console.print(m),
@@ -187,6 +187,6 @@ def report_cmd(root: Path = ROOT, out: Optional[Path] = typer.Option(None, "--ou
                                                                      help="report folder (default ROOT/report)")
                ) -> None:
     """Write the report (Table II beside the paper's, the goals, Fig. 5c) from the stages' results."""
-    from .experiment import write_report
+    from armsight.estimator.workflows.experiment import write_report
 
     out_console.print(f"report: {write_report(root, out)}")

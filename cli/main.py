@@ -17,6 +17,7 @@ from rich.table import Table
 # are these classes, which typer does not re-export
 from typer._click.exceptions import NoArgsIsHelpError, UsageError
 
+from armsight.estimator.workflows.demo import DEMO_TRANSFER_LAYERS
 from armsight.labeler.errors import InputError
 
 from .app import (  # noqa: F401
@@ -31,7 +32,6 @@ from .app import (  # noqa: F401
     handles_input_errors,
     out_console,
 )
-from .demo import DEMO_TRANSFER_LAYERS
 
 
 class MeshSet(str, Enum):
@@ -215,9 +215,8 @@ def demo(
                                                               "(the demo's subfolders there are replaced)"),
 ) -> None:
     """The main job on the built-in synthetic default: simulate -> calibrate -> label -> transfer -> evaluate."""
+    from armsight.estimator.workflows.demo import demo_table, run_demo
     from armsight.labeler.robots import robot_spec
-
-    from .demo import demo_table, run_demo
 
     robot_spec(robot)
     if frames < 10 or test_frames < 2 or test_recordings < 1:

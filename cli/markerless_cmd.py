@@ -9,10 +9,10 @@ from typing import Optional
 import typer
 from rich.table import Table
 
+from armsight.estimator.workflows.shipped_model import BASE_MODEL
 from armsight.labeler.errors import InputError
 
 from .app import _progress, app, handles_input_errors, out_console
-from .shipped_model import BASE_MODEL
 
 
 class Method(str, Enum):

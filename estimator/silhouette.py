@@ -77,7 +77,7 @@ COARSE_EVALUATIONS = 150       # for up to this many evaluations, then with the 
 DEPTH_SCALES = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2)  # start candidates: the robot this many times as far (fixed a priori)
 START = "keypoint fit"         # the label of the search from the pose given
 _STEPS = np.array([STEP_ROTATION_RAD] * 3 + list(STEP_TRANSLATION_M))
-# what the step does, for stage keys (cli/shipped_model.py): a gate or evaluation made with another step is stale
+# what the step does, for stage keys (workflows/shipped_model.py): a gate or evaluation made with another step is stale
 STEP = {"depth_scales": DEPTH_SCALES, "searches": "keypoint fit + best of depth candidates and fit alternatives",
         "scale": 0.5, "max_frames": 10, "max_evaluations": 200, "mesh_set": "collision",
         "simplex": (STEP_ROTATION_RAD, STEP_TRANSLATION_M), "coarse_factor": COARSE_FACTOR,

@@ -96,16 +96,27 @@ def test_tests_and_benchmarks_use_the_armsight_names():
     assert not problems, "\n".join(problems)
 
 
+def test_nothing_but_the_tests_imports_the_cli():
+    """The CLI parses, calls the packages and prints: the workflows it runs live in estimator/workflows, so
+    benchmarks and scripts (and the packages: test above) use them without the CLI, inside functions too."""
+    problems = []
+    for path in sorted(p for d in ("benchmarks", "scripts") for p in (REPO / d).rglob("*.py")):
+        for target in imports_of(path.stem, path, set()):
+            if target == "armsight.cli" or target.startswith("armsight.cli."):
+                problems.append(f"{path.relative_to(REPO)}: imports '{target}'")
+    assert not problems, "\n".join(problems)
+
+
 def test_no_import_cycle_between_modules():
-    """Module-level imports form no cycle (in particular cli/demo.py <-> cli/experiment.py)."""
+    """Module-level imports form no cycle (in particular workflows/demo.py <-> workflows/experiment.py)."""
     modules = source_modules()
     graph = {name: {t for t in imports_of(name, path, set(modules), top_level_only=True)
                     if t in modules and t != name}
              for name, path in modules.items()}
-    # the graph sees relative imports: demo and experiment share cli/orchestration.py, neither imports the other
-    assert "armsight.cli.orchestration" in graph["armsight.cli.demo"]
-    assert "armsight.cli.orchestration" in graph["armsight.cli.experiment"]
-    assert "armsight.cli.experiment" not in graph["armsight.cli.demo"]
+    # the graph sees relative imports: demo and experiment share workflows/orchestration.py, neither imports the other
+    assert "armsight.estimator.workflows.orchestration" in graph["armsight.estimator.workflows.demo"]
+    assert "armsight.estimator.workflows.orchestration" in graph["armsight.estimator.workflows.experiment"]
+    assert "armsight.estimator.workflows.experiment" not in graph["armsight.estimator.workflows.demo"]
     state, cycles = {}, []
 
     def visit(node, stack):
@@ -167,7 +178,7 @@ import json, sys
 from importlib import resources
 from pathlib import Path
 import armsight.cli, armsight.calibration_data
-from armsight.cli.shipped_model import BASE_MODEL
+from armsight.estimator.workflows.shipped_model import BASE_MODEL
 from armsight.labeler.camera import preset
 from armsight.labeler.calibration.targets import shipped_spec
 shader = resources.files("armsight.labeler") / "shaders" / "fast_mesh.frag"

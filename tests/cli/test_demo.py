@@ -9,9 +9,9 @@ import math
 import numpy as np
 from typer.testing import CliRunner
 
-from armsight.cli.demo import BASE_MODEL
 from armsight.cli.main import app
 from armsight.estimator.checkpoint import load_checkpoint
+from armsight.estimator.workflows.demo import BASE_MODEL
 
 runner = CliRunner()
 
@@ -100,7 +100,7 @@ def test_demo_refuses_a_folder_holding_other_files(tmp_path):
 
 
 def test_demo_folder_check_accepts_its_own_output(tmp_path):
-    from armsight.cli.demo import DEMO_MARK, check_demo_folder
+    from armsight.estimator.workflows.demo import DEMO_MARK, check_demo_folder
     from armsight.labeler.errors import InputError
 
     check_demo_folder(tmp_path / "missing")

@@ -134,7 +134,7 @@ def _figures(joint: float, baseline: float, **extra) -> dict:
 
 
 def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
-    from armsight.cli.experiment import write_report
+    from armsight.estimator.workflows.experiment import write_report
 
     base = {"command": "armsight experiment base --ship", "training_seconds": 600.0, "train_images": 100,
             "held_out": {"seen": _figures(20.0, 31.0), "unseen": _figures(25.0, 33.0), "trained": _figures(3.1, 25.0)}}
@@ -175,7 +175,7 @@ def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
 
 
 def test_experiment_report_puts_the_fine_tuned_transfer_beside_the_papers(tmp_path):
-    from armsight.cli.experiment import write_report
+    from armsight.estimator.workflows.experiment import write_report
 
     base = {"held_out": {"seen": _figures(20.0, 31.0), "unseen": _figures(25.0, 33.0)}}
     (tmp_path / "base_ur.json").write_text(json.dumps(base))
@@ -204,10 +204,10 @@ def test_experiment_report_puts_the_fine_tuned_transfer_beside_the_papers(tmp_pa
 
 
 def test_experiment_report_names_the_gates_the_aligned_rows_ran_with():
-    from armsight.cli.experiment import gate_line, run_gate
-    from armsight.cli.shipped_model import BASE_MODEL
     from armsight.estimator.checkpoint import load_run
     from armsight.estimator.silhouette import model_gate
+    from armsight.estimator.workflows.experiment import gate_line, run_gate
+    from armsight.estimator.workflows.shipped_model import BASE_MODEL
 
     base = {"silhouette_gate": {"chosen": 0.0, "recordings": 30, "rule": "lowest median, then the lowest gate"}}
     rows = [{"silhouette_min_iou": g} for g in (0.0, 0.7)]
@@ -219,7 +219,7 @@ def test_experiment_report_names_the_gates_the_aligned_rows_ran_with():
 
 
 def test_experiment_report_names_the_flip_and_stage_mix_the_models_ran_with():
-    from armsight.cli.experiment import inference_line
+    from armsight.estimator.workflows.experiment import inference_line
 
     base = {"inference_choice": {"test_time_flip": True, "stage_mix": 0.5, "images": 300, "recordings": 30,
                                  "protocol": "held-out recordings", "fit_depth_weight": 0.1}}

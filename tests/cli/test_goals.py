@@ -6,8 +6,8 @@ in their order), not by the documents' wording."""
 
 import re
 
-from armsight.cli import experiment
-from armsight.cli.orchestration import GOALS
+from armsight.estimator.workflows import experiment
+from armsight.estimator.workflows.orchestration import GOALS
 
 UR_JOINTS, IIWA_JOINTS, _, _, UR_BASE, _ = (name for name, _ in GOALS)
 SOURCES = dict(experiment.IMAGE_ONLY_JOINTS)          # figure key -> the name of what gives it

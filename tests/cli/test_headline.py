@@ -1,7 +1,7 @@
 """The card's headline figures: medians over recordings beside the training-mean baseline's, except the
 type's baseline, which is one class for a whole recording (0/1 per recording) and so its mean."""
 
-from armsight.cli.shipped_model import headline
+from armsight.estimator.workflows.shipped_model import headline
 
 
 def _metrics(model_type: list[float], baseline_type: list[float]) -> dict:

@@ -6,12 +6,12 @@ import json
 from typer.testing import CliRunner
 
 from armsight.cli.main import app
-from armsight.cli.shipped_transfer import TRANSFER_SCALES, make_transferred_model
-from armsight.cli.stages import stage_record
 from armsight.estimator.checkpoint import load_run
 from armsight.estimator.mask_threshold import THRESHOLDS, model_mask_threshold
 from armsight.estimator.silhouette import model_gate
 from armsight.estimator.silhouette_gate import GATES
+from armsight.estimator.workflows.shipped_transfer import TRANSFER_SCALES, make_transferred_model
+from armsight.estimator.workflows.stages import stage_record
 
 
 def test_panda_model_end_to_end(tmp_path):
@@ -48,7 +48,7 @@ def test_panda_model_end_to_end(tmp_path):
     assert stage_record(root / "runs" / "panda")["complete"]
 
     # re-measuring the shipped weights keeps the figures from before and evaluates the shipped file itself
-    from armsight.cli.shipped_model import re_evaluate_card
+    from armsight.estimator.workflows.shipped_model import re_evaluate_card
 
     tiny = TRANSFER_SCALES["tiny"]
     again = re_evaluate_card(dest, root, {"seen": tiny.test_seen, "unseen": tiny.test_unseen}, "a test",

@@ -1,12 +1,12 @@
-"""Stages keyed by their config (cli/stages.py): a changed config re-runs a stage, an unchanged one is reused,
+"""Stages keyed by their config (workflows/stages.py): a changed config re-runs a stage, an unchanged one is reused,
 an interrupted one is not taken for complete."""
 
 from __future__ import annotations
 
 import json
 
-from armsight.cli.orchestration import RecordingSpec, build_recording
-from armsight.cli.stages import is_current, mark_stage, record_path, stage_key, stage_record
+from armsight.estimator.workflows.orchestration import RecordingSpec, build_recording
+from armsight.estimator.workflows.stages import is_current, mark_stage, record_path, stage_key, stage_record
 
 
 def test_keys_follow_the_config_and_only_complete_stages_count(tmp_path):
@@ -59,8 +59,8 @@ def _fake_threshold(monkeypatch) -> list:
 
 
 def test_the_threshold_stage_is_reused_until_the_run_changes_and_keys_the_gate(tmp_path, monkeypatch):
-    from armsight.cli import shipped_model
     from armsight.estimator import mask_threshold
+    from armsight.estimator.workflows import shipped_model
 
     chosen = _fake_threshold(monkeypatch)
     run = tmp_path / "run"
@@ -86,9 +86,9 @@ def test_the_threshold_stage_is_reused_until_the_run_changes_and_keys_the_gate(t
 def test_a_base_key_ignores_the_settings_tuned_after_training(tmp_path):
     import shutil
 
-    from armsight.cli.shipped_model import BASE_MODEL
-    from armsight.cli.stages import base_key, file_key
     from armsight.estimator.checkpoint import load_checkpoint, save_checkpoint
+    from armsight.estimator.workflows.shipped_model import BASE_MODEL
+    from armsight.estimator.workflows.stages import base_key, file_key
 
     tuned, retrained = tmp_path / "tuned.pt", tmp_path / "retrained.pt"
     shutil.copy(BASE_MODEL, tuned)
@@ -104,9 +104,9 @@ def test_a_base_key_ignores_the_settings_tuned_after_training(tmp_path):
 
 
 def test_the_gate_stage_is_reused_until_the_run_or_the_silhouette_step_changes(tmp_path, monkeypatch):
-    from armsight.cli import shipped_model
     from armsight.estimator import silhouette, silhouette_gate
     from armsight.estimator.silhouette_gate import GateChoice
+    from armsight.estimator.workflows import shipped_model
 
     chosen = []
 
@@ -144,9 +144,9 @@ def test_the_silhouette_steps_key_names_its_defaults():
 
 
 def test_the_inference_choice_is_reused_until_the_run_changes_and_keys_the_threshold(tmp_path, monkeypatch):
-    from armsight.cli import shipped_model
     from armsight.estimator import inference_choice
     from armsight.estimator.inference_choice import InferenceChoice
+    from armsight.estimator.workflows import shipped_model
 
     _fake_threshold(monkeypatch)
     made = []

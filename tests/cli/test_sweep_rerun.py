@@ -7,9 +7,9 @@ from dataclasses import replace
 import pytest
 from typer.testing import CliRunner
 
-from armsight.cli import experiment, shipped_model
-from armsight.cli.experiment import SWEEP_SCALES, reruns_line, transfer_sweep
 from armsight.cli.main import app
+from armsight.estimator.workflows import experiment, shipped_model
+from armsight.estimator.workflows.experiment import SWEEP_SCALES, reruns_line, transfer_sweep
 from armsight.labeler.errors import InputError
 
 SWEEP = SWEEP_SCALES["tiny"]

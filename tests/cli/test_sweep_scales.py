@@ -4,9 +4,9 @@ offers every scale."""
 import pytest
 from typer.testing import CliRunner
 
-from armsight.cli.experiment import SWEEP_SCALES, sweep_epochs
 from armsight.cli.experiment_cmd import SweepScale
 from armsight.cli.main import app
+from armsight.estimator.workflows.experiment import SWEEP_SCALES, sweep_epochs
 
 
 @pytest.mark.parametrize("name", sorted(SWEEP_SCALES))

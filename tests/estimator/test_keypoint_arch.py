@@ -502,9 +502,9 @@ def test_predict_refuses_a_robot_the_model_does_not_know(ur5_keypoint_run, sim_u
 
 
 def test_the_pipeline_mask_and_type_come_from_both_stages(sim_ur5_dataset):
-    from armsight.cli.shipped_model import BASE_MODEL
     from armsight.estimator.data import image_contexts
     from armsight.estimator.pipeline import network_keypoints
+    from armsight.estimator.workflows.shipped_model import BASE_MODEL
 
     torch.set_num_threads(1)
     model, _ = load_run(BASE_MODEL)

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from armsight.cli.shipped_model import BASE_MODEL
 from armsight.estimator.markerless import locate_camera, write_calibration, write_overlays
 from armsight.estimator.recording_pose import RecordingPose
+from armsight.estimator.workflows.shipped_model import BASE_MODEL
 from armsight.labeler.calibration.result import load_calibration
 from armsight.labeler.errors import InputError
 from armsight.labeler.transforms import pose_error

@@ -10,7 +10,6 @@ import cv2
 import numpy as np
 import pytest
 
-from armsight.cli.shipped_model import BASE_MODEL
 from armsight.estimator.checkpoint import load_checkpoint, load_run
 from armsight.estimator.keypoint_model import KeypointNetConfig
 from armsight.estimator.mask_threshold import (
@@ -24,6 +23,7 @@ from armsight.estimator.mask_threshold import (
     validation_items,
     write_mask_threshold,
 )
+from armsight.estimator.workflows.shipped_model import BASE_MODEL
 from armsight.labeler.errors import InputError
 
 

@@ -6,7 +6,6 @@ import shutil
 
 import pytest
 
-from armsight.cli.shipped_model import BASE_MODEL
 from armsight.estimator.checkpoint import load_checkpoint, load_run
 from armsight.estimator.silhouette import MIN_IOU, model_gate
 from armsight.estimator.silhouette_gate import (
@@ -18,6 +17,7 @@ from armsight.estimator.silhouette_gate import (
     validation_note,
     write_gate,
 )
+from armsight.estimator.workflows.shipped_model import BASE_MODEL
 from armsight.labeler.errors import InputError
 
 

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from armsight.cli.orchestration import subset_datasets
+from armsight.estimator.workflows.orchestration import subset_datasets
 from armsight.labeler.dataset import recordings_subset, write_subset
 
 

@@ -4,7 +4,7 @@ image at 256 x 212, crops of the robot for the refinement stage), evaluated on h
 placements and rooms; one with a camera model no training recording has), then the weights and a JSON card
 (config, data, training time, held-out figures) written into ``calibration_data/models/``.
 
-    ROOT/corpus/{ur_train,ur_test,ur_test_d455}/   each keyed by its CorpusConfig (cli/stages.py)
+    ROOT/corpus/{ur_train,ur_test,ur_test_d455}/   each keyed by its CorpusConfig (estimator/workflows/stages.py)
     ROOT/runs/base_ur/                             keyed by the TrainConfig and the corpus's key
     ROOT/runs/base_ur/inference_choice.json        test-time flip and stage mix chosen on validation (run's key)
     ROOT/runs/base_ur/mask_threshold.json          the mask threshold chosen on validation (the choice's key)

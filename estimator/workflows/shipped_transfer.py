@@ -4,7 +4,7 @@ Franka Panda. A simulated Panda corpus (``simulate-corpus --family panda``), the
 validation), evaluated on held-out Panda corpora (unseen placements and rooms; one with a camera model no
 training recording has), then the weights and a JSON card beside the base model's.
 
-    ROOT/corpus/{panda_train,panda_test,panda_test_d455}/   each keyed by its CorpusConfig (cli/stages.py)
+    ROOT/corpus/{panda_train,panda_test,panda_test_d455}/   each keyed by its CorpusConfig (workflows/stages.py)
     ROOT/runs/panda/                                       keyed by the TrainConfig, the corpus and the base
     ROOT/runs/panda/silhouette_gate.json                   the gate chosen on its validation recordings
     ROOT/reports/panda_{seen,unseen}/                      keyed by the gate's key and the test corpus's key

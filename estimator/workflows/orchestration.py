@@ -1,7 +1,7 @@
 """What the demo and the experiment share: recordings simulated, calibrated from their own capture and
-labelled with that calibration (each stage keyed by its config, cli/stages.py), training runs and their
+labelled with that calibration (each stage keyed by its config, estimator/workflows/stages.py), training runs and their
 evaluation summaries. cli is the only package that imports both labeler and estimator; this module is where
-that orchestration lives, cli/demo.py and cli/experiment.py both use it."""
+that orchestration lives, estimator/workflows/demo.py and estimator/workflows/experiment.py both use it."""
 
 from __future__ import annotations
 

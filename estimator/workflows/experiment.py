@@ -2,14 +2,14 @@
 
 - ``data``: recordings simulated, calibrated from their own captures (not the truth) and labelled with that
   calibration (the whole labelling chain against the truth);
-- ``base``: the shipped UR model (cli/shipped_model.py: a many-placement corpus, the keypoint arch);
+- ``base``: the shipped UR model (estimator/workflows/shipped_model.py: a many-placement corpus, the keypoint arch);
 - ``transfer``: the iiwa sweep, transfer (frozen trunk, or every layer fine-tuned) vs scratch, sample counts x
   seeds, every run evaluated on the same held-out iiwa corpora (one with a camera model no training recording
   has);
 - ``report``: Table II on both protocols beside the paper's, the goals, Fig. 5c.
 
 Orchestration across labeler and estimator lives here (cli is the only package that imports both). Every
-stage is keyed by a hash of its config and inputs (cli/stages.py): a completed stage with the same key is
+stage is keyed by a hash of its config and inputs (workflows/stages.py): a completed stage with the same key is
 reused, a changed one re-runs, so an interrupted build resumes and a changed scale never reuses stale output.
 
     ROOT/recordings/<name>/      simulate output (session/, calibration_capture/, truth.json)

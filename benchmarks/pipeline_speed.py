@@ -28,6 +28,7 @@ import torch  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 GOAL_MS = 25.0
 WARM_GOAL_MS = 15.0        # with a recording's warm start
+EVALUATE_GOAL_S = 0.2      # armsight evaluate, every mode included, per image
 
 
 def main() -> None:
@@ -43,6 +44,8 @@ def main() -> None:
     parser.add_argument("--images", type=int, default=40)
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "pipeline_speed.json")
     parser.add_argument("--sequence-root", type=Path, default=REPO / "out" / "speed_sequence")
+    parser.add_argument("--evaluate-recordings", type=int, default=3,
+                        help="time `armsight evaluate` (every mode) on this many recordings of DATASET (0: skip)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model, _ = load_run(args.run)
@@ -78,6 +81,7 @@ def main() -> None:
     ms["fit_cold_on_sequence"] = warm.pop("ms_cold")
     ms["image_only_warm_total"] = {"median": ms["stage1"]["median"] + ms["stage2"]["median"]
                                    + ms["fit_warm_start"]["median"]}
+    evaluate = evaluate_time(args.run, args.dataset, args.evaluate_recordings) if args.evaluate_recordings else None
     # onnxruntime: the network's forward pass alone
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "m.onnx"
@@ -107,7 +111,8 @@ def main() -> None:
               "image_only_vs_goal": ms["image_only_total"]["median"] / GOAL_MS,
               "with_readings_vs_goal": ms["with_readings_total"]["median"] / GOAL_MS,
               "image_only_warm_vs_goal": ms["image_only_warm_total"]["median"] / WARM_GOAL_MS,
-              "warm_goal_ms": WARM_GOAL_MS, "fit_paired_against_before": paired, "warm_start": warm}
+              "warm_goal_ms": WARM_GOAL_MS, "fit_paired_against_before": paired, "warm_start": warm,
+              "evaluate": evaluate}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"pipeline per image, batch 1, 1 thread ({len(frames)} images of {args.dataset}):")
@@ -118,9 +123,35 @@ def main() -> None:
           f"the {WARM_GOAL_MS:.0f} ms goal")
     print(f"  fit now against before its stopping rule, paired by image ({paired['images']} images): joint error "
           f"{paired['median_diff_cm']:+.2f} cm median [{paired['ci95'][0]:+.2f}, {paired['ci95'][1]:+.2f}]")
+    if evaluate:
+        print(f"  armsight evaluate, every mode: {evaluate['s_per_image']:.2f} s an image over {evaluate['images']} "
+              f"images ({evaluate['s_per_image'] / EVALUATE_GOAL_S:.1f}x the {EVALUATE_GOAL_S} s goal); per mode "
+              "(ms an image, median): " + ", ".join(f"{k} {v:.0f}" for k, v in evaluate["mode_ms"].items()))
     print(f"  warm start against cold on the sequence ({warm['images']} frames): joint median "
           f"{warm['joint_median_cm_warm']:.2f} vs {warm['joint_median_cm_cold']:.2f} cm, paired "
           f"{warm['median_diff_cm']:+.2f} [{warm['ci95'][0]:+.2f}, {warm['ci95'][1]:+.2f}]")
+
+
+def evaluate_time(run: Path, dataset: Path, recordings: int) -> dict:
+    """``armsight evaluate`` (every mode, the silhouette step included) on the first ``recordings`` recordings
+    of ``dataset``: seconds an image in all, and each pipeline mode's median ms an image (its own share)."""
+    from armsight.estimator.data import load_datasets
+    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.labeler.dataset import recordings_subset
+
+    names = sorted(set(load_datasets([dataset]).recordings))[:recordings]
+    sessions = {n.rsplit("/", 1)[-1] for n in names}
+    with tempfile.TemporaryDirectory() as tmp:
+        subset = recordings_subset(dataset, Path(tmp) / "subset", sessions)
+        t0 = time.perf_counter()
+        metrics = evaluate_run(EvaluateConfig(str(run), [str(subset)], str(Path(tmp) / "report"), overlays=0,
+                                              timing_repeats=1))
+        seconds = time.perf_counter() - t0
+    images = sum(r["images"] for r in metrics["per_recording"])
+    modes = {k: v["ms_per_image_median"] for k, v in metrics["pipeline"].items()
+             if isinstance(v, dict) and "ms_per_image_median" in v}
+    return {"recordings": len(names), "images": images, "seconds": seconds, "s_per_image": seconds / images,
+            "goal_s_per_image": EVALUATE_GOAL_S, "mode_ms": modes}
 
 
 def _bootstrap_ci(diff: np.ndarray, resamples: int = 2000) -> list[float]:

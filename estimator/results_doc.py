@@ -592,6 +592,13 @@ def speed_section(repo_root: Path) -> str:
         if d:
             lines.append(f"- {what}: joint error {d['median_diff_cm']:+.2f} cm median difference "
                          f"[{d['ci95'][0]:+.2f}, {d['ci95'][1]:+.2f}] over {d['images']} images.")
+    ev = data.get("evaluate")
+    if ev:
+        modes = ", ".join(f"{k.replace('_', ' ')} {v:.0f}" for k, v in ev["mode_ms"].items())
+        lines.append(f"- `armsight evaluate` with every mode, on {ev['images']} images of {ev['recordings']} "
+                     f"recordings: {ev['s_per_image']:.2f} s an image, "
+                     f"{ev['s_per_image'] / ev['goal_s_per_image']:.1f}x the {ev['goal_s_per_image']} s goal; median "
+                     f"ms an image by mode: {modes}.")
     if data.get("image_only_vs_goal") is not None:
         lines.append(f"- image only: {data['image_only_vs_goal']:.2f}x the goal; with joint readings "
                      f"{data['with_readings_vs_goal']:.2f}x"

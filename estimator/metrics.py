@@ -233,8 +233,16 @@ def score_image(joints_pred_m: np.ndarray, base_pred_m: np.ndarray, mask_pred: n
 
 
 def _median_cm(values_m) -> float:
+    """Median (cm) counting a value the prediction has none for (NaN: a joint without a 3D position) as a
+    miss, an infinite error, rather than leaving it out (which would flatter a model that fails often)."""
     v = np.asarray(values_m, float)
-    return float(np.median(v) * 100.0) if v.size else float("nan")
+    return float(np.median(np.where(np.isnan(v), np.inf, v)) * 100.0) if v.size else float("nan")
+
+
+def _finite_mean(values) -> float:
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return float(np.mean(v)) if v.size else float("nan")
 
 
 def summarise(scores: list[ImageScores], robots: list[str] | None = None) -> dict:
@@ -251,15 +259,16 @@ def summarise(scores: list[ImageScores], robots: list[str] | None = None) -> dic
         "empty_mask_pixel_accuracy": float(np.mean([s.empty_mask_accuracy for s in scores])),
         "type_accuracy": float(np.mean([s.type_correct for s in scores])),
         "joint_error_median_cm": _median_cm(joint_m),
-        "joint_error_mean_cm": float(np.mean(joint_m) * 100.0),
+        "joint_error_mean_cm": _finite_mean(joint_m) * 100.0,       # over the joints with a position
+        "joints_without_position": int(np.sum(np.isnan(joint_m))),
         "joint_depth_error_median_cm": _median_cm(np.concatenate([s.joint_depth_errors_m for s in scores])),
         "joint_lateral_error_median_cm": _median_cm(np.concatenate([s.joint_lateral_errors_m for s in scores])),
         "base_error_median_cm": _median_cm(base_m),
-        "base_error_mean_cm": float(np.mean(base_m) * 100.0),
+        "base_error_mean_cm": _finite_mean(base_m) * 100.0,
         "base_depth_error_median_cm": _median_cm([s.base_depth_error_m for s in scores]),
         "base_lateral_error_median_cm": _median_cm([s.base_lateral_error_m for s in scores]),
-        "add_mean_mm": float(add_mm.mean()),
-        "add_median_mm": float(np.median(add_mm)),
+        "add_mean_mm": _finite_mean(add_mm),
+        "add_median_mm": float(np.median(np.where(np.isnan(add_mm), np.inf, add_mm))),
         "add_auc_0_10cm": add_auc(add_mm),
     }
     out["add_auc_0_100mm"] = out["add_auc_0_10cm"]   # the same figure under its earlier name

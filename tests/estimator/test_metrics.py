@@ -207,3 +207,20 @@ def test_summary_has_2d_figures_only_with_cameras():
     assert s["joint_keypoint_error_median_px"] == pytest.approx(2.0, abs=1e-4)
     assert s["empty_mask_pixel_accuracy"] == 1.0 and s["add_auc_0_10cm"] == s["add_auc_0_100mm"]
     assert acc.scores[0].recording == "rec" and acc.scores[0].distance_bin == "0-1.5 m"
+
+
+def test_a_joint_without_a_position_counts_as_a_miss_not_as_left_out():
+    """A predicted joint with no 3D position (NaN) is an infinite error in the medians: an image or recording
+    with one is not dropped, and the count says how many there were; means are over the joints with one."""
+    from armsight.estimator.metrics import score_image, summarise
+
+    empty = np.zeros((1, 1), bool)
+    truth = np.zeros((3, 3))
+    pred = np.array([[0.01, 0, 0], [0.02, 0, 0], [np.nan, np.nan, np.nan]])
+    s = summarise([score_image(pred, np.zeros(3), empty, "ur5", truth, np.zeros(3), empty, "ur5")])
+    assert s["joints_without_position"] == 1
+    assert s["joint_error_median_cm"] == pytest.approx(2.0)          # median of 1, 2, inf cm
+    assert s["joint_error_mean_cm"] == pytest.approx(1.5)
+    worse = np.array([[0.01, 0, 0], [np.nan] * 3, [np.nan] * 3])
+    s = summarise([score_image(worse, np.zeros(3), empty, "ur5", truth, np.zeros(3), empty, "ur5")])
+    assert s["joint_error_median_cm"] == np.inf                          # most joints missing: a miss

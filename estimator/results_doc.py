@@ -231,11 +231,18 @@ def _fixed_rows(repo_root: Path) -> list[tuple[str, ...]]:
     fixed, base = (data or {}).get("fixed_camera") or {}, (data or {}).get("baseline") or {}
     right = fixed.get("recordings_type_right")
     share = None if right is None else right / max(data.get("recordings", 1), 1)
+    per = (data or {}).get("per_image") or {}
     label = "image only, fixed camera (one base and type per recording)"
-    return [(f"UR joint median, {label}", figure_text(fixed.get("joint_error_median_cm"), "cm", interval=False),
-             with_unit(base.get("joint_error_median_cm"), "cm"), NOT_REPORTED, "held-out"),
-            (f"UR base median, {label}", with_unit(fixed.get("base_error_median_cm"), "cm"),
-             with_unit(base.get("base_error_median_cm"), "cm"), NOT_REPORTED, "held-out"),
+
+    def alone(key: str) -> str:      # the per-image figure of the same evaluation, for a paired reading
+        return f" (each image alone, same recordings: {figure_text(per.get(key), 'cm', interval=False)})"
+
+    return [(f"UR joint median, {label}", figure_text(fixed.get("joint_error_median_cm"), "cm", interval=False)
+             + alone("joint_error_median_cm"), with_unit(base.get("joint_error_median_cm"), "cm"), NOT_REPORTED,
+             "held-out"),
+            (f"UR base median, {label}", with_unit(fixed.get("base_error_median_cm"), "cm")
+             + alone("base_error_median_cm"), with_unit(base.get("base_error_median_cm"), "cm"), NOT_REPORTED,
+             "held-out"),
             (f"UR robot type right, {label}", with_unit(share, "pct") + " of recordings", NOT_REPORTED,
              NOT_REPORTED, "held-out")]
 

@@ -193,7 +193,7 @@ def _pose_figure_rows(parts: list[tuple[str, dict]]) -> list[str]:
     """A table of the joint/base figures (not mask or type) across recordings, one column per (label, block)."""
     lines = ["| figure | " + " | ".join(label for label, _ in parts) + " |", "|---|" + "---|" * len(parts)]
     for k, label in FIGURES.items():
-        if k in ("mask_iou", "mask_pixel_accuracy", "type_accuracy"):
+        if k in ("mask_iou", "mask_pixel_accuracy", "empty_mask_pixel_accuracy", "type_accuracy"):
             continue
         if any(k in p["across_recordings"]["model"] for _, p in parts):
             lines.append(f"| {label} | " + " | ".join(_with_ci(k, p["across_recordings"]["model"].get(k))

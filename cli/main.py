@@ -280,7 +280,7 @@ from . import (  # noqa: E402,F401
     corpus_cmd,
     estimator_cmd,
     experiment_cmd,
-    markerless_cmd,
+    locate_camera_cmd,
     results_doc_cmd,
 )
 

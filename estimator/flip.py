@@ -9,7 +9,7 @@ logits, root depth term, relative depths). Exact for an input whose width is a m
 stride and of the trunk's padding multiple (the mirrored heatmap cell i is then cell w - 1 - i, whose
 centre is the mirrored pixel ``W - 1 - u``); ``KeypointNetConfig`` refuses ``test_time_flip`` otherwise.
 
-Chosen per model on its validation recordings (``inference_choice.py``), since it is not free (one more
+Chosen per model on its validation recordings (``tune_inference.py``), since it is not free (one more
 image per pass: the shipped UR model's forward pass 8.1 -> 14.0 ms at batch 1 on this CPU, both stages
 23.9 -> 32.1 ms) and need not help every model. On 300 images of that model's validation recordings
 (2026-12-22): the pipeline's joint median 16.74 -> 15.92 cm, base 13.55 -> 12.48 cm, mask IoU 86.9 -> 87.5 %.

@@ -79,7 +79,7 @@ class KeypointNetConfig:
                                            # from before it, and one not yet tuned, has 0.5)
     test_time_flip: bool = False           # at inference, each output the mean of the image's and its mirror
                                            # image's (flip.py; chosen on the validation recordings by
-                                           # inference_choice.py; training never flips this way)
+                                           # tune_inference.py; training never flips this way)
     stage_mix: float = 0.0                 # the pipeline's 2D keypoints and depths: this share of stage 1's,
                                            # the rest the crop stage's (0: the crop stage's alone, as before
                                            # 2026-12-22; pipeline.py, chosen with test_time_flip)
@@ -92,7 +92,7 @@ class KeypointNetConfig:
     decoder_width: int = 0                 # a pretrained encoder's decoder channels (0: 4 * width)
     fit_depth_weight: float = FIT_DEPTH_WEIGHT   # the image-only kinematic fit's weight on the network's depths
                                            # (lifting.fit_kinematics; pipeline.lift): chosen with the flip and
-                                           # stage mix (inference_choice.py); a checkpoint from before
+                                           # stage mix (tune_inference.py); a checkpoint from before
                                            # 2026-12-23 has the fit's default, FIT_DEPTH_WEIGHT
 
     def __post_init__(self) -> None:

@@ -184,7 +184,7 @@ def mixed_stages(first: StageOutput, second: StageOutput, share: float) -> Stage
     """The crop stage's output with ``share`` of stage 1's 2D keypoints and depths mixed into its own (the
     config's ``stage_mix``; 0: the crop stage's alone). Both stages' depths are of the same robot type (stage 2
     runs with stage 1's), so they mix as they are. On 300 images of the shipped UR model's validation
-    recordings with the test-time flip (inference_choice.py): joint median 15.92 cm (crop stage alone),
+    recordings with the test-time flip (tune_inference.py): joint median 15.92 cm (crop stage alone),
     15.39 cm (half of each), 15.86 cm (stage 1 alone): the two stages' errors are partly independent."""
     if share == 0.0:
         return second

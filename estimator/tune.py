@@ -1,6 +1,6 @@
 """The settings a keypoint model chooses on its validation data and keeps in its checkpoint, in the order
 each needs the previous one: the inference settings (test-time flip, stage mix, the fit's depth weight:
-inference_choice.py; the flip changes the masks), the mask threshold (mask_threshold.py; the silhouette
+tune_inference.py; the flip changes the masks), the mask threshold (mask_threshold.py; the silhouette
 alignment works on thresholded masks), the silhouette gate (silhouette_gate.py). ``tune_run`` makes the
 three choices one after the other, each written into the checkpoint before the next is chosen;
 ``armsight tune`` runs it and ``armsight train`` at its end. The single steps stay callable (the tuners'
@@ -28,9 +28,9 @@ class Tuner:
 
 def tuners() -> tuple[Tuner, ...]:
     """The steps, in the order each needs the previous one's setting."""
-    from . import inference_choice as ic
     from . import mask_threshold as mt
     from . import silhouette_gate as sg
+    from . import tune_inference as ic
 
     return (Tuner("tune-inference", "test-time flip, stage mix and fit depth weight", ic.choose_inference,
                   ic.write_inference_choice),

@@ -147,8 +147,8 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
     if arch == "keypoint":
         # the transfer's own test-time flip and stage mix, then its mask threshold, on its validation frames
         # (`armsight tune-inference`, `armsight mask-threshold`); it starts with the base model's
-        from armsight.estimator.inference_choice import choose_inference, write_inference_choice
         from armsight.estimator.mask_threshold import choose_mask_threshold, write_mask_threshold
+        from armsight.estimator.tune_inference import choose_inference, write_inference_choice
 
         t = time.perf_counter()
         inference = choose_inference(run, train_set)

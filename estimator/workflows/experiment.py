@@ -558,7 +558,7 @@ def threshold_line(base: dict, rows: list[dict]) -> str:
 
 
 def inference_line(base: dict, rows: list[dict]) -> str:
-    """The test-time flip and stage mix the models ran with (estimator/inference_choice.py): the base
+    """The test-time flip and stage mix the models ran with (estimator/tune_inference.py): the base
     model's (from its card) and the Table II transfers' per mode (from the sweep's rows; runs from before the
     choice existed ran without the flip, the crop stage's keypoints alone)."""
     from armsight.estimator.keypoint_model import FIT_DEPTH_WEIGHT

@@ -148,10 +148,10 @@ def _tuning_stage(run: Path, key: str, dataset: Path, recordings: int, record_na
 
 def inference_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> tuple[str, dict]:
     """The run's test-time flip and stage mix chosen on its validation images of ``dataset`` and written into
-    its checkpoint (estimator/inference_choice.py; the choice in ``run/inference_choice.json``); reused while
+    its checkpoint (estimator/tune_inference.py; the choice in ``run/inference_choice.json``); reused while
     the run's key holds. Returns the key the later stages build on and the choice (``test_time_flip`` None,
     with the reason, where the checkpoint has no validation image in ``dataset``: it keeps its settings)."""
-    from armsight.estimator import inference_choice as ic
+    from armsight.estimator import tune_inference as ic
 
     key = stage_key({"stage": "inference choice", "run": run_key, "recordings": recordings,
                      "candidates": ic.CANDIDATES, "rule": ic.RULE})

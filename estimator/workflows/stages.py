@@ -25,7 +25,7 @@ def file_key(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
-# model-config settings chosen after training (inference_choice.py, mask_threshold.py, silhouette_gate.py): what
+# model-config settings chosen after training (tune_inference.py, mask_threshold.py, silhouette_gate.py): what
 # a transfer learns from a base model does not depend on them
 INFERENCE_SETTINGS = ("mask_threshold", "silhouette_min_iou", "test_time_flip", "stage_mix", "fit_depth_weight")
 

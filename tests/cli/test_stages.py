@@ -144,8 +144,8 @@ def test_the_silhouette_steps_key_names_its_defaults():
 
 
 def test_the_inference_choice_is_reused_until_the_run_changes_and_keys_the_threshold(tmp_path, monkeypatch):
-    from armsight.estimator import inference_choice
-    from armsight.estimator.inference_choice import InferenceChoice
+    from armsight.estimator import tune_inference
+    from armsight.estimator.tune_inference import InferenceChoice
     from armsight.estimator.workflows import shipped_model
 
     _fake_threshold(monkeypatch)
@@ -156,8 +156,8 @@ def test_the_inference_choice_is_reused_until_the_run_changes_and_keys_the_thres
         return InferenceChoice(len(made) % 2 == 1, 0.5, [{"joint_median_cm": 15.0}], 10, 2, "held-out recordings",
                                str(dataset))
 
-    monkeypatch.setattr(inference_choice, "choose_inference", choose)
-    monkeypatch.setattr(inference_choice, "write_inference_choice", lambda run, choice: run)
+    monkeypatch.setattr(tune_inference, "choose_inference", choose)
+    monkeypatch.setattr(tune_inference, "write_inference_choice", lambda run, choice: run)
     run = tmp_path / "run"
     run.mkdir()
     key, record = shipped_model.inference_stage(run, "run-key", tmp_path / "data")
@@ -168,6 +168,6 @@ def test_the_inference_choice_is_reused_until_the_run_changes_and_keys_the_thres
     # another run: the choice is made again, and the threshold built on it is stale
     other_key, _ = shipped_model.threshold_stage(run, "other-run", tmp_path / "data")
     assert len(made) == 2 and other_key != threshold_key
-    monkeypatch.setattr(inference_choice, "CANDIDATES", ((False, 0.0),))
+    monkeypatch.setattr(tune_inference, "CANDIDATES", ((False, 0.0),))
     shipped_model.inference_stage(run, "other-run", tmp_path / "data")
     assert len(made) == 3                                   # other candidates: chosen again

@@ -1,5 +1,5 @@
 """Test-time flip (estimator/flip.py), the stage mix (pipeline.mixed_stages) and their choice on
-validation images (estimator/inference_choice.py)."""
+validation images (estimator/tune_inference.py)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,9 @@ from torch.nn import functional as F
 
 from armsight.estimator.checkpoint import load_checkpoint, load_run
 from armsight.estimator.flip import flip_averaged
-from armsight.estimator.inference_choice import (
+from armsight.estimator.keypoint_model import KeypointEstimator, KeypointNetConfig, KeypointOutput
+from armsight.estimator.pipeline import StageOutput, mixed_stages
+from armsight.estimator.tune_inference import (
     CANDIDATES,
     FIT_DEPTH_WEIGHTS,
     choose_candidate,
@@ -21,8 +23,6 @@ from armsight.estimator.inference_choice import (
     median_over_recordings,
     write_inference_choice,
 )
-from armsight.estimator.keypoint_model import KeypointEstimator, KeypointNetConfig, KeypointOutput
-from armsight.estimator.pipeline import StageOutput, mixed_stages
 
 STRIDE = 4
 

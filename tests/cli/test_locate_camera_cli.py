@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from armsight.cli.locate_camera_cmd import Method
 from armsight.cli.main import app
-from armsight.cli.markerless_cmd import Method
 from armsight.estimator.recording_pose import METHODS
 from armsight.estimator.silhouette_gate import validation_note
 from armsight.labeler.calibration.result import load_calibration

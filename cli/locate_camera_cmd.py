@@ -72,7 +72,7 @@ def locate_camera_cmd(
 ) -> None:
     """Markerless hand-eye calibration: one T_camera_base for all frames of a recording, from the keypoint
     network and the joint readings (no marker)."""
-    from armsight.estimator.markerless import locate_camera, write_calibration, write_overlays
+    from armsight.estimator.locate_camera import locate_camera, write_calibration, write_overlays
     from armsight.estimator.silhouette_gate import UNKNOWN_NOTE, validation_note
     from armsight.labeler.transforms import rotvec_from_matrix
 

@@ -344,35 +344,23 @@ def _fixed_camera_scores(model, frames: list, data: LoadedData, contexts, seg: d
     against the truth, the type and whether it is right)."""
     from dataclasses import replace as dc_replace
 
-    from .fixed_camera import FrameObservation, fixed_camera_pose, recording_type
-    from .lifting import MODE_FIT, points_from_depths
+    from .lifting import points_from_depths
     from .metrics import score_image
-    from .pipeline import as_robot, lift, robot_model
+    from .pipeline import lift_fixed_camera
 
     t = time.perf_counter()
-    robots = list(model.config.robots)
-    robot, evidence = recording_type([net.type_probabilities for _, net, _, _ in frames], robots)
-    kin, cam = robot_model(robot), contexts[frames[0][0]].camera
-    lifted, observations, frames_net = [], [], {}
-    for i, net, est, _ in frames:
-        if net.robot != robot:          # the recording's type: its size sets the depths, its kinematics the fit
-            net = as_robot(net, robot, model.config)
-            est = lift(net, cam, None, fit=True)
-        lifted.append(est)
-        frames_net[i] = net
-        kp, depths, in_frame = net.keypoints()
-        ok = est.mode == MODE_FIT
-        observations.append(FrameObservation(i, kp, depths, in_frame, est.q if ok else None,
-                                             est.T_camera_base if ok else None))
-    pose = fixed_camera_pose(kin, observations, cam, depth_weight=frames[0][1].fit_depth_weight) \
-        if kin is not None else None
+    cam = contexts[frames[0][0]].camera
+    fixed = lift_fixed_camera([net for _, net, _, _ in frames], [est for _, _, est, _ in frames], cam, model.config)
+    robot, kin, pose, lifted = fixed.robot, fixed.model, fixed.pose, fixed.estimates
+    frames_net = {i: net for (i, *_), net in zip(frames, fixed.nets)}
+    index_of = {i: k for k, (i, *_) in enumerate(frames)}
     fit_ms = (time.perf_counter() - t) * 1000.0 / len(frames)
     empty = np.zeros((1, 1), bool)
     scores, modes = [], {}
     for (i, _, _, net_s), est in zip(frames, lifted):
         s = data.items[i].sample
-        if pose is not None and pose.ok and i in pose.q:
-            points, mode = pose.joints_camera_m(kin, i), MODE_FIXED_CAMERA
+        if pose is not None and pose.ok and index_of[i] in pose.q:
+            points, mode = pose.joints_camera_m(kin, index_of[i]), MODE_FIXED_CAMERA
         else:
             points, mode = np.vstack([est.base_camera_m[None], est.joints_camera_m]), est.mode
         dof = len(s.joints_camera_m)
@@ -387,7 +375,7 @@ def _fixed_camera_scores(model, frames: list, data: LoadedData, contexts, seg: d
         modes[mode] = modes.get(mode, 0) + 1
     first = data.items[frames[0][0]].sample
     summary = {"ok": bool(pose is not None and pose.ok), "frames": len(frames), "robot": robot,
-               "true_robot": first.robot, "type_correct": robot == first.robot, "type_evidence": evidence}
+               "true_robot": first.robot, "type_correct": robot == first.robot}
     if pose is not None and pose.ok:
         summary.update(base_error_cm=100.0 * float(np.linalg.norm(pose.T_camera_base[:3, 3]
                                                                   - np.asarray(first.base_camera_m))),

@@ -368,3 +368,41 @@ def estimate(model: KeypointEstimator, image_rgb: np.ndarray, camera: CameraIntr
     robot known to be in the image: its size and kinematics replace the predicted type's), else of the
     predicted robot."""
     return lift(network_keypoints(model, image_rgb, camera, refine, robot), camera, q, fit, readings)
+
+
+@dataclass
+class FixedCameraLift:
+    """The images of one fixed camera lifted together: their robot (the type probabilities together), each
+    image's network answer and own image-only estimate for that robot, and the shared pose (None where the
+    robot is not in the registry)."""
+
+    robot: str
+    nets: list[NetworkKeypoints]
+    estimates: list[Estimate]
+    pose: object | None          # fixed_camera.FixedCameraPose
+    model: RobotModel | None
+
+
+def lift_fixed_camera(nets: list[NetworkKeypoints], estimates: list[Estimate], camera: CameraIntrinsics,
+                      config: KeypointNetConfig) -> FixedCameraLift:
+    """One robot type and one ``T_camera_base`` for images of one fixed camera (``estimates``: each image's
+    own ``lift(..., fit=True)``, the shared fit's starts; fixed_camera.py). Images the vote names another
+    robot for are sized as the voted one and lifted again first."""
+    from .fixed_camera import FrameObservation, fixed_camera_pose, recording_type
+
+    robot, _ = recording_type([n.type_probabilities for n in nets], list(config.robots))
+    nets, estimates = list(nets), list(estimates)
+    for k, net in enumerate(nets):
+        if net.robot != robot:       # the images' type together: its size sets the depths, its kinematics the fit
+            nets[k] = as_robot(net, robot, config)
+            estimates[k] = lift(nets[k], camera, None, fit=True)
+    kin = robot_model(robot)
+    if kin is None:
+        return FixedCameraLift(robot, nets, estimates, None, None)
+    observations = []
+    for k, (net, est) in enumerate(zip(nets, estimates)):
+        ok = est.mode == MODE_FIT
+        observations.append(FrameObservation(k, *net.keypoints(), est.q if ok else None,
+                                             est.T_camera_base if ok else None))
+    pose = fixed_camera_pose(kin, observations, camera, depth_weight=nets[0].fit_depth_weight)
+    return FixedCameraLift(robot, nets, estimates, pose, kin)

@@ -171,12 +171,10 @@ READINGS_RECORDING = "recording"
 
 def _place_by_fixed_camera(results: list[list], config) -> None:
     """``--fixed-camera`` without readings: the images are of one fixed camera, so they share one robot type
-    (their type probabilities together) and one ``T_camera_base`` (fixed_camera.py); each image's joints
-    are fitted with it held fixed. Images of another size than the first are refused (InputError); where the
-    shared fit fails the per-image fits stay, with a note."""
-    from .fixed_camera import FrameObservation, fixed_camera_pose, recording_type
-    from .lifting import MODE_FIT
-    from .pipeline import as_robot, lift, robot_model
+    and one ``T_camera_base`` (pipeline.lift_fixed_camera); each image's joints are fitted with it held
+    fixed. Images of another size than the first are refused (InputError); where the shared fit fails the
+    per-image fits stay, with a note."""
+    from .pipeline import lift_fixed_camera
 
     if not results:
         return
@@ -186,39 +184,29 @@ def _place_by_fixed_camera(results: list[list], config) -> None:
             raise InputError(f"--fixed-camera fits one camera to all images: this one is {c.width}x{c.height}, "
                              f"the first {cam.width}x{cam.height} (predict each camera's images separately)",
                              path=path)
-    robot, _ = recording_type([r[4].type_probabilities for r in results], list(config.robots))
-    kin = robot_model(robot)
-    if kin is None:
+    fixed = lift_fixed_camera([r[4] for r in results], [r[5] for r in results], cam, config)
+    for r, net, est in zip(results, fixed.nets, fixed.estimates):
+        if est is not r[5]:
+            r[6] = [*r[6], *est.notes]
+        r[4], r[5] = net, est
+    if fixed.pose is None or not fixed.pose.ok:
+        reason = fixed.pose.reason if fixed.pose is not None else f"'{fixed.robot}' is not a registry robot"
         for r in results:
-            r[6].append(f"'{robot}' is not a registry robot: no fixed-camera fit")
+            r[6].append(f"fixed-camera fit failed ({reason}): per-image fit kept")
         return
-    observations = []
-    for k, r in enumerate(results):
-        if r[4].robot != robot:      # the images' type together: its size sets the depths, its kinematics the fit
-            r[4] = as_robot(r[4], robot, config)
-            r[5] = lift(r[4], cam, None, fit=True)
-            r[6] = [*r[6], *r[5].notes]
-        est = r[5]
-        ok = est.mode == MODE_FIT
-        observations.append(FrameObservation(k, *r[4].keypoints(), est.q if ok else None,
-                                             est.T_camera_base if ok else None))
-    pose = fixed_camera_pose(kin, observations, cam, depth_weight=results[0][4].fit_depth_weight)
-    if not pose.ok:
-        for r in results:
-            r[6].append(f"fixed-camera fit failed ({pose.reason}): per-image fit kept")
-        return
+    pose = fixed.pose
     for k, r in enumerate(results):
         est = r[5]
         if k not in pose.q:
             r[6].append("too few keypoints for the fixed-camera fit: per-image result kept")
             continue
-        points = pose.joints_camera_m(kin, k)
-        est.robot, est.joints_camera_m, est.base_camera_m = robot, points[1:], points[0]
+        points = pose.joints_camera_m(fixed.model, k)
+        est.robot, est.joints_camera_m, est.base_camera_m = fixed.robot, points[1:], points[0]
         est.mode, est.q, est.T_camera_base = MODE_FIXED_CAMERA, pose.q[k], pose.T_camera_base
         est.reprojection_rms_px = pose.reprojection_median_px[k]
-        r[6].append(f"one T_camera_base and one type ({robot}) fitted to {len(results)} images ({pose.support} "
-                    f"agreeing, {len(pose.shared_frames) - len(pose.outlier_frames)} in the shared fit); "
-                    "reprojection_rms_px is this image's median")
+        r[6].append(f"one T_camera_base and one type ({fixed.robot}) fitted to {len(results)} images "
+                    f"({pose.support} agreeing, {len(pose.shared_frames) - len(pose.outlier_frames)} in the shared "
+                    "fit); reprojection_rms_px is this image's median")
 
 
 def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: dict | None = None,

@@ -1,0 +1,81 @@
+"""Two models on the same held-out recordings, paired by recording: keep a change only if this shows it.
+
+``python benchmarks/paired_models.py REPORT_A REPORT_B [REPORT_A2 REPORT_B2 ...] [--out FILE.json]``
+
+Each REPORT is an ``armsight evaluate`` folder (its ``metrics.json``); the reports come in pairs (candidate,
+reference) evaluated on the same dataset, e.g. the held-out set of seen camera models and the D455 set. Per
+pipeline figure (image only: the kinematic fit's joints and base; the fixed camera's joints; with readings
+aligned to the masks where both have it; the pipeline's mask IoU and type) prints the median over recordings
+of candidate minus reference with a 95 % bootstrap interval (recordings resampled), on how many recordings
+the candidate is better, and whether the interval excludes 0 (the rule for adopting a change).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from armsight.estimator.metrics import bootstrap_median_ci
+
+# (pipeline mode, per-recording figure, label, lower is better)
+FIGURES = (("kinematic_fit", "joint_error_median_cm", "joint median, image only (cm)", True),
+           ("kinematic_fit", "base_error_median_cm", "base median, image only (cm)", True),
+           ("fixed_camera", "joint_error_median_cm", "joint median, image only, fixed camera (cm)", True),
+           ("with_joint_readings_silhouette", "joint_error_median_cm", "joint median, readings aligned (cm)", True),
+           ("kinematic_fit", "mask_iou", "mask IoU, the pipeline's", False),
+           ("kinematic_fit", "type_accuracy", "robot type, the pipeline's", False))
+
+
+def per_recording(metrics: dict, mode: str, key: str) -> dict[str, float]:
+    """``recording -> figure`` of one pipeline mode (an undefined figure, a miss in every image, as inf)."""
+    block = (metrics.get("pipeline") or {}).get(mode) or {}
+    return {r["recording"]: (np.inf if r["model"].get(key) is None else float(r["model"][key]))
+            for r in block.get("per_recording", [])}
+
+
+def compare(pairs: list[tuple[dict, dict]]) -> list[dict]:
+    """One row per figure: candidate minus reference paired by recording over all pairs."""
+    rows = []
+    for mode, key, label, lower in FIGURES:
+        diffs = []
+        for cand, ref in pairs:
+            a, b = per_recording(cand, mode, key), per_recording(ref, mode, key)
+            diffs += [a[n] - b[n] for n in sorted(set(a) & set(b)) if np.isfinite(a[n]) and np.isfinite(b[n])]
+        if not diffs:
+            continue
+        med, lo, hi = bootstrap_median_ci(diffs)
+        better = int(sum((d < 0) if lower else (d > 0) for d in diffs))
+        beyond = (hi < 0) if lower else (lo > 0)
+        worse = (lo > 0) if lower else (hi < 0)
+        rows.append({"figure": label, "recordings": len(diffs), "median_diff": med, "ci95": [lo, hi],
+                     "candidate_better_on": better,
+                     "verdict": "better beyond the interval" if beyond else
+                     ("worse beyond the interval" if worse else "inside the interval")})
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("reports", type=Path, nargs="+", help="candidate and reference report folders, in pairs")
+    ap.add_argument("--out", type=Path, help="also write the rows as JSON here")
+    args = ap.parse_args()
+    if len(args.reports) % 2:
+        ap.error("give the reports in pairs: candidate, reference")
+    load = lambda p: json.loads((p / "metrics.json").read_text())   # noqa: E731
+    pairs = [(load(a), load(b)) for a, b in zip(args.reports[::2], args.reports[1::2])]
+    rows = compare(pairs)
+    print("| figure | recordings | candidate - reference (median) | 95 % interval | candidate better on | verdict |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['figure']} | {r['recordings']} | {r['median_diff']:+.3f} | [{r['ci95'][0]:+.3f}, "
+              f"{r['ci95'][1]:+.3f}] | {r['candidate_better_on']} | {r['verdict']} |")
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps({"reports": [str(p) for p in args.reports], "rows": rows}, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -14,6 +14,13 @@ from armsight.labeler.errors import InputError
 from .app import _progress, app, console, handles_input_errors, out_console  # noqa: F401
 
 
+class CaptureInputs(str, Enum):
+    """labeler.calibration.calibrate.INPUTS."""
+    auto = "auto"
+    joints = "joints"
+    poses = "poses"
+
+
 class Paper(str, Enum):
     """labeler.calibration.targets.PAPERS_MM."""
     a4 = "a4"
@@ -32,13 +39,20 @@ def _fmt3(values, digits: int = 3) -> str:
 @app.command("calibrate")
 @handles_input_errors
 def calibrate(
-    capture: Path = typer.Argument(..., help="calibration capture (session.json with 'marker', joints.csv, rgb/)"),
+    capture: Path = typer.Argument(..., help="calibration capture (session.json with 'marker', rgb/, and joints.csv "
+                                             "or poses.csv)"),
     out: Path = typer.Option(Path("calibration.json"), "--out", "-o", help="calibration.json to write"),
     overlays: Optional[Path] = typer.Option(None, help="write each frame with detected and reprojected corners"),
     refine_intrinsics: bool = typer.Option(False, "--refine-intrinsics",
                                            help="also refine fx, fy, cx, cy (refused where the poses cannot "
                                                 "constrain them)"),
     joint_noise_deg: float = typer.Option(0.0, help="treat joint readings as measurements with this sigma (deg)"),
+    inputs: CaptureInputs = typer.Option(CaptureInputs.auto, help="joints: joints.csv and the robot model (forward "
+                                         "kinematics); poses: poses.csv, the flange poses T_base_flange (no robot "
+                                         "model needed); auto: joints where joints.csv exists"),
+    pose_noise_deg: float = typer.Option(0.0, help="with poses: treat them as measurements with this rotation "
+                                                   "sigma (deg, about each axis; needs --pose-noise-mm)"),
+    pose_noise_mm: float = typer.Option(0.0, help="with poses: and this translation sigma (mm, along each axis)"),
     target_mm: float = typer.Option(1.0, help="'good' needs each T_camera_base translation std <= this (mm)"),
     target_deg: float = typer.Option(0.1, help="'good' needs each T_camera_base rotation std <= this (deg)"),
     max_rms_px: float = typer.Option(2.0, help="fail if the final reprojection RMS exceeds this (px)"),
@@ -55,7 +69,8 @@ def calibrate(
     if out.exists() and not overwrite:
         raise InputError("output already exists (use --overwrite to replace it)", path=out)
     config = CalibrateConfig(refine_intrinsics=refine_intrinsics, joint_noise_deg=joint_noise_deg,
-                             target_translation_mm=target_mm, target_rotation_deg=target_deg, max_rms_px=max_rms_px)
+                             target_translation_mm=target_mm, target_rotation_deg=target_deg, max_rms_px=max_rms_px,
+                             inputs=inputs.value, pose_noise_deg=pose_noise_deg, pose_noise_mm=pose_noise_mm)
     with _progress() as bar:
         task = bar.add_task("detecting", total=None)
         run = calibrate_capture(capture, config, progress=lambda d, t: bar.update(task, completed=d, total=t))

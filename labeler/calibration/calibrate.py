@@ -23,6 +23,8 @@ from .refine import FrameObservation, RefineError, RefineOptions, RefineResult, 
 from .result import Calibration
 from .targets import Detection, MarkerDetector, MarkerSpec
 
+INPUTS = ("auto", "joints", "poses")
+
 
 @dataclass
 class CalibrateConfig:
@@ -37,6 +39,17 @@ class CalibrateConfig:
     sigma_px: float = 0.5
     max_iterations: int = 100
     reject_outliers: bool = True
+    inputs: str = "auto"             # joints (joints.csv + the robot model), poses (poses.csv), auto: joints if any
+    pose_noise_deg: float = 0.0      # poses: treat the flange poses as measurements with these sigmas (rotation,
+    pose_noise_mm: float = 0.0       # about each axis; translation, along each); 0: exact
+
+    def __post_init__(self):
+        if self.inputs not in INPUTS:
+            raise InputError(f"inputs must be one of {', '.join(INPUTS)}, got '{self.inputs}'")
+        if self.joint_noise_deg < 0 or self.pose_noise_deg < 0 or self.pose_noise_mm < 0:
+            raise InputError("the joint and pose noise sigmas must be >= 0")
+        if (self.pose_noise_deg > 0) != (self.pose_noise_mm > 0):
+            raise InputError("a pose noise needs both sigmas, rotation (deg) and translation (mm)")
 
     def targets(self) -> Targets:
         return Targets(self.target_translation_mm, self.target_rotation_deg)
@@ -56,6 +69,8 @@ class CalibrationRun:
     rejected: list[tuple[int, str]] = field(default_factory=list)
     session: Session | None = None
     model: RobotModel | None = None
+    flange_poses: dict[int, np.ndarray] = field(default_factory=dict)   # poses input: frame -> T_base_flange
+    images: dict[int, Path] = field(default_factory=dict)               # poses input: frame -> rgb image
 
 
 def flange_jacobian(model: RobotModel, q: np.ndarray) -> np.ndarray:
@@ -120,8 +135,8 @@ def _too_few_message(n_used: int, rejected: list[tuple[int, str]], spec: MarkerS
 
 def calibrate_observations(obs: list[FrameObservation], spec: MarkerSpec, camera: CameraIntrinsics,
                            config: CalibrateConfig = CalibrateConfig(), model: RobotModel | None = None,
-                           qs: dict[int, np.ndarray] | None = None, rejected: list[tuple[int, str]] | None = None
-                           ) -> CalibrationRun:
+                           qs: dict[int, np.ndarray] | None = None, rejected: list[tuple[int, str]] | None = None,
+                           pose_noise: bool = False, readings: str = "joints.csv") -> CalibrationRun:
     """Closed-form starts, refinement, verdict and the Calibration record from detected frames.
 
     ``model`` and ``qs`` (frame -> joint values) are needed only for ``joint_noise_deg``."""
@@ -137,6 +152,8 @@ def calibrate_observations(obs: list[FrameObservation], spec: MarkerSpec, camera
                          reject_outliers=config.reject_outliers)
     if config.joint_noise_deg > 0:
         opts = _joint_noise_options(obs, spec, config, model, qs, opts)
+    elif pose_noise:
+        opts = _pose_noise(obs, config, opts)
     try:
         result = refine(obs, points, camera, starts, opts)
         if config.refine_intrinsics:
@@ -147,11 +164,11 @@ def calibrate_observations(obs: list[FrameObservation], spec: MarkerSpec, camera
             result.rejected = first.rejected + result.rejected
             result.start_costs = first.start_costs
     except RefineError as exc:
-        raise InputError(f"{exc}; check that joints.csv matches the images and the marker spec is right") from None
+        raise InputError(f"{exc}; check that {readings} matches the images and the marker spec is right") from None
     if result.rms_px > config.max_rms_px:
         raise InputError(f"the calibration does not fit the data: reprojection RMS {result.rms_px:.2f} px after "
                          f"refinement (limit {config.max_rms_px:g} px); check the marker size in session.json "
-                         f"({spec.describe()}) and that joints.csv rows match the images")
+                         f"({spec.describe()}) and that {readings} rows match the images")
     used = [o for o in obs if o.frame in set(result.used)]
     verdict = judge(result.covariance, result.T_camera_base, result.T_flange_marker,
                     np.array([o.T_base_flange for o in used]), points, result.camera, result.sigma_px,
@@ -183,7 +200,13 @@ def calibrate_observations(obs: list[FrameObservation], spec: MarkerSpec, camera
     }
     if config.refine_intrinsics:
         extra["camera"] = result.camera.to_json()
-    if result.joint_errors_rad:
+    if result.joint_errors_rad and pose_noise:       # d in sigmas: the flange pose error is J d
+        J = {o.frame: o.flange_jacobian for o in obs}
+        extra["flange_pose_errors"] = {
+            str(f): {"rotation_deg": np.degrees(J[f] @ v)[:3].round(4).tolist(),
+                     "translation_mm": (1000.0 * (J[f] @ v)[3:]).round(4).tolist()}
+            for f, v in sorted(result.joint_errors_rad.items())}
+    elif result.joint_errors_rad:
         extra["joint_errors_deg"] = {str(f): np.degrees(v).round(4).tolist()
                                      for f, v in sorted(result.joint_errors_rad.items())}
     calib = Calibration(result.T_camera_base, result.T_flange_marker, extra)
@@ -234,10 +257,103 @@ def _joint_noise_options(obs, spec: MarkerSpec, config: CalibrateConfig, model, 
     return replace(opts, joint_noise_rad=float(np.radians(config.joint_noise_deg)))
 
 
+def capture_inputs(capture: Path, asked: str = "auto") -> str:
+    """Which readings calibrate uses: "joints" (joints.csv and the robot model) or "poses" (poses.csv);
+    ``auto``: joints where the capture has a joints.csv, else poses."""
+    from ..flange_poses import POSES_CSV
+
+    if asked == "auto":
+        asked = "joints" if (capture / "joints.csv").is_file() or not (capture / POSES_CSV).is_file() else "poses"
+    return asked
+
+
+def _pose_noise(obs: list[FrameObservation], config: CalibrateConfig, opts: RefineOptions) -> RefineOptions:
+    """Flange poses as measurements: each frame's pose error is ``diag(sigmas) @ d``, d ~ N(0, I), in the
+    flange's body tangent [rot, trans] (the joint-noise machinery with a scaled identity as its Jacobian)."""
+    if not 0 < config.pose_noise_deg <= 5 or not 0 < config.pose_noise_mm <= 50:
+        raise InputError(f"the pose noise must be within (0, 5] deg and (0, 50] mm, got {config.pose_noise_deg:g} "
+                         f"deg and {config.pose_noise_mm:g} mm")
+    min_corners = min(len(o.ids) for o in obs)
+    if 2 * min_corners <= 6 or len(obs) < 6:
+        raise InputError(f"a pose noise: the data cannot separate pose errors from the calibration ({len(obs)} "
+                         f"poses, {min_corners} corners in the sparsest frame); use a ChArUco board and at least "
+                         "6 poses")
+    J = np.diag([np.radians(config.pose_noise_deg)] * 3 + [config.pose_noise_mm / 1000.0] * 3)
+    for o in obs:
+        o.flange_jacobian = J
+    return replace(opts, joint_noise_rad=1.0)
+
+
+def calibrate_pose_capture(capture: str | Path, config: CalibrateConfig = CalibrateConfig(), progress=None
+                           ) -> CalibrationRun:
+    """Calibrate from a capture with flange poses (poses.csv) instead of joint readings: no robot model is
+    needed (session.json's robot is not read). InputError (one line) on bad input."""
+    from ..flange_poses import POSES_CSV, read_flange_poses
+    from ..session import read_json
+
+    capture = Path(capture)
+    meta_path = capture / "session.json"
+    meta = read_json(meta_path, "session.json")
+    try:
+        camera = CameraIntrinsics.from_json(meta.get("camera"))
+        spec = MarkerSpec.from_json(meta.get("marker")) if meta.get("marker") is not None else None
+    except ValueError as exc:
+        raise InputError(str(exc), path=meta_path) from None
+    if spec is None:
+        raise InputError("session.json has no 'marker' (the calibration target's spec)", path=meta_path)
+    poses = read_flange_poses(capture / POSES_CSV)
+    images = {int(p.stem): p for p in sorted((capture / "rgb").glob("*.png")) if p.stem.isdigit()}
+    if not images:
+        raise InputError("capture has no rgb/NNNNNN.png images", path=capture / "rgb")
+    rejected = [(f, "poses.csv has no row for this image") for f in sorted(set(images) - set(poses))]
+    missing = sorted(set(poses) - set(images))
+    if missing and len(missing) == len(poses):
+        raise InputError(f"no frame of {POSES_CSV} has an image (its frames {missing[:3]}..., the images "
+                         f"{sorted(images)[:3]}...): the poses and images do not match", path=capture)
+    rejected += [(f, "poses.csv has this frame but its image is missing") for f in missing]
+    detector = MarkerDetector(spec)
+    obs, detections = [], {}
+    frames = sorted(set(images) & set(poses))
+    for n, index in enumerate(frames):
+        try:
+            image = read_rgb(images[index], camera, index)
+        except InputError as exc:
+            rejected.append((index, exc.problem))
+            continue
+        det = detector.detect(image)
+        detections[index] = det
+        T_cm = None if det.reason is not None else pnp_pose(spec, det.ids, det.uv_px, camera)
+        if det.reason is not None:
+            rejected.append((index, det.reason))
+        elif T_cm is None:
+            rejected.append((index, "PnP failed on the detected corners"))
+        else:
+            obs.append(FrameObservation(index, poses[index], det.ids, det.uv_px, T_cm))
+        if progress:
+            progress(n + 1, len(frames))
+    if len(obs) < max(config.min_frames, 3):
+        raise InputError(_too_few_message(len(obs), sorted(rejected), spec, max(config.min_frames, 3)), path=capture)
+    if config.joint_noise_deg > 0:
+        raise InputError("a joint noise needs joint readings; with flange poses give a pose noise")
+    run = calibrate_observations(obs, spec, camera, config, rejected=rejected, pose_noise=config.pose_noise_deg > 0,
+                                 readings=f"{POSES_CSV} (T_base_flange, m, quaternion in x, y, z, w order)")
+    run.detections = detections
+    run.flange_poses = poses
+    run.images = images
+    run.calibration.extra["capture"] = str(capture)
+    run.calibration.extra["inputs"] = "flange poses (poses.csv: T_base_flange, m, quaternion x y z w)"
+    return run
+
+
 def calibrate_capture(capture: str | Path, config: CalibrateConfig = CalibrateConfig(), progress=None
                       ) -> CalibrationRun:
-    """Calibrate from a capture folder; InputError (one line) on bad input or a calibration that fails."""
+    """Calibrate from a capture folder (joint readings, or flange poses: ``capture_inputs``); InputError (one
+    line) on bad input or a calibration that fails."""
     capture = Path(capture)
+    if capture_inputs(capture, config.inputs) == "poses":
+        return calibrate_pose_capture(capture, config, progress)
+    if config.pose_noise_deg > 0:
+        raise InputError("a pose noise needs flange poses (poses.csv); with joint readings give a joint noise")
     probe = load_session(capture, need_depth=False)
     model = RobotModel(probe.robot)
     session = load_session(capture, robot_override=probe.robot, lower_limits=model.lower_limits,
@@ -253,6 +369,7 @@ def calibrate_capture(capture: str | Path, config: CalibrateConfig = CalibrateCo
     run.model = model
     run.calibration.extra["capture"] = str(capture)
     run.calibration.extra["robot"] = session.robot.name
+    run.calibration.extra["inputs"] = "joint readings (joints.csv) and the robot's forward kinematics"
     return run
 
 
@@ -264,28 +381,33 @@ def write_overlays(run: CalibrationRun, out: str | Path, overwrite: bool = True)
     from .quality import draw_overlay
     from .refine import corner_model
 
-    if run.session is None or run.model is None:
-        raise ValueError("overlays need the capture's images and robot")
+    if (run.session is None or run.model is None) and not run.images:
+        raise ValueError("overlays need the capture's images and its robot or flange poses")
+    if run.session is not None and run.model is not None:
+        frames = [(f.index, f.rgb, run.model.fk(f.q).T_base_flange) for f in run.session.frames]
+    else:
+        frames = [(i, path, run.flange_poses.get(i)) for i, path in sorted(run.images.items())]
     X, Y, cam = run.refined.T_camera_base, run.refined.T_flange_marker, run.camera
     points = run.spec.object_points()
     reasons = dict(run.rejected)
     axis_m = 0.5 * min(run.spec.extent_m())
     n = 0
     with atomic_folder(out, overwrite=overwrite) as tmp:
-        for frame in run.session.frames:
+        for index, rgb_path, T_bf in frames:
+            if T_bf is None:
+                continue
             try:
-                rgb = read_rgb(frame.rgb, run.session.camera, frame.index)
+                rgb = read_rgb(rgb_path, run.camera, index)
             except InputError:
                 continue
-            T_bf = run.model.fk(frame.q).T_base_flange
             T_cm = X @ T_bf @ Y
             pred = corner_model(X, T_bf, Y, points, cam, jacobians=False)["uv"]
-            det = run.detections.get(frame.index)
-            rms = run.refined.frame_rms_px.get(frame.index)
-            text = f"frame {frame.index}: " + (f"RMS {rms:.2f} px" if rms is not None else
-                                               reasons.get(frame.index, "not used"))
+            det = run.detections.get(index)
+            rms = run.refined.frame_rms_px.get(index)
+            text = f"frame {index}: " + (f"RMS {rms:.2f} px" if rms is not None else
+                                               reasons.get(index, "not used"))
             img = draw_overlay(rgb, None if det is None or det.reason else det.uv_px, pred, cam, T_cm, axis_m,
-                               text, rejected=frame.index in reasons)
-            write_image(tmp / f"{frame.index:06d}.png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                               text, rejected=index in reasons)
+            write_image(tmp / f"{index:06d}.png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
             n += 1
     return n

@@ -33,8 +33,9 @@ PIPELINE_SPEED = Path("benchmarks/results/pipeline_speed.json")
 FIXED_CAMERA = Path("benchmarks/results/fixed_camera/base_ur.json")   # benchmarks/fixed_camera.py
 HANDEYE = Path("benchmarks/results/handeye/handeye.json")            # benchmarks/handeye.py --out <its folder>
 LABEL_CHAIN = Path("benchmarks/results/experiment_m18/data.json")     # `armsight experiment data`: calibrate + label
+POSE_NOISE = Path("benchmarks/results/pose_noise/pose_noise.json")    # benchmarks/pose_noise.py
 SOURCES = (BASE_CARD, PANDA_CARD, TRANSFER, EXPERIMENT, REAL_FINETUNE, *ABLATIONS, ERROR_BUDGET, PIPELINE_SPEED,
-           FIXED_CAMERA, HANDEYE, LABEL_CHAIN)     # every file or folder the documents are made from
+           FIXED_CAMERA, HANDEYE, LABEL_CHAIN, POSE_NOISE)     # every file or folder the documents are made from
 
 NOT_MEASURED = "not measured"
 NOT_REPORTED = "-"
@@ -615,6 +616,23 @@ def speed_section(repo_root: Path) -> str:
     return "\n".join(lines)
 
 
+def pose_noise_section(repo_root: Path) -> str:
+    """Calibration from noisy flange poses, taken as exact or with their noise modelled."""
+    data = load_json(repo_root, POSE_NOISE)
+    lines = [f"### Calibration from flange poses with noise (`{POSE_NOISE}`, `python benchmarks/pose_noise.py`)", ""]
+    if data is None:
+        return "\n".join(lines + [NOT_MEASURED + ".", ""])
+    lines += [f"Synthetic ChArUco captures of {data['poses']} poses, {data['noise_px']} px corner noise, the logged "
+              f"flange poses perturbed by the given sigmas; {data['trials']} trials each. Mean NEES of the "
+              "reported covariance: 6 is honest, more is overconfident.", ""]
+    rows = [(f"{r['pose_sigma_deg']:g} deg / {r['pose_sigma_mm']:g} mm", r["poses"],
+             f"{r['error_mm_median']:.3f} mm",
+             f"{r['error_deg_median']:.4f} deg", "-" if r["nees_mean"] is None else f"{r['nees_mean']:.1f}")
+            for r in data["rows"]]
+    return "\n".join(lines + [table(("pose noise", "poses", "T_camera_base error (median)", "rotation (median)",
+                                     "mean NEES"), rows), ""])
+
+
 def calibration_section(repo_root: Path, ur: dict | None, panda: dict | None) -> str:
     """Marker hand-eye calibration (simulated captures, the hand-eye benchmark) and the markerless pose."""
     lines = ["## Calibration", ""]
@@ -723,6 +741,7 @@ def results_markdown(repo_root: Path) -> str:
         error_budget_section(repo_root),
         speed_section(repo_root),
         calibration_section(repo_root, ur, panda),
+        pose_noise_section(repo_root),
         sources_section(repo_root),
     ]
     return "\n".join(parts).rstrip("\n") + "\n"

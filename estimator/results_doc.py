@@ -34,8 +34,10 @@ FIXED_CAMERA = Path("benchmarks/results/fixed_camera/base_ur.json")   # benchmar
 HANDEYE = Path("benchmarks/results/handeye/handeye.json")            # benchmarks/handeye.py --out <its folder>
 LABEL_CHAIN = Path("benchmarks/results/experiment_m18/data.json")     # `armsight experiment data`: calibrate + label
 POSE_NOISE = Path("benchmarks/results/pose_noise/pose_noise.json")    # benchmarks/pose_noise.py
+REAL_HANDEYE = Path("benchmarks/results/real_handeye")                  # benchmarks/real_handeye.py
 SOURCES = (BASE_CARD, PANDA_CARD, TRANSFER, EXPERIMENT, REAL_FINETUNE, *ABLATIONS, ERROR_BUDGET, PIPELINE_SPEED,
-           FIXED_CAMERA, HANDEYE, LABEL_CHAIN, POSE_NOISE)     # every file or folder the documents are made from
+           FIXED_CAMERA, HANDEYE, LABEL_CHAIN, POSE_NOISE,
+           REAL_HANDEYE)     # every file or folder the documents are made from
 
 NOT_MEASURED = "not measured"
 NOT_REPORTED = "-"
@@ -616,6 +618,31 @@ def speed_section(repo_root: Path) -> str:
     return "\n".join(lines)
 
 
+def real_handeye_section(repo_root: Path) -> str:
+    """Hand-eye calibration on real captures (no truth): held-out reprojection against OpenCV's solvers."""
+    folder = Path(repo_root) / REAL_HANDEYE
+    files = sorted(folder.glob("*.json")) if folder.is_dir() else []
+    lines = [f"### Real captures (`{REAL_HANDEYE}/`, `python benchmarks/real_handeye.py CAPTURE`)", ""]
+    if not files:
+        return "\n".join(lines + [NOT_MEASURED + ".", ""])
+    lines += ["No truth: each frame's corners against their prediction by a calibration made without that frame "
+              "(leave one out), armsight's whole refinement beside each OpenCV solver on the same frames; and the "
+              "spread of the board's pose in the base frame over the frames.", ""]
+    rows = []
+    for f in files:
+        d = json.loads(f.read_text())
+        ho = d["held_out_frame_rms_px"]
+        rows.append((f.stem, f"{d['frames_used']} of {d['frames']}", f"{d['reprojection_rms_px']:.2f} px",
+                     f"{ho['armsight']['rms_px']:.2f} px",
+                     f"{d['best_opencv']} {ho[d['best_opencv']]['rms_px']:.2f} px",
+                     f"{d['armsight_over_best_opencv']:.2f}",
+                     f"{d['board_spread_mm']['median']:.2f} mm / {d['board_spread_deg']['median']:.3f} deg",
+                     " / ".join(f"{v:.2f}" for v in d["std_translation_mm"]) + " mm", d["verdict"]))
+    header = ("capture", "frames used", "RMS", "held-out RMS", "best OpenCV, held-out", "armsight / OpenCV",
+              "board spread (median)", "std T_camera_base", "verdict")
+    return "\n".join(lines + [table(header, rows), ""])
+
+
 def pose_noise_section(repo_root: Path) -> str:
     """Calibration from noisy flange poses, taken as exact or with their noise modelled."""
     data = load_json(repo_root, POSE_NOISE)
@@ -742,6 +769,7 @@ def results_markdown(repo_root: Path) -> str:
         speed_section(repo_root),
         calibration_section(repo_root, ur, panda),
         pose_noise_section(repo_root),
+        real_handeye_section(repo_root),
         sources_section(repo_root),
     ]
     return "\n".join(parts).rstrip("\n") + "\n"

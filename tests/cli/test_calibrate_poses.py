@@ -110,8 +110,14 @@ def test_every_pose_capture_a_user_could_get_wrong_fails_in_one_line(captures, t
             rows.append(f"{k},{T[0, 3]},{T[1, 3]},{T[2, 3]},{w},{x},{y},{z}")
         (folder / "poses.csv").write_text("\n".join(rows) + "\n")
 
+    def blank_images(folder: Path) -> None:              # the board is never in view
+        import cv2
+        for image in (folder / "rgb").glob("*.png"):
+            cv2.imwrite(str(image), np.full((CAMERA.height, CAMERA.width, 3), 128, np.uint8))
+
     cases = [
         (broken("no_poses", lambda f: (f / "poses.csv").unlink()), ("poses.csv", "not found"), ("--inputs", "poses")),
+        (broken("no_board", blank_images), ("usable frames",), ()),
         (broken("header", lambda f: (f / "poses.csv").write_text("frame,x,y,z,qw,qx,qy,qz\n0,0,0,0,1,0,0,0\n")),
          ("header must be",), ()),
         (broken("norm", scale_quaternions), ("norm", "unit quaternion"), ()),

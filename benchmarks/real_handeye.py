@@ -10,7 +10,8 @@ RMS, frames used); for each frame the full fit used, the calibration made withou
 refinement; OpenCV: each closed-form solver on the same remaining frames' PnP poses) and the RMS of that
 frame's detected corners against their prediction through ``T_camera_base @ T_base_flange @ T_flange_marker``;
 and the spread of the board's pose in the base frame over the frames (``inv(T_camera_base) @ T_camera_marker``
-from each frame's PnP, against ``T_base_flange @ T_flange_marker``). Writes
+from each frame's PnP, against ``T_base_flange @ T_flange_marker``) beside what the corners' detection noise
+alone explains of it (the PnP covariance of the board's position at the estimated corner sigma). Writes
 benchmarks/results/real_handeye/NAME.json.
 """
 
@@ -34,6 +35,21 @@ def frame_rms_px(X: np.ndarray, Y: np.ndarray, obs, points: np.ndarray, camera) 
     """RMS (px) of a frame's detected corners against their prediction through X, its flange pose and Y."""
     uv = corner_model(X, obs.T_base_flange, Y, points[obs.ids], camera, jacobians=False)["uv"]
     return float(np.sqrt(np.mean(np.sum((uv - obs.uv_px) ** 2, axis=1))))
+
+
+def pnp_position_std_mm(obs, points: np.ndarray, camera, sigma_px: float) -> float:
+    """What detection noise alone explains of a frame's board position: sqrt(trace) of the PnP covariance of
+    the board's translation (camera frame, mm) at its PnP pose, corners with ``sigma_px`` noise each."""
+    import cv2
+
+    from armsight.labeler.transforms import rotvec_from_matrix
+
+    T = obs.T_camera_marker
+    _, J = cv2.projectPoints(points[obs.ids].reshape(-1, 1, 3), rotvec_from_matrix(T[:3, :3]), T[:3, 3],
+                             camera.K, camera.dist)
+    J = J[:, :6]                                      # d uv / d (rvec, tvec)
+    cov = sigma_px ** 2 * np.linalg.inv(J.T @ J)
+    return float(np.sqrt(np.trace(cov[3:, 3:])) * 1000.0)
 
 
 def main() -> None:
@@ -61,6 +77,7 @@ def main() -> None:
                                             run.camera) if m in starts else np.inf)
     X, Y = run.refined.T_camera_base, run.refined.T_flange_marker
     spread = [pose_error(invert(X) @ o.T_camera_marker, o.T_base_flange @ Y) for o in used]
+    explained = [pnp_position_std_mm(o, points, run.camera, extra["corner_sigma_px"]) for o in used]
     rows = {m: {"median_px": float(np.median(v)), "rms_px": float(np.sqrt(np.mean(np.square(v))))}
             for m, v in held_out.items()}
     best = min((m for m in METHODS if np.isfinite(rows[m]["rms_px"])), key=lambda m: rows[m]["rms_px"])
@@ -75,7 +92,10 @@ def main() -> None:
               "board_spread_mm": {"median": float(np.median([1000 * t for t, _ in spread])),
                                   "max": float(max(1000 * t for t, _ in spread))},
               "board_spread_deg": {"median": float(np.degrees(np.median([r for _, r in spread]))),
-                                   "max": float(np.degrees(max(r for _, r in spread)))}}
+                                   "max": float(np.degrees(max(r for _, r in spread)))},
+              "board_spread_explained_by_detection_mm": float(np.median(explained))}
+    result["board_spread_over_detection"] = result["board_spread_mm"]["median"] / \
+        result["board_spread_explained_by_detection_mm"]
     print(f"{name}: {result['frames_used']} of {result['frames']} frames used, RMS {result['reprojection_rms_px']:.3f} "
           f"px, verdict {result['verdict']}, std {result['std_translation_mm']} mm")
     print("held-out frame RMS (px), leave one frame out:")
@@ -83,7 +103,8 @@ def main() -> None:
         print(f"  {m:14s} median {r['median_px']:.3f}  rms {r['rms_px']:.3f}")
     print(f"armsight / best OpenCV ({best}): {result['armsight_over_best_opencv']:.2f}; the board's pose in the "
           f"base frame over the frames: median {result['board_spread_mm']['median']:.2f} mm, "
-          f"{result['board_spread_deg']['median']:.3f} deg")
+          f"{result['board_spread_deg']['median']:.3f} deg; detection noise alone explains "
+          f"{result['board_spread_explained_by_detection_mm']:.2f} mm ({result['board_spread_over_detection']:.2f}x)")
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=1) + "\n")
 

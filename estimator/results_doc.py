@@ -636,7 +636,9 @@ def real_handeye_section(repo_root: Path) -> str:
                      f"{ho['armsight']['rms_px']:.2f} px",
                      f"{d['best_opencv']} {ho[d['best_opencv']]['rms_px']:.2f} px",
                      f"{d['armsight_over_best_opencv']:.2f}",
-                     f"{d['board_spread_mm']['median']:.2f} mm / {d['board_spread_deg']['median']:.3f} deg",
+                     f"{d['board_spread_mm']['median']:.2f} mm / {d['board_spread_deg']['median']:.3f} deg"
+                     + (f" ({d['board_spread_over_detection']:.2f}x what detection noise explains)"
+                        if "board_spread_over_detection" in d else ""),
                      " / ".join(f"{v:.2f}" for v in d["std_translation_mm"]) + " mm", d["verdict"]))
     header = ("capture", "frames used", "RMS", "held-out RMS", "best OpenCV, held-out", "armsight / OpenCV",
               "board spread (median)", "std T_camera_base", "verdict")

@@ -1,4 +1,4 @@
-"""A contact sheet of the wide appearance randomisation (estimator/appearance.py), and its cost per image.
+"""A contact sheet of the wide appearance randomisation (estimator/data/appearance.py), and its cost per image.
 
 ``python benchmarks/appearance_sheet.py [--dataset DIR ...] [--real DIR] [--out PNG] [--timing N]``:
 frames of the labelled datasets (default: a tiny corpus simulated here, UR5, Panda and iiwa, ~20 s), each
@@ -44,8 +44,8 @@ def simulate_corpus(root: Path, robots=("ur5", "panda", "iiwa"), frames: int = 4
 def training_samples(datasets: list[Path], per_dataset: int, size: tuple[int, int] = SIZE) -> list:
     """``augment.TrainingSample``s at the input ``size``, ``per_dataset`` spread over each dataset, as the
     training loop builds them (estimator.data)."""
-    from armsight.estimator.augment import training_sample_of
-    from armsight.estimator.data import ArmDataset, load_datasets
+    from armsight.estimator.data.augment import training_sample_of
+    from armsight.estimator.data.datasets import ArmDataset, load_datasets
 
     out = []
     for path in datasets:
@@ -94,7 +94,7 @@ def appearance_sheet(samples: list, config, columns: int = 8, seed: int = 0, rea
                      tile_px: tuple[int, int] = SIZE, labels: bool = False) -> np.ndarray:
     """(H, W, 3) RGB grid: a row of ``real`` photographs (if any), then per sample the unaugmented frame and
     ``columns`` - 1 draws of ``augment_sample`` with ``config`` (rng seeded (seed, row, column))."""
-    from armsight.estimator.augment import augment_sample
+    from armsight.estimator.data.augment import augment_sample
 
     rows = []
     if len(real):
@@ -111,7 +111,7 @@ def appearance_sheet(samples: list, config, columns: int = 8, seed: int = 0, rea
 
 def time_augment(samples: list, config, draws: int) -> float:
     """Mean ms per ``augment_sample`` call with ``config`` over ``draws`` draws cycling through ``samples``."""
-    from armsight.estimator.augment import augment_sample
+    from armsight.estimator.data.augment import augment_sample
 
     augment_sample(samples[0], np.random.default_rng(0), config)          # warm: photo loading, caches
     t = time.perf_counter()
@@ -121,7 +121,7 @@ def time_augment(samples: list, config, draws: int) -> float:
 
 
 def main() -> None:
-    from armsight.estimator.augment import AugmentConfig, GeometricAugment, with_appearance
+    from armsight.estimator.data.augment import AugmentConfig, GeometricAugment, with_appearance
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dataset", type=Path, action="append", help="labelled dataset (repeatable)")

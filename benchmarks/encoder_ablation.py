@@ -72,7 +72,7 @@ def corpus_stage(config, folder: Path) -> str:
 
 
 def train_config(variant: str, dataset: Path, run: Path, epochs: int, batch_size: int, width: int):
-    from armsight.estimator.train import TrainConfig
+    from armsight.estimator.training.config import TrainConfig
 
     return TrainConfig([str(dataset)], str(run), arch="keypoint", epochs=epochs, batch_size=batch_size, width=width,
                        seed=0, val_split="recording", **VARIANTS[variant])
@@ -86,7 +86,8 @@ def pilot_cpu_s_per_image(variant: str, dataset: Path, folder: Path, batch_size:
                           steps: int = 8) -> float:
     """CPU seconds of this process per training image (steps 3..``steps`` of a pilot run, augmentation and
     data loading included)."""
-    from armsight.estimator.train import TrainingInterrupted, train
+    from armsight.estimator.training.config import TrainingInterrupted
+    from armsight.estimator.training.loop import train
 
     marks = []
 
@@ -105,8 +106,8 @@ def pilot_cpu_s_per_image(variant: str, dataset: Path, folder: Path, batch_size:
 
 def train_stage(variant: str, dataset: Path, corpus_key: str, root: Path, minutes: float, batch_size: int,
                 width: int, cores: int = 2) -> tuple[str, dict]:
-    from armsight.estimator.data import load_datasets, make_split
-    from armsight.estimator.train import train
+    from armsight.estimator.data.datasets import load_datasets, make_split
+    from armsight.estimator.training.loop import train
     from armsight.estimator.workflows.stages import is_current, mark_stage, stage_key, stage_record
 
     run = root / "runs" / variant
@@ -196,7 +197,7 @@ def per_recording_fit_cm(report: Path) -> dict[str, float]:
 def paired_against(root: Path, variant: str, reference: str, parts=("sim", "d455")) -> dict | None:
     """The variant's minus the reference's kinematic-fit joint median (cm), paired by held-out recording over
     ``parts``: median difference with a 95 % bootstrap interval, and on how many recordings the variant is better."""
-    from armsight.estimator.metrics import bootstrap_median_ci
+    from armsight.estimator.evaluation.metrics import bootstrap_median_ci
 
     diffs = []
     for part in parts:
@@ -304,7 +305,7 @@ def main() -> None:
         print(f"corpus {name}: {time.perf_counter() - t:.0f} s", flush=True)
     real = None
     if not args.no_real:
-        from armsight.estimator.real_data import real_datasets
+        from armsight.estimator.data.real import real_datasets
 
         real = real_datasets(root / "real")
     rows, curves = [], {}

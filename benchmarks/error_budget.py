@@ -26,7 +26,7 @@ import torch
 def error_budget(run: str | Path, dataset: str | Path, batch_size: int = 32) -> dict:
     from keypoint_batches import keypoint_batches
 
-    from armsight.estimator.keypoint_model import backproject, depths_from_output, log_gamma_from_depth
+    from armsight.estimator.networks.keypoint_model import backproject, depths_from_output, log_gamma_from_depth
 
     model, loader = keypoint_batches(run, dataset, batch_size, "the error budget")
     cfg, ds = model.config, loader.dataset

@@ -5,7 +5,7 @@
 Makes (once) the shipped UR model's held-out corpora (workflows/shipped_model.py: 30 placements and rooms of the
 training camera models, seed 1; 15 of the RealSense D455, seed 2), runs ``armsight evaluate`` on each without
 the silhouette step, and prints per held-out set, median over recordings: the image-only kinematic fit per
-image and the fixed-camera fit (one type and one ``T_camera_base`` per recording, estimator/fixed_camera.py)
+image and the fixed-camera fit (one type and one ``T_camera_base`` per recording, estimator/inference/fixed_camera.py)
 for joints and base, the type right per image and per recording, and each ratio to the issue's goals
 (base <= 2.0 cm, joints <= 2.0 cm, type right on >= 99 % of recordings, >= 3x better than per image).
 Writes ``benchmarks/results/fixed_camera/<model>.json``.
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+from armsight.estimator.evaluation.evaluate import EvaluateConfig, evaluate_run
 from armsight.estimator.workflows.shipped_model import BASE_MODEL, SCALES, make_corpus_stage
 from armsight.labeler.dataset import atomic_file
 

@@ -88,7 +88,8 @@ def _same_config(run: Path, expected: dict) -> bool:
 
 
 def train_run(dataset: Path, run: Path, arch: str, epochs: int) -> dict:
-    from armsight.estimator.train import TrainConfig, train
+    from armsight.estimator.training.config import TrainConfig
+    from armsight.estimator.training.loop import train
 
     config = TrainConfig([str(dataset)], str(run), arch=arch, epochs=epochs, batch_size=16)
     expected = {"datasets": config.datasets, "arch": arch, "epochs": epochs, "batch_size": 16, "seed": 0}
@@ -103,7 +104,7 @@ def train_run(dataset: Path, run: Path, arch: str, epochs: int) -> dict:
 
 
 def evaluate(run: Path, dataset: Path, report: Path) -> dict:
-    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.evaluation.evaluate import EvaluateConfig, evaluate_run
 
     if (report / "metrics.json").is_file() and (report / "metrics.json").stat().st_mtime > \
             (run / "checkpoint.pt").stat().st_mtime:

@@ -41,18 +41,18 @@ torch.set_num_threads(threads)
 if runtime == "onnxruntime":
     import onnxruntime
 base_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-from armsight.estimator.model import ModelConfig, MultiObjectiveNet
+from armsight.estimator.networks.m18 import ModelConfig, MultiObjectiveNet
 robots = ["ur10", "ur3", "ur5"]
 model = MultiObjectiveNet(ModelConfig(robots, {{r: [f"j{{i}}" for i in range(6)] for r in robots}}, *size)).eval()
 dev = torch.device(device)
 result = {{}}
 if runtime == "torch":
-    from armsight.estimator.evaluate import forward_ms_per_image
+    from armsight.estimator.evaluation.evaluate import forward_ms_per_image
     model.to(dev)
     for b in (1, 32):
         result[f"batch_{{b}}"] = min(forward_ms_per_image(model, b, dev, repeats, warmup=5) for _ in range(3))
 else:
-    from armsight.estimator.onnx import export_onnx, onnx_session, INPUT_NAME
+    from armsight.estimator.networks.onnx import export_onnx, onnx_session, INPUT_NAME
     with tempfile.TemporaryDirectory() as d:
         path = d + "/m.onnx"
         export_onnx(model, path)
@@ -99,7 +99,8 @@ label_sessions([tmp / "sim" / "session"], [T], tmp / "ds", LabelConfig(workers=1
 TRAIN_CHILD = """
 import json, torch
 from pathlib import Path
-from armsight.estimator.train import TrainConfig, train
+from armsight.estimator.training.config import TrainConfig
+from armsight.estimator.training.loop import train
 tmp, (w, h), epochs, device = Path({tmp!r}), {size!r}, {epochs!r}, {device!r}
 torch.set_num_threads({threads!r})
 def steady(log):

@@ -10,8 +10,8 @@ import torch
 def keypoint_batches(run: str | Path, dataset: str | Path, batch_size: int, what: str):
     """(model, DataLoader of un-augmented batches with keypoint targets); exits naming ``what`` when the run is
     not the keypoint arch."""
-    from armsight.estimator.checkpoint import load_run
-    from armsight.estimator.data import ArmDataset, collate, load_datasets
+    from armsight.estimator.data.datasets import ArmDataset, collate, load_datasets
+    from armsight.estimator.networks.checkpoint import load_run
 
     model, _ = load_run(run)
     cfg = model.config

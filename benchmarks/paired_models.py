@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from armsight.estimator.metrics import bootstrap_median_ci
+from armsight.estimator.evaluation.metrics import bootstrap_median_ci
 
 # (pipeline mode, per-recording figure, label, lower is better)
 FIGURES = (("kinematic_fit", "joint_error_median_cm", "joint median, image only (cm)", True),

@@ -32,10 +32,10 @@ EVALUATE_GOAL_S = 0.2      # armsight evaluate, every mode included, per image
 
 
 def main() -> None:
-    from armsight.estimator.checkpoint import load_run
-    from armsight.estimator.data import load_datasets
-    from armsight.estimator.onnx import export_onnx, onnx_session
-    from armsight.estimator.pipeline import lift, network_keypoints, stage_crop, stage_whole
+    from armsight.estimator.data.datasets import load_datasets
+    from armsight.estimator.inference.pipeline import lift, network_keypoints, stage_crop, stage_whole
+    from armsight.estimator.networks.checkpoint import load_run
+    from armsight.estimator.networks.onnx import export_onnx, onnx_session
     from armsight.labeler.camera import CameraIntrinsics
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -135,8 +135,8 @@ def main() -> None:
 def evaluate_time(run: Path, dataset: Path, recordings: int) -> dict:
     """``armsight evaluate`` (every mode, the silhouette step included) on the first ``recordings`` recordings
     of ``dataset``: seconds an image in all, and each pipeline mode's median ms an image (its own share)."""
-    from armsight.estimator.data import load_datasets
-    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.data.datasets import load_datasets
+    from armsight.estimator.evaluation.evaluate import EvaluateConfig, evaluate_run
     from armsight.labeler.dataset import recordings_subset
 
     names = sorted(set(load_datasets([dataset]).recordings))[:recordings]
@@ -173,8 +173,8 @@ def frames_truth(items) -> list:
 
 def paired_fit(model, frames: list, count: int) -> dict:
     """The fit with its stopping rule against before it (FIT_FTOL 1e-8), same images, against the truth."""
-    from armsight.estimator import lifting
-    from armsight.estimator.pipeline import lift, network_keypoints
+    from armsight.estimator.inference import lifting
+    from armsight.estimator.inference.pipeline import lift, network_keypoints
 
     now, before, t_before = [], [], []
     keep = lifting.FIT_FTOL
@@ -211,8 +211,8 @@ def sequence_dataset(root: Path) -> Path:
 
 def warm_start(model, dataset: Path) -> dict:
     """The fit of each frame warm-started from the previous frame's estimate against a cold start, same frames."""
-    from armsight.estimator.data import load_datasets
-    from armsight.estimator.pipeline import lift, network_keypoints
+    from armsight.estimator.data.datasets import load_datasets
+    from armsight.estimator.inference.pipeline import lift, network_keypoints
 
     data = load_datasets([dataset])
     frames = frames_truth(data.items)

@@ -38,7 +38,7 @@ def split_frames(dataset: Path, out: Path, n_train: int) -> tuple[Path, Path]:
 
 
 def figures(run: Path, dataset: Path, report: Path, source: str) -> dict:
-    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.evaluation.evaluate import EvaluateConfig, evaluate_run
     from armsight.estimator.workflows.shipped_model import headline
 
     m = evaluate_run(EvaluateConfig(str(run), [str(dataset)], str(report), overlays=6, timing_repeats=2,
@@ -52,8 +52,9 @@ def figures(run: Path, dataset: Path, report: Path, source: str) -> dict:
 
 
 def main() -> None:
-    from armsight.estimator.real_data import real_datasets
-    from armsight.estimator.train import TrainConfig, train
+    from armsight.estimator.data.real import real_datasets
+    from armsight.estimator.training.config import TrainConfig
+    from armsight.estimator.training.loop import train
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", type=Path, required=True)

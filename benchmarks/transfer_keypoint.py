@@ -37,7 +37,7 @@ def corpus(folder: Path, placements: int, seed: int) -> Path:
 
 
 def run(name: str, config) -> dict:
-    from armsight.estimator.train import train
+    from armsight.estimator.training.loop import train
 
     t = time.perf_counter()
     log = Path(config.out) / "log.csv"
@@ -53,8 +53,8 @@ def run(name: str, config) -> dict:
 def main() -> None:
     import sys
 
-    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
-    from armsight.estimator.train import TrainConfig
+    from armsight.estimator.evaluation.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.training.config import TrainConfig
 
     sys_argv = sys.argv[1:]
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -132,7 +132,7 @@ def train_cmd(
                                               "loaded (3: everything to stride 4)"),
     appearance: Appearance = typer.Option(Appearance.render, help="keypoint arch: render: the robot as "
                                           "rendered; wide: random robot materials, lights, vignetting, photo "
-                                          "backgrounds, wider colour and sensor jitter (estimator/appearance.py)"),
+                                          "backgrounds, wider colour and sensor jitter (estimator/data/appearance.py)"),
     val_fraction: float = typer.Option(0.2, help="validation share of the seeded split (of the recordings, or of "
                                                  "the frames with --val-split frame)"),
     val_split: ValSplit = typer.Option(ValSplit.recording, help="recording: validate on whole held-out "
@@ -163,10 +163,11 @@ def train_cmd(
 ) -> None:
     """Train the estimator on labelled datasets, transfer it to a new robot, or resume a run; then tune it on
     its validation data (keypoint arch)."""
-    from armsight.estimator.distributed import dist_from_env, spawn_train, train_from_env
-    from armsight.estimator.evaluation_report import fmt_value
-    from armsight.estimator.losses import LossWeights
-    from armsight.estimator.train import TrainConfig, TrainingInterrupted, resume_config
+    from armsight.estimator.evaluation.report import fmt_value
+    from armsight.estimator.networks.losses import LossWeights
+    from armsight.estimator.training.config import TrainConfig, TrainingInterrupted
+    from armsight.estimator.training.distributed import dist_from_env, spawn_train, train_from_env
+    from armsight.estimator.training.loop import resume_config
 
     if resume:
         config = resume_config(out, epochs=epochs, device=device if device != "auto" else None,
@@ -243,7 +244,7 @@ def train_cmd(
                               f"{last['images_per_s']:.1f} images/s")
     typer.echo(f"wrote {out}/checkpoint.pt, log.csv, loss_curves.png ({result.epochs_done} epochs)")
     if tune and config.arch == "keypoint" and result.meta.get("val_sessions"):
-        from armsight.estimator.tune import STEPS
+        from armsight.estimator.evaluation.tune import STEPS
 
         _tune(out, Path(config.datasets[0]), 30, STEPS, write=True)
 
@@ -272,8 +273,8 @@ def evaluate_cmd(
 ) -> None:
     """Mask IoU/accuracy, type accuracy, 3D joint and base errors (depth, lateral), ADD/AUC, 2D px error/PCK,
     per recording and across recordings beside the predict-the-training-mean baseline; report and overlays."""
-    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
-    from armsight.estimator.silhouette import render_scale
+    from armsight.estimator.evaluation.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.inference.silhouette import render_scale
 
     if real == bool(datasets):
         raise InputError("give DATASETS or --real (the real protocol), not both" if real else
@@ -283,7 +284,7 @@ def evaluate_cmd(
         if real:
             import tempfile
 
-            from armsight.estimator.real_data import REAL_PROTOCOL, real_datasets
+            from armsight.estimator.data.real import REAL_PROTOCOL, real_datasets
 
             labelled = real_datasets(stack.enter_context(tempfile.TemporaryDirectory(prefix="armsight-real-")))
             datasets, source = [labelled.path], f"{REAL_PROTOCOL}: real photos ({', '.join(labelled.recordings)})"
@@ -296,8 +297,8 @@ def evaluate_cmd(
             task = bar.add_task("evaluating", total=None)
             m = evaluate_run(config, overwrite=overwrite, warn=_warn,
                              progress=lambda d, t: bar.update(task, completed=d, total=t))
-    from armsight.estimator.evaluation_report import fmt_value
-    from armsight.estimator.metrics import FIGURES
+    from armsight.estimator.evaluation.metrics import FIGURES
+    from armsight.estimator.evaluation.report import fmt_value
 
     across = m["across_recordings"]
     table = Table(title=f"armsight evaluate: {m['images']} images, {across['recordings']} recording(s); "
@@ -380,8 +381,8 @@ PRINTERS = {"tune-inference": _print_inference, "mask-threshold": _print_thresho
 
 
 def _tune(run: Path, dataset: Path, recordings: int, steps: tuple[str, ...], write: bool) -> None:
-    """Run the tuning ``steps`` (estimator/tune.py) with progress, print each table, say what was written."""
-    from armsight.estimator.tune import tune_run
+    """Run the tuning ``steps`` (estimator/evaluation/tune.py) with progress, print each table, say what was written."""
+    from armsight.estimator.evaluation.tune import tune_run
 
     with _progress() as bar:
         tasks: dict[str, int] = {}
@@ -414,7 +415,7 @@ def tune_cmd(
     """Choose the model's inference settings (test-time flip, stage mix, the fit's depth weight), then its mask
     threshold, then its silhouette gate, each on its validation data and kept in the checkpoint (train runs
     this at its end)."""
-    from armsight.estimator.tune import STEPS
+    from armsight.estimator.evaluation.tune import STEPS
 
     _tune(run, dataset, recordings, STEPS, write=True)
 
@@ -475,7 +476,7 @@ def predict_cmd(
 ) -> None:
     """Mask, robot type, base and joint positions (camera frame) for each image, with an overlay; the keypoint
     arch also gives joint angles and T_camera_base, and says which mode produced each prediction."""
-    from armsight.estimator.predict import predict_images
+    from armsight.estimator.inference.predict import predict_images
     from armsight.labeler.camera import load_camera
 
     cam = None
@@ -508,7 +509,7 @@ def export_model_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing file"),
 ) -> None:
     """Export the model to ONNX and check onnxruntime reproduces PyTorch's outputs."""
-    from armsight.estimator.onnx import export_run
+    from armsight.estimator.networks.onnx import export_run
 
     diffs = export_run(run, out, overwrite=overwrite)
     typer.echo(f"wrote {out}; onnxruntime vs PyTorch max abs difference {max(diffs.values()):.2e}")

@@ -72,8 +72,8 @@ def locate_camera_cmd(
 ) -> None:
     """Markerless hand-eye calibration: one T_camera_base for all frames of a recording, from the keypoint
     network and the joint readings (no marker)."""
-    from armsight.estimator.locate_camera import locate_camera, write_calibration, write_overlays
-    from armsight.estimator.silhouette_gate import UNKNOWN_NOTE, validation_note
+    from armsight.estimator.inference.locate_camera import locate_camera, write_calibration, write_overlays
+    from armsight.estimator.inference.silhouette import UNKNOWN_NOTE, validation_note
     from armsight.labeler.transforms import rotvec_from_matrix
 
     for path in (out, overlays):

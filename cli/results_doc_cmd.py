@@ -20,7 +20,7 @@ def results_doc(
 ) -> None:
     """Write docs/results.md and README's headline table (between its results:headline markers) from the
     committed JSON (model cards, benchmarks/results/); a missing source file reads "not measured"."""
-    from armsight.estimator import results_doc as doc
+    from armsight.estimator.evaluation import results_doc as doc
     from armsight.labeler.dataset import atomic_file
 
     if goals:

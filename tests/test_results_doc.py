@@ -1,5 +1,5 @@
-"""docs/results.md and README's headline table are what estimator/results_doc.py makes from the committed JSON
-(`armsight results-doc` writes them), so no figure in them is copied by hand; the generator itself on a
+"""docs/results.md and README's headline table are what estimator/evaluation/results_doc.py makes from the committed
+JSON (`armsight results-doc` writes them), so no figure in them is copied by hand; the generator itself on a
 small synthetic card."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from armsight.cli.main import app
-from armsight.estimator import results_doc as doc
+from armsight.estimator.evaluation import results_doc as doc
 from armsight.labeler.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]

@@ -55,13 +55,13 @@ def check_demo_folder(out: Path, overwrite: bool = False) -> None:
 
 def base_arch(base_model: Path) -> str:
     """The architecture of a base run folder or checkpoint file ("keypoint" or "m18")."""
-    from armsight.estimator.checkpoint import load_checkpoint
+    from armsight.estimator.networks.checkpoint import load_checkpoint
 
     state = load_checkpoint(base_model if base_model.is_file() else base_model / "checkpoint.pt")
     return (state.get("config") or {}).get("arch", "m18")
 
 
-# estimator/transfer.py: "last" the paper's (trunk frozen), "all" every layer fine-tuned. The demo's held-out
+# estimator/training/transfer.py: "last" the paper's (trunk frozen), "all" every layer fine-tuned. The demo's held-out
 # joint median 24.7 -> 14.0 cm and, aligned with readings, 2.30 -> 1.19 cm with "all" (README, 2026-12-21)
 DEMO_TRANSFER_LAYERS = "all"
 LAYER_WORDS = {"last": "the paper's recipe: the trunk frozen, the last layers trained", "all": "every layer fine-tuned"}
@@ -147,8 +147,8 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
     if arch == "keypoint":
         # the transfer's own test-time flip and stage mix, then its mask threshold, on its validation frames
         # (`armsight tune-inference`, `armsight mask-threshold`); it starts with the base model's
-        from armsight.estimator.mask_threshold import choose_mask_threshold, write_mask_threshold
-        from armsight.estimator.tune_inference import choose_inference, write_inference_choice
+        from armsight.estimator.evaluation.mask_threshold import choose_mask_threshold, write_mask_threshold
+        from armsight.estimator.evaluation.tune_inference import choose_inference, write_inference_choice
 
         t = time.perf_counter()
         inference = choose_inference(run, train_set)
@@ -254,7 +254,7 @@ def demo_rows(report: dict) -> list[tuple[str, str, str, str, str, str]]:
 
 def report_lines(report: dict) -> list[str]:
     """The demo's report.md."""
-    from armsight.estimator.keypoint_model import FIT_DEPTH_WEIGHT  # for reports from before the choice
+    from armsight.estimator.networks.keypoint_model import FIT_DEPTH_WEIGHT  # for reports from before the choice
 
     m, row, robot = report["metrics"], report["train"], report["robot"]
     ep, frames = report["epochs"], report["frames"]

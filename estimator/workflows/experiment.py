@@ -121,7 +121,7 @@ SWEEP_SCALES = {
                         counts=(10, 20), seeds=(0, 1), presentations=40, min_epochs=1, max_epochs=3),
 }
 PAPER_TRANSFER_SAMPLES = 312   # the paper's transfer set: Table II's transfer column
-# the modes that start from the base model, and the layers each trains (estimator/transfer.py): "transfer" the
+# the modes that start from the base model, and the layers each trains (estimator/training/transfer.py): "transfer" the
 # paper's (the trunk frozen), "fine-tune" every layer
 TRANSFER_MODES = {"transfer": "last", "fine-tune": "all"}
 MODE_NAMES = {"transfer": "transfer (the paper's: trunk frozen)", "fine-tune": "transfer, every layer fine-tuned",
@@ -141,8 +141,7 @@ def sweep_epochs(sweep: SweepConfig, n_train: int) -> int:
 def transfer_run(root: Path, sweep: SweepConfig, base: Path, base_key: str, corpus_key: str, count: int, seed: int,
                  mode: str, progress=None) -> dict:
     """One run of the sweep (keyed: a changed config, base model or corpus re-runs it); its training row."""
-    from armsight.estimator.train import train
-
+    from ..training.loop import train
     from .shipped_model import train_config
 
     run = root / "runs" / f"iiwa_{mode}_{count}_s{seed}"
@@ -268,8 +267,8 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
 def run_gate(run: Path) -> float:
     """The silhouette gate a run evaluates with (silhouette.model_gate): its model config's, which a transfer
     inherits from its base when it is made, else ``silhouette.MIN_IOU``."""
-    from armsight.estimator.checkpoint import load_checkpoint
-    from armsight.estimator.silhouette import MIN_IOU
+    from armsight.estimator.inference.silhouette import MIN_IOU
+    from armsight.estimator.networks.checkpoint import load_checkpoint
 
     return float((load_checkpoint(Path(run)).get("model_config") or {}).get("silhouette_min_iou", MIN_IOU))
 
@@ -537,8 +536,8 @@ def plot_fig5c(rows: list[dict], path: Path) -> None:
 
 
 def threshold_line(base: dict, rows: list[dict]) -> str:
-    """The mask thresholds the models ran with (estimator/mask_threshold.py): the base model's (from its card)
-    and the Table II transfers' (from the sweep's rows); a run without a chosen one has 0.5."""
+    """The mask thresholds the models ran with (estimator/evaluation/mask_threshold.py): the base model's (from
+    its card) and the Table II transfers' (from the sweep's rows); a run without a chosen one has 0.5."""
     chosen = (base.get("mask_threshold") or {}).get("chosen")
     parts = []
     if chosen is not None:
@@ -558,10 +557,10 @@ def threshold_line(base: dict, rows: list[dict]) -> str:
 
 
 def inference_line(base: dict, rows: list[dict]) -> str:
-    """The test-time flip and stage mix the models ran with (estimator/tune_inference.py): the base
+    """The test-time flip and stage mix the models ran with (estimator/evaluation/tune_inference.py): the base
     model's (from its card) and the Table II transfers' per mode (from the sweep's rows; runs from before the
     choice existed ran without the flip, the crop stage's keypoints alone)."""
-    from armsight.estimator.keypoint_model import FIT_DEPTH_WEIGHT
+    from armsight.estimator.networks.keypoint_model import FIT_DEPTH_WEIGHT
 
     def words(flip, mix, weight=None) -> str:
         # a choice from before 2026-12-23 fitted at the fit's default depth weight
@@ -593,7 +592,7 @@ def inference_line(base: dict, rows: list[dict]) -> str:
 
 
 def gate_line(base: dict, rows: list[dict]) -> str:
-    """The silhouette gates the aligned rows ran with (estimator/silhouette_gate.py): the base model's (from
+    """The silhouette gates the aligned rows ran with (estimator/evaluation/silhouette_gate.py): the base model's (from
     its card) and the Table II transfers' (from the sweep's rows; not recorded in sweeps before 2026-12-21)."""
     gate = base.get("silhouette_gate") or {}
     parts = []

@@ -121,7 +121,8 @@ def train_run(datasets: list[Path], out: Path, epochs: int, base: Path | None = 
               progress=None, arch: str = "m18", transfer_layers: str = "last") -> dict:
     """One training run (the paper's network unless ``arch`` says otherwise: this is its reproduction);
     returns its final log row plus wall time, the split and its protocol. ``input_size`` None: the arch's."""
-    from armsight.estimator.train import TrainConfig, train
+    from ..training.config import TrainConfig
+    from ..training.loop import train
 
     w, h = input_size or (None, None)
     config = TrainConfig(datasets=[str(d) for d in datasets], out=str(out), epochs=epochs, arch=arch,
@@ -144,8 +145,8 @@ SUMMARY_KEYS = ("images", "mask_iou", "mask_pixel_accuracy", "empty_mask_pixel_a
 
 def evaluate_summary(run: Path, datasets: list[Path], report: Path, overlays: int = 12) -> dict:
     """The evaluation's main figures, its protocol, the figures across recordings and the baseline's."""
-    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
-    from armsight.estimator.metrics import FIGURES
+    from armsight.estimator.evaluation.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.evaluation.metrics import FIGURES
 
     m = evaluate_run(EvaluateConfig(run=str(run), datasets=[str(d) for d in datasets], report=str(report),
                                     overlays=overlays, timing_repeats=10), overwrite=True)

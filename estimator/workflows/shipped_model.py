@@ -92,7 +92,7 @@ def corpus_stage(config, folder: Path, record: dict, progress=None) -> str:
 
 def train_config(ship: ShipConfig, dataset: Path, run: Path, input_size: tuple[int, int] | None = None):
     """The TrainConfig of the shipped model (keypoint arch; 20 % of the recordings held out for validation)."""
-    from armsight.estimator.train import TrainConfig
+    from ..training.config import TrainConfig
 
     w, h = input_size or (None, None)
     return TrainConfig([str(dataset)], str(run), arch="keypoint", epochs=ship.epochs, batch_size=ship.batch_size,
@@ -103,7 +103,7 @@ def train_config(ship: ShipConfig, dataset: Path, run: Path, input_size: tuple[i
 def train_stage(ship: ShipConfig, dataset: Path, corpus_key: str, run: Path, progress=None,
                 input_size: tuple[int, int] | None = None) -> str:
     """Train (or resume an interrupted run with the same key) into ``run``; returns the run's key."""
-    from armsight.estimator.train import train
+    from ..training.loop import train
 
     config = train_config(ship, dataset, run, input_size)
     cfg = {k: v for k, v in config.to_json().items() if k not in ("out", "datasets", "device", "workers")}
@@ -148,10 +148,10 @@ def _tuning_stage(run: Path, key: str, dataset: Path, recordings: int, record_na
 
 def inference_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> tuple[str, dict]:
     """The run's test-time flip and stage mix chosen on its validation images of ``dataset`` and written into
-    its checkpoint (estimator/tune_inference.py; the choice in ``run/inference_choice.json``); reused while
+    its checkpoint (estimator/evaluation/tune_inference.py; the choice in ``run/inference_choice.json``); reused while
     the run's key holds. Returns the key the later stages build on and the choice (``test_time_flip`` None,
     with the reason, where the checkpoint has no validation image in ``dataset``: it keeps its settings)."""
-    from armsight.estimator import tune_inference as ic
+    from armsight.estimator.evaluation import tune_inference as ic
 
     key = stage_key({"stage": "inference choice", "run": run_key, "recordings": recordings,
                      "candidates": ic.CANDIDATES, "rule": ic.RULE})
@@ -161,11 +161,11 @@ def inference_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30
 
 def threshold_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> tuple[str, dict]:
     """The run's test-time flip and stage mix (inference_stage), then its mask threshold chosen on its
-    validation images of ``dataset`` and written into its checkpoint (estimator/mask_threshold.py; the choice
+    validation images of ``dataset`` and written into its checkpoint (estimator/evaluation/mask_threshold.py; the choice
     in ``run/mask_threshold.json``, with the inference choice under ``inference_choice``); reused while the
     inference choice's key holds. Returns the key the later stages build on and the choice (``chosen`` None,
     with the reason, where the checkpoint has no validation image in ``dataset``: it keeps its threshold)."""
-    from armsight.estimator import mask_threshold as mt
+    from armsight.estimator.evaluation import mask_threshold as mt
 
     inference_key, inference = inference_stage(run, run_key, dataset, recordings)
     key = stage_key({"stage": "mask threshold", "run": inference_key, "recordings": recordings,
@@ -177,12 +177,12 @@ def threshold_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30
 def gate_stage(run: Path, run_key: str, dataset: Path, recordings: int = 30) -> tuple[str, dict]:
     """The run's mask threshold (threshold_stage), then its silhouette gate chosen on its validation
     recordings of ``dataset`` with the masks at that threshold, written into its checkpoint
-    (estimator/silhouette_gate.py; the choice in ``run/silhouette_gate.json``, with the threshold under
+    (estimator/evaluation/silhouette_gate.py; the choice in ``run/silhouette_gate.json``, with the threshold under
     ``mask_threshold``); reused while the threshold's key holds. Returns the key the evaluations build on
     and the choice (``chosen`` None, with the reason, where no validation recording could be fitted: the
     checkpoint keeps its gate)."""
-    from armsight.estimator.silhouette import STEP
-    from armsight.estimator.silhouette_gate import RULE, choose_silhouette_gate, write_gate
+    from armsight.estimator.evaluation.silhouette_gate import RULE, choose_silhouette_gate, write_gate
+    from armsight.estimator.inference.silhouette import STEP
     from armsight.labeler.errors import InputError
 
     threshold_key, threshold = threshold_stage(run, run_key, dataset, recordings)
@@ -212,8 +212,8 @@ def evaluate_stage(run: Path, run_key: str, dataset: Path, corpus_key: str, repo
                    silhouette: bool = True) -> dict:
     """``armsight evaluate`` of the run on one test corpus (re-run when either key or the silhouette step
     changed); without ``silhouette`` no recording pose is aligned to the masks (about 1 min a recording saved)."""
-    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
-    from armsight.estimator.silhouette import STEP
+    from armsight.estimator.evaluation.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.inference.silhouette import STEP
 
     key = stage_key({"stage": "evaluate", "run": run_key, "corpus": corpus_key,
                      "silhouette": STEP if silhouette else None})
@@ -287,7 +287,7 @@ def ship_base_model(run: Path, dest: Path | None = None, card: dict | None = Non
     ``card`` (how it was made, what it measured) as JSON beside it."""
     import torch
 
-    from armsight.estimator.checkpoint import load_checkpoint, save_checkpoint
+    from armsight.estimator.networks.checkpoint import load_checkpoint, save_checkpoint
 
     state = load_checkpoint(run)
     dest = Path(dest) if dest else BASE_MODEL

@@ -65,7 +65,7 @@ TRANSFER_SCALES = {
 def transfer_stage(config: TransferShipConfig, dataset: Path, corpus_key: str, base: Path, run: Path,
                    progress=None) -> str:
     """Transfer ``base`` to the corpus in ``dataset`` into ``run`` (reused while its key holds); the run's key."""
-    from armsight.estimator.train import train
+    from ..training.loop import train
 
     train_cfg = train_config(ShipConfig(epochs=config.epochs, seed=config.seed), dataset, run)
     train_cfg.base_run, train_cfg.transfer, train_cfg.feature_cache = str(base), True, False

@@ -30,7 +30,7 @@ from pycocotools import mask as mask_utils
 from ..dataset import Dataset, Sample, atomic_file
 from ..errors import InputError
 from ..frame_labels import OCCLUDED, OUT_OF_FRAME, UNKNOWN, VISIBLE
-from . import dataset_camera, keypoint_names, sample_keypoints
+from .keypoints import dataset_camera, keypoint_names, sample_keypoints
 
 COCO_VISIBILITY = {VISIBLE: 2, OCCLUDED: 1, UNKNOWN: 2, OUT_OF_FRAME: 0}
 

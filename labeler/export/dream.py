@@ -61,7 +61,7 @@ from ..camera import CameraIntrinsics, in_image
 from ..dataset import Dataset, Sample, atomic_folder, link_or_copy, write_image
 from ..errors import InputError
 from ..frame_labels import OUT_OF_FRAME, UNKNOWN, VISIBLE
-from . import dataset_camera, sample_keypoints
+from .keypoints import dataset_camera, sample_keypoints
 
 CM_PER_M = 100.0
 NO_PROJECTION_PX = [-999.99, -999.99]

@@ -91,7 +91,7 @@ def test_evaluate_writes_where_out_says(spelling, tmp_path, monkeypatch):
         seen["report"] = config.report
         raise InputError("stop here")
 
-    monkeypatch.setattr("armsight.estimator.evaluate.evaluate_run", evaluate_run)
+    monkeypatch.setattr("armsight.estimator.evaluation.evaluate.evaluate_run", evaluate_run)
     result = runner.invoke(app, ["evaluate", str(tmp_path / "run"), str(tmp_path / "ds"), spelling,
                                  str(tmp_path / "rep")])
     assert result.exit_code == 2 and "stop here" in result.output
@@ -106,7 +106,7 @@ def test_evaluate_full_resolution_sets_the_silhouette_render_scale(flag, scale, 
         seen["scale"] = config.silhouette_scale
         raise InputError("stop here")
 
-    monkeypatch.setattr("armsight.estimator.evaluate.evaluate_run", evaluate_run)
+    monkeypatch.setattr("armsight.estimator.evaluation.evaluate.evaluate_run", evaluate_run)
     result = runner.invoke(app, ["evaluate", str(tmp_path / "run"), str(tmp_path / "ds"), "--out",
                                  str(tmp_path / "rep"), *flag])
     assert result.exit_code == 2 and seen == {"scale": scale}
@@ -119,7 +119,7 @@ def test_predict_passes_full_resolution_on(tmp_path, monkeypatch):
         seen["full"] = kwargs["full_resolution"]
         raise InputError("stop here")
 
-    monkeypatch.setattr("armsight.estimator.predict.predict_images", predict_images)
+    monkeypatch.setattr("armsight.estimator.inference.predict.predict_images", predict_images)
     result = runner.invoke(app, ["predict", str(tmp_path / "run"), str(tmp_path / "a.png"), "--out",
                                  str(tmp_path / "p"), "--full-resolution"])
     assert result.exit_code == 2 and seen == {"full": True}
@@ -128,7 +128,7 @@ def test_predict_passes_full_resolution_on(tmp_path, monkeypatch):
 @pytest.mark.parametrize("spelling", ["--out", "-o", "--onnx"])
 def test_export_model_writes_where_out_says(spelling, tmp_path, monkeypatch):
     seen = []
-    monkeypatch.setattr("armsight.estimator.onnx.export_run",
+    monkeypatch.setattr("armsight.estimator.networks.onnx.export_run",
                         lambda run, out, overwrite: seen.append(out) or {"x": 0.0})
     result = runner.invoke(app, ["export-model", str(tmp_path / "run"), spelling, str(tmp_path / "m.onnx")])
     assert result.exit_code == 0, result.output
@@ -150,9 +150,9 @@ def test_enums_match_the_library():
     from armsight.cli.corpus_cmd import CameraModel, Family
     from armsight.cli.estimator_cmd import Appearance, Encoder, ValSplit
     from armsight.cli.main import ExportFormat, SimMarker
-    from armsight.estimator.data import VAL_SPLITS
-    from armsight.estimator.encoders import ENCODERS
-    from armsight.estimator.train import APPEARANCES
+    from armsight.estimator.data.datasets import VAL_SPLITS
+    from armsight.estimator.networks.encoders import ENCODERS
+    from armsight.estimator.training.config import APPEARANCES
     from armsight.labeler.calibration.targets import PAPERS_MM
     from armsight.labeler.export import FORMATS
     from armsight.labeler.render import BACKENDS
@@ -236,7 +236,7 @@ def test_train_loader_workers_reach_the_config(tmp_path, monkeypatch):
         seen["workers"] = config.workers
         raise InputError("stop here")
 
-    monkeypatch.setattr("armsight.estimator.distributed.train_from_env", train_from_env)
+    monkeypatch.setattr("armsight.estimator.training.distributed.train_from_env", train_from_env)
     result = runner.invoke(app, ["train", str(tmp_path), "--out", str(tmp_path / "run"), "--loader-workers", "3"])
     assert result.exit_code == 2 and "stop here" in result.output
     assert seen == {"workers": 3}
@@ -270,8 +270,8 @@ def test_train_epochs_default_is_30_and_resume_keeps_the_saved_total(tmp_path, m
         seen["resume_epochs"] = epochs
         raise InputError("stop here")
 
-    monkeypatch.setattr("armsight.estimator.distributed.train_from_env", train_from_env)
-    monkeypatch.setattr("armsight.estimator.train.resume_config", resume_config)
+    monkeypatch.setattr("armsight.estimator.training.distributed.train_from_env", train_from_env)
+    monkeypatch.setattr("armsight.estimator.training.loop.resume_config", resume_config)
     assert runner.invoke(app, ["train", str(tmp_path), "--out", str(tmp_path / "run")]).exit_code == 2
     assert runner.invoke(app, ["train", "--out", str(tmp_path / "run"), "--resume"]).exit_code == 2
     assert seen == {"epochs": 30, "resume_epochs": None}

@@ -10,7 +10,7 @@ import numpy as np
 from typer.testing import CliRunner
 
 from armsight.cli.main import app
-from armsight.estimator.checkpoint import load_checkpoint
+from armsight.estimator.networks.checkpoint import load_checkpoint
 from armsight.estimator.workflows.demo import BASE_MODEL
 
 runner = CliRunner()

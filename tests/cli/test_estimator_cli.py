@@ -204,8 +204,8 @@ def test_experiment_report_puts_the_fine_tuned_transfer_beside_the_papers(tmp_pa
 
 
 def test_experiment_report_names_the_gates_the_aligned_rows_ran_with():
-    from armsight.estimator.checkpoint import load_run
-    from armsight.estimator.silhouette import model_gate
+    from armsight.estimator.inference.silhouette import model_gate
+    from armsight.estimator.networks.checkpoint import load_run
     from armsight.estimator.workflows.experiment import gate_line, run_gate
     from armsight.estimator.workflows.shipped_model import BASE_MODEL
 
@@ -248,7 +248,7 @@ def test_resume_extends_a_finished_run(run, tmp_path):
 
 
 def test_ctrl_c_saves_a_checkpoint_first(data, tmp_path, monkeypatch):
-    import armsight.estimator.train as train_module
+    import armsight.estimator.training.loop as train_module
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

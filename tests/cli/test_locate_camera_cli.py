@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 
 from armsight.cli.locate_camera_cmd import Method
 from armsight.cli.main import app
-from armsight.estimator.recording_pose import METHODS
-from armsight.estimator.silhouette_gate import validation_note
+from armsight.estimator.inference.recording_pose import METHODS
+from armsight.estimator.inference.silhouette import validation_note
 from armsight.labeler.calibration.result import load_calibration
 from armsight.labeler.transforms import pose_error
 from tests.conftest import assert_clean_failure, truth_T_camera_base

@@ -23,7 +23,7 @@ FRAMES = 6
 @pytest.fixture
 def few_real_frames(tmp_path, monkeypatch) -> Path:
     """The shipped real recording cut to its first FRAMES frames (the whole CLI path, a seventh of the time)."""
-    from armsight.estimator import real_data
+    from armsight.estimator.data.datasets import real as real_data
 
     src = real_data.REAL_ROOT / "ctrnet_panda"
     dst = tmp_path / "real" / "ctrnet_panda"

@@ -6,10 +6,11 @@ import json
 from typer.testing import CliRunner
 
 from armsight.cli.main import app
-from armsight.estimator.checkpoint import load_run
-from armsight.estimator.mask_threshold import THRESHOLDS, model_mask_threshold
-from armsight.estimator.silhouette import model_gate
-from armsight.estimator.silhouette_gate import GATES
+from armsight.estimator.evaluation.mask_threshold import THRESHOLDS
+from armsight.estimator.evaluation.silhouette_gate import GATES
+from armsight.estimator.inference.masks import model_mask_threshold
+from armsight.estimator.inference.silhouette import model_gate
+from armsight.estimator.networks.checkpoint import load_run
 from armsight.estimator.workflows.shipped_transfer import TRANSFER_SCALES, make_transferred_model
 from armsight.estimator.workflows.stages import stage_record
 

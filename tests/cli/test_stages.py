@@ -43,8 +43,8 @@ def test_a_changed_recording_spec_is_rebuilt_not_reused(tmp_path):
 
 
 def _fake_threshold(monkeypatch) -> list:
-    from armsight.estimator import mask_threshold
-    from armsight.estimator.mask_threshold import ThresholdChoice
+    from armsight.estimator.evaluation import mask_threshold
+    from armsight.estimator.evaluation.mask_threshold import ThresholdChoice
 
     chosen = []
 
@@ -59,7 +59,7 @@ def _fake_threshold(monkeypatch) -> list:
 
 
 def test_the_threshold_stage_is_reused_until_the_run_changes_and_keys_the_gate(tmp_path, monkeypatch):
-    from armsight.estimator import mask_threshold
+    from armsight.estimator.evaluation import mask_threshold
     from armsight.estimator.workflows import shipped_model
 
     chosen = _fake_threshold(monkeypatch)
@@ -86,7 +86,7 @@ def test_the_threshold_stage_is_reused_until_the_run_changes_and_keys_the_gate(t
 def test_a_base_key_ignores_the_settings_tuned_after_training(tmp_path):
     import shutil
 
-    from armsight.estimator.checkpoint import load_checkpoint, save_checkpoint
+    from armsight.estimator.networks.checkpoint import load_checkpoint, save_checkpoint
     from armsight.estimator.workflows.shipped_model import BASE_MODEL
     from armsight.estimator.workflows.stages import base_key, file_key
 
@@ -104,8 +104,9 @@ def test_a_base_key_ignores_the_settings_tuned_after_training(tmp_path):
 
 
 def test_the_gate_stage_is_reused_until_the_run_or_the_silhouette_step_changes(tmp_path, monkeypatch):
-    from armsight.estimator import silhouette, silhouette_gate
-    from armsight.estimator.silhouette_gate import GateChoice
+    from armsight.estimator.evaluation import silhouette_gate
+    from armsight.estimator.evaluation.silhouette_gate import GateChoice
+    from armsight.estimator.inference import silhouette
     from armsight.estimator.workflows import shipped_model
 
     chosen = []
@@ -134,7 +135,7 @@ def test_the_gate_stage_is_reused_until_the_run_or_the_silhouette_step_changes(t
 def test_the_silhouette_steps_key_names_its_defaults():
     import inspect
 
-    from armsight.estimator.silhouette import STEP, refine_by_silhouette
+    from armsight.estimator.inference.silhouette import STEP, refine_by_silhouette
 
     defaults = {k: p.default for k, p in inspect.signature(refine_by_silhouette).parameters.items()
                 if p.default is not inspect.Parameter.empty}
@@ -144,8 +145,8 @@ def test_the_silhouette_steps_key_names_its_defaults():
 
 
 def test_the_inference_choice_is_reused_until_the_run_changes_and_keys_the_threshold(tmp_path, monkeypatch):
-    from armsight.estimator import tune_inference
-    from armsight.estimator.tune_inference import InferenceChoice
+    from armsight.estimator.evaluation import tune_inference
+    from armsight.estimator.evaluation.tune_inference import InferenceChoice
     from armsight.estimator.workflows import shipped_model
 
     _fake_threshold(monkeypatch)

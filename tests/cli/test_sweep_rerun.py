@@ -120,7 +120,7 @@ def test_a_rerun_may_add_a_mode_to_a_sweep_that_lacked_it(stubbed):
 
 
 def test_the_sweep_trains_each_mode_from_the_right_start(tmp_path, monkeypatch):
-    from armsight.estimator import train as train_module
+    from armsight.estimator.training import loop as train_module
 
     seen = []
 

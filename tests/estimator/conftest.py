@@ -38,7 +38,8 @@ def sim_ur5_dataset(tmp_path_factory) -> Path:
 def ur5_run(sim_ur5_dataset, tmp_path_factory):
     """The paper's network (m18) trained on the simulated UR5 frames (40 epochs of 6 steps at 64x53, seeded
     80/20 split)."""
-    from armsight.estimator.train import TrainConfig, train
+    from armsight.estimator.training.config import TrainConfig
+    from armsight.estimator.training.loop import train
 
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("est_runs") / "ur5_run"
@@ -49,7 +50,8 @@ def ur5_run(sim_ur5_dataset, tmp_path_factory):
 @pytest.fixture(scope="session")
 def ur5_keypoint_run(sim_ur5_dataset, tmp_path_factory):
     """The keypoint network (the default arch) trained on the simulated UR5 frames at 96x80."""
-    from armsight.estimator.train import TrainConfig, train
+    from armsight.estimator.training.config import TrainConfig
+    from armsight.estimator.training.loop import train
 
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("est_runs") / "ur5_keypoint_run"
@@ -76,7 +78,7 @@ def synthetic_multi(tmp_path_factory) -> Path:
 
 def small_config(dataset: Path, out: Path, **kw):
     """A tiny m18 run (pass arch="keypoint" for the keypoint network)."""
-    from armsight.estimator.train import TrainConfig
+    from armsight.estimator.training.config import TrainConfig
 
     base = dict(arch="m18", input_width=SIZE[0], input_height=SIZE[1], epochs=2, batch_size=4, seed=0)
     base.update(kw)

@@ -9,8 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from armsight.estimator import augment
-from armsight.estimator.appearance import (
+from armsight.estimator.data.appearance import (
     LUMA,
     NO_APPEARANCE,
     PHOTO_LICENCES,
@@ -21,7 +20,7 @@ from armsight.estimator.appearance import (
     recolour_robot,
     relight,
 )
-from armsight.estimator.augment import (
+from armsight.estimator.data.augment import (
     NO_PHOTOMETRIC,
     AugmentConfig,
     GeometricAugment,
@@ -33,6 +32,7 @@ from armsight.estimator.augment import (
     replace_background,
     with_appearance,
 )
+from armsight.estimator.data.datasets import augment
 from armsight.labeler.camera import CameraIntrinsics, project_points
 
 CAMERA = CameraIntrinsics(256, 212, 183.0, 183.0, 127.5, 105.5)

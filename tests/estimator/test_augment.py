@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from armsight.estimator.augment import (
+from armsight.estimator.data.augment import (
     NO_PHOTOMETRIC,
     AugmentConfig,
     GeometricAugment,

@@ -12,10 +12,10 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from armsight.estimator import encoders
-from armsight.estimator.checkpoint import load_run, save_checkpoint
-from armsight.estimator.data import load_datasets
-from armsight.estimator.encoders import (
+from armsight.estimator.data.datasets import load_datasets
+from armsight.estimator.networks import encoders
+from armsight.estimator.networks.checkpoint import load_run, save_checkpoint
+from armsight.estimator.networks.encoders import (
     LITE,
     EfficientNetLite,
     FrozenBatchNorm2d,
@@ -25,9 +25,11 @@ from armsight.estimator.encoders import (
     same_padding,
     weights_path,
 )
-from armsight.estimator.keypoint_model import KeypointEstimator, KeypointNet, KeypointNetConfig
-from armsight.estimator.train import TrainConfig, check_options, new_model, train
-from armsight.estimator.transfer import freeze_for_transfer, transfer_model
+from armsight.estimator.networks.keypoint_model import KeypointEstimator, KeypointNet, KeypointNetConfig
+from armsight.estimator.training.build import new_model
+from armsight.estimator.training.config import TrainConfig, check_options
+from armsight.estimator.training.loop import train
+from armsight.estimator.training.transfer import freeze_for_transfer, transfer_model
 from armsight.labeler.errors import InputError
 
 from .synthetic import write_synthetic_dataset

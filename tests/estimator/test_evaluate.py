@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 import torch
 
-from armsight.estimator.checkpoint import load_checkpoint, load_run, save_checkpoint
-from armsight.estimator.data import image_contexts, image_tensor, load_datasets
-from armsight.estimator.evaluate import EvaluateConfig, evaluate_run, evaluation_protocol
-from armsight.estimator.evaluation_report import BASE_BGR, PRED_JOINT_BGR, TRUE_JOINT_BGR, draw_overlay
-from armsight.estimator.metrics import add_auc, keypoint_errors_px
-from armsight.estimator.onnx import INPUT_NAME, OUTPUT_NAMES, export_run, onnx_session
-from armsight.estimator.predict import predict_images
-from armsight.estimator.train import train
+from armsight.estimator.data.datasets import image_contexts, image_tensor, load_datasets
+from armsight.estimator.evaluation.evaluate import EvaluateConfig, evaluate_run, evaluation_protocol
+from armsight.estimator.evaluation.metrics import add_auc, keypoint_errors_px
+from armsight.estimator.inference.overlays import BASE_BGR, PRED_JOINT_BGR, TRUE_JOINT_BGR, draw_overlay
+from armsight.estimator.inference.predict import predict_images
+from armsight.estimator.networks.checkpoint import load_checkpoint, load_run, save_checkpoint
+from armsight.estimator.networks.onnx import INPUT_NAME, OUTPUT_NAMES, export_run, onnx_session
+from armsight.estimator.training.loop import train
 from armsight.labeler.camera import CameraIntrinsics, project_points
 from armsight.labeler.dataset import read_dataset
 

@@ -1,4 +1,4 @@
-"""One fixed camera without joint readings (estimator/fixed_camera.py): simulated recordings with known truth,
+"""One fixed camera without joint readings (estimator/inference/fixed_camera.py): simulated recordings with known truth,
 keypoints projected with noise, each frame first lifted alone (the per-image kinematic fit), then together."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from armsight.estimator.fixed_camera import FrameObservation, consensus, fixed_camera_pose, recording_type
-from armsight.estimator.lifting import fit_kinematics, keypoints_base_m
+from armsight.estimator.inference.fixed_camera import FrameObservation, consensus, fixed_camera_pose, recording_type
+from armsight.estimator.inference.lifting import fit_kinematics, keypoints_base_m
 from armsight.labeler.camera import CameraIntrinsics, in_image, project_points
 from armsight.labeler.kinematics import RobotModel
 from armsight.labeler.robots import robot_spec

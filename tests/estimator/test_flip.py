@@ -1,5 +1,5 @@
-"""Test-time flip (estimator/flip.py), the stage mix (pipeline.mixed_stages) and their choice on
-validation images (estimator/tune_inference.py)."""
+"""Test-time flip (estimator/networks/flip.py), the stage mix (pipeline.mixed_stages) and their choice on
+validation images (estimator/evaluation/tune_inference.py)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,7 @@ import pytest
 import torch
 from torch.nn import functional as F
 
-from armsight.estimator.checkpoint import load_checkpoint, load_run
-from armsight.estimator.flip import flip_averaged
-from armsight.estimator.keypoint_model import KeypointEstimator, KeypointNetConfig, KeypointOutput
-from armsight.estimator.pipeline import StageOutput, mixed_stages
-from armsight.estimator.tune_inference import (
+from armsight.estimator.evaluation.tune_inference import (
     CANDIDATES,
     FIT_DEPTH_WEIGHTS,
     choose_candidate,
@@ -23,6 +19,11 @@ from armsight.estimator.tune_inference import (
     median_over_recordings,
     write_inference_choice,
 )
+from armsight.estimator.inference.pipeline import StageOutput, mixed_stages
+from armsight.estimator.networks.checkpoint import load_checkpoint, load_run
+from armsight.estimator.networks.flip import flip_averaged
+from armsight.estimator.networks.heatmaps import KeypointOutput
+from armsight.estimator.networks.keypoint_model import KeypointEstimator, KeypointNetConfig
 
 STRIDE = 4
 
@@ -60,7 +61,7 @@ def test_the_mirrored_pass_is_mirrored_back_onto_the_same_pixels(u):
     out = flip_averaged(_SpotNet(), image, STRIDE, 0)
     # the spot covers cells whose centres average to u - 0.5 (pixels u-2 .. u+1); the mirrored pass agrees
     plain = _SpotNet()(image)
-    from armsight.estimator.keypoint_model import soft_argmax_2d
+    from armsight.estimator.networks.heatmaps import soft_argmax_2d
 
     expected, _ = soft_argmax_2d(plain.heatmap_logits, STRIDE, 0)
     assert torch.allclose(out.keypoints_px, expected, atol=1e-3)
@@ -160,9 +161,15 @@ def test_the_fit_keeps_its_default_depth_weight_unless_another_is_clearly_better
 def test_lift_fits_with_the_models_depth_weight(ur5_keypoint_run, sim_ur5_dataset):
     from dataclasses import replace
 
-    from armsight.estimator.data import image_contexts, load_datasets
-    from armsight.estimator.lifting import fit_kinematics
-    from armsight.estimator.pipeline import MIN_CONFIDENCE, NetworkKeypoints, lift, network_keypoints, robot_model
+    from armsight.estimator.data.datasets import image_contexts, load_datasets
+    from armsight.estimator.inference.lifting import fit_kinematics
+    from armsight.estimator.inference.pipeline import (
+        MIN_CONFIDENCE,
+        NetworkKeypoints,
+        lift,
+        network_keypoints,
+        robot_model,
+    )
     from armsight.labeler.camera import project_points
 
     model, _ = load_run(ur5_keypoint_run.run_dir)
@@ -221,7 +228,7 @@ def test_the_choice_is_made_on_validation_images_and_kept_in_the_checkpoint(ur5_
 
 
 def test_a_flipping_model_exports_to_onnx_with_a_dynamic_batch_and_stays_in_eval_mode(tmp_path):
-    from armsight.estimator.onnx import export_onnx, parity
+    from armsight.estimator.networks.onnx import export_onnx, parity
 
     torch.manual_seed(0)
     model = KeypointEstimator(_config(test_time_flip=True)).eval()

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from armsight.estimator.joint_readings import MODE_NETWORK, lifted_scores
-from armsight.estimator.lifting import MODE_PNP
-from armsight.estimator.metrics import ImageContext, score_image
+from armsight.estimator.data.baseline import ImageContext
+from armsight.estimator.evaluation.joint_readings import MODE_NETWORK, lifted_scores
+from armsight.estimator.evaluation.metrics import score_image
+from armsight.estimator.inference.lifting import MODE_PNP
 from armsight.labeler.camera import CameraIntrinsics, project_points
 from armsight.labeler.dataset import Sample
 from armsight.labeler.kinematics import RobotModel

@@ -10,13 +10,15 @@ import numpy as np
 import pytest
 import torch
 
-from armsight.estimator.checkpoint import load_run
-from armsight.estimator.data import ArmDataset, collate, load_datasets
-from armsight.estimator.keypoint_model import KeypointEstimator, camera_for_input
-from armsight.estimator.pipeline import crop_box, full_from_input_px, mask_from_crop
-from armsight.estimator.predict import frame_number, predict_images
-from armsight.estimator.train import keypoint_augment, model_outputs, train
-from armsight.estimator.transfer import (
+from armsight.estimator.data.datasets import ArmDataset, collate, load_datasets
+from armsight.estimator.evaluation.validation import model_outputs
+from armsight.estimator.inference.pipeline import crop_box, full_from_input_px, mask_from_crop
+from armsight.estimator.inference.predict import frame_number, predict_images
+from armsight.estimator.networks.checkpoint import load_run
+from armsight.estimator.networks.keypoint_model import KeypointEstimator, camera_for_input
+from armsight.estimator.training.config import keypoint_augment
+from armsight.estimator.training.loop import train
+from armsight.estimator.training.transfer import (
     FeatureCache,
     HeadsOnly,
     freeze_for_transfer,
@@ -111,7 +113,7 @@ def test_transfer_of_the_keypoint_arch_adds_keypoints_and_trains_only_the_heads(
 
 
 def test_a_transfer_with_every_layer_fine_tuned_trains_the_trunk_too(ur5_keypoint_run, synthetic_iiwa, tmp_path):
-    from armsight.estimator.train import TrainConfig
+    from armsight.estimator.training.config import TrainConfig
 
     base, _ = load_run(ur5_keypoint_run.run_dir)
     model = transfer_model(base, {"iiwa": [f"j{i}" for i in range(7)]}, reach_m={"iiwa": 1.2})
@@ -130,7 +132,7 @@ def test_a_transfer_with_every_layer_fine_tuned_trains_the_trunk_too(ur5_keypoin
 
 
 def test_a_transferred_robot_starts_as_the_likeliest_type_on_its_images(ur5_keypoint_run, synthetic_iiwa):
-    from armsight.estimator.train import NEW_TYPE_MARGIN, init_new_types
+    from armsight.estimator.training.build import NEW_TYPE_MARGIN, init_new_types
 
     base, _ = load_run(ur5_keypoint_run.run_dir)
     model = transfer_model(base, {"iiwa": [f"j{i}" for i in range(7)]}, reach_m={"iiwa": 1.2})
@@ -155,7 +157,7 @@ def test_a_transferred_robot_starts_as_the_likeliest_type_on_its_images(ur5_keyp
 
 
 def test_cached_and_uncached_keypoint_transfer_give_the_same_loss(ur5_keypoint_run, synthetic_iiwa, tmp_path):
-    from armsight.estimator.keypoint_losses import keypoint_loss
+    from armsight.estimator.networks.keypoint_losses import keypoint_loss
 
     base, _ = load_run(ur5_keypoint_run.run_dir)
     model = transfer_model(base, {"iiwa": [f"j{i}" for i in range(7)]}, reach_m={"iiwa": 1.2}).eval()
@@ -193,7 +195,7 @@ def test_crop_box_holds_the_robot_with_the_input_aspect():
 
 
 def test_the_crop_stage_mask_lands_where_the_crop_came_from():
-    from armsight.estimator.augment import crop_warp, warp_image
+    from armsight.estimator.data.augment import crop_warp, warp_image
 
     cam = CameraIntrinsics(512, 424, 365.0, 365.0, 256.0, 212.0)
     truth = np.zeros((424, 512), np.float32)
@@ -234,7 +236,7 @@ def two_camera_scene(tmp_path_factory):
     the Kinect's through augment.crop_warp of the whole frame, which is exactly what that camera sees)."""
     import cv2
 
-    from armsight.estimator.augment import crop_warp, warp_image
+    from armsight.estimator.data.augment import crop_warp, warp_image
     from armsight.labeler.simulate.recorder import SimulateConfig, simulate_session
 
     root = tmp_path_factory.mktemp("two_cams")
@@ -255,7 +257,7 @@ def test_predict_with_two_cameras_gives_the_same_3d(ur5_keypoint_run, two_camera
     """The network sees pixels only, so two cameras of one scene give one 3D answer. The default decoding
     (soft-argmax around the peak) is looser for this barely trained model: its flat heatmaps' peak cell can
     differ between the two images by a cell or two, which the whole-heatmap expectation smooths over."""
-    import armsight.estimator.keypoint_model as km
+    import armsight.estimator.networks.keypoint_model as km
 
     whole = km.soft_argmax_2d
     monkeypatch.setattr(km, "soft_argmax_2d", lambda logits, stride, _w=0: whole(logits, stride, window_cells))
@@ -328,8 +330,8 @@ def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_ru
                                                                  monkeypatch):
     import re
 
-    from armsight.estimator import recording_pose
-    from armsight.estimator.silhouette import MIN_IOU, STEP, _mean_iou, _targets, spread_frames
+    from armsight.estimator.inference import recording_pose
+    from armsight.estimator.inference.silhouette import MIN_IOU, STEP, _mean_iou, _targets, spread_frames
     from armsight.labeler.render import RobotRenderer
     from armsight.labeler.transforms import pose_error
 
@@ -350,7 +352,7 @@ def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_ru
     T = np.asarray(one[0]["T_camera_base"])
     assert all(np.allclose(r["T_camera_base"], T) for r in one)
     # this run's gate was not chosen on validation recordings: no bound, and the notes say it is unknown
-    from armsight.estimator.silhouette_gate import UNKNOWN_NOTE
+    from armsight.estimator.inference.silhouette import UNKNOWN_NOTE
     assert not any("that overlapped their masks" in n for r in one for n in r["notes"])
     assert all(UNKNOWN_NOTE in r["notes"] for r in one)
     # the alignment to the masks: re-measured here, the pose kept overlaps them no worse than its start, the
@@ -419,7 +421,7 @@ def test_predict_fixed_camera_without_readings_fits_one_base_and_one_type(ur5_ke
 
 
 def test_evaluate_reports_the_fixed_camera_as_its_own_protocol(ur5_keypoint_run, sim_ur5_dataset, tmp_path):
-    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.evaluation.evaluate import EvaluateConfig, evaluate_run
 
     m = evaluate_run(EvaluateConfig(str(ur5_keypoint_run.run_dir), [str(sim_ur5_dataset)], str(tmp_path / "r"),
                                     overlays=0, timing_repeats=1, silhouette=False))
@@ -439,7 +441,7 @@ def test_evaluate_reports_the_fixed_camera_as_its_own_protocol(ur5_keypoint_run,
 
 def _scale_spy(monkeypatch) -> list[float]:
     """Record the render scale of every silhouette search, each cut short (the scale is what is checked)."""
-    from armsight.estimator import silhouette
+    from armsight.estimator.inference import silhouette
 
     scales, refine = [], silhouette.refine_by_silhouette
 
@@ -467,8 +469,8 @@ def test_predict_full_resolution_renders_the_recordings_silhouette_step_at_the_c
 
 
 def test_a_known_robot_rescales_every_depth_by_the_reach_ratio():
-    from armsight.estimator.keypoint_model import KeypointNetConfig
-    from armsight.estimator.pipeline import as_robot, network_keypoints
+    from armsight.estimator.inference.pipeline import as_robot, network_keypoints
+    from armsight.estimator.networks.keypoint_model import KeypointNetConfig
 
     torch.manual_seed(0)
     cfg = KeypointNetConfig(["ur5", "iiwa"], {"ur5": [f"j{i}" for i in range(6)], "iiwa": [f"j{i}" for i in range(7)]},
@@ -502,8 +504,8 @@ def test_predict_refuses_a_robot_the_model_does_not_know(ur5_keypoint_run, sim_u
 
 
 def test_the_pipeline_mask_and_type_come_from_both_stages(sim_ur5_dataset):
-    from armsight.estimator.data import image_contexts
-    from armsight.estimator.pipeline import network_keypoints
+    from armsight.estimator.data.datasets import image_contexts
+    from armsight.estimator.inference.pipeline import network_keypoints
     from armsight.estimator.workflows.shipped_model import BASE_MODEL
 
     torch.set_num_threads(1)
@@ -533,7 +535,7 @@ def test_evaluate_without_the_silhouette_step_keeps_the_recording_pose_and_says_
                                                                                    sim_ur5_dataset, tmp_path,
                                                                                    monkeypatch):
     """``EvaluateConfig.silhouette=False`` (the sweep's runs off Table II) skips only the masks' alignment."""
-    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.evaluation.evaluate import EvaluateConfig, evaluate_run
 
     searches = _scale_spy(monkeypatch)      # whether the step ran is what is checked: its searches cut short
     runs, counts = {}, {}
@@ -556,7 +558,7 @@ def test_evaluate_without_the_silhouette_step_keeps_the_recording_pose_and_says_
 
 def test_evaluate_renders_the_silhouette_step_at_the_scale_asked(ur5_keypoint_run, sim_ur5_dataset, tmp_path,
                                                                  monkeypatch):
-    from armsight.estimator.evaluate import EvaluateConfig, evaluate_run
+    from armsight.estimator.evaluation.evaluate import EvaluateConfig, evaluate_run
 
     scales = _scale_spy(monkeypatch)
     m = evaluate_run(EvaluateConfig(str(ur5_keypoint_run.run_dir), [str(sim_ur5_dataset)], str(tmp_path / "r"),

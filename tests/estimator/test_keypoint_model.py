@@ -10,21 +10,19 @@ import numpy as np
 import pytest
 import torch
 
-from armsight.estimator.keypoint_losses import TERMS, heatmap_target_log, keypoint_loss
-from armsight.estimator.keypoint_model import (
+from armsight.estimator.networks.heatmaps import KeypointOutput, peak_window, soft_argmax_2d
+from armsight.estimator.networks.keypoint_losses import TERMS, heatmap_target_log, keypoint_loss
+from armsight.estimator.networks.keypoint_model import (
     KeypointNet,
     KeypointNetConfig,
-    KeypointOutput,
     backproject,
     camera_for_input,
     depths_from_output,
     keypoints_3d,
     log_gamma_from_depth,
-    peak_window,
     project,
     relative_depth_from_depths,
     robot_pool,
-    soft_argmax_2d,
 )
 from armsight.labeler.camera import CameraIntrinsics
 

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from armsight.estimator.lifting import (
+from armsight.estimator.inference.lifting import (
     MODE_FIT,
     MODE_PNP,
     FitProblem,

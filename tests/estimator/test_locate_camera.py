@@ -1,4 +1,4 @@
-"""Markerless hand-eye calibration (estimator/locate_camera.py) with the shipped model on a simulated UR5
+"""Markerless hand-eye calibration (estimator/inference/locate_camera.py) with the shipped model on a simulated UR5
 recording whose true T_camera_base is known (truth.json)."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from armsight.estimator.locate_camera import locate_camera, write_calibration, write_overlays
-from armsight.estimator.recording_pose import RecordingPose
+from armsight.estimator.inference.locate_camera import locate_camera, write_calibration, write_overlays
+from armsight.estimator.inference.recording_pose import RecordingPose
 from armsight.estimator.workflows.shipped_model import BASE_MODEL
 from armsight.labeler.calibration.result import load_calibration
 from armsight.labeler.errors import InputError
@@ -107,7 +107,7 @@ def test_images_without_a_row_are_skipped_and_listed(session_copy, monkeypatch):
     lines = (session_copy / "joints.csv").read_text().splitlines()
     (session_copy / "joints.csv").write_text("\n".join(lines[:3] + lines[4:7]) + "\n")   # frames 0 1 3 4 5
     warnings = []
-    import armsight.estimator.locate_camera as markerless
+    import armsight.estimator.inference.locate_camera as markerless
 
     def fake_fit(model, frames, camera, method):          # the network runs, the fit is not what is tested
         return RecordingPose(True, method, "", np.eye(4), len(frames), [f.frame for f in frames])
@@ -148,15 +148,16 @@ def test_bad_input_is_an_input_error_naming_the_file(session_copy, damage, named
 def test_the_model_must_be_a_keypoint_arch_checkpoint(session_copy, monkeypatch, tmp_path):
     with pytest.raises(InputError, match="no checkpoint"):
         locate_camera(tmp_path / "no_run", session_copy)
-    monkeypatch.setattr("armsight.estimator.locate_camera.load_run", lambda run, device: (types.SimpleNamespace(), {}))
+    monkeypatch.setattr("armsight.estimator.inference.locate_camera.load_run",
+                        lambda run, device: (types.SimpleNamespace(), {}))
     with pytest.raises(InputError, match="keypoint-arch"):                  # no ``arch``: the paper's m18
         locate_camera(tmp_path / "m18_run", session_copy)
 
 
 def test_the_silhouette_step_uses_the_models_own_gate(session_copy, monkeypatch, tmp_path):
-    import armsight.estimator.locate_camera as markerless
-    from armsight.estimator.checkpoint import load_run
-    from armsight.estimator.silhouette_gate import GateChoice, write_gate
+    import armsight.estimator.inference.locate_camera as markerless
+    from armsight.estimator.evaluation.silhouette_gate import GateChoice, write_gate
+    from armsight.estimator.networks.checkpoint import load_run
 
     gates = []
 
@@ -180,7 +181,7 @@ def test_the_silhouette_step_uses_the_models_own_gate(session_copy, monkeypatch,
 
 
 def test_full_resolution_renders_the_silhouette_step_at_the_cameras_size(recording, monkeypatch):
-    from armsight.estimator import silhouette
+    from armsight.estimator.inference import silhouette
 
     scales, refine = [], silhouette.refine_by_silhouette
 

@@ -7,7 +7,14 @@ import math
 import pytest
 import torch
 
-from armsight.estimator.losses import LossWeights, base_loss, joints_loss, mask_loss, multi_objective_loss, type_loss
+from armsight.estimator.networks.losses import (
+    LossWeights,
+    base_loss,
+    joints_loss,
+    mask_loss,
+    multi_objective_loss,
+    type_loss,
+)
 
 
 def logit(p: float) -> float:

@@ -1,5 +1,5 @@
-"""A model's mask threshold (estimator/mask_threshold.py): chosen on validation images, kept in the checkpoint,
-read where the pipeline makes a mask."""
+"""A model's mask threshold (estimator/evaluation/mask_threshold.py): chosen on validation images, kept in the
+checkpoint, read where the pipeline makes a mask."""
 
 from __future__ import annotations
 
@@ -10,19 +10,17 @@ import cv2
 import numpy as np
 import pytest
 
-from armsight.estimator.checkpoint import load_checkpoint, load_run
-from armsight.estimator.keypoint_model import KeypointNetConfig
-from armsight.estimator.mask_threshold import (
+from armsight.estimator.evaluation.mask_threshold import (
     THRESHOLDS,
     ThresholdChoice,
     choose_threshold,
-    model_mask_threshold,
-    robot_mask,
-    spread,
     threshold_table,
-    validation_items,
     write_mask_threshold,
 )
+from armsight.estimator.evaluation.tuning import spread, validation_items
+from armsight.estimator.inference.masks import model_mask_threshold, robot_mask
+from armsight.estimator.networks.checkpoint import load_checkpoint, load_run
+from armsight.estimator.networks.keypoint_model import KeypointNetConfig
 from armsight.estimator.workflows.shipped_model import BASE_MODEL
 from armsight.labeler.errors import InputError
 
@@ -115,8 +113,8 @@ def test_the_shipped_model_carries_a_threshold_chosen_on_its_validation_recordin
 
 
 def test_predict_writes_masks_at_the_models_threshold(sim_ur5_dataset, tmp_path):
-    from armsight.estimator.data import load_datasets
-    from armsight.estimator.predict import predict_images
+    from armsight.estimator.data.datasets import load_datasets
+    from armsight.estimator.inference.predict import predict_images
     from armsight.labeler.camera import CameraIntrinsics
 
     data = load_datasets([sim_ur5_dataset])

@@ -6,11 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from armsight.estimator.metrics import (
-    TRAINING_MEAN,
+from armsight.estimator.data.baseline import TRAINING_MEAN, Baseline, ImageContext, mean_baseline
+from armsight.estimator.evaluation.metrics import (
     Accumulator,
-    Baseline,
-    ImageContext,
     across_recordings,
     add_auc,
     bootstrap_median_ci,
@@ -19,7 +17,6 @@ from armsight.estimator.metrics import (
     keypoint_auc,
     keypoint_errors_px,
     mask_scores,
-    mean_baseline,
     pck,
 )
 from armsight.labeler.camera import CameraIntrinsics
@@ -212,7 +209,7 @@ def test_summary_has_2d_figures_only_with_cameras():
 def test_a_joint_without_a_position_counts_as_a_miss_not_as_left_out():
     """A predicted joint with no 3D position (NaN) is an infinite error in the medians: an image or recording
     with one is not dropped, and the count says how many there were; means are over the joints with one."""
-    from armsight.estimator.metrics import score_image, summarise
+    from armsight.estimator.evaluation.metrics import score_image, summarise
 
     empty = np.zeros((1, 1), bool)
     truth = np.zeros((3, 3))

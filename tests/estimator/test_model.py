@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from armsight.estimator.model import (
+from armsight.estimator.networks.m18 import (
     CPU_INPUT_SIZE,
     PAPER_INPUT_SIZE,
     TRAINABLE_IN_TRANSFER,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from armsight.estimator.lifting import keypoints_base_m
-from armsight.estimator.recording_pose import METHODS, FrameKeypoints, camera_base_from_recording
+from armsight.estimator.inference.lifting import keypoints_base_m
+from armsight.estimator.inference.recording_pose import METHODS, FrameKeypoints, camera_base_from_recording
 from armsight.labeler.camera import preset, project_points
 from armsight.labeler.errors import InputError
 from armsight.labeler.kinematics import RobotModel

@@ -3,9 +3,9 @@
 import numpy as np
 import torch
 
-from armsight.estimator.keypoint_model import KeypointEstimator, KeypointNetConfig
-from armsight.estimator.robot_mask import DROPPED_LOGIT, robot_components, robot_mask_logits, skeleton_raster
-from armsight.estimator.train import model_outputs
+from armsight.estimator.evaluation.validation import model_outputs
+from armsight.estimator.networks.keypoint_model import KeypointEstimator, KeypointNetConfig
+from armsight.estimator.networks.robot_mask import DROPPED_LOGIT, robot_components, robot_mask_logits, skeleton_raster
 
 
 def two_blobs():

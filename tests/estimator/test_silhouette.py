@@ -6,9 +6,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from armsight.estimator.lifting import keypoints_base_m
-from armsight.estimator.metrics import mask_iou
-from armsight.estimator.silhouette import _correction, _x_towards, refine_by_silhouette, spread_frames
+from armsight.estimator.inference.lifting import keypoints_base_m
+from armsight.estimator.inference.masks import mask_iou
+from armsight.estimator.inference.silhouette import (
+    corrected_pose,
+    correction_towards,
+    refine_by_silhouette,
+    spread_frames,
+)
 from armsight.labeler.camera import CameraIntrinsics
 from armsight.labeler.kinematics import RobotModel
 from armsight.labeler.render import RobotRenderer
@@ -133,11 +138,11 @@ def test_corrections_rotate_about_the_pivot():
     T0 = make_transform(Rotation.from_euler("xyz", [0.3, -0.2, 1.0]).as_matrix(), [0.1, -0.2, 1.5])
     pivot = np.array([0.2, 0.1, 1.8])
     x = np.array([0.05, -0.02, 0.1, 0.0, 0.0, 0.0])
-    T = _correction(x, T0, pivot)
+    T = corrected_pose(x, T0, pivot)
     # a pure rotation leaves the pivot where it was and turns the rest about it
     p_base = transform_points(np.linalg.inv(T0), pivot[None])
     assert np.allclose(transform_points(T, p_base), pivot[None])
     assert np.allclose(T[:3, :3], Rotation.from_rotvec(x[:3]).as_matrix() @ T0[:3, :3])
     y = np.array([0.01, 0.2, -0.1, 0.03, -0.02, 0.05])
-    assert np.allclose(_x_towards(_correction(y, T0, pivot), T0, pivot), y)
-    assert np.allclose(_correction(np.r_[np.zeros(3), y[3:]], T0, pivot)[:3, 3], T0[:3, 3] + y[3:])
+    assert np.allclose(correction_towards(corrected_pose(y, T0, pivot), T0, pivot), y)
+    assert np.allclose(corrected_pose(np.r_[np.zeros(3), y[3:]], T0, pivot)[:3, 3], T0[:3, 3] + y[3:])

@@ -1,4 +1,4 @@
-"""Choosing a model's silhouette gate (estimator/silhouette_gate.py) and keeping it in the checkpoint."""
+"""Choosing a model's silhouette gate (estimator/evaluation/silhouette_gate.py) and keeping it in the checkpoint."""
 
 from __future__ import annotations
 
@@ -6,17 +6,10 @@ import shutil
 
 import pytest
 
-from armsight.estimator.checkpoint import load_checkpoint, load_run
-from armsight.estimator.silhouette import MIN_IOU, model_gate
-from armsight.estimator.silhouette_gate import (
-    GateChoice,
-    choose_gate,
-    gate_table,
-    validation_error_at,
-    validation_indices,
-    validation_note,
-    write_gate,
-)
+from armsight.estimator.evaluation.silhouette_gate import GateChoice, choose_gate, gate_table, write_gate
+from armsight.estimator.evaluation.tuning import validation_indices
+from armsight.estimator.inference.silhouette import MIN_IOU, model_gate, validation_error_at, validation_note
+from armsight.estimator.networks.checkpoint import load_checkpoint, load_run
 from armsight.estimator.workflows.shipped_model import BASE_MODEL
 from armsight.labeler.errors import InputError
 

@@ -11,11 +11,20 @@ import numpy as np
 import pytest
 import torch
 
-from armsight.estimator.checkpoint import load_checkpoint, load_run
-from armsight.estimator.data import ArmDataset, Augment, load_datasets, make_split, split_by_recording, split_indices
-from armsight.estimator.metrics import FRAME_SPLIT, HELD_OUT, Baseline
-from armsight.estimator.model import MultiObjectiveNet
-from armsight.estimator.train import TrainingInterrupted, resolve_device, resume_config, train
+from armsight.estimator.data.baseline import FRAME_SPLIT, HELD_OUT, Baseline
+from armsight.estimator.data.datasets import (
+    ArmDataset,
+    Augment,
+    load_datasets,
+    make_split,
+    split_by_recording,
+    split_indices,
+)
+from armsight.estimator.networks.checkpoint import load_checkpoint, load_run
+from armsight.estimator.networks.device import resolve_device
+from armsight.estimator.networks.m18 import MultiObjectiveNet
+from armsight.estimator.training.config import TrainingInterrupted
+from armsight.estimator.training.loop import resume_config, train
 from armsight.labeler.errors import InputError
 
 from .conftest import SIZE, small_config
@@ -154,7 +163,7 @@ def test_one_model_trains_on_several_robots_with_padded_joints(synthetic_multi, 
     ur = [i for i, it in enumerate(data.items) if it.sample.robot != "iiwa"][:4]
     batch = {k: torch.stack([ds[i][k] for i in ur]) for k in ds[0]}
     assert batch["joint_valid"][:, 6].sum() == 0
-    from armsight.estimator.losses import multi_objective_loss
+    from armsight.estimator.networks.losses import multi_objective_loss
 
     model = result.model.train()
     model.zero_grad()
@@ -257,7 +266,7 @@ def test_device_auto_picks_cuda_when_present(monkeypatch):
 
 
 def test_two_gloo_processes_match_one_process(synthetic_ur5, tmp_path):
-    from armsight.estimator.distributed import spawn_train
+    from armsight.estimator.training.distributed import spawn_train
 
     # 16 training images, global batch 8: two steps; each process takes 4 images of every batch
     one = train(small_config(synthetic_ur5, tmp_path / "one", epochs=1, batch_size=8))

@@ -6,11 +6,16 @@ from __future__ import annotations
 import pytest
 import torch
 
-from armsight.estimator.checkpoint import load_run
-from armsight.estimator.data import ArmDataset, collate, load_datasets
-from armsight.estimator.losses import multi_objective_loss
-from armsight.estimator.train import train
-from armsight.estimator.transfer import FeatureCache, freeze_for_transfer, is_trainable_in_transfer, transfer_model
+from armsight.estimator.data.datasets import ArmDataset, collate, load_datasets
+from armsight.estimator.networks.checkpoint import load_run
+from armsight.estimator.networks.losses import multi_objective_loss
+from armsight.estimator.training.loop import train
+from armsight.estimator.training.transfer import (
+    FeatureCache,
+    freeze_for_transfer,
+    is_trainable_in_transfer,
+    transfer_model,
+)
 from armsight.labeler.errors import InputError
 
 from .conftest import SIZE, small_config
@@ -123,7 +128,7 @@ def _cache_race_worker(rank: int, config, init_file: str, seen: str) -> None:
 
     import torch.distributed as tdist
 
-    from armsight.estimator.train import DistInfo
+    from armsight.estimator.training.config import DistInfo
 
     torch.set_num_threads(1)
     run = pathlib.Path(config.out)

@@ -30,7 +30,7 @@ def renderer():
 
 
 def test_corpus_is_a_dataset_with_truth_labels(corpus):
-    from armsight.estimator.data import load_datasets
+    from armsight.estimator.data.datasets import load_datasets
     from armsight.labeler.dataset import read_dataset
 
     out, summary = corpus

@@ -211,7 +211,8 @@ def test_export_of_an_rgb_only_dataset(rgb_only, tmp_path):
 def test_training_targets_use_unknown_like_any_in_frame_point(with_depth, rgb_only, tmp_path):
     """estimator.data: an 'unknown' keypoint gets the same pixel, keypoint_valid and 3D targets as the same
     keypoint labelled with depth (visible or occluded); an unrecognised visibility string is refused."""
-    from armsight.estimator.data import keypoint_targets, keypoints_px_of, load_datasets
+    from armsight.estimator.data.augment import keypoints_px_of
+    from armsight.estimator.data.datasets import keypoint_targets, load_datasets
 
     items = [load_datasets([path]).items for path in (with_depth, rgb_only[0])]
     for a, b in zip(*items):

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .tuning import by_recording, validation_indices
+
 GATES = (0.0, 0.3, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75)
 RULE = "lowest median, then lowest p75, then lowest worst, then the lowest gate"
 
@@ -48,22 +50,14 @@ class GateChoice:
         return asdict(self)
 
 
-def by_recording(data, indices: list[int]) -> dict[str, list[int]]:
-    """The items ``indices`` grouped by recording, in order."""
-    out: dict[str, list[int]] = {}
-    for i in indices:
-        out.setdefault(data.recordings[i], []).append(i)
-    return out
-
-
 def recording_inputs(model, data, contexts, items: list[int]):
     """One recording's items through the pipeline with their joint readings (both stages, the robot known):
     (FrameKeypoints per item, predicted masks at the model's mask_threshold, the robot's RobotModel, the camera,
     the true T_camera_base)."""
-    from .evaluate import _true_T_camera_base
-    from .mask_threshold import model_mask_threshold, robot_mask
-    from .pipeline import network_keypoints, robot_model
-    from .recording_pose import FrameKeypoints
+    from ..inference.masks import model_mask_threshold, robot_mask
+    from ..inference.pipeline import network_keypoints, robot_model
+    from ..inference.recording_pose import FrameKeypoints
+    from .metrics import true_T_camera_base
 
     frames, masks = [], []
     threshold = model_mask_threshold(model)
@@ -74,7 +68,7 @@ def recording_inputs(model, data, contexts, items: list[int]):
         masks.append(robot_mask(net.mask_prob, threshold))
     s0 = data.items[items[0]].sample
     kin = robot_model(s0.robot)
-    truth = _true_T_camera_base(kin, np.asarray(s0.q, float), s0.base_camera_m, s0.joints_camera_m)
+    truth = true_T_camera_base(kin, np.asarray(s0.q, float), s0.base_camera_m, s0.joints_camera_m)
     return frames, masks, kin, contexts[items[0]].camera, truth
 
 
@@ -84,8 +78,8 @@ def refinements(model, data, contexts, indices: list[int], progress=None) -> lis
     fit fails are left out. ``progress(done, total)`` counts recordings."""
     from armsight.labeler.transforms import pose_error
 
-    from .recording_pose import camera_base_from_recording
-    from .silhouette import refine_by_silhouette
+    from ..inference.recording_pose import camera_base_from_recording
+    from ..inference.silhouette import refine_by_silhouette
 
     groups = by_recording(data, indices)
     rows = []
@@ -123,30 +117,14 @@ def choose_gate(table: list[dict]) -> float:
                                      t["gate"]))["gate"]
 
 
-def validation_indices(meta: dict, data, recordings: int, where: Path) -> list[int]:
-    """Items of ``data`` in the first ``recordings`` of the checkpoint's validation recordings (InputError
-    naming ``where`` when it lists none, or none is in the dataset)."""
-    from armsight.labeler.errors import InputError
-
-    val = sorted(meta.get("val_sessions") or [])[:recordings]
-    if not val:
-        raise InputError("the checkpoint lists no validation recordings (trained without a recording split)",
-                         path=where)
-    indices = [i for i, it in enumerate(data.items) if it.session in set(val)]
-    if not indices:
-        raise InputError("none of the checkpoint's validation recordings is in the dataset (give the dataset "
-                         "it trained on)", path=where)
-    return indices
-
-
 def choose_silhouette_gate(checkpoint: Path, dataset: Path, recordings: int = 30, gates=GATES,
                            progress=None) -> GateChoice:
     """The gate for the model in ``checkpoint`` (run folder or .pt), chosen on up to ``recordings`` of its
     validation recordings in ``dataset`` (the dataset it trained on)."""
     import torch
 
-    from .checkpoint import load_run
-    from .data import image_contexts, load_datasets
+    from ..data.datasets import image_contexts, load_datasets
+    from ..networks.checkpoint import load_run
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)    # the renderer shares the cores
@@ -168,48 +146,9 @@ def choose_silhouette_gate(checkpoint: Path, dataset: Path, recordings: int = 30
 def write_gate(checkpoint: Path, choice: GateChoice) -> Path:
     """Set ``choice.chosen`` as the checkpoint's ``silhouette_min_iou`` (model config) and keep the choice in
     its meta (``silhouette_gate``), atomically; returns the file written."""
-    from .checkpoint import write_model_setting
+    from ..networks.checkpoint import write_model_setting
 
     return write_model_setting(checkpoint, "silhouette_min_iou", choice.chosen, "silhouette_gate", choice.to_json(),
                                "the silhouette gate")
 
 
-def validation_error_at(gate_record: dict | None, iou: float) -> dict | None:
-    """What a model's validation recordings say about a recording pose whose rendered robot overlaps the masks
-    at mean IoU ``iou`` (the pose returned: refined where kept, else the keypoint fit's): the translation error
-    (cm) of the validation recordings whose returned pose, under the chosen gate, overlapped no better
-    ({"recordings", "of", "iou", "lowest_iou", "median_cm", "max_cm"}); ``recordings`` 0 when ``iou`` is below
-    every validation recording's, where the validation recordings say nothing (measured on the held-out UR
-    and Panda sets: those were 4.9-65.9 cm off). The worst of them bounds the error on the assumption that a
-    worse overlap does not mean a better pose; on the held-out sets 58 of 59 recordings with a bound were
-    within it. None without a record (a checkpoint whose gate was not chosen on validation recordings)."""
-    rows = (gate_record or {}).get("recordings") or []
-    gate = (gate_record or {}).get("chosen")
-    if not rows or gate is None:
-        return None
-    returned = []
-    for r in rows:
-        kept = r["iou_found"] >= gate and r["iou_found"] > r["iou_before"]
-        returned.append((r["iou_found"], r["found_cm"]) if kept else (r["iou_before"], r["start_cm"]))
-    errors = [cm for u, cm in returned if u <= iou]
-    out = {"recordings": len(errors), "of": len(rows), "iou": float(iou),
-           "lowest_iou": float(min(u for u, _ in returned))}
-    if errors:
-        out.update(median_cm=float(np.median(errors)), max_cm=float(np.max(errors)))
-    return out
-
-
-UNKNOWN_NOTE = ("how far off: unknown (the model's gate was not chosen on validation recordings; a transfer has "
-                "none, and its base's do not bound it: docs/benchmarks.md, answered investigations)")
-
-
-def validation_note(v: dict | None) -> str | None:
-    """One line for a person from ``validation_error_at``'s answer (None for None)."""
-    if v is None:
-        return None
-    if not v["recordings"]:
-        return (f"mask IoU {v['iou']:.2f} is below every one of the model's {v['of']} validation recordings "
-                f"(lowest {v['lowest_iou']:.2f}): do not trust this T_camera_base, check the overlays")
-    return (f"the {v['recordings']} of the model's {v['of']} validation recordings that overlapped their masks "
-            f"no better (mask IoU {v['iou']:.2f}) were {v['max_cm']:.1f} cm off at worst ({v['median_cm']:.1f} "
-            "median)")

@@ -17,8 +17,9 @@ from armsight.labeler.camera import project_points
 from armsight.labeler.kinematics import RobotModel
 from armsight.labeler.robots import registry_names, robot_spec
 
-from .lifting import MODE_PNP, pnp_with_joints
-from .metrics import ImageContext, ImageScores, score_image
+from ..data.baseline import ImageContext
+from ..inference.lifting import MODE_PNP, pnp_with_joints
+from .metrics import ImageScores, score_image
 
 MODE_NETWORK = "network (PnP failed)"
 

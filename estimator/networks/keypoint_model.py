@@ -23,14 +23,14 @@ right and bottom to a multiple of 16, downsampling uses 4x4 stride-2 convolution
 centred on input 2j + 0.5) and upsampling is bilinear x2 with align_corners=False.
 
 Robots with different joint counts share the model: K = 1 + the largest joint count; a robot with fewer
-joints uses the first ones (as ``estimator/model.py``'s ``n_joints``), the rest are padding.
+joints uses the first ones (as ``estimator/networks/m18.py``'s ``n_joints``), the rest are padding.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Callable, NamedTuple
+from typing import Callable
 
 import torch
 from torch import nn
@@ -40,6 +40,8 @@ from armsight.labeler.camera import CameraIntrinsics
 
 from .encoders import ENCODERS, PretrainedEncoder
 from .encoders import PAD_MULTIPLE as _PRETRAINED_PAD_MULTIPLE
+from .flip import flip_averaged
+from .heatmaps import KeypointOutput, integral_readout, soft_argmax_2d
 
 # Reference apparent size (px) of the gamma depth term; any constant works, this keeps log_gamma near 0..3.
 DEPTH_REF_PX = 100.0
@@ -61,8 +63,8 @@ class KeypointNetConfig:
     input_height: int = 212
     stride: int = 4                        # heatmap stride (input px per heatmap cell): 2, 4 or 8
     width: int = 16                        # channels of the first layer; later layers are multiples
-    norm: str = "group"                    # "group" (per image, as estimator/model.py) or "batch"
-    arch: str = "keypoint"                 # the checkpoint's architecture tag (estimator/model.py: "m18")
+    norm: str = "group"                    # "group" (per image, as estimator/networks/m18.py) or "batch"
+    arch: str = "keypoint"                 # the checkpoint's architecture tag (estimator/networks/m18.py: "m18")
     pool: str = "robot"                    # global head input: "robot" (mask-weighted decoder features and the
                                            # robot's apparent area beside the image mean) or "image" (the mean
                                            # of the coarsest features only: checkpoints before 2026-12-16)
@@ -176,55 +178,7 @@ class KeypointNetConfig:
         return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})
 
 
-class KeypointOutput(NamedTuple):
-    """Outputs for a batch (B images, K keypoints, heatmaps h x w, input H x W)."""
-
-    heatmap_logits: torch.Tensor    # (B, K, h, w)
-    keypoints_px: torch.Tensor      # (B, K, 2) soft-argmax (u, v), input pixels
-    confidence: torch.Tensor        # (B, K) peak of the softmax, in (0, 1]
-    visibility_logits: torch.Tensor  # (B, K) learned "in frame" logit
-    mask_logits: torch.Tensor       # (B, H, W)
-    type_logits: torch.Tensor       # (B, n_robots)
-    log_gamma: torch.Tensor         # (B,) root depth term, see depth_from_log_gamma
-    relative_depth: torch.Tensor    # (B, K) (z_k - z_base) / reach_m; 0 for the base
-
-
 # ---------------------------------------------------------------------------------------------- geometry
-
-def cell_centres_px(n_cells: int, stride: int, device=None, dtype=torch.float32) -> torch.Tensor:
-    """(n_cells,) input-pixel coordinate of each heatmap cell's centre: s*i + (s-1)/2."""
-    return torch.arange(n_cells, device=device, dtype=dtype) * stride + (stride - 1) / 2.0
-
-
-def peak_window(logits: torch.Tensor, window_cells: int) -> torch.Tensor:
-    """(B, K, h, w) bool: the cells within ``window_cells`` (Chebyshev distance) of each heatmap's peak."""
-    b, k, h, w = logits.shape
-    peak = logits.flatten(2).argmax(-1)
-    rows = torch.arange(h, device=logits.device)
-    cols = torch.arange(w, device=logits.device)
-    near_row = (rows[None, None, :] - torch.div(peak, w, rounding_mode="floor")[..., None]).abs() <= window_cells
-    near_col = (cols[None, None, :] - (peak % w)[..., None]).abs() <= window_cells
-    return near_row[..., :, None] & near_col[..., None, :]
-
-
-def soft_argmax_2d(logits: torch.Tensor, stride: int, window_cells: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    """2D keypoints of (B, K, h, w) heatmap logits: ((B, K, 2) (u, v) input px, (B, K) peak prob of the whole
-    heatmap's softmax). ``window_cells`` 0: the expectation over the whole heatmap (integral regression);
-    w > 0: over the (2w+1)^2 cells around the peak (local soft-argmax, still sub-cell)."""
-    b, k, h, w = logits.shape
-    peak_prob = torch.softmax(logits.reshape(b, k, h * w), dim=-1).amax(-1)
-    if window_cells > 0:
-        logits = logits.masked_fill(~peak_window(logits, window_cells), float("-inf"))
-    prob = torch.softmax(logits.reshape(b, k, h * w), dim=-1).reshape(b, k, h, w)
-    u = (prob.sum(2) * cell_centres_px(w, stride, logits.device, logits.dtype)).sum(-1)
-    v = (prob.sum(3) * cell_centres_px(h, stride, logits.device, logits.dtype)).sum(-1)
-    return torch.stack([u, v], dim=-1), peak_prob
-
-
-def integral_readout(maps: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
-    """(B, K) expectation of (B, K, h, w) ``maps`` under the spatial softmax of ``logits``."""
-    prob = torch.softmax(logits.flatten(2), dim=-1)
-    return (maps.flatten(2) * prob).sum(-1)
 
 
 def camera_for_input(camera: CameraIntrinsics, input_size: tuple[int, int]) -> CameraIntrinsics:
@@ -479,8 +433,6 @@ class KeypointEstimator(nn.Module):
         """The network's outputs; in eval mode with the config's ``test_time_flip``, each the mean of the
         image's and its mirror image's (flip.py)."""
         if self.config.test_time_flip and not self.training:
-            from .flip import flip_averaged
-
             return flip_averaged(self.net, image, self.config.stride, self.config.keypoint_window_cells)
         return self.net(image)
 

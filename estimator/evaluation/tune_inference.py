@@ -13,7 +13,7 @@ mean mask IoU is kept (at 0.001; then the candidate listed first, the cheaper, t
 2026-12-22 first): 30 recordings' joint medians do not resolve differences of a few tenths of a cm, and the
 mask is a goal too. Until 2026-12-23 the rule took the lowest joint median of the network's keypoints
 (``predict --no-fit``) alone; the table keeps that figure too. The images
-are those the mask threshold is chosen on (mask_threshold.validation_items: the checkpoint's first
+are those the mask threshold is chosen on (tuning.validation_items: the checkpoint's first
 validation recordings, or for a frame split its validation frames). Choose these before the mask threshold
 (the flip changes the masks) and the gate.
 
@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .keypoint_model import FIT_DEPTH_WEIGHT
+from ..networks.keypoint_model import FIT_DEPTH_WEIGHT
 
 CANDIDATES = ((False, 0.0), (True, 0.0), (False, 0.5), (True, 0.5))   # (test_time_flip, stage_mix)
 JOINT_TOLERANCE = 0.02     # candidates this close (relative) to the lowest joint median are compared by mask IoU
@@ -124,11 +124,12 @@ def choose_inference(checkpoint: Path, dataset: Path, recordings: int = 30, max_
     ``dataset`` (the dataset it trained on; module docstring). ``progress(done, total)`` counts passes."""
     from armsight.labeler.errors import InputError
 
-    from .checkpoint import load_run
-    from .data import image_contexts, load_datasets
-    from .mask_threshold import model_mask_threshold, robot_mask, spread, validation_items
+    from ..data.datasets import image_contexts, load_datasets
+    from ..inference.masks import model_mask_threshold, robot_mask
+    from ..inference.pipeline import lift, mixed_stages, network_keypoints
+    from ..networks.checkpoint import load_run
     from .metrics import mask_iou_accuracy
-    from .pipeline import lift, mixed_stages, network_keypoints
+    from .tuning import spread, validation_items
 
     model, meta = load_run(checkpoint)
     if getattr(model, "arch", "m18") != "keypoint":
@@ -198,7 +199,7 @@ def choose_inference(checkpoint: Path, dataset: Path, recordings: int = 30, max_
 def write_inference_choice(checkpoint: Path, choice: InferenceChoice) -> Path:
     """Set the choice's ``test_time_flip``, ``stage_mix`` and ``fit_depth_weight`` in the checkpoint's model
     config and keep the choice in its meta (``inference_choice``), atomically; returns the file written."""
-    from .checkpoint import write_model_settings
+    from ..networks.checkpoint import write_model_settings
 
     return write_model_settings(checkpoint, {"test_time_flip": choice.test_time_flip,
                                              "stage_mix": choice.stage_mix,

@@ -17,7 +17,7 @@ Where thresholds tie (at 0.001 IoU), the lowest, nearest the untuned 0.5, is kep
 Where it is read: the pipeline's mask (evaluate's pipeline mask figures, predict's NAME_mask.png and
 overlays), and the masks the silhouette step aligns to (silhouette.py, silhouette_gate.py, locate-camera).
 Not read: the crop stage's box (pipeline.crop_box, a generous box at 0.5) and the training loop's mask
-metrics (estimator/metrics.py, at 0.5, as the network trained).
+metrics (estimator/evaluation/metrics.py, at 0.5, as the network trained).
 """
 
 from __future__ import annotations
@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT = 0.5
+from .tuning import spread, validation_items
+
 THRESHOLDS = (0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95)
 RULE = "highest mean IoU over the validation images (at 0.001), then the lowest threshold"
 MAX_IMAGES = 300               # images spread over the validation recordings (the network pass: ~0.1 s each)
@@ -49,16 +50,6 @@ class ThresholdChoice:
 
     def to_json(self) -> dict:
         return asdict(self)
-
-
-def model_mask_threshold(model) -> float:
-    """The mask threshold of ``model`` (its config's ``mask_threshold``; 0.5 for a model without one)."""
-    return float(getattr(getattr(model, "config", None), "mask_threshold", DEFAULT))
-
-
-def robot_mask(mask_prob: np.ndarray, threshold: float = DEFAULT) -> np.ndarray:
-    """Boolean robot mask of a mask probability map (pixels at ``threshold`` or above)."""
-    return np.asarray(mask_prob) >= threshold
 
 
 def threshold_table(probs: list[np.ndarray], truths: list[np.ndarray], thresholds=THRESHOLDS) -> list[dict]:
@@ -88,38 +79,13 @@ def choose_threshold(table: list[dict]) -> float:
     return min(table, key=lambda t: (-round(t["mean_iou"], 3), t["threshold"]))["threshold"]
 
 
-def validation_items(meta: dict, data, recordings: int, where: Path) -> tuple[list[int], str]:
-    """Items of ``data`` the checkpoint validated on and the protocol they stand for: its first
-    ``recordings`` validation recordings where it split by recording, else its validation frames (InputError
-    naming ``where`` when there are none in ``data``)."""
-    from armsight.labeler.errors import InputError
-
-    if meta.get("val_split", "recording") == "recording":
-        from .silhouette_gate import validation_indices
-
-        return validation_indices(meta, data, recordings, where), "held-out recordings"
-    ids = set(meta.get("val_ids") or [])
-    indices = [i for i, it in enumerate(data.items) if it.sample.id in ids]
-    if not indices:
-        raise InputError("none of the checkpoint's validation frames is in the dataset (give the dataset it "
-                         "trained on)", path=where)
-    return indices, "validation frames of the training recordings"
-
-
-def spread(indices: list[int], at_most: int) -> list[int]:
-    """At most ``at_most`` of ``indices``, evenly spread, in order."""
-    if len(indices) <= at_most:
-        return list(indices)
-    return [indices[int(round(k))] for k in np.linspace(0, len(indices) - 1, at_most)]
-
-
 def choose_mask_threshold(checkpoint: Path, dataset: Path, recordings: int = 30, max_images: int = MAX_IMAGES,
                           thresholds=THRESHOLDS, progress=None) -> ThresholdChoice:
     """The threshold for the model in ``checkpoint`` (run folder or .pt) chosen on its validation images in
     ``dataset`` (the dataset it trained on; module docstring). ``progress(done, total)`` counts images."""
-    from .checkpoint import load_run
-    from .data import image_contexts, load_datasets
-    from .pipeline import network_keypoints
+    from ..data.datasets import image_contexts, load_datasets
+    from ..inference.pipeline import network_keypoints
+    from ..networks.checkpoint import load_run
 
     model, meta = load_run(checkpoint)
     if getattr(model, "arch", "m18") != "keypoint":
@@ -147,7 +113,7 @@ def choose_mask_threshold(checkpoint: Path, dataset: Path, recordings: int = 30,
 def write_mask_threshold(checkpoint: Path, choice: ThresholdChoice) -> Path:
     """Set ``choice.chosen`` as the checkpoint's ``mask_threshold`` (model config) and keep the choice in its
     meta (``mask_threshold``), atomically; returns the file written."""
-    from .checkpoint import write_model_setting
+    from ..networks.checkpoint import write_model_setting
 
     return write_model_setting(checkpoint, "mask_threshold", choice.chosen, "mask_threshold", choice.to_json(),
                                "the mask threshold")

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from armsight.estimator.real_data import REAL_ROOT, real_datasets, real_recordings
+from armsight.estimator.data.real import REAL_ROOT, real_datasets, real_recordings
 from armsight.labeler.dataset import read_dataset
 
 PANDA = REAL_ROOT / "ctrnet_panda"

@@ -411,13 +411,28 @@ def photo_backgrounds(max_side_px: int = 640) -> tuple[np.ndarray, ...]:
     return tuple(out)
 
 
+def fit_background(background_rgb: np.ndarray, size: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """A random crop of ``background_rgb`` with the aspect of ``size`` = (width, height), zoomed in by up to
+    1.5x, maybe mirrored, resized to ``size``; grey images become RGB."""
+    bg = background_rgb if background_rgb.ndim == 3 else np.repeat(background_rgb[..., None], 3, axis=2)
+    h, w = bg.shape[:2]
+    aspect = size[0] / size[1]
+    cw, ch = (w, w / aspect) if w / h < aspect else (h * aspect, h)
+    zoom = rng.uniform(1.0, 1.5)
+    cw, ch = max(1, int(cw / zoom)), max(1, int(ch / zoom))
+    u0, v0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
+    crop = bg[v0:v0 + ch, u0:u0 + cw]
+    if rng.random() < 0.5:
+        crop = crop[:, ::-1]
+    interp = cv2.INTER_AREA if cw > size[0] else cv2.INTER_LINEAR
+    return cv2.resize(np.ascontiguousarray(crop[..., :3]), tuple(size), interpolation=interp)
+
+
 def photo_background(rng: np.random.Generator, size: tuple[int, int], photos: Sequence[np.ndarray],
                      blur_probability: float = 0.0) -> np.ndarray:
     """(height, width, 3) uint8 background for ``size`` = (width, height) from one of ``photos``: a random
-    window (zoom 1..2, then ``augment.fit_background``'s crop, zoom up to 1.5x and mirror), per-channel gains
+    window (zoom 1..2, then ``fit_background``'s crop, zoom up to 1.5x and mirror), per-channel gains
     (exposure 0.6..1.3, colour cast ~5 %) and, with ``blur_probability``, a defocus blur of 0.5..2.5 px."""
-    from .augment import fit_background
-
     photo = photos[int(rng.integers(0, len(photos)))]
     h, w = photo.shape[:2]
     zoom = float(np.exp(rng.uniform(0.0, np.log(2.0))))

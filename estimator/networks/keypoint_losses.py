@@ -1,4 +1,4 @@
-"""KeypointNet's multi-objective loss as named terms plus their weighted total (as estimator/losses.py).
+"""KeypointNet's multi-objective loss as named terms plus their weighted total (as estimator/networks/losses.py).
 
 Targets are a dict of tensors (B images, K keypoints, base first):
 ``keypoints_px`` (B, K, 2) input pixels; ``keypoint_valid`` (B, K) in frame and not padding;
@@ -18,7 +18,8 @@ from dataclasses import dataclass
 import torch
 from torch.nn import functional as F
 
-from .keypoint_model import KeypointOutput, backproject, cell_centres_px, depths_from_output, log_gamma_from_depth
+from .heatmaps import KeypointOutput, cell_centres_px
+from .keypoint_model import backproject, depths_from_output, log_gamma_from_depth
 from .losses import mask_loss, type_loss
 
 TERMS = ("heatmap", "keypoints_2d", "root_depth", "relative_depth", "points_3d", "visibility", "mask", "type")

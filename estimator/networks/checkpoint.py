@@ -16,7 +16,7 @@ from armsight.labeler.dataset import atomic_file
 from armsight.labeler.errors import InputError
 
 from .keypoint_model import KeypointEstimator, KeypointNetConfig
-from .model import ModelConfig, MultiObjectiveNet
+from .m18 import ModelConfig, MultiObjectiveNet
 
 ARCHS = ("keypoint", "m18")   # the default first: keypoint heatmaps; m18 is the paper's network
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import torch
 
-from .keypoint_model import KeypointOutput, soft_argmax_2d
+from .heatmaps import KeypointOutput, soft_argmax_2d
 
 
 def mirrored_mean(a: torch.Tensor, b: torch.Tensor, spatial: bool) -> torch.Tensor:
@@ -31,7 +31,7 @@ def mirrored_mean(a: torch.Tensor, b: torch.Tensor, spatial: bool) -> torch.Tens
 def flip_averaged(net, images: torch.Tensor, stride: int, window_cells: int) -> KeypointOutput:
     """``net``'s outputs (a KeypointNet: images (B, 3, H, W) -> KeypointOutput) for ``images``, each the mean
     of the image's and its mirror image's, mirrored back; keypoints read out of the mean heatmap logits with
-    the model's ``stride`` and ``window_cells`` (keypoint_model.soft_argmax_2d)."""
+    the model's ``stride`` and ``window_cells`` (heatmaps.soft_argmax_2d)."""
     out = net(torch.cat([images, images.flip(-1)], dim=0))
     # (2, B, ...) rather than slicing at B: an ONNX trace would keep the example's batch size as a constant
     halves = [t.reshape(2, -1, *t.shape[1:]) for t in out]

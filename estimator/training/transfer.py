@@ -18,9 +18,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from .data import ArmDataset, collate
-from .keypoint_model import KeypointEstimator, KeypointNetConfig
-from .model import TRAINABLE_IN_TRANSFER, ModelConfig, MultiObjectiveNet
+from ..data.datasets import ArmDataset, collate
+from ..networks.keypoint_model import KeypointEstimator, KeypointNetConfig
+from ..networks.m18 import TRAINABLE_IN_TRANSFER, ModelConfig, MultiObjectiveNet
 
 
 def is_trainable_in_transfer(name: str, prefixes: tuple[str, ...] = TRAINABLE_IN_TRANSFER) -> bool:

@@ -22,7 +22,8 @@ import torch.distributed as tdist
 
 from armsight.labeler.errors import InputError
 
-from .train import DistInfo, TrainConfig, TrainingInterrupted, train
+from .config import DistInfo, TrainConfig, TrainingInterrupted
+from .loop import train
 
 
 def dist_from_env() -> DistInfo | None:
@@ -69,7 +70,7 @@ def spawn_train(config: TrainConfig, nproc: int, threads: int | None = None, res
 
     The run folder is checked here first, so bad input fails once, in this process.
     """
-    from .train import prepare_run_dir
+    from .loop import prepare_run_dir
 
     if config.device not in ("auto", "cpu"):
         raise InputError("--nproc spawns CPU processes; use torchrun for GPUs")

@@ -22,8 +22,8 @@ from armsight.labeler.camera import CameraIntrinsics
 from armsight.labeler.dataset import atomic_folder
 from armsight.labeler.errors import InputError
 
-from .checkpoint import load_run
-from .data import (
+from ..data.baseline import HELD_OUT, NOT_HELD_OUT, TEST_SET_MEAN, UNKNOWN, Baseline
+from ..data.datasets import (
     ArmDataset,
     LoadedData,
     WarnOnce,
@@ -33,25 +33,17 @@ from .data import (
     same_recording,
     warn_sizes,
 )
-from .evaluation_report import draw_overlay, markdown_report, plot_error_cdf, plot_per_joint_errors, write_png
+from ..inference.overlays import draw_overlay, write_png
+from ..inference.recording_pose import FrameKeypoints
+from ..networks.checkpoint import load_run
+from ..networks.device import resolve_device
+from ..networks.keypoint_model import KeypointEstimator
+from ..networks.losses import LossWeights
+from ..networks.m18 import MultiObjectiveNet
 from .joint_readings import lifted_scores
-from .keypoint_model import KeypointEstimator
-from .losses import LossWeights
-from .metrics import (
-    DISTANCE_BINS,
-    HELD_OUT,
-    NOT_HELD_OUT,
-    TEST_SET_MEAN,
-    UNKNOWN,
-    Baseline,
-    across_recordings,
-    figures_of,
-    grouped,
-    summarise,
-)
-from .model import MultiObjectiveNet
-from .recording_pose import FrameKeypoints
-from .train import _Batches, model_outputs, resolve_device, validate
+from .metrics import DISTANCE_BINS, across_recordings, figures_of, grouped, summarise, true_T_camera_base
+from .report import markdown_report, plot_error_cdf, plot_per_joint_errors
+from .validation import Batches, model_outputs, validate
 
 
 @dataclass
@@ -149,7 +141,7 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
     batches = [list(range(i, min(n, i + config.batch_size))) for i in range(0, n, config.batch_size)]
 
     def counted():
-        for k, b in enumerate(_Batches(dataset, device)(batches)):
+        for k, b in enumerate(Batches(dataset, device)(batches)):
             if progress:
                 progress(min(n, (k + 1) * config.batch_size), n)
             yield b
@@ -165,7 +157,7 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
     metrics.update(recording_figures(acc, baseline))
     if config.own_mean_baseline:
         own = baseline_from_items(data.items, cfg.robots, cfg.n_joints, size, TEST_SET_MEAN)
-        own_acc = validate(model, _Batches(dataset, device)(batches), cfg.robots, LossWeights(), contexts=contexts,
+        own_acc = validate(model, Batches(dataset, device)(batches), cfg.robots, LossWeights(), contexts=contexts,
                            baseline=own)
         metrics["own_mean_baseline"] = {"source": TEST_SET_MEAN, **figures_of(own_acc.baseline_summary())}
     if keypoint:
@@ -239,11 +231,11 @@ def pipeline_figures(model, data: LoadedData, contexts, refine: bool = True, pro
     both stages), not the main figures' (stage 1 at the input size)."""
     from dataclasses import replace as dc_replace
 
-    from .lifting import points_from_depths
-    from .mask_threshold import model_mask_threshold, robot_mask
+    from ..inference.lifting import points_from_depths
+    from ..inference.masks import model_mask_threshold, robot_mask
+    from ..inference.pipeline import as_robot, lift, network_keypoints
+    from ..inference.silhouette import model_gate
     from .metrics import mask_iou_accuracy, score_image
-    from .pipeline import as_robot, lift, network_keypoints
-    from .silhouette import model_gate
 
     robots = model.config.robots
     threshold = model_mask_threshold(model)
@@ -344,9 +336,9 @@ def _fixed_camera_scores(model, frames: list, data: LoadedData, contexts, seg: d
     against the truth, the type and whether it is right)."""
     from dataclasses import replace as dc_replace
 
-    from .lifting import points_from_depths
+    from ..inference.lifting import points_from_depths
+    from ..inference.pipeline import lift_fixed_camera
     from .metrics import score_image
-    from .pipeline import lift_fixed_camera
 
     t = time.perf_counter()
     cam = contexts[frames[0][0]].camera
@@ -401,13 +393,6 @@ def _fixed_pose_summary(poses: list[dict]) -> dict:
 MODE_RECORDING = "recording pose (hybrid)"
 
 
-def _true_T_camera_base(model, q: np.ndarray, base_m, joints_m) -> np.ndarray:
-    """The sample's true ``T_camera_base``: FK(q) fitted onto its true camera-frame keypoints (exact labels)."""
-    from .lifting import initial_pose_from_points
-
-    return initial_pose_from_points(model, np.vstack([base_m, joints_m]), q)
-
-
 def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict, min_iou: float,
                            silhouette: bool = True, scale: float = 0.5) -> dict:
     """One recording's frames scored with the recording's ``T_camera_base`` applied to FK at each frame's
@@ -419,18 +404,18 @@ def _recording_pose_scores(frames: list, data: LoadedData, contexts, seg: dict, 
 
     from armsight.labeler.transforms import pose_error, transform_points
 
-    from .lifting import keypoints_base_m, points_from_depths
+    from ..inference.lifting import keypoints_base_m, points_from_depths
+    from ..inference.pipeline import robot_model
+    from ..inference.recording_pose import camera_base_from_recording
+    from ..inference.silhouette import refine_by_silhouette
     from .metrics import score_image
-    from .pipeline import robot_model
-    from .recording_pose import camera_base_from_recording
-    from .silhouette import refine_by_silhouette
 
     first = data.items[frames[0][0]].sample
     kin, cam = robot_model(first.robot), contexts[frames[0][0]].camera
     t = time.perf_counter()
     pose = camera_base_from_recording(kin, [f for _, f, _, _ in frames], cam)
     fit_ms = (time.perf_counter() - t) * 1000.0 / len(frames)
-    truth = _true_T_camera_base(kin, np.asarray(first.q, float), first.base_camera_m, first.joints_camera_m)
+    truth = true_T_camera_base(kin, np.asarray(first.q, float), first.base_camera_m, first.joints_camera_m)
     variants = {"with_joint_readings_recording": (pose.T_camera_base if pose.ok else None, fit_ms, {})}
     if silhouette and pose.ok:
         t = time.perf_counter()

@@ -38,12 +38,12 @@ from armsight.labeler.kinematics import RobotModel
 from armsight.labeler.robots import registry_names, robot_spec
 from armsight.labeler.transforms import transform_points
 
-from .augment import crop_warp, warp_image, warp_points_px
-from .keypoint_model import (
+from ..data.augment import crop_warp, warp_image, warp_points_px
+from ..networks.heatmaps import KeypointOutput
+from ..networks.keypoint_model import (
     FIT_DEPTH_WEIGHT,
     KeypointEstimator,
     KeypointNetConfig,
-    KeypointOutput,
     camera_for_input,
     depths_from_output,
 )

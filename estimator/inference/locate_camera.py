@@ -19,13 +19,12 @@ from armsight.labeler.errors import InputError
 from armsight.labeler.robots import registry_names, robot_spec
 from armsight.labeler.session import load_session, read_json, read_rgb
 
-from .checkpoint import load_run
-from .mask_threshold import model_mask_threshold, robot_mask
+from ..networks.checkpoint import load_run
+from ..networks.device import resolve_device
+from .masks import model_mask_threshold, robot_mask
 from .pipeline import network_keypoints, robot_model
 from .recording_pose import FrameKeypoints, RecordingPose, camera_base_from_recording, with_silhouette
-from .silhouette import model_gate, render_scale
-from .silhouette_gate import validation_error_at
-from .train import resolve_device
+from .silhouette import model_gate, render_scale, validation_error_at
 
 NETWORK_BGR = (0, 220, 255)      # overlays: the network's keypoints (yellow crosses)
 
@@ -64,7 +63,7 @@ def locate_camera(run, session: Path, method: str = "hybrid", refine: bool = Tru
     without a joints.csv row as {"frame", "skipped"}); ``progress(done, total)``, ``warn(message)``;
     ``silhouette``: then align the rendered robot to the network's masks (recording_pose.with_silhouette), the
     pose's ``silhouette["validation"]`` saying how far off the model's validation recordings were that
-    overlapped their masks no better (silhouette_gate.validation_error_at; None for a checkpoint without a
+    overlapped their masks no better (silhouette.validation_error_at; None for a checkpoint without a
     chosen gate); ``full_resolution``: render the silhouette step at the camera's resolution instead of half
     of it (about twice the time; the model's gate and validation rows were measured at half resolution)."""
     session = Path(session)
@@ -121,7 +120,7 @@ def write_overlays(pose: RecordingPose, session: Path, records: list[dict], out:
     ``T_camera_base`` (red skeleton, magenta base) and the network's keypoints (yellow crosses)."""
     from armsight.labeler.camera import CameraIntrinsics
 
-    from .evaluation_report import draw_overlay, write_png
+    from .overlays import draw_overlay, write_png
 
     if not pose.ok:
         raise InputError(f"no overlays written: {pose.reason}", path=out)

@@ -29,11 +29,11 @@ from armsight.labeler.camera import CameraIntrinsics
 from armsight.labeler.dataset import atomic_folder, write_image
 from armsight.labeler.errors import InputError
 
-from .checkpoint import load_run
-from .data import WarnOnce, image_tensor, warn_sizes
-from .evaluation_report import draw_overlay, project_to_image, write_png
-from .mask_threshold import model_mask_threshold, robot_mask
-from .train import resolve_device
+from ..data.datasets import WarnOnce, image_tensor, warn_sizes
+from ..networks.checkpoint import load_run
+from ..networks.device import resolve_device
+from .masks import model_mask_threshold, robot_mask
+from .overlays import draw_overlay, project_to_image, write_png
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 
@@ -221,7 +221,7 @@ def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: d
     per-image rigid fits stay, with a note."""
     from .pipeline import robot_model
     from .recording_pose import FrameKeypoints, camera_base_from_recording, with_silhouette
-    from .silhouette_gate import UNKNOWN_NOTE, validation_error_at, validation_note
+    from .silhouette import UNKNOWN_NOTE, validation_error_at, validation_note
 
     used = [r for r in results if r[3] is not None]
     if not used:

@@ -67,7 +67,7 @@ from armsight.labeler.camera import CameraIntrinsics
 from armsight.labeler.kinematics import RobotModel
 from armsight.labeler.transforms import make_transform
 
-from .metrics import mask_iou
+from .masks import mask_iou
 
 MIN_IOU = 0.65                 # a refined pose is kept only where the rendered robot overlaps the masks this well
 STEP_ROTATION_RAD = 0.02       # the start simplex: +-1.1 deg about each camera axis
@@ -124,15 +124,15 @@ def _mean_iou(renderer, T_camera_base: np.ndarray, geometries, targets: list[np.
                           for g, t in zip(geometries, targets)]))
 
 
-def _correction(x: np.ndarray, T0: np.ndarray, pivot: np.ndarray) -> np.ndarray:
+def corrected_pose(x: np.ndarray, T0: np.ndarray, pivot: np.ndarray) -> np.ndarray:
     """``T0`` corrected by x: rotated by the rotation vector x[:3] about ``pivot`` (camera frame, m), then
     moved by x[3:] (camera frame, m)."""
     R = Rotation.from_rotvec(x[:3]).as_matrix()
     return make_transform(R, pivot - R @ pivot + x[3:]) @ T0
 
 
-def _x_towards(T: np.ndarray, T0: np.ndarray, pivot: np.ndarray) -> np.ndarray:
-    """The correction x with ``_correction(x, T0, pivot) == T``."""
+def correction_towards(T: np.ndarray, T0: np.ndarray, pivot: np.ndarray) -> np.ndarray:
+    """The correction x with ``corrected_pose(x, T0, pivot) == T``."""
     D = np.asarray(T, float) @ np.linalg.inv(T0)
     R = D[:3, :3]
     return np.r_[Rotation.from_matrix(R).as_rotvec(), D[:3, 3] - pivot + R @ pivot]
@@ -176,7 +176,7 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
     # moving the robot by centre * (s - 1) in the camera frame puts it s times as far along that ray
     candidates = {START: np.zeros(6)}
     candidates |= {f"depth x{s:g}": np.r_[np.zeros(3), centre * (float(s) - 1.0)] for s in depth_scales if s != 1.0}
-    candidates |= {f"fit candidate {k}": _x_towards(T, T0, centre) for k, T in enumerate(starts)}
+    candidates |= {f"fit candidate {k}": correction_towards(T, T0, centre) for k, T in enumerate(starts)}
     mean_iou = _Overlap(RobotRenderer(model, small, mesh_set=mesh_set, backend=backend), T0, centre, geometries,
                         targets)
     try:
@@ -192,7 +192,7 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
     start = min(searches, key=lambda label: (searches[label].fun, label != START))
     found = searches[start]
     after = float(-found.fun)
-    T_found = _correction(found.x, T0, centre)
+    T_found = corrected_pose(found.x, T0, centre)
     kept = after > before and after >= min_iou
     return SilhouetteResult(T_found if kept else T0, kept, before, after if kept else before, evaluations,
                             tuple(picked), T_found, after, start)
@@ -216,7 +216,7 @@ class _Overlap:
 
     def __call__(self, x: np.ndarray) -> float:
         self.evaluations += 1
-        return _mean_iou(self.renderer, _correction(x, self.T0, self.pivot), self.geometries, self.targets)
+        return _mean_iou(self.renderer, corrected_pose(x, self.T0, self.pivot), self.geometries, self.targets)
 
 
 def _coarse_to_fine(mean_iou, x0: np.ndarray, max_evaluations: int, coarse_factor: float, coarse_evaluations: int):
@@ -232,3 +232,42 @@ def _search(mean_iou, x0: np.ndarray, steps: np.ndarray, max_evaluations: int, t
     return minimize(lambda x: -mean_iou(x), x0, method="Nelder-Mead",
                     options={"initial_simplex": np.vstack([x0, x0 + np.diag(steps)]), "maxfev": max_evaluations,
                              "xatol": tolerance, "fatol": tolerance})
+
+
+def validation_error_at(gate_record: dict | None, iou: float) -> dict | None:
+    """What a model's validation recordings say about a recording pose whose rendered robot overlaps the masks
+    at mean IoU ``iou`` (the pose returned: refined where kept, else the keypoint fit's): the translation error
+    (cm) of the validation recordings whose returned pose, under the chosen gate, overlapped no better
+    ({"recordings", "of", "iou", "lowest_iou", "median_cm", "max_cm"}); ``recordings`` 0 when ``iou`` is below
+    every validation recording's, where the validation recordings say nothing (measured on the held-out UR
+    and Panda sets: those were 4.9-65.9 cm off). The worst of them bounds the error on the assumption that a
+    worse overlap does not mean a better pose; on the held-out sets 58 of 59 recordings with a bound were
+    within it. None without a record (a checkpoint whose gate was not chosen on validation recordings)."""
+    rows = (gate_record or {}).get("recordings") or []
+    gate = (gate_record or {}).get("chosen")
+    if not rows or gate is None:
+        return None
+    returned = []
+    for r in rows:
+        kept = r["iou_found"] >= gate and r["iou_found"] > r["iou_before"]
+        returned.append((r["iou_found"], r["found_cm"]) if kept else (r["iou_before"], r["start_cm"]))
+    errors = [cm for u, cm in returned if u <= iou]
+    out = {"recordings": len(errors), "of": len(rows), "iou": float(iou),
+           "lowest_iou": float(min(u for u, _ in returned))}
+    if errors:
+        out.update(median_cm=float(np.median(errors)), max_cm=float(np.max(errors)))
+    return out
+
+UNKNOWN_NOTE = ("how far off: unknown (the model's gate was not chosen on validation recordings; a transfer has "
+                "none, and its base's do not bound it: docs/benchmarks.md, answered investigations)")
+
+def validation_note(v: dict | None) -> str | None:
+    """One line for a person from ``validation_error_at``'s answer (None for None)."""
+    if v is None:
+        return None
+    if not v["recordings"]:
+        return (f"mask IoU {v['iou']:.2f} is below every one of the model's {v['of']} validation recordings "
+                f"(lowest {v['lowest_iou']:.2f}): do not trust this T_camera_base, check the overlays")
+    return (f"the {v['recordings']} of the model's {v['of']} validation recordings that overlapped their masks "
+            f"no better (mask IoU {v['iou']:.2f}) were {v['max_cm']:.1f} cm off at worst ({v['median_cm']:.1f} "
+            "median)")

@@ -33,9 +33,10 @@ import torch
 from armsight.labeler.camera import CameraIntrinsics, in_image, project_points
 from armsight.labeler.dataset import Dataset, Sample, read_dataset
 from armsight.labeler.errors import InputError
-from armsight.labeler.frame_labels import OUT_OF_FRAME, VISIBILITIES, VISIBLE
+from armsight.labeler.frame_labels import OUT_OF_FRAME, VISIBILITIES
 
-from .metrics import FRAME_SPLIT, HELD_OUT, Baseline, ImageContext, mean_baseline
+from .augment import AugmentConfig, augment_sample, keypoints_px_of, training_sample_of
+from .baseline import FRAME_SPLIT, HELD_OUT, Baseline, ImageContext, mean_baseline
 
 VAL_SPLITS = ("recording", "frame")
 
@@ -284,7 +285,7 @@ class ArmDataset(torch.utils.data.Dataset):
 
     def input_camera(self, index: int) -> CameraIntrinsics:
         """The item's camera as the network sees it (resized to the input size)."""
-        from .keypoint_model import camera_for_input
+        from ..networks.keypoint_model import camera_for_input
 
         return camera_for_input(CameraIntrinsics.from_json(self.items[index].camera()), self.size)
 
@@ -300,11 +301,8 @@ class ArmDataset(torch.utils.data.Dataset):
         out.update(self.targets(index))
         return out
 
-
     def _keypoint_item(self, index: int) -> dict[str, torch.Tensor]:
         """Image, mask and targets with keypoint targets; an ``AugmentConfig`` augment warps them exactly."""
-        from .augment import AugmentConfig, augment_sample, training_sample_of
-
         rgb, mask = self.load(index)
         it = self.items[index]
         ts = training_sample_of(rgb, mask, self.input_camera(index), it.sample)
@@ -419,21 +417,6 @@ def make_split(data: LoadedData, val_split: str, val_fraction: float, seed: int)
                "of its frames (frames of the training recording, not held-out); give two or more recordings "
                "for a held-out validation") if val else None
     return Split(train, val, "frame", val_split, warning)
-
-
-def keypoints_px_of(sample: Sample) -> np.ndarray:
-    """(1 + J, 2) labelled pixels, base then joints; NaN where out of frame or not labelled (``unknown``
-    points are in frame: their pixels are kept)."""
-    n = len(sample.joints_camera_m)
-    out = np.full((1 + n, 2), np.nan)
-    vis = list(sample.joint_visibility or [])
-    rows = [(sample.base_px, sample.base_visibility)] + [
-        (sample.joints_px[j] if j < len(sample.joints_px or []) else None, vis[j] if j < len(vis) else VISIBLE)
-        for j in range(n)]
-    for k, (px, visibility) in enumerate(rows):
-        if visibility != OUT_OF_FRAME and px is not None and len(px) == 2 and all(v is not None for v in px):
-            out[k] = px
-    return out
 
 
 def image_contexts(data: LoadedData) -> list[ImageContext]:

@@ -1,30 +1,21 @@
-"""Pictures and text people look at: loss curves, per-joint errors, the ADD CDF, overlays, the markdown report.
-
-Overlays follow the paper's figure: true joints as green crosses, predicted joints as red circles, the base
-in magenta (true: cross, predicted: circle), the predicted mask tinted blue.
+"""Pictures and text people look at: loss curves, per-joint errors, the ADD CDF, the markdown report (the
+overlays: inference/overlays.py).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from armsight.labeler.camera import CameraIntrinsics, project_points  # noqa: E402
-from armsight.labeler.dataset import atomic_file, write_image  # noqa: E402
+from armsight.labeler.dataset import atomic_file  # noqa: E402
 
-from .losses import TERMS  # noqa: E402
+from ..networks.losses import TERMS  # noqa: E402
 from .metrics import FIGURES, PERCENT_FIGURES  # noqa: E402
-
-TRUE_JOINT_BGR = (0, 200, 0)
-PRED_JOINT_BGR = (0, 0, 255)
-BASE_BGR = (255, 0, 255)
-MASK_RGB = np.array([40, 120, 255], np.float32)
 
 
 def _save(fig, path: Path) -> None:
@@ -90,66 +81,6 @@ def plot_error_cdf(add_mm: np.ndarray, joint_errors_cm: np.ndarray, base_errors_
     ax.legend(fontsize=8)
     fig.tight_layout()
     _save(fig, path)
-
-
-def _cross(img, uv, color, size=6, thickness=2):
-    u, v = int(round(uv[0])), int(round(uv[1]))
-    cv2.line(img, (u - size, v - size), (u + size, v + size), color, thickness, cv2.LINE_AA)
-    cv2.line(img, (u - size, v + size), (u + size, v - size), color, thickness, cv2.LINE_AA)
-
-
-def _finite(uv) -> bool:
-    return uv is not None and bool(np.all(np.isfinite(uv))) and abs(uv[0]) < 1e5 and abs(uv[1]) < 1e5
-
-
-def project_to_image(camera: CameraIntrinsics, points_camera_m: np.ndarray, image_wh: tuple[int, int]) -> np.ndarray:
-    """Pixels of camera-frame points in an image of ``image_wh`` (scaled if the camera's size differs)."""
-    uv = project_points(camera, np.asarray(points_camera_m, float).reshape(-1, 3))
-    sx, sy = image_wh[0] / camera.width, image_wh[1] / camera.height
-    if (sx, sy) != (1.0, 1.0):
-        uv = (uv + 0.5) * [sx, sy] - 0.5
-    return uv
-
-
-def draw_overlay(image_rgb: np.ndarray, camera: CameraIntrinsics, mask_prob: np.ndarray | None,
-                 joints_pred_m: np.ndarray, base_pred_m: np.ndarray, joints_true_m: np.ndarray | None = None,
-                 base_true_m: np.ndarray | None = None, caption: str = "", mask_threshold: float = 0.5) -> np.ndarray:
-    """BGR overlay: predicted mask (probability >= ``mask_threshold``) tinted, joints/base projected (true
-    crosses, predicted circles)."""
-    h, w = image_rgb.shape[:2]
-    img = image_rgb.astype(np.float32)
-    if mask_prob is not None:
-        m = cv2.resize(mask_prob.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)[..., None]
-        m = m >= mask_threshold
-        img = np.where(m, 0.55 * img + 0.45 * MASK_RGB, img)
-    out = cv2.cvtColor(img.clip(0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
-    if joints_true_m is not None:
-        for uv in project_to_image(camera, joints_true_m, (w, h)):
-            if _finite(uv):
-                _cross(out, uv, TRUE_JOINT_BGR)
-    if base_true_m is not None:
-        uv = project_to_image(camera, base_true_m, (w, h))[0]
-        if _finite(uv):
-            _cross(out, uv, BASE_BGR)
-    pred_uv = project_to_image(camera, joints_pred_m, (w, h))
-    for a, b in zip(pred_uv[:-1], pred_uv[1:]):
-        if _finite(a) and _finite(b):
-            cv2.line(out, tuple(int(round(x)) for x in a), tuple(int(round(x)) for x in b), PRED_JOINT_BGR, 1,
-                     cv2.LINE_AA)
-    for uv in pred_uv:
-        if _finite(uv):
-            cv2.circle(out, (int(round(uv[0])), int(round(uv[1]))), 6, PRED_JOINT_BGR, 2, cv2.LINE_AA)
-    uv = project_to_image(camera, base_pred_m, (w, h))[0]
-    if _finite(uv):
-        cv2.circle(out, (int(round(uv[0])), int(round(uv[1]))), 7, BASE_BGR, 2, cv2.LINE_AA)
-    if caption:
-        cv2.putText(out, caption, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
-    return out
-
-
-def write_png(path: Path, image_bgr: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_image(path, image_bgr)
 
 
 GROUP_FIGURES = ("mask_iou", "mask_pixel_accuracy", "type_accuracy", "joint_error_median_cm",
@@ -261,8 +192,8 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
                   "No joint readings; each recording is one fixed camera, so its frames share one robot type (the "
                   "frames' type probabilities together) and one `T_camera_base` (fitted to all frames' keypoints "
                   "together, robust to frames whose keypoints are wrong), then each frame's joint angles with that "
-                  "base held fixed (`estimator/fixed_camera.py`, `predict --fixed-camera`). Its own protocol: not "
-                  "the per-image figures above. Cells: median over recordings [95 % interval].", ""]
+                  "base held fixed (`estimator/inference/fixed_camera.py`, `predict --fixed-camera`). Its own "
+                  "protocol: not the per-image figures above. Cells: median over recordings [95 % interval].", ""]
         lines += _pose_figure_rows([("fixed camera", fixed)])
         lines.append("| the shared base's error (cm): median / p75 / max | "
                      + (f"{shared_base['median']:.2f} / {shared_base['p75']:.2f} / {shared_base['max']:.2f}"
@@ -294,10 +225,10 @@ def markdown_report(metrics: dict, title: str = "armsight evaluation") -> str:
     if recs:
         lines += ["", "## With joint readings, one pose per recording", "",
                   "The camera is fixed during a recording, so one `T_camera_base` is fitted to all its frames: to "
-                  "the 2D keypoints and depths together (`keypoints`, `estimator/recording_pose.py`), then aligned "
-                  "to the network's masks by rendering the robot at FK(q) (`+ silhouette`, "
-                  "`estimator/silhouette.py`); what `armsight locate-camera` does. FK at each frame's readings is "
-                  "placed with it. Cells: median over recordings [95 % interval].", ""]
+                  "the 2D keypoints and depths together (`keypoints`, `estimator/inference/recording_pose.py`), then "
+                  "aligned to the network's masks by rendering the robot at FK(q) (`+ silhouette`, "
+                  "`estimator/inference/silhouette.py`); what `armsight locate-camera` does. FK at each frame's "
+                  "readings is placed with it. Cells: median over recordings [95 % interval].", ""]
         lines += _pose_figure_rows(recs)
         for k, label in (("translation_error_cm", "T_camera_base translation error (cm)"),
                          ("rotation_error_deg", "T_camera_base rotation error (deg)")):

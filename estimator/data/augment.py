@@ -36,10 +36,19 @@ import cv2
 import numpy as np
 
 from armsight.labeler.camera import CameraIntrinsics, in_image
+from armsight.labeler.dataset import Sample
+from armsight.labeler.frame_labels import OCCLUDED, OUT_OF_FRAME, VISIBLE
 
-from .appearance import NO_APPEARANCE, AppearanceConfig, photo_background, photo_backgrounds, recolour_robot, relight
+from .appearance import (
+    NO_APPEARANCE,
+    AppearanceConfig,
+    fit_background,
+    photo_background,
+    photo_backgrounds,
+    recolour_robot,
+    relight,
+)
 
-VISIBLE, OCCLUDED, OUT_OF_FRAME = "visible", "occluded", "out_of_frame"
 BACKGROUND_KINDS = ("noise", "stripes", "tiles", "blobs")
 
 
@@ -270,22 +279,6 @@ class GeometricAugment:
 
 
 # ---------------------------------------------------------------- backgrounds
-
-def fit_background(background_rgb: np.ndarray, size: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
-    """A random crop of ``background_rgb`` with the aspect of ``size`` = (width, height), zoomed in by up to
-    1.5x, maybe mirrored, resized to ``size``; grey images become RGB."""
-    bg = background_rgb if background_rgb.ndim == 3 else np.repeat(background_rgb[..., None], 3, axis=2)
-    h, w = bg.shape[:2]
-    aspect = size[0] / size[1]
-    cw, ch = (w, w / aspect) if w / h < aspect else (h * aspect, h)
-    zoom = rng.uniform(1.0, 1.5)
-    cw, ch = max(1, int(cw / zoom)), max(1, int(ch / zoom))
-    u0, v0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
-    crop = bg[v0:v0 + ch, u0:u0 + cw]
-    if rng.random() < 0.5:
-        crop = crop[:, ::-1]
-    interp = cv2.INTER_AREA if cw > size[0] else cv2.INTER_LINEAR
-    return cv2.resize(np.ascontiguousarray(crop[..., :3]), tuple(size), interpolation=interp)
 
 
 def _value_noise(rng, size) -> np.ndarray:
@@ -598,11 +591,24 @@ def augment_sample(sample: TrainingSample, rng: np.random.Generator, config: Aug
 def training_sample_of(image: np.ndarray, mask: np.ndarray, camera: CameraIntrinsics, sample) -> TrainingSample:
     """A ``TrainingSample`` from a labelled dataset's ``labeler.dataset.Sample`` and its loaded rgb and mask
     (at the camera's size): base first, then joints; NaN pixels for out-of-frame or unlabelled points."""
-    from .data import keypoints_px_of
-
     n = len(sample.joints_camera_m)
     vis = list(sample.joint_visibility or [])
     visibility = [sample.base_visibility or VISIBLE] + [vis[j] if j < len(vis) else VISIBLE for j in range(n)]
     points = np.vstack([np.reshape(sample.base_camera_m, (1, 3)), np.reshape(sample.joints_camera_m, (n, 3))])
     return TrainingSample(image, mask.astype(bool), camera, keypoints_px_of(sample), points.astype(float),
                           visibility)
+
+
+def keypoints_px_of(sample: Sample) -> np.ndarray:
+    """(1 + J, 2) labelled pixels, base then joints; NaN where out of frame or not labelled (``unknown``
+    points are in frame: their pixels are kept)."""
+    n = len(sample.joints_camera_m)
+    out = np.full((1 + n, 2), np.nan)
+    vis = list(sample.joint_visibility or [])
+    rows = [(sample.base_px, sample.base_visibility)] + [
+        (sample.joints_px[j] if j < len(sample.joints_px or []) else None, vis[j] if j < len(vis) else VISIBLE)
+        for j in range(n)]
+    for k, (px, visibility) in enumerate(rows):
+        if visibility != OUT_OF_FRAME and px is not None and len(px) == 2 and all(v is not None for v in px):
+            out[k] = px
+    return out

@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from armsight.labeler.errors import InputError
+from armsight.labeler.errors import InputError, default_flag
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="armsight: see a robot arm in a colour image (label, calibrate, train, predict).")
@@ -58,7 +58,16 @@ def _options(debug: bool = typer.Option(False, "--debug", help=f"show the traceb
         os.environ[DEBUG_ENV] = "1"
 
 
-def _fail(message: str, code: int = 2) -> None:
+# settings whose option is not their name with dashes (labeler/errors.py: library messages name settings)
+FLAGS = {"base_run": "--from"}
+
+
+def flag_of(setting: str) -> str:
+    """The option of a setting a library error names."""
+    return FLAGS.get(setting, default_flag(setting))
+
+
+def fail(message: str, code: int = 2) -> None:
     """One line on stderr, non-zero exit, no traceback."""
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code)
@@ -75,9 +84,10 @@ def handles_input_errors(fn):
         except InputError as exc:
             if debug_enabled():
                 traceback.print_exc()
-            _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+            message = exc.worded(flag_of)
+            fail(message.splitlines()[0] if message else type(exc).__name__)
         except KeyboardInterrupt:
-            _fail("interrupted; nothing was written", 130)
+            fail("interrupted; nothing was written", 130)
 
     return wrapper
 
@@ -141,7 +151,7 @@ class LogProgress(Progress):
             self._logged[task_id] = (now, state, finished)
 
 
-def _progress(out: Console | None = None, every_s: float = LOG_EVERY_S, get_time=None) -> LogProgress:
+def progress_display(out: Console | None = None, every_s: float = LOG_EVERY_S, get_time=None) -> LogProgress:
     """The commands' progress display on ``out`` (default: stderr): bars on a terminal, plain lines in a log."""
     return LogProgress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                        console=out or console, every_s=every_s, get_time=get_time)

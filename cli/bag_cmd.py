@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from .app import _progress, app, handles_input_errors
+from .app import app, handles_input_errors, progress_display
 
 
 @app.command("import-bag")
@@ -39,7 +39,7 @@ def import_bag_cmd(
     """Import a ROS1/ROS2 bag (colour, depth, camera info, joint states) as a session folder."""
     from armsight.labeler.rosbag import import_bag
 
-    with _progress() as bar:
+    with progress_display() as bar:
         task = bar.add_task("importing", total=None)
         stats = import_bag(bag, out, robot, color_topic=color_topic, depth_topic=depth_topic,
                            info_topic=info_topic, joints_topic=joints_topic, tolerance_s=tolerance_s,

@@ -11,7 +11,7 @@ from rich.table import Table
 
 from armsight.labeler.errors import InputError
 
-from .app import _progress, app, console, handles_input_errors, out_console  # noqa: F401
+from .app import app, console, handles_input_errors, out_console, progress_display  # noqa: F401
 
 
 class CaptureInputs(str, Enum):
@@ -71,7 +71,7 @@ def calibrate(
     config = CalibrateConfig(refine_intrinsics=refine_intrinsics, joint_noise_deg=joint_noise_deg,
                              target_translation_mm=target_mm, target_rotation_deg=target_deg, max_rms_px=max_rms_px,
                              inputs=inputs.value, pose_noise_deg=pose_noise_deg, pose_noise_mm=pose_noise_mm)
-    with _progress() as bar:
+    with progress_display() as bar:
         task = bar.add_task("detecting", total=None)
         run = calibrate_capture(capture, config, progress=lambda d, t: bar.update(task, completed=d, total=t))
     if overlays is not None:
@@ -160,7 +160,7 @@ def plan_poses(
 
     if count < 3:
         raise InputError(f"--count must be >= 3, got {count}")
-    with _progress() as bar:
+    with progress_display() as bar:
         task = bar.add_task("planning", total=None)
         result = plan(PlanConfig(robot, camera, calibration, marker, count, candidates, seed), out,
                       progress=lambda d, t: bar.update(task, completed=d, total=t))
@@ -188,7 +188,7 @@ def calibrate_check(
     if frames < 1:
         raise InputError(f"--frames must be >= 1, got {frames}")
     calib = load_calibration(calibration)
-    with _progress() as bar:
+    with progress_display() as bar:
         task = bar.add_task("aligning", total=frames)
         res = check_calibration(session, calib.T_camera_base, frames,
                                 progress=lambda d, t: bar.update(task, completed=d, total=t))

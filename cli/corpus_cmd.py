@@ -12,7 +12,7 @@ from rich.table import Table
 
 from armsight.labeler.errors import InputError
 
-from .app import Backend, _progress, app, backend_option, choice_value, handles_input_errors, out_console
+from .app import Backend, app, backend_option, choice_value, handles_input_errors, out_console, progress_display
 
 
 class Family(str, Enum):
@@ -70,7 +70,7 @@ def simulate_corpus(
                           max_side_px=max_side, shadows=shadows, workers=workers,
                           backend=choice_value(backend))
     t0 = time.perf_counter()
-    with _progress() as bar:
+    with progress_display() as bar:
         task = bar.add_task(f"simulating corpus ({', '.join(robots)})", total=placements * frames)
         summary = make_corpus(config, out, overwrite=overwrite,
                               progress=lambda d, t: bar.update(task, completed=d, total=t))
@@ -97,4 +97,4 @@ def write_contact_sheet(dataset: Path, png: Path, count: int = 64, seed: int = 0
         try:
             write_image(tmp, cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
         except InputError as exc:                  # named after the sheet, not its temporary file
-            raise InputError(exc.problem, path=png) from None
+            raise InputError(exc.template, path=png) from None

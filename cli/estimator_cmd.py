@@ -13,7 +13,7 @@ from rich.table import Table
 
 from armsight.labeler.errors import InputError
 
-from .app import TransferLayers, _fail, _progress, app, console, handles_input_errors, out_console
+from .app import TransferLayers, app, console, fail, handles_input_errors, out_console, progress_display
 
 
 def _warn(message: str) -> None:
@@ -60,7 +60,7 @@ class ValSplit(str, Enum):
 DEVICE_METAVAR = "<auto|cpu|cuda|cuda:N>"
 
 
-def _device(value: str) -> str:
+def checked_device(value: str) -> str:
     """``--device``: a choice, but cuda:N has any N, so a checked string rather than an Enum."""
     if value in ("auto", "cpu", "cuda") or re.fullmatch(r"cuda:\d+", value):
         return value
@@ -68,7 +68,7 @@ def _device(value: str) -> str:
 
 
 def _device_option(help: str):
-    return typer.Option("auto", parser=_device, metavar=DEVICE_METAVAR, help=help)
+    return typer.Option("auto", parser=checked_device, metavar=DEVICE_METAVAR, help=help)
 
 
 class _TrainProgress:
@@ -206,11 +206,11 @@ def train_cmd(
     info = dist_from_env()
     is_main = info is None or info.is_main
     try:
-        with _progress() as bar:
+        with progress_display() as bar:
             result = train_from_env(config, resume=resume, overwrite=overwrite,
                                     progress=_TrainProgress(bar) if is_main else None, warn=_warn)
     except TrainingInterrupted as exc:
-        _fail(f"interrupted at epoch {exc.epoch + 1}, step {exc.step}: saved {exc.checkpoint}; continue with "
+        fail(f"interrupted at epoch {exc.epoch + 1}, step {exc.step}: saved {exc.checkpoint}; continue with "
               f"`armsight train --out {out} --resume`", 130)
     if not is_main:
         return
@@ -293,7 +293,7 @@ def evaluate_cmd(
                                 silhouette_scale=render_scale(full_resolution), data_source=source,
                                 timing_repeats=timing_repeats,
                                 own_mean_baseline=real)
-        with _progress() as bar:
+        with progress_display() as bar:
             task = bar.add_task("evaluating", total=None)
             m = evaluate_run(config, overwrite=overwrite, warn=_warn,
                              progress=lambda d, t: bar.update(task, completed=d, total=t))
@@ -384,7 +384,7 @@ def _tune(run: Path, dataset: Path, recordings: int, steps: tuple[str, ...], wri
     """Run the tuning ``steps`` (estimator/evaluation/tune.py) with progress, print each table, say what was written."""
     from armsight.estimator.evaluation.tune import tune_run
 
-    with _progress() as bar:
+    with progress_display() as bar:
         tasks: dict[str, int] = {}
 
         def progress(step: str, done: int, total: int) -> None:
@@ -487,7 +487,7 @@ def predict_cmd(
             cam = load_camera(camera)
         except (ValueError, KeyError) as exc:
             raise InputError(f"not a camera: {exc}", path=camera) from None
-    with _progress() as bar:
+    with progress_display() as bar:
         task = bar.add_task("predicting", total=None)
         records = predict_images(run, images, out, cam, overwrite=overwrite, device=device, warn=_warn,
                                  progress=lambda d, t: bar.update(task, completed=d, total=t), joints=joints,

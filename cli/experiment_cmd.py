@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from .app import _progress, app, handles_input_errors, out_console
+from .app import app, handles_input_errors, out_console, progress_display
 from .estimator_cmd import Encoder
 
 experiment_app = typer.Typer(no_args_is_help=True, help="The paper's experiment: data, base model, transfer sweep.")
@@ -66,7 +66,7 @@ def data_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS) ->
     """Simulate every recording, calibrate each from its capture, label with that calibration."""
     from armsight.estimator.workflows.experiment import build_data
 
-    with _progress() as bar:
+    with progress_display() as bar:
         task = bar.add_task("recordings", total=None)
         summary = build_data(root, scale.value, workers, progress=lambda d, t, name: bar.update(
             task, completed=d, total=t, description=name))
@@ -86,7 +86,7 @@ def base_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
     from armsight.estimator.workflows.shipped_model import BASE_MODEL, SCALES, make_shipped_model
 
     recipe = replace(SCALES[scale.value], encoder=encoder.value, **({"epochs": epochs} if epochs else {}))
-    with _progress() as bar:
+    with progress_display() as bar:
         card = make_shipped_model(root, recipe, dest=BASE_MODEL if ship else None, workers=workers,
                                   progress=training_progress(bar, "base model", "train"),
                                   log=lambda m: bar.console.print(m))
@@ -104,7 +104,7 @@ def panda_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
     """The Franka Panda model: simulate Panda corpora, transfer the base model, evaluate on held-out corpora."""
     from armsight.estimator.workflows.shipped_transfer import PANDA_MODEL, TRANSFER_SCALES, make_transferred_model
 
-    with _progress() as bar:
+    with progress_display() as bar:
         card = make_transferred_model(root, TRANSFER_SCALES[scale.value], base=base,
                                       dest=PANDA_MODEL if ship else None, workers=workers,
                                       progress=training_progress(bar, "panda model", "transfer"),
@@ -172,7 +172,7 @@ def transfer_cmd(root: Path = ROOT,
     scratch); evaluate on held-out corpora."""
     from armsight.estimator.workflows.experiment import SWEEP_SCALES, transfer_sweep, write_report
 
-    with _progress() as bar:
+    with progress_display() as bar:
         rows = transfer_sweep(root, base, SWEEP_SCALES[scale.value], workers, log=lambda m: bar.console.print(m),
                               counts=tuple(count) if count else None,
                               modes=tuple(m.value for m in mode) if mode else None)

@@ -12,7 +12,7 @@ from rich.table import Table
 from armsight.estimator.workflows.shipped_model import BASE_MODEL
 from armsight.labeler.errors import InputError
 
-from .app import _progress, app, handles_input_errors, out_console
+from .app import app, handles_input_errors, out_console, progress_display
 
 
 class Method(str, Enum):
@@ -34,7 +34,7 @@ class _LazyBar:
 
     def __call__(self, done: int, total: int) -> None:
         if self.bar is None:
-            self.bar = _progress()
+            self.bar = progress_display()
             self.bar.start()
             self.task = self.bar.add_task(self.label, total=total)
         self.bar.update(self.task, completed=done, total=total)

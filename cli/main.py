@@ -23,14 +23,14 @@ from armsight.labeler.errors import InputError
 from .app import (  # noqa: F401
     Backend,
     TransferLayers,
-    _fail,
-    _progress,
     app,
     backend_option,
     choice_value,
     console,
+    fail,
     handles_input_errors,
     out_console,
+    progress_display,
 )
 
 
@@ -101,7 +101,7 @@ def label(
                          backend=choice_value(backend), workers=workers, skip_bad_frames=skip_bad_frames,
                          overlays=overlays)
     spec = _robot_override(robot, urdf, package_dir, flange)
-    with _progress() as bar:
+    with progress_display() as bar:
         task = bar.add_task("labelling", total=None)
         stats = label_sessions(sessions, calibs, out, config, overwrite=overwrite, robot=spec,
                                progress=lambda d, t: bar.update(task, completed=d, total=t))
@@ -179,7 +179,7 @@ def simulate(
                             second_robot_probability=second_robot_probability, workers=workers,
                             backend=choice_value(backend))
     t0 = time.perf_counter()
-    with _progress() as bar:
+    with progress_display() as bar:
         task = bar.add_task(f"simulating {robot}", total=None)
         summaries = run_simulation(config, out, overwrite=overwrite,
                                    progress=lambda d, t: bar.update(task, completed=d, total=t))
@@ -221,7 +221,7 @@ def demo(
     robot_spec(robot)
     if frames < 10 or test_frames < 2 or test_recordings < 1:
         raise InputError("--frames must be >= 10, --test-frames >= 2 and --test-recordings >= 1")
-    with _progress() as bar:
+    with progress_display() as bar:
         report = run_demo(out, robot=robot, frames=frames, test_frames=test_frames, test_recordings=test_recordings,
                           seed=seed, epochs=epochs, capture_frames=capture_frames, base_model=base_model,
                           progress_bar=bar, overwrite=overwrite, transfer_layers=transfer_layers.value)

@@ -152,7 +152,7 @@ def atomic_folder(out: str | Path, overwrite: bool = False):
     """
     out = Path(out)
     if out.exists() and not overwrite:
-        raise InputError("output already exists (use --overwrite to replace it)", path=out)
+        raise InputError("output already exists (use $overwrite to replace it)", path=out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
@@ -187,7 +187,7 @@ def atomic_file(out: str | Path, overwrite: bool = True):
     """
     out = Path(out)
     if out.exists() and not overwrite:
-        raise InputError("output already exists (use --overwrite to replace it)", path=out)
+        raise InputError("output already exists (use $overwrite to replace it)", path=out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.tmp-", suffix=out.suffix, dir=out.parent)
     os.close(fd)

@@ -1,6 +1,21 @@
-"""The one exception type armsight raises for bad input."""
+"""The one exception type armsight raises for bad input.
+
+A message names a setting the caller can change as ``$name`` (the parameter's name, e.g. ``$overwrite``):
+``str(error)`` shows it as the name, the CLI as its flag (``--overwrite``), so library messages are worded
+for whoever called, not for one front end.
+"""
 
 from __future__ import annotations
+
+import re
+from collections.abc import Callable
+
+_SETTING = re.compile(r"\$([a-z][a-z0-9_]*)")
+
+
+def default_flag(name: str) -> str:
+    """The CLI flag of a setting by the CLI's convention: ``joint_noise_deg`` -> ``--joint-noise-deg``."""
+    return "--" + name.replace("_", "-")
 
 
 class InputError(ValueError):
@@ -15,7 +30,13 @@ class InputError(ValueError):
             where += ": "
         elif frame is not None:
             where = f"frame {frame}: "
-        super().__init__(where + message)
+        self.where = where
+        self.template = message
+        self.problem = _SETTING.sub(r"\1", message)
+        super().__init__(where + self.problem)
         self.path = path
         self.frame = frame
-        self.problem = message
+
+    def worded(self, flag: Callable[[str], str] = default_flag) -> str:
+        """The message with each ``$setting`` as ``flag(setting)`` (the CLI: its option)."""
+        return self.where + _SETTING.sub(lambda m: flag(m.group(1)), self.template)

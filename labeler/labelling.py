@@ -244,7 +244,7 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], 
         raise ValueError("one T_camera_base per session is needed")
     out = Path(out)
     if out.exists() and not overwrite:
-        raise InputError("output already exists (use --overwrite to replace it)", path=out)
+        raise InputError("output already exists (use $overwrite to replace it)", path=out)
     stats = LabelStats()
     sessions: list[Session] = []
     models: dict[str, RobotModel] = {}
@@ -264,7 +264,7 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], 
     names = unique_session_names([s.path for s in sessions])
     overlays = Path(config.overlays) if config.overlays else None
     if overlays is not None and overlays.exists() and not overwrite:
-        raise InputError("overlay folder already exists (use --overwrite to replace it)", path=overlays)
+        raise InputError("overlay folder already exists (use $overwrite to replace it)", path=overlays)
 
     total = sum(len(s.frames) for s in sessions)
     t_start = time.perf_counter()

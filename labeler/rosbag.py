@@ -153,10 +153,10 @@ def import_bag(bag: str | Path, out: str | Path, robot: str = "ur5", color_topic
     bag, out = Path(bag), Path(out)
     spec = robot_spec(robot)
     if not (isinstance(tolerance_s, (int, float)) and math.isfinite(tolerance_s) and tolerance_s > 0):
-        raise InputError(f"--tolerance-s must be a positive number of seconds, got {tolerance_s!r}")
+        raise InputError(f"$tolerance_s must be a positive number of seconds, got {tolerance_s!r}")
     bag = _bag_path(bag)
     if out.resolve() == bag.resolve() or bag.resolve().is_relative_to(out.resolve()):
-        raise InputError("the output would replace the bag; choose another --out", path=out)
+        raise InputError("the output would replace the bag; choose another $out", path=out)
     tolerance_ns = round(tolerance_s * 1e9)
     errors = _library_errors()
     with atomic_folder(out, overwrite=overwrite) as tmp:
@@ -396,13 +396,13 @@ def _choose_topics(reader, bag: Path, spec: RobotSpec, color_topic, depth_topic,
                              + (f"; image topics found: {found}" if found else f"; the bag's topics: {listing}"),
                              path=bag)
         if len(candidates) > 1:
-            raise InputError(f"several colour image topics: {', '.join(candidates)}; name one with --color-topic",
+            raise InputError(f"several colour image topics: {', '.join(candidates)}; name one with $color_topic",
                              path=bag)
         color_topic = candidates[0]
     if not depth_topic:
         candidates = [t for t in images if kinds[t][0] == "depth" and t != color_topic]
         if len(candidates) > 1:
-            raise InputError(f"several depth image topics: {', '.join(candidates)}; name one with --depth-topic "
+            raise InputError(f"several depth image topics: {', '.join(candidates)}; name one with $depth_topic "
                              "(depth registered to colour)", path=bag)
         depth_topic = candidates[0] if candidates else None
 
@@ -419,7 +419,7 @@ def _choose_topics(reader, bag: Path, spec: RobotSpec, color_topic, depth_topic,
                              path=bag)
         if len(candidates) > 1:
             raise InputError(f"several camera info topics: {', '.join(candidates)}; name the colour camera's "
-                             "with --info-topic", path=bag)
+                             "with $info_topic", path=bag)
         info_topic = candidates[0]
 
     if joints_topic:
@@ -433,7 +433,7 @@ def _choose_topics(reader, bag: Path, spec: RobotSpec, color_topic, depth_topic,
             raise InputError(f"no sensor_msgs/JointState topic (the joint readings); the bag's topics: {listing}",
                              path=bag)
         if len(candidates) > 1:
-            raise InputError(f"several joint state topics: {', '.join(candidates)}; name one with --joints-topic",
+            raise InputError(f"several joint state topics: {', '.join(candidates)}; name one with $joints_topic",
                              path=bag)
         joints_topic = candidates[0]
     return BagTopics(color_topic, depth_topic, info_topic, joints_topic)
@@ -518,7 +518,7 @@ def _camera_from_projection(msg, topic: str, bag: Path) -> CameraIntrinsics:
     P = np.asarray(msg.p if hasattr(msg, "p") else msg.P, dtype=float).ravel()
     if P.size != 12 or not np.any(P):
         raise InputError(f"camera info on {topic} has no projection matrix P (all zero), which rectified images "
-                         "need; pass --raw if the colour images are not rectified", path=bag)
+                         "need; pass $raw if the colour images are not rectified", path=bag)
     fx, cx, fy, cy = P[0], P[2], P[5], P[6]
     if not (fx > 0 and fy > 0) or not np.all(np.isfinite(P)):
         raise InputError(f"camera info on {topic} has no usable projection matrix P ({P.tolist()})", path=bag)

@@ -24,8 +24,9 @@ def module_files() -> dict[str, Path]:
     return out
 
 
-def imports_of(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
-    """The project modules ``name`` imports anywhere in its file (module level or inside functions)."""
+def imports_of(name: str, path: Path, modules: dict[str, Path], unresolved: list | None = None) -> set[str]:
+    """The project modules ``name`` imports anywhere in its file (module level or inside functions); project
+    imports that name no module go to ``unresolved``."""
     package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
     found = set()
     for node in ast.walk(ast.parse(path.read_text())):
@@ -43,6 +44,9 @@ def imports_of(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
         else:
             continue
         found.update(t for t in targets if t in modules and t != name)
+        if unresolved is not None:
+            unresolved += [f"{name}: {t}" for t in targets if t.startswith("armsight.") and t not in modules
+                           and not t.startswith("armsight.calibration_data")]
     return found
 
 
@@ -101,6 +105,13 @@ def test_the_graph_is_read_from_the_sources():
     assert any("armsight.estimator.evaluation" in w for w in graph["armsight.cli.estimator_cmd"])
 
 
+def test_every_project_import_names_a_module():
+    modules, unresolved = module_files(), []
+    for name, path in modules.items():
+        imports_of(name, path, modules, unresolved)
+    assert unresolved == []
+
+
 def test_packages_and_subpackages_import_downward_only():
     graph = import_graph()
     upward = sorted(f"{v} -> {w}" for v, targets in graph.items() for w in targets if layer(w) > layer(v))
@@ -121,3 +132,35 @@ def test_cli_imports_the_packages_and_nothing_imports_cli():
     assert any(w.startswith("armsight.estimator") for v in cli for w in graph[v])
     assert any(w.startswith("armsight.labeler") for v in cli for w in graph[v])
     assert not [v for v in graph if v not in cli and graph[v] & cli]
+
+
+def test_scripts_benchmarks_and_tests_import_what_exists():
+    """Every ``from armsight.x import name`` in benchmarks/, scripts/ and tests/ (also inside functions and in
+    the scripts' child-process sources) names an existing module and attribute."""
+    import importlib
+    import importlib.util
+    import re
+
+    missing = []
+    for folder in ("benchmarks", "scripts", "tests"):
+        for path in (ROOT / folder).rglob("*.py"):
+            text = path.read_text()
+            sources = [text] + re.findall(r'"""(.*?)"""', text, flags=re.S)
+            for source in sources:
+                try:
+                    tree = ast.parse(source)
+                except SyntaxError:
+                    continue
+                for node in ast.walk(tree):
+                    if isinstance(node, ast.ImportFrom) and not node.level and (node.module or "").startswith(
+                            "armsight."):
+                        try:
+                            module = importlib.import_module(node.module)
+                        except ImportError as exc:
+                            missing.append(f"{path.name}: {node.module} ({exc})")
+                            continue
+                        missing += [f"{path.name}: {node.module}.{a.name}" for a in node.names
+                                    if not hasattr(module, a.name)
+                                    and not (hasattr(module, "__path__")
+                                             and importlib.util.find_spec(f"{node.module}.{a.name}"))]
+    assert missing == []

@@ -406,7 +406,7 @@ def make_split(data: LoadedData, val_split: str, val_fraction: float, seed: int)
     """The run's split: by recording (default) or by frame. With one recording a recording split cannot
     hold any out, so it falls back to a frame split, with a warning that says so."""
     if val_split not in VAL_SPLITS:
-        raise InputError(f"--val-split must be one of {', '.join(VAL_SPLITS)}, got '{val_split}'")
+        raise InputError(f"$val_split must be one of {', '.join(VAL_SPLITS)}, got '{val_split}'")
     n_rec = len(set(data.recordings))
     if val_split == "frame" or val_fraction <= 0:
         return Split(*split_indices(len(data.items), val_fraction, seed), "frame", val_split)

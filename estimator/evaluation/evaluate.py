@@ -126,7 +126,7 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
     warn_once = WarnOnce(warn)
     report = Path(config.report)
     if report.exists() and not overwrite:
-        raise InputError("report folder already exists (use --overwrite to replace it)", path=report)
+        raise InputError("report folder already exists (use $overwrite to replace it)", path=report)
     device = resolve_device(config.device)
     model, meta = load_run(config.run, device)
     data = load_datasets(config.datasets)

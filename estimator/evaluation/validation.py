@@ -11,11 +11,10 @@ from ..data.datasets import (
     ArmDataset,
     collate,
 )
-from ..evaluation.metrics import Accumulator
 from ..networks.keypoint_model import KeypointEstimator
 from ..networks.losses import LossWeights
 from ..networks.m18 import MultiObjectiveNet
-from .transfer import FeatureCache
+from .metrics import Accumulator
 
 
 def _to(batch: dict, device: torch.device) -> dict:
@@ -51,7 +50,7 @@ def model_outputs(model: nn.Module, inputs: tuple, targets: dict):
 class Batches:
     """Iterates (inputs, targets) for lists of dataset indices, from images or from a feature cache."""
 
-    def __init__(self, dataset: ArmDataset, device: torch.device, workers: int = 0, cache: FeatureCache | None = None):
+    def __init__(self, dataset: ArmDataset, device: torch.device, workers: int = 0, cache=None):
         self.dataset, self.device, self.workers, self.cache = dataset, device, workers, cache
 
     def __call__(self, index_batches: list[list[int]]):

@@ -83,7 +83,7 @@ def camera_for_image(camera: CameraIntrinsics, size: tuple[int, int], warn_once,
         return camera
     if abs(w / h - camera.width / camera.height) > 0.01:
         raise InputError(f"the image is {w}x{h}, the camera {camera.width}x{camera.height} (another aspect "
-                         "ratio): pass --camera with this image's intrinsics", path=path)
+                         "ratio): pass $camera with this image's intrinsics", path=path)
     warn_once(f"scaled{w}x{h}", f"images are {w}x{h}, the camera is {camera.width}x{camera.height}: using the "
                                 "camera scaled to the image")
     return camera.scaled(w / camera.width)
@@ -107,9 +107,9 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
     warn_once = WarnOnce(warn)
     out = Path(out)
     if full_resolution and readings != READINGS_RECORDING:
-        raise InputError("--full-resolution renders the silhouette step of --readings recording; give that too")
+        raise InputError("$full_resolution renders the silhouette step of $readings recording; give that too")
     if out.exists() and not overwrite:
-        raise InputError("output folder already exists (use --overwrite to replace it)", path=out)
+        raise InputError("output folder already exists (use $overwrite to replace it)", path=out)
     dev = resolve_device(device)
     model, meta = load_run(run, dev)
     images = list_images(inputs)
@@ -181,7 +181,7 @@ def _place_by_fixed_camera(results: list[list], config) -> None:
     cam = results[0][2]
     for path, _, c, *_ in results:
         if (c.width, c.height) != (cam.width, cam.height):
-            raise InputError(f"--fixed-camera fits one camera to all images: this one is {c.width}x{c.height}, "
+            raise InputError(f"$fixed_camera fits one camera to all images: this one is {c.width}x{c.height}, "
                              f"the first {cam.width}x{cam.height} (predict each camera's images separately)",
                              path=path)
     fixed = lift_fixed_camera([r[4] for r in results], [r[5] for r in results], cam, config)
@@ -229,9 +229,9 @@ def _place_by_recording_pose(results: list[list], min_iou: float, gate_record: d
     cam, robot = used[0][2], used[0][5].robot
     for path, _, c, _, _, est, _ in used:
         if (c.width, c.height) != (cam.width, cam.height) or est.robot != robot:
-            raise InputError(f"--readings recording fits one camera to all images: this one is "
+            raise InputError(f"$readings recording fits one camera to all images: this one is "
                              f"{c.width}x{c.height} showing a {est.robot}, the first {cam.width}x{cam.height} "
-                             f"showing a {robot} (give --robot, or predict the recordings separately)", path=path)
+                             f"showing a {robot} (give $robot, or predict the recordings separately)", path=path)
     kin = robot_model(robot)
     frames = [FrameKeypoints(r[1] if r[1] is not None else i, np.asarray(r[3], float), *r[4].keypoints())
               for i, r in enumerate(used)]
@@ -280,9 +280,9 @@ def _predict_keypoint(model, meta: dict, images: list[Path], out: Path, camera: 
         readings_lift = READINGS_RECORDING      # readings and a fixed camera: one pose for all images
     recording = readings_lift == READINGS_RECORDING
     if recording and joints is None:
-        raise InputError("--readings recording needs --joints (joint readings of the images)")
+        raise InputError("$readings recording needs $joints (joint readings of the images)")
     if fixed_camera and not fit:
-        raise InputError("--fixed-camera fits the images' joints; it cannot go with --no-fit")
+        raise InputError("$fixed_camera fits the images' joints; it cannot go with $no_fit")
     results = []
     for k, path in enumerate(images):
         rgb = read_image_rgb(path)

@@ -118,7 +118,7 @@ def spread_frames(n: int, max_frames: int) -> list[int]:
     return sorted({int(round(i)) for i in np.linspace(0, n - 1, max_frames)})
 
 
-def _mean_iou(renderer, T_camera_base: np.ndarray, geometries, targets: list[np.ndarray]) -> float:
+def mean_iou(renderer, T_camera_base: np.ndarray, geometries, targets: list[np.ndarray]) -> float:
     """Mean over frames of the IoU between the robot rendered through ``T_camera_base`` and the target."""
     return float(np.mean([mask_iou(renderer.render(T_camera_base, g)[1], t, both_empty=0.0)
                           for g, t in zip(geometries, targets)]))
@@ -164,7 +164,7 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
         m = np.asarray(masks[i])
         if m.shape != (camera.height, camera.width):
             raise ValueError(f"mask {i} is {m.shape[1]}x{m.shape[0]}, the camera {camera.width}x{camera.height}")
-    small, targets = _targets(camera, [masks[i] for i in picked], scale)
+    small, targets = mask_targets(camera, [masks[i] for i in picked], scale)
     geometries = [model.fk(np.asarray(qs[i], float), mesh_set).T_base_geometries for i in picked]
     T0 = np.asarray(T_camera_base, float)
     if not depth_scales or min(depth_scales) <= 0:
@@ -177,17 +177,17 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
     candidates = {START: np.zeros(6)}
     candidates |= {f"depth x{s:g}": np.r_[np.zeros(3), centre * (float(s) - 1.0)] for s in depth_scales if s != 1.0}
     candidates |= {f"fit candidate {k}": correction_towards(T, T0, centre) for k, T in enumerate(starts)}
-    mean_iou = _Overlap(RobotRenderer(model, small, mesh_set=mesh_set, backend=backend), T0, centre, geometries,
+    overlap = _Overlap(RobotRenderer(model, small, mesh_set=mesh_set, backend=backend), T0, centre, geometries,
                         targets)
     try:
-        ious = {label: mean_iou(x) for label, x in candidates.items()}
+        ious = {label: overlap(x) for label, x in candidates.items()}
         before = ious[START]
         best = max(ious, key=lambda label: (ious[label], label == START))     # ties keep the keypoint fit's
-        searches = {label: _coarse_to_fine(mean_iou, candidates[label], max_evaluations, coarse_factor,
+        searches = {label: _coarse_to_fine(overlap, candidates[label], max_evaluations, coarse_factor,
                                            coarse_evaluations) for label in dict.fromkeys((START, best))}
     finally:
-        mean_iou.renderer.close()
-    evaluations = mean_iou.evaluations
+        overlap.renderer.close()
+    evaluations = overlap.evaluations
     # the higher IoU; ties keep the search from the keypoint fit
     start = min(searches, key=lambda label: (searches[label].fun, label != START))
     found = searches[start]
@@ -198,7 +198,7 @@ def refine_by_silhouette(model: RobotModel, qs: list[np.ndarray], masks: list[np
                             tuple(picked), T_found, after, start)
 
 
-def _targets(camera: CameraIntrinsics, masks: list[np.ndarray], scale: float):
+def mask_targets(camera: CameraIntrinsics, masks: list[np.ndarray], scale: float):
     """The camera at ``scale`` and each mask resampled to it (bool)."""
     small = camera.scaled(scale) if scale != 1.0 else camera
     size = (small.width, small.height)
@@ -216,20 +216,20 @@ class _Overlap:
 
     def __call__(self, x: np.ndarray) -> float:
         self.evaluations += 1
-        return _mean_iou(self.renderer, corrected_pose(x, self.T0, self.pivot), self.geometries, self.targets)
+        return mean_iou(self.renderer, corrected_pose(x, self.T0, self.pivot), self.geometries, self.targets)
 
 
-def _coarse_to_fine(mean_iou, x0: np.ndarray, max_evaluations: int, coarse_factor: float, coarse_evaluations: int):
+def _coarse_to_fine(objective, x0: np.ndarray, max_evaluations: int, coarse_factor: float, coarse_evaluations: int):
     """The search from ``x0`` with the start simplex scaled by ``coarse_factor``, then from its optimum with
     the start simplex itself (the fine search alone when ``coarse_evaluations`` is 0 or the factor 1)."""
     if coarse_evaluations > 0 and coarse_factor != 1.0:
-        x0 = _search(mean_iou, x0, _STEPS * coarse_factor, coarse_evaluations, 1e-4).x
-    return _search(mean_iou, x0, _STEPS, max_evaluations, 1e-4)
+        x0 = _search(objective, x0, _STEPS * coarse_factor, coarse_evaluations, 1e-4).x
+    return _search(objective, x0, _STEPS, max_evaluations, 1e-4)
 
 
-def _search(mean_iou, x0: np.ndarray, steps: np.ndarray, max_evaluations: int, tolerance: float):
-    """Nelder-Mead maximising ``mean_iou`` from ``x0``, its start simplex ``x0 + diag(steps)``."""
-    return minimize(lambda x: -mean_iou(x), x0, method="Nelder-Mead",
+def _search(objective, x0: np.ndarray, steps: np.ndarray, max_evaluations: int, tolerance: float):
+    """Nelder-Mead maximising ``objective`` from ``x0``, its start simplex ``x0 + diag(steps)``."""
+    return minimize(lambda x: -objective(x), x0, method="Nelder-Mead",
                     options={"initial_simplex": np.vstack([x0, x0 + np.diag(steps)]), "maxfev": max_evaluations,
                              "xatol": tolerance, "fatol": tolerance})
 

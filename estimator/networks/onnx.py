@@ -105,7 +105,7 @@ def export_run(run: str | Path, out: str | Path, overwrite: bool = True, atol: f
     if out.suffix.lower() != ".onnx":
         raise InputError("the ONNX file name must end in .onnx", path=out)
     if out.exists() and not overwrite:
-        raise InputError("output already exists (use --overwrite to replace it)", path=out)
+        raise InputError("output already exists (use $overwrite to replace it)", path=out)
     model, _ = load_run(run)
     with atomic_file(out, overwrite=overwrite) as tmp:
         export_onnx(model, tmp)

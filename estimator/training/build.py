@@ -49,10 +49,10 @@ def _check_against_base(base_cfg: ModelConfig, data: LoadedData, base_path: str)
         if robot not in base_cfg.joint_names:
             known = ", ".join(f"{r} ({base_cfg.dof(r)} joints)" for r in base_cfg.robots)
             raise InputError(f"dataset robot '{robot}' ({len(joints)} joints) is not one of the model's robots "
-                             f"[{known}]; use --transfer to adapt the model", path=base_path)
+                             f"[{known}]; use $transfer to adapt the model", path=base_path)
         if len(base_cfg.joint_names[robot]) != len(joints):
             raise InputError(f"the model has {base_cfg.dof(robot)} joints for '{robot}', the dataset has "
-                             f"{len(joints)}; use --transfer to adapt the model", path=base_path)
+                             f"{len(joints)}; use $transfer to adapt the model", path=base_path)
 
 
 @dataclass
@@ -105,7 +105,7 @@ def build_model(config: TrainConfig, data: LoadedData, state: dict | None, run: 
         if not config.transfer:
             _check_against_base(base_model.config, data, config.base_run)
     elif config.transfer and state is None:
-        raise InputError("--transfer needs --from BASE_RUN")
+        raise InputError("$transfer needs a base run ($base_run)")
     if state is not None:
         model = model_from_checkpoint(state, run / CHECKPOINT)
         _check_against_base(model.config, data, str(run))

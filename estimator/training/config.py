@@ -124,18 +124,18 @@ class TrainingInterrupted(Exception):
 
 def check_options(config: TrainConfig) -> None:
     if config.arch not in ARCHS:
-        raise InputError(f"--arch must be one of {', '.join(ARCHS)}, got '{config.arch}'")
+        raise InputError(f"$arch must be one of {', '.join(ARCHS)}, got '{config.arch}'")
     in_w, in_h = config.input_size()
     if in_w < 32 or in_h < 32:
         raise InputError(f"input size must be at least 32x32, got {in_w}x{in_h}")
     if config.epochs < 1 or config.batch_size < 1:
-        raise InputError("--epochs and --batch-size must be positive")
+        raise InputError("$epochs and $batch_size must be positive")
     if config.encoder not in ENCODERS:
-        raise InputError(f"--encoder must be one of {', '.join(ENCODERS)}, got '{config.encoder}'")
+        raise InputError(f"$encoder must be one of {', '.join(ENCODERS)}, got '{config.encoder}'")
     if config.encoder != "small" and config.arch != "keypoint":
-        raise InputError(f"--encoder {config.encoder} needs the keypoint arch")
+        raise InputError(f"$encoder {config.encoder} needs the keypoint arch")
     if config.appearance not in APPEARANCES:
-        raise InputError(f"--appearance must be one of {', '.join(APPEARANCES)}, got '{config.appearance}'")
+        raise InputError(f"$appearance must be one of {', '.join(APPEARANCES)}, got '{config.appearance}'")
 
 
 def keypoint_augment(crop_probability: float = 0.3, wide_appearance: bool = False) -> AugmentConfig:

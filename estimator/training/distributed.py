@@ -73,7 +73,7 @@ def spawn_train(config: TrainConfig, nproc: int, threads: int | None = None, res
     from .loop import prepare_run_dir
 
     if config.device not in ("auto", "cpu"):
-        raise InputError("--nproc spawns CPU processes; use torchrun for GPUs")
+        raise InputError("$nproc spawns CPU processes; use torchrun for GPUs")
     config.device = "cpu"
     prepare_run_dir(Path(config.out), resume, overwrite)
     threads = threads or max(1, (os.cpu_count() or 1) // nproc)

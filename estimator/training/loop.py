@@ -119,10 +119,10 @@ def prepare_run_dir(run: Path, resume: bool, overwrite: bool) -> bool:
     """Check RUN_DIR against --resume/--overwrite (nothing touched yet); True if it must be created."""
     if resume:
         if not (run / CHECKPOINT).is_file():
-            raise InputError("--resume: no checkpoint.pt to resume from", path=run)
+            raise InputError("$resume: no checkpoint.pt to resume from", path=run)
         return False
     if run.exists() and not overwrite and (not run.is_dir() or any(run.iterdir())):
-        raise InputError("run folder already exists (use --resume to continue it or --overwrite to replace it)",
+        raise InputError("run folder already exists (use $resume to continue it or $overwrite to replace it)",
                          path=run)
     return True
 

@@ -40,7 +40,7 @@ def check_demo_folder(out: Path, overwrite: bool = False) -> None:
     if not out.exists() or overwrite:
         return
     if not out.is_dir():
-        raise InputError("not a folder (pass --overwrite to replace it)", path=out)
+        raise InputError("not a folder (pass $overwrite to replace it)", path=out)
     if not any(out.iterdir()) or (out / DEMO_MARK).is_file():
         return
     try:
@@ -49,8 +49,8 @@ def check_demo_folder(out: Path, overwrite: bool = False) -> None:
             return
     except (OSError, ValueError):
         pass
-    raise InputError("the folder holds files that are not an armsight demo's; choose another --out or pass "
-                     "--overwrite to replace its demo subfolders", path=out)
+    raise InputError("the folder holds files that are not an armsight demo's; choose another $out or pass "
+                     "$overwrite to replace its demo subfolders", path=out)
 
 
 def base_arch(base_model: Path) -> str:
@@ -100,7 +100,7 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
     if not (base_model.is_file() or (base_model / "checkpoint.pt").is_file()):
         raise InputError("base model not found (make one with `armsight experiment base --ship`)", path=base_model)
     if test_recordings < 1:
-        raise InputError(f"--test-recordings must be at least 1, got {test_recordings}")
+        raise InputError(f"$test_recordings must be at least 1, got {test_recordings}")
     arch = base_arch(base_model)
     check_demo_folder(out, overwrite)
     out.mkdir(parents=True, exist_ok=True)

@@ -53,7 +53,7 @@ def experiment_recordings(scale: str = "paper") -> list[RecordingSpec]:
     sizes = {"paper": (3, 400, 1, 80, 12, 150, 2, 100), "small": (1, 120, 1, 30, 3, 80, 1, 40),
              "tiny": (1, 8, 1, 4, 1, 12, 1, 4)}
     if scale not in sizes:
-        raise InputError(f"--scale must be one of {', '.join(sizes)}, got '{scale}'")
+        raise InputError(f"$scale must be one of {', '.join(sizes)}, got '{scale}'")
     ur_n, ur_f, ur_tn, ur_tf, ii_n, ii_f, ii_tn, ii_tf = sizes[scale]
     specs = []
     for r_i, robot in enumerate(UR_ROBOTS):
@@ -176,7 +176,7 @@ def previous_sweep(path: Path, sweep: SweepConfig, base_key: str) -> dict:
     the same base weights, else mixing its rows with new ones would compare unlike runs; its modes may be
     fewer than this sweep's (the re-run then has to run the new ones)."""
     if not path.is_file():
-        raise InputError("missing: a partial re-run (--count/--mode) merges into a whole sweep's transfer.json; "
+        raise InputError("missing: a partial re-run ($count/$mode) merges into a whole sweep's transfer.json; "
                          "run the whole sweep first", path=path)
     try:
         previous = json.loads(path.read_text())
@@ -187,7 +187,7 @@ def previous_sweep(path: Path, sweep: SweepConfig, base_key: str) -> dict:
     # a sweep that adds a mode (as "fine-tune" was added) keeps the rows of the modes it had
     if ({k: v for k, v in then.items() if k != "modes"} != {k: v for k, v in now.items() if k != "modes"}
             or not set(then.get("modes", ())) <= set(now["modes"])):
-        raise InputError("its sweep config differs from this one (another --scale?): re-run the whole sweep",
+        raise InputError("its sweep config differs from this one (another $scale?): re-run the whole sweep",
                          path=path)
     if previous.get("base_key") != base_key:
         raise InputError(f"its runs came from base key {previous.get('base_key')}, the base is now {base_key}: "

@@ -222,7 +222,7 @@ def _check_intrinsics_constrained(result: RefineResult, obs, points, camera: Cam
     used = [o for o in obs if o.frame in set(result.used)]
     need = 8
     if len(used) < need:
-        raise InputError(f"--refine-intrinsics needs at least {need} usable poses with the marker at varied "
+        raise InputError(f"$refine_intrinsics needs at least {need} usable poses with the marker at varied "
                          f"distances and tilts, got {len(used)}; record more or calibrate the intrinsics "
                          "separately (OpenCV calibrateCamera)")
     info = information_matrix(result.T_camera_base, result.T_flange_marker, [o.T_base_flange for o in used],
@@ -235,7 +235,7 @@ def _check_intrinsics_constrained(result: RefineResult, obs, points, camera: Cam
     # what a dedicated intrinsic calibration reaches: a fraction of a percent
     limits = np.array([0.0025 * camera.fx, 0.0025 * camera.fy, 0.005 * camera.width, 0.005 * camera.height])
     if not np.all(std <= limits):
-        raise InputError(f"--refine-intrinsics: these {len(used)} poses cannot constrain the intrinsics "
+        raise InputError(f"$refine_intrinsics: these {len(used)} poses cannot constrain the intrinsics "
                          f"(predicted std fx {std[0]:.1f} px, fy {std[1]:.1f} px, cx {std[2]:.1f} px, "
                          f"cy {std[3]:.1f} px; need < 0.25 % of f, 0.5 % of the image size); "
                          "add poses nearer and farther and tilted more, "
@@ -244,12 +244,12 @@ def _check_intrinsics_constrained(result: RefineResult, obs, points, camera: Cam
 
 def _joint_noise_options(obs, spec: MarkerSpec, config: CalibrateConfig, model, qs, opts: RefineOptions):
     if model is None or qs is None:
-        raise InputError("--joint-noise-deg needs the robot model and joint readings")
+        raise InputError("$joint_noise_deg needs the robot model and joint readings")
     if not 0 < config.joint_noise_deg <= 5:
-        raise InputError(f"--joint-noise-deg must be in (0, 5] deg, got {config.joint_noise_deg:g}")
+        raise InputError(f"$joint_noise_deg must be in (0, 5] deg, got {config.joint_noise_deg:g}")
     min_corners = min(len(o.ids) for o in obs)
     if 2 * min_corners <= model.dof or len(obs) < 6:
-        raise InputError(f"--joint-noise-deg: the data cannot separate joint errors from the calibration "
+        raise InputError(f"$joint_noise_deg: the data cannot separate joint errors from the calibration "
                          f"({len(obs)} poses, {min_corners} corners in the sparsest frame = {2 * min_corners} "
                          f"measurements for {model.dof} joint errors); use a ChArUco board and at least 6 poses")
     for o in obs:

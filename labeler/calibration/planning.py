@@ -74,7 +74,7 @@ def _marker(value: str) -> MarkerSpec:
             return load_marker_spec(value)
         except ValueError as exc:
             raise InputError(str(exc), path=value) from None
-    raise InputError(f"--marker must be aruco, charuco or a spec JSON file, got '{value}'")
+    raise InputError(f"$marker must be aruco, charuco or a spec JSON file, got '{value}'")
 
 
 def select_poses(scene: Scene, Ts: np.ndarray, count: int, sigma_px: float, targets: Targets,
@@ -146,14 +146,14 @@ def plan_poses(config: PlanConfig, out: str | Path | None = None, progress=None)
                 break
     if len(qs) < config.count:
         raise InputError(f"only {len(qs)} random configurations keep the marker in view of this camera (need "
-                         f"{config.count}); check the camera and --calibration (is the robot in view?)",
+                         f"{config.count}); check the camera and $calibration (is the robot in view?)",
                          path=config.calibration or config.camera)
     collision = SelfCollision(model)
     targets = Targets(config.target_translation_mm, config.target_rotation_deg)
     chosen, info = select_poses(scene, np.array(Ts), config.count, config.sigma_px, targets,
                                 acceptable=lambda k: not collision.collides(qs[k]))
     if len(chosen) < config.count:
-        raise InputError(f"only {len(chosen)} collision-free configurations found; raise --candidates")
+        raise InputError(f"only {len(chosen)} collision-free configurations found; raise $candidates")
     picked = np.array([qs[k] for k in chosen])
     picked = picked[visiting_order(picked)]
     cov = readable_covariance(np.linalg.inv(info), T_cb, T_fm)

@@ -477,7 +477,7 @@ def simulate(config: SimulateConfig, out: Path, overwrite: bool = False, progres
     ``progress(done, total)`` counts rendered frames (recording + capture) over all recordings.
     """
     if config.marker not in MARKERS:
-        raise InputError(f"--marker must be one of {', '.join(MARKERS)}, got '{config.marker}'")
+        raise InputError(f"$marker must be one of {', '.join(MARKERS)}, got '{config.marker}'")
     robot_spec(config.robot)
     summaries = []
     with atomic_folder(Path(out), overwrite=overwrite) as tmp:

@@ -174,9 +174,9 @@ def test_enum_options_list_their_values_and_refuse_others(name, option, enum, mo
 
 
 def test_device_is_checked_like_a_choice(monkeypatch):
-    from armsight.cli.estimator_cmd import _device
+    from armsight.cli.estimator_cmd import checked_device
 
-    assert [_device(v) for v in ("auto", "cpu", "cuda", "cuda:3")] == ["auto", "cpu", "cuda", "cuda:3"]
+    assert [checked_device(v) for v in ("auto", "cpu", "cuda", "cuda:3")] == ["auto", "cpu", "cuda", "cuda:3"]
     for name in ("train", "evaluate", "predict"):
         assert "<auto|cpu|cuda|cuda:N>" in help_text(name, monkeypatch)
         result = runner.invoke(app, [name, "--device", "gpu"])

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from armsight.cli.main import app
 from tests.conftest import assert_choice_refused
-from tests.estimator.conftest import _one_thread  # noqa: F401  (the autouse fixture: one torch thread)
+from tests.estimator.conftest import estimator_threads  # noqa: F401  (the autouse fixture: one torch thread)
 from tests.estimator.synthetic import write_synthetic_dataset
 
 runner = CliRunner()

@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from armsight.cli.main import app
-from tests.estimator.conftest import _one_thread  # noqa: F401  (the autouse fixture: one torch thread)
+from tests.estimator.conftest import estimator_threads  # noqa: F401  (the autouse fixture: one torch thread)
 
 runner = CliRunner()
 SMALL = ["--input-size", "64x53", "--batch-size", "4", "--width", "8", "--no-tune"]

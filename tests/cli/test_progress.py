@@ -6,7 +6,7 @@ import io
 
 from rich.console import Console
 
-from armsight.cli.app import _progress, progress_line
+from armsight.cli.app import progress_display, progress_line
 
 
 class _Clock:
@@ -19,7 +19,7 @@ class _Clock:
 
 def _fake_training(out: Console, clock: _Clock, every_s: float) -> None:
     """Two epochs of 10 steps, 2 s a step, reported as the train command's progress callback reports them."""
-    with _progress(out, every_s=every_s, get_time=clock) as bar:
+    with progress_display(out, every_s=every_s, get_time=clock) as bar:
         for epoch in range(2):
             task = bar.add_task(f"epoch {epoch + 1}/2", total=10)
             for step in range(1, 11):

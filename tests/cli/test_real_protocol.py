@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from armsight.cli.main import app
-from tests.estimator.conftest import _one_thread  # noqa: F401  (the autouse fixture: one torch thread)
+from tests.estimator.conftest import estimator_threads  # noqa: F401  (the autouse fixture: one torch thread)
 
 runner = CliRunner()
 PANDA = Path(__file__).resolve().parents[2] / "calibration_data" / "models" / "panda.pt"
@@ -23,7 +23,7 @@ FRAMES = 6
 @pytest.fixture
 def few_real_frames(tmp_path, monkeypatch) -> Path:
     """The shipped real recording cut to its first FRAMES frames (the whole CLI path, a seventh of the time)."""
-    from armsight.estimator.data.datasets import real as real_data
+    from armsight.estimator.data import real as real_data
 
     src = real_data.REAL_ROOT / "ctrnet_panda"
     dst = tmp_path / "real" / "ctrnet_panda"

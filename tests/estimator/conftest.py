@@ -16,7 +16,7 @@ SIZE = (64, 53)          # tiny input size: every test trains in seconds on two 
 
 
 @pytest.fixture(autouse=True)
-def _one_thread(one_torch_thread):
+def estimator_threads(one_torch_thread):
     """Every estimator test on one torch thread (tests/conftest.py)."""
     yield
 

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from armsight.estimator.data import augment
 from armsight.estimator.data.appearance import (
     LUMA,
     NO_APPEARANCE,
@@ -32,7 +33,6 @@ from armsight.estimator.data.augment import (
     replace_background,
     with_appearance,
 )
-from armsight.estimator.data.datasets import augment
 from armsight.labeler.camera import CameraIntrinsics, project_points
 
 CAMERA = CameraIntrinsics(256, 212, 183.0, 183.0, 127.5, 105.5)

@@ -331,7 +331,7 @@ def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_ru
     import re
 
     from armsight.estimator.inference import recording_pose
-    from armsight.estimator.inference.silhouette import MIN_IOU, STEP, _mean_iou, _targets, spread_frames
+    from armsight.estimator.inference.silhouette import MIN_IOU, STEP, mask_targets, mean_iou, spread_frames
     from armsight.labeler.render import RobotRenderer
     from armsight.labeler.transforms import pose_error
 
@@ -361,11 +361,11 @@ def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_ru
     before, after = map(float, re.search(r"mask IoU ([0-9.]+) -> ([0-9.]+)", one[0]["notes"][0]).groups())
     kin, qs = step["kin"], step["qs"]
     picked = spread_frames(len(qs), STEP["max_frames"])
-    small, targets = _targets(step["camera"], [step["masks"][i] for i in picked], step["scale"])
+    small, targets = mask_targets(step["camera"], [step["masks"][i] for i in picked], step["scale"])
     renderer = RobotRenderer(kin, small, mesh_set=STEP["mesh_set"])
     try:
         geometries = [kin.fk(np.asarray(qs[i], float), STEP["mesh_set"]).T_base_geometries for i in picked]
-        iou_start, iou_kept = (_mean_iou(renderer, pose, geometries, targets) for pose in (step["start"], T))
+        iou_start, iou_kept = (mean_iou(renderer, pose, geometries, targets) for pose in (step["start"], T))
     finally:
         renderer.close()
     assert iou_kept >= iou_start - 1e-9

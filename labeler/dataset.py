@@ -142,25 +142,49 @@ def _exchange(a: Path, b: Path) -> bool:
     return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
 
 
+RESUME_KEY = ".resume-key"
+
+
+def partial_folder(out: str | Path) -> Path:
+    """Where ``atomic_folder(out, resume=...)`` keeps an unfinished output: ``.<name>.partial`` beside it."""
+    out = Path(out)
+    return out.with_name(f".{out.name}.partial")
+
+
 @contextlib.contextmanager
-def atomic_folder(out: str | Path, overwrite: bool = False):
+def atomic_folder(out: str | Path, overwrite: bool = False, resume: str | None = None):
     """Yield a temporary folder beside ``out``; on success it replaces ``out``, on error it is removed.
 
     The folder gets the mode the umask gives (0755 under umask 022). An existing ``out`` is swapped with the
     new one in one step where the system can (Linux), else renamed aside and put back if the new one cannot
     take its place; it is removed only once the new one is in place.
+
+    ``resume``, a key naming what is being made: the temporary folder is then ``partial_folder(out)`` and an
+    error leaves it in place, so that a later call with the same key gets it back with what it holds (with
+    another key it starts empty).
     """
     out = Path(out)
     if out.exists() and not overwrite:
         raise InputError("output already exists (use --overwrite to replace it)", path=out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    if resume is None:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    else:
+        tmp = partial_folder(out)
+        key = tmp / RESUME_KEY
+        if tmp.is_dir() and not (key.is_file() and key.read_text() == resume):
+            shutil.rmtree(tmp)
+        tmp.mkdir(exist_ok=True)
+        key.write_text(resume)
     try:
         os.chmod(tmp, 0o777 & ~current_umask())
         yield tmp
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if resume is None:
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
+    if resume is not None:
+        (tmp / RESUME_KEY).unlink()
     if out.exists() and out.is_dir() and not out.is_symlink() and _exchange(tmp, out):
         shutil.rmtree(tmp, ignore_errors=True)          # tmp now holds the old output
     elif out.exists():

@@ -6,17 +6,21 @@ Ctrl-C) stops the run: queued chunks are dropped and running ones stop before th
 without a depth image (an RGB-only session, or a frame whose depth/ file is absent) is labelled without the
 occlusion check (``frame_labels``): whole rendered mask, in-frame points ``unknown``, ``occlusion_checked``
 False.
+
+Chunks are tasks of an engine (``engine.py``: those worker processes, or a Ray cluster), each written as one
+part (``parts.py``); a run on a cluster that fails keeps its finished chunks for the next run with the same
+inputs.
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import os
 import signal
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -25,8 +29,10 @@ import numpy as np
 
 from .camera import CameraIntrinsics
 from .dataset import Sample, atomic_folder, link_or_copy, write_dataset_files, write_image, write_mask
+from .engine import EngineConfig, LocalPool, RayCluster, open_engine
 from .errors import InputError
 from .frame_labels import DEFAULT_OCCLUSION_MARGIN_M, label_frame, point_visibility
+from .parts import clear_dead_attempts, dead_attempts, fingerprint, make_part, merge_parts, stored_result
 from .robots import RobotSpec
 from .session import Frame, Session, load_session, read_depth, read_rgb
 
@@ -55,6 +61,8 @@ class LabelStats:
     seconds: dict[str, float] = field(default_factory=lambda: {"kinematics": 0.0, "render": 0.0,
                                                                "occlusion": 0.0, "io": 0.0})
     wall_s: float = 0.0
+    resumed: int = 0                  # chunks an earlier, failed run of a resumable engine had finished
+    retried: int = 0                  # chunk attempts that died (their worker lost) and were run again
 
     @property
     def frames_per_s(self) -> float:
@@ -63,7 +71,7 @@ class LabelStats:
 
 @dataclass(frozen=True)
 class _Job:
-    """One chunk of frames of one session, as sent to a worker."""
+    """One chunk of frames of one session, as sent to a worker: part ``part`` of the folder ``out``."""
 
     session_name: str
     robot: RobotSpec
@@ -73,6 +81,7 @@ class _Job:
     frames: tuple[Frame, ...]
     out: Path
     config: LabelConfig
+    part: str = ""
 
 
 class _Context:
@@ -115,7 +124,17 @@ def _worker_init(stop) -> None:
 
 
 def _label_chunk_in_worker(job: _Job):
-    return label_chunk(job, _WORKER_CONTEXT, _WORKER_STOP)
+    global _WORKER_CONTEXT
+    if _WORKER_CONTEXT is None:          # a Ray worker: no initializer; its context lives as long as it does
+        _WORKER_CONTEXT = _Context()
+    return _label_part(job, _WORKER_CONTEXT, _WORKER_STOP)
+
+
+def _label_part(job: _Job, context: _Context, stop=None):
+    """``label_chunk`` as part ``job.part`` of the folder ``job.out``: whole or not at all (a chunk cut short by
+    ``stop`` is not kept), and not labelled again once there."""
+    return make_part(job.out, job.part, lambda folder: label_chunk(replace(job, out=folder), context, stop),
+                     complete=lambda result: stop is None or not stop.is_set())
 
 
 def label_chunk(job: _Job, context: _Context, stop=None
@@ -229,10 +248,33 @@ def unique_session_names(paths: list[Path]) -> list[str]:
     return names
 
 
+def _stat(path: Path | None) -> list[int] | None:
+    if path is None:
+        return None
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return [st.st_size, st.st_mtime_ns]
+
+
+def _resume_key(sessions: list[Session], names: list[str], T_camera_bases: list[np.ndarray],
+                config: LabelConfig) -> str:
+    """What the chunks depend on: the sessions (frames, joint values, image files' sizes and times), their
+    calibrations and the options but the number of processes."""
+    return fingerprint({
+        "sessions": [[name, repr(s.robot), s.camera.to_json(), s.depth_unit_m, np.asarray(T, float).tolist(),
+                      [[f.index, str(f.rgb), str(f.depth), np.asarray(f.q, float).tolist(), _stat(f.rgb),
+                        _stat(f.depth)] for f in s.frames]]
+                     for s, name, T in zip(sessions, names, T_camera_bases)],
+        "config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(config).items() if k != "workers"}})
+
+
 def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], out: Path,
                    config: LabelConfig | None = None, overwrite: bool = False, robot: RobotSpec | None = None,
-                   progress=None) -> LabelStats:
-    """Label every frame of the sessions (each with its ``T_camera_base``) into the dataset folder ``out``.
+                   progress=None, engine: EngineConfig | None = None) -> LabelStats:
+    """Label every frame of the sessions (each with its ``T_camera_base``) into the dataset folder ``out``, the
+    chunks run by ``engine`` (default: worker processes here).
 
     ``progress(n_done, n_total)`` is called as frames finish. Raises InputError for bad input (unless
     ``config.skip_bad_frames``, which skips bad frames and lists them in the stats).
@@ -240,6 +282,8 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], 
     from .kinematics import RobotModel
 
     config = config or LabelConfig()
+    engine = engine or EngineConfig()
+    engine.validate()
     if len(T_camera_bases) != len(session_paths):
         raise ValueError("one T_camera_base per session is needed")
     out = Path(out)
@@ -268,24 +312,34 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], 
 
     total = sum(len(s.frames) for s in sessions)
     t_start = time.perf_counter()
-    with atomic_folder(out, overwrite=overwrite) as tmp:
+    resume = _resume_key(sessions, names, T_camera_bases, config) if engine.resumable else None
+    workers = config.workers or min(os.cpu_count() or 1, 2)
+    with open_engine(engine, cpus=workers) as cluster, atomic_folder(out, overwrite=overwrite, resume=resume) as tmp:
+        parts = tmp / ".parts"
+        parts.mkdir(exist_ok=True)
+        clear_dead_attempts(parts)
         jobs = []
         for s, name, T in zip(sessions, names, T_camera_bases):
             frames = s.frames
             for i in range(0, len(frames), config.chunk_frames):
                 jobs.append(_Job(name, s.robot, s.camera, s.depth_unit_m, np.asarray(T, float),
-                                 tuple(frames[i:i + config.chunk_frames]), tmp, config))
-        workers = config.workers or min(os.cpu_count() or 1, 2)
-        workers = max(1, min(workers, len(jobs)))
+                                 tuple(frames[i:i + config.chunk_frames]), parts, config, f"chunk-{len(jobs):06d}"))
+        stored = {i: r for i, job in enumerate(jobs) if (r := stored_result(parts, job.part)) is not None}
+        stats.resumed = len(stored)
+        todo = [i for i in range(len(jobs)) if i not in stored]
+        workers = max(1, min(workers, len(todo)))
         done, per_job = 0, [([], [])] * len(jobs)
-        with contextlib.closing(_run_jobs(jobs, workers)) as results:
-            for i, (samples, bad, times) in _checked(results, config):
+        with contextlib.closing(_run_jobs([jobs[i] for i in todo], workers, cluster)) as results:
+            ran = ((todo[j], result) for j, result in results)
+            for i, (samples, bad, times) in _checked(itertools.chain(stored.items(), ran), config):
                 per_job[i] = samples, [msg for _, msg in bad]
                 for k, v in times.items():
                     stats.seconds[k] += v
                 done += len(jobs[i].frames)
                 if progress:
                     progress(done, total)
+        stats.retried = dead_attempts(parts)
+        merge_parts(parts, [job.part for job in jobs], tmp)
         all_samples = [d for samples, _ in per_job for d in samples]   # in frame order, however chunks finished
         stats.skipped += [msg for _, skipped in per_job for msg in skipped]
         if not all_samples:
@@ -330,28 +384,26 @@ def _move_overlays(src: Path, dst: Path, overwrite: bool) -> None:
             src.rmdir()
 
 
-def _run_jobs(jobs: list[_Job], workers: int):
-    """Run label_chunk over jobs, yielding (job index, result): as chunks finish, or in order in this process
-    when ``workers == 1``. Closing the generator (or an error) stops the workers before it returns."""
-    if workers == 1:
+def _run_jobs(jobs: list[_Job], workers: int, cluster: RayCluster | None = None):
+    """Run the chunks ``jobs`` as parts, yielding (job index, result): as chunks finish on a Ray cluster or in
+    worker processes, or in order in this process when ``workers == 1``. Closing the generator (or an error)
+    stops the workers before it returns."""
+    if not jobs:
+        return
+    if cluster is not None:
+        results = cluster.map(_label_chunk_in_worker, jobs)
+    elif workers == 1:
         context = _Context()
         try:
             for i, job in enumerate(jobs):
-                yield i, label_chunk(job, context)
+                yield i, _label_part(job, context)
         finally:
             # close now: a renderer left to the garbage collector can release the GL context mid-render
             context.close()
         return
-    # spawn: a worker must not inherit an OpenGL context or Pinocchio state from its parent
-    mp = get_context("spawn")
-    stop = mp.Event()
-    pool = ProcessPoolExecutor(workers, mp_context=mp, initializer=_worker_init, initargs=(stop,))
-    try:
-        futures = {pool.submit(_label_chunk_in_worker, job): i for i, job in enumerate(jobs)}
-        for future in as_completed(futures):
-            yield futures[future], future.result()
-    finally:
-        # drop the queued chunks, stop the running ones at their next frame, and wait for them: no worker
-        # may write into the temporary folder once the caller removes it
-        stop.set()
-        pool.shutdown(wait=True, cancel_futures=True)
+    else:
+        # queued chunks are dropped, running ones stop at their next frame (``stop``) and are waited for
+        stop = get_context("spawn").Event()
+        results = LocalPool(workers, _worker_init, (stop,), on_close=stop.set).map(_label_chunk_in_worker, jobs)
+    with contextlib.closing(results):
+        yield from results

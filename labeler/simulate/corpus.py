@@ -17,6 +17,9 @@ Dataset layout: ``rgb/<session>/<frame>.png``, ``mask/<session>/<frame>.png``, `
 is null), ``dataset.json`` with ``cameras`` (per session), ``sessions`` (per session: ``camera_model``,
 ``T_camera_base``, the scene summary) and ``corpus_config``. Session names are ``c<seed>-<placement>``, so
 corpora from different seeds never share a recording name.
+
+Placements are tasks of an engine (``engine.py``: worker processes here, or a Ray cluster), each written as
+one part (``parts.py``); a run on a cluster that fails keeps its finished placements for the next run.
 """
 
 from __future__ import annotations
@@ -24,8 +27,8 @@ from __future__ import annotations
 import contextlib
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -35,8 +38,10 @@ import trimesh
 from ..camera import CameraIntrinsics, in_image, project_points
 from ..collision import SelfCollision
 from ..dataset import Sample, atomic_folder, write_dataset_files, write_image, write_mask
+from ..engine import EngineConfig, LocalPool, RayCluster, open_engine
 from ..errors import InputError
 from ..kinematics import RobotModel
+from ..parts import clear_dead_attempts, dead_attempts, fingerprint, make_part, merge_parts, stored_result
 from ..robots import registry_names, robot_spec
 from ..transforms import invert, look_at, make_transform, matrix_from_rpy, transform_points
 from . import scene as sc
@@ -375,6 +380,7 @@ def render_placement(config: CorpusConfig, index: int, root: str,
     if renderer is None:
         if _worker is None:
             _worker = CorpusRenderer(config.backend, config.shadows)
+        _worker.shadows = config.shadows     # a Ray worker serves every corpus its driver makes
         renderer = _worker
     t = time.perf_counter()
     plan = plan_placement(config, index, renderer.models)
@@ -389,45 +395,80 @@ def _session_meta(plan: PlacementRecord, samples: list[dict]) -> dict:
             "coverage_mean": float(np.mean(cover)), **plan.summary}
 
 
-def _placements(config: CorpusConfig, tmp: Path):
-    """Yield (record, samples, seconds) per placement in order: from worker processes, or in this process."""
-    import multiprocessing as mp
+def _part_name(index: int) -> str:
+    return f"placement-{index:06d}"
 
-    if config.workers > 0:
-        pool = ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                   initargs=(config.workers > 1,))
-        try:
-            futures = [pool.submit(render_placement, config, k, str(tmp)) for k in range(config.placements)]
-            for fut in futures:
-                yield fut.result()
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+
+def placement_part(config: CorpusConfig, parts: str, index: int,
+                   renderer: CorpusRenderer | None = None) -> tuple[PlacementRecord, list[dict], float]:
+    """``render_placement`` as part of the folder ``parts`` (an engine's task): whole or not at all, and not
+    made again once there."""
+    return make_part(parts, _part_name(index), lambda folder: render_placement(config, index, str(folder), renderer))
+
+
+def _placements(config: CorpusConfig, parts: Path, todo: list[int], cluster: RayCluster | None):
+    """Yield (index, (record, samples, seconds)) for the placements ``todo`` as they finish: on a Ray cluster, in
+    worker processes, or in this process."""
+    task = partial(placement_part, config, str(parts))
+    if cluster is not None:
+        results = cluster.map(task, todo)
+    elif config.workers > 0:
+        results = LocalPool(min(config.workers, len(todo)), _init_worker, (config.workers > 1,)).map(task, todo)
     else:
         renderer = CorpusRenderer(config.backend, config.shadows)
         try:
-            for k in range(config.placements):
-                yield render_placement(config, k, str(tmp), renderer)
+            for k in todo:
+                yield k, placement_part(config, str(parts), k, renderer)
         finally:
             renderer.close()
+        return
+    with contextlib.closing(results):
+        for i, result in results:
+            yield todo[i], result
 
 
-def make_corpus(config: CorpusConfig, out: Path, overwrite: bool = False, progress=None) -> dict:
-    """Simulate and write the corpus dataset into ``out`` (atomically); returns a summary with timings.
+def _resume_key(config: CorpusConfig) -> str:
+    """What the placements depend on: everything but the number of processes."""
+    return fingerprint({"corpus": {k: v for k, v in asdict(config).items() if k != "workers"}})
+
+
+def make_corpus(config: CorpusConfig, out: Path, overwrite: bool = False, progress=None,
+                engine: EngineConfig | None = None) -> dict:
+    """Simulate and write the corpus dataset into ``out`` (atomically) with ``engine`` (default: worker
+    processes here); returns a summary with timings, the placements ``resumed`` from an earlier run that failed
+    (a resumable engine's) and the task attempts that died and were ``retried``.
 
     ``progress(done, total)`` counts finished frames.
     """
     config.validate()
+    engine = engine or EngineConfig()
     total = config.placements * config.frames
     t0 = time.perf_counter()
-    render_s = 0.0
-    plans, all_samples = [], []
-    with atomic_folder(Path(out), overwrite=overwrite) as tmp, contextlib.closing(_placements(config, tmp)) as results:
-        for plan, samples, seconds in results:
-            plans.append(plan)
-            all_samples.append(samples)
-            render_s += seconds
-            if progress:
-                progress(sum(map(len, all_samples)), total)
+    names = [_part_name(k) for k in range(config.placements)]
+    resume = _resume_key(config) if engine.resumable else None
+    with open_engine(engine, cpus=config.workers or None) as cluster, \
+            atomic_folder(Path(out), overwrite=overwrite, resume=resume) as tmp:
+        parts = tmp / ".parts"
+        parts.mkdir(exist_ok=True)
+        clear_dead_attempts(parts)
+        results = {k: r for k, name in enumerate(names) if (r := stored_result(parts, name)) is not None}
+        resumed = len(results)
+        done = sum(len(r[1]) for r in results.values())
+        if progress and done:
+            progress(done, total)
+        todo = [k for k in range(config.placements) if k not in results]
+        if todo:
+            with contextlib.closing(_placements(config, parts, todo, cluster)) as finished:
+                for k, result in finished:
+                    results[k] = result
+                    done += len(result[1])
+                    if progress:
+                        progress(done, total)
+        retried = dead_attempts(parts)
+        merge_parts(parts, names, tmp)
+        plans = [results[k][0] for k in range(config.placements)]
+        all_samples = [results[k][1] for k in range(config.placements)]
+        render_s = sum(results[k][2] for k in range(config.placements))
         robots = {}
         for name in sorted({p.robot for p in plans}, key=list(config.robots).index):
             spec = robot_spec(name)
@@ -444,4 +485,5 @@ def make_corpus(config: CorpusConfig, out: Path, overwrite: bool = False, progre
     wall = time.perf_counter() - t0
     models = sorted({p.camera_model for p in plans})
     return {"placements": len(plans), "frames": len(flat), "wall_s": wall, "render_s": render_s,
-            "frames_per_s": len(flat) / wall, "camera_models": models, "robots": list(robots)}
+            "frames_per_s": len(flat) / wall, "camera_models": models, "robots": list(robots),
+            "engine": engine.kind, "resumed": resumed, "retried": retried}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import traceback
@@ -38,6 +39,47 @@ def backend_option():
     """``--backend``: None lets the renderer choose (labeler.render.default_backend)."""
     return typer.Option(None, help="OpenGL platform", show_default="$ARMSIGHT_RENDER_BACKEND, $PYOPENGL_PLATFORM "
                                                                    "or egl")
+
+
+class Engine(str, Enum):
+    """Where a command's tasks run (labeler.engine.ENGINES)."""
+    local = "local"
+    ray = "ray"
+
+
+def engine_option():
+    """``--engine``: worker processes on this machine, or tasks on a Ray cluster (docs/cluster.md)."""
+    return typer.Option(Engine.local, help="where the tasks run: local (worker processes here) or ray (a Ray "
+                                           "cluster, see --address; docs/cluster.md)")
+
+
+def address_option():
+    """``--address``: the Ray cluster of ``--engine ray``."""
+    return typer.Option(None, help="ray: the cluster to use: auto (the one `ray start` made on this machine) "
+                                   "or HOST:PORT of its head",
+                        show_default="a Ray instance started here for the run, with --workers CPUs")
+
+
+@contextlib.contextmanager
+def engine_session(engine: Engine, address: Optional[str], workers: int):
+    """The library's EngineConfig for ``--engine`` and ``--address``, for the with-block; a Ray cluster is
+    connected to (or a Ray instance of ``workers`` CPUs, 0: all, started) on entering, before any progress is
+    shown. Its failures (no cluster to reach, a task lost beyond its retries) are one line, exit 2; Ctrl-C on a
+    Ray run says that its finished tasks are kept for the next run."""
+    from armsight.labeler.engine import EngineConfig, EngineError, open_engine
+
+    if address is not None and engine is not Engine.ray:
+        raise InputError("--address needs --engine ray")
+    config = EngineConfig(engine.value, address)
+    try:
+        with open_engine(config, cpus=workers or None):
+            yield config
+    except EngineError as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        if engine is not Engine.ray:
+            raise
+        _fail("interrupted; the finished tasks are kept: the same command continues from them", 130)
 
 
 def choice_value(choice: Optional[Enum]) -> Optional[str]:

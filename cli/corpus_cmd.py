@@ -12,7 +12,19 @@ from rich.table import Table
 
 from armsight.labeler.errors import InputError
 
-from .app import Backend, _progress, app, backend_option, choice_value, handles_input_errors, out_console
+from .app import (
+    Backend,
+    Engine,
+    _progress,
+    address_option,
+    app,
+    backend_option,
+    choice_value,
+    engine_option,
+    engine_session,
+    handles_input_errors,
+    out_console,
+)
 
 
 class Family(str, Enum):
@@ -45,8 +57,11 @@ def simulate_corpus(
                                                        show_default="all"),
     max_side: int = typer.Option(640, help="longer image side (px); larger cameras are scaled down to it"),
     shadows: bool = typer.Option(True, help="shadow-casting key light"),
-    workers: int = typer.Option(2, help="rendering processes (0: in this process)"),
+    workers: int = typer.Option(2, help="rendering processes (0: in this process; ray: the CPUs of a Ray "
+                                        "instance started here)"),
     backend: Optional[Backend] = backend_option(),
+    engine: Engine = engine_option(),
+    address: Optional[str] = address_option(),
     contact_sheet: Optional[Path] = typer.Option(None, help="also write a PNG grid of 64 random frames here"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing output"),
 ) -> None:
@@ -70,10 +85,16 @@ def simulate_corpus(
                           max_side_px=max_side, shadows=shadows, workers=workers,
                           backend=choice_value(backend))
     t0 = time.perf_counter()
-    with _progress() as bar:
+    with engine_session(engine, address, workers) as engine_cfg, _progress() as bar:
         task = bar.add_task(f"simulating corpus ({', '.join(robots)})", total=placements * frames)
-        summary = make_corpus(config, out, overwrite=overwrite,
+        summary = make_corpus(config, out, overwrite=overwrite, engine=engine_cfg,
                               progress=lambda d, t: bar.update(task, completed=d, total=t))
+    if summary["resumed"]:
+        typer.echo(f"note: continued an earlier run: {summary['resumed']} of {placements} placements were done",
+                   err=True)
+    if summary["retried"]:
+        typer.echo(f"note: {summary['retried']} task attempts died (their worker lost) and were run again",
+                   err=True)
     if contact_sheet is not None:
         write_contact_sheet(out, contact_sheet)
     table = Table(title=f"armsight simulate-corpus: {out}")

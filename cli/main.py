@@ -22,13 +22,17 @@ from armsight.labeler.errors import InputError
 
 from .app import (  # noqa: F401
     Backend,
+    Engine,
     TransferLayers,
     _fail,
     _progress,
+    address_option,
     app,
     backend_option,
     choice_value,
     console,
+    engine_option,
+    engine_session,
     handles_input_errors,
     out_console,
 )
@@ -79,7 +83,10 @@ def label(
                                                         "robot counts as an occluder (m)"),
     mesh_set: MeshSet = typer.Option(MeshSet.visual, help="meshes to render: the URDF's visual or collision ones"),
     backend: Optional[Backend] = backend_option(),
-    workers: int = typer.Option(0, help="worker processes (0: one per core, up to 2)"),
+    workers: int = typer.Option(0, help="worker processes (0: one per core, up to 2; ray: the CPUs of a Ray "
+                                        "instance started here)"),
+    engine: Engine = engine_option(),
+    address: Optional[str] = address_option(),
     robot: Optional[str] = typer.Option(None, help="registry robot overriding session.json's"),
     urdf: Optional[Path] = typer.Option(None, help="user URDF overriding session.json's robot"),
     package_dir: Optional[list[Path]] = typer.Option(None, help="package dirs for --urdf meshes"),
@@ -101,10 +108,14 @@ def label(
                          backend=choice_value(backend), workers=workers, skip_bad_frames=skip_bad_frames,
                          overlays=overlays)
     spec = _robot_override(robot, urdf, package_dir, flange)
-    with _progress() as bar:
+    with engine_session(engine, address, workers) as engine_cfg, _progress() as bar:
         task = bar.add_task("labelling", total=None)
         stats = label_sessions(sessions, calibs, out, config, overwrite=overwrite, robot=spec,
-                               progress=lambda d, t: bar.update(task, completed=d, total=t))
+                               progress=lambda d, t: bar.update(task, completed=d, total=t), engine=engine_cfg)
+    if stats.resumed:
+        typer.echo(f"note: continued an earlier run: {stats.resumed} chunks were done", err=True)
+    if stats.retried:
+        typer.echo(f"note: {stats.retried} chunk attempts died (their worker lost) and were run again", err=True)
     for msg in stats.skipped:
         typer.echo(f"warning: skipped {msg}", err=True)
     if stats.frames_without_depth:

@@ -140,12 +140,13 @@ def test_the_issue_choices_are_enums():
     for expected in [("label", "--mesh-set"), ("label", "--backend"), ("simulate", "--backend"),
                      ("simulate-corpus", "--backend"), ("export", "--format"), ("simulate", "--marker"),
                      ("make-target", "--paper"), ("train", "--arch"), ("train", "--val-split"),
-                     ("predict", "--readings"), ("simulate-corpus", "--family"), ("simulate-corpus", "--camera")]:
+                     ("predict", "--readings"), ("simulate-corpus", "--family"), ("simulate-corpus", "--camera"),
+                     ("label", "--engine"), ("simulate-corpus", "--engine")]:
         assert expected in named, expected
 
 
 def test_enums_match_the_library():
-    from armsight.cli.app import Backend
+    from armsight.cli.app import Backend, Engine
     from armsight.cli.calibrate_cmd import Paper
     from armsight.cli.corpus_cmd import CameraModel, Family
     from armsight.cli.estimator_cmd import Appearance, Encoder, ValSplit
@@ -154,6 +155,7 @@ def test_enums_match_the_library():
     from armsight.estimator.encoders import ENCODERS
     from armsight.estimator.train import APPEARANCES
     from armsight.labeler.calibration.targets import PAPERS_MM
+    from armsight.labeler.engine import ENGINES
     from armsight.labeler.export import FORMATS
     from armsight.labeler.render import BACKENDS
     from armsight.labeler.simulate.cameras import CAMERA_MODELS
@@ -162,7 +164,7 @@ def test_enums_match_the_library():
 
     for enum, values in ((Backend, BACKENDS), (Paper, PAPERS_MM), (CameraModel, CAMERA_MODELS), (Family, FAMILIES),
                          (ValSplit, VAL_SPLITS), (ExportFormat, FORMATS), (SimMarker, MARKERS), (Encoder, ENCODERS),
-                         (Appearance, APPEARANCES)):
+                         (Appearance, APPEARANCES), (Engine, ENGINES)):
         assert [e.value for e in enum] == list(values), enum
 
 

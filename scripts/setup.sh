@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Set up everything armsight needs on a fresh Debian machine: Debian packages for offscreen rendering
-# (EGL/OSMesa via Mesa) and open3d, a .venv with the pinned Python packages, and armsight itself.
+# (EGL/OSMesa via Mesa) and open3d, a .venv with the pinned Python packages (the ray extra included),
+# and armsight itself.
 # Idempotent: re-running skips what is already there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,7 +19,7 @@ if [ -n "$missing" ]; then
 fi
 
 stamp=.venv/.armsight-installed
-want="$(cat requirements.lock pyproject.toml scripts/setup.sh | sha256sum | cut -d' ' -f1)"
+want="$(cat requirements.lock requirements-ray.lock pyproject.toml scripts/setup.sh | sha256sum | cut -d' ' -f1)"
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
@@ -27,6 +28,7 @@ echo "armsight setup: creating .venv (a few minutes the first time)"
 PIP=".venv/bin/python -m pip --disable-pip-version-check -q"
 $PIP install torch==2.13.0                       # CPU wheel from local disk: first, and pinned
 $PIP install -r requirements.lock
+$PIP install -r requirements-ray.lock            # the ray extra: its engine is tested too (tests/test_ray_engine.py)
 $PIP install --no-deps PyOpenGL==3.1.10          # OSMesa needs it; EGL works with it too
 $PIP install --no-deps --no-build-isolation -e .
 echo "$want" > "$stamp"

@@ -229,3 +229,34 @@ def test_a_built_wheel_holds_every_module_and_data_file_and_runs(tmp_path):
                               env=neutral_env(PYTHONPATH=str(site)), capture_output=True, text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr
     assert "ur5" in proc.stdout and "iiwa" in proc.stdout
+
+
+def test_the_ray_extra_is_pinned_locked_and_installed_by_setup():
+    """armsight[ray] pins ray as the direct dependencies are pinned; requirements-ray.lock pins what it adds to
+    requirements.lock (every requirement of the installed ray is in one of the two), and scripts/setup.sh
+    installs it, its stamp hashing the lock, so that CI runs the Ray engine's tests."""
+    import re
+    from importlib.metadata import requires, version
+
+    def pins(path: Path) -> dict[str, str]:
+        found = {}
+        for line in path.read_text().splitlines():
+            line = line.split("#")[0].strip()
+            if line:
+                name, _, pinned = line.partition("==")
+                found[re.sub(r"[-_.]+", "-", name).lower()] = pinned
+        return found
+
+    extra = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]["ray"]
+    ray_lock, lock = pins(REPO / "requirements-ray.lock"), pins(REPO / "requirements.lock")
+    assert extra == [f"ray=={ray_lock['ray']}"] and version("ray") == ray_lock["ray"]
+    assert not set(ray_lock) & set(lock)
+    for req in requires("ray") or []:
+        if "extra ==" in req:
+            continue
+        name = re.sub(r"[-_.]+", "-", re.match(r"[A-Za-z0-9._-]+", req).group()).lower()
+        assert name in ray_lock or name in lock, req
+        assert version(name) == (ray_lock | lock)[name], name
+    setup = (REPO / "scripts" / "setup.sh").read_text()
+    assert "install -r requirements-ray.lock" in setup
+    assert re.search(r"want=.*cat [^|]*requirements-ray\.lock", setup)

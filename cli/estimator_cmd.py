@@ -257,7 +257,7 @@ def evaluate_cmd(
                               "calibration_data/real/ (joint readings and calibration from their source), "
                               "labelled RGB-only, instead of DATASETS"),
     out: Path = typer.Option(..., "--out", "-o", "--report", "-r",
-                             help="report folder: metrics.json, report.md, plots, overlays"),
+                             help="report folder: metrics.json, report.md, report.html, plots, overlays"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing report folder"),
     overlays: int = typer.Option(12, help="overlay images to write"),
     batch_size: int = typer.Option(16, help="images per forward pass"),
@@ -326,7 +326,7 @@ def evaluate_cmd(
             if joint is not None and pose is not None:
                 typer.echo(f"with joint readings, one T_camera_base per recording {how}: joint median {joint:.1f} "
                            f"cm, T_camera_base translation error {pose:.1f} cm (median over recordings)")
-    typer.echo(f"wrote {out}/metrics.json, report.md, per_joint_error.png, error_cdf.png, overlays/")
+    typer.echo(f"wrote {out}/metrics.json, report.md, report.html, per_joint_error.png, error_cdf.png, overlays/")
 
 
 def _print_inference(choice, dataset: Path) -> None:

@@ -203,6 +203,10 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
         plot_error_cdf(acc.add_mm(), np.concatenate(acc.joint_errors_m) * 100.0,
                        np.array(acc.base_errors_m) * 100.0, tmp / "error_cdf.png")
         _write_overlays(model, dataset, overlay_idx, device, tmp / "overlays")
+        from armsight.estimator.metrics import FIGURES, PERCENT_FIGURES
+        from armsight.estimator.report_html import write_html_report
+        from armsight.estimator.workflows.orchestration import PAPER_TABLE_II
+        write_html_report(tmp / "report.html", labels=FIGURES, percent=PERCENT_FIGURES, paper=PAPER_TABLE_II)
     return metrics
 
 

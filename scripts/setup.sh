@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Set up everything armsight needs on a fresh Debian machine: Debian packages for offscreen rendering
-# (EGL/OSMesa via Mesa) and open3d, a .venv with the pinned Python packages, and armsight itself.
+# (EGL/OSMesa via Mesa) and open3d, chromium (the tests render report.html headless), a .venv with the pinned
+# Python packages, and armsight itself.
 # Idempotent: re-running skips what is already there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES="libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6"
+APT_PACKAGES="libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6 chromium"
 missing=""
 for p in $APT_PACKAGES; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"

@@ -175,6 +175,12 @@ def run_demo(out: Path, robot: str = "iiwa", frames: int = 300, test_frames: int
               "report_path": str(out / "report.md")}
     with_atomic_text(out / "report.md", "\n".join(report_lines(report)) + "\n")
     with_atomic_text(out / "report.json", json.dumps(report, indent=2, default=str) + "\n")
+    from armsight.estimator.metrics import FIGURES, PERCENT_FIGURES
+    from armsight.estimator.report_html import write_html_report
+    write_html_report(out / "report.html", out / "reports" / "held_out",
+                      title=f"armsight demo: transfer to the {robot}", labels=FIGURES, percent=PERCENT_FIGURES,
+                      paper={"transfer": PAPER_TABLE_II["transfer"]},
+                      headline=(DEMO_COLUMNS, demo_rows(report)), calibration=calib)
     return report
 
 
@@ -198,6 +204,10 @@ def across(metrics: dict | None, key: str, block: str = "model") -> float | None
     """Median over recordings of a figure (None when missing)."""
     entry = ((metrics or {}).get("across_recordings") or {}).get(block, {}).get(key)
     return entry["median"] if entry else None
+
+
+DEMO_COLUMNS = ("figure", "paper, iiwa transfer", "ours, held-out", "ours, held-out, unseen camera",
+                "predict-the-training-mean, held-out", "ours, paper's protocol (baseline)")
 
 
 def demo_rows(report: dict) -> list[tuple[str, str, str, str, str, str]]:
@@ -278,9 +288,7 @@ def report_lines(report: dict) -> list[str]:
                 f"{report['inference_choice'].get('fit_depth_weight', FIT_DEPTH_WEIGHT):g}, chosen on the same frames "
                 "(`armsight tune-inference`)."
                 if report.get("inference_choice") else ""), "",
-             "| figure | paper, iiwa transfer | ours, held-out | ours, held-out, unseen camera | "
-             "predict-the-training-mean, held-out | ours, paper's protocol (baseline) |",
-             "|---|---|---|---|---|---|"]
+             "| " + " | ".join(DEMO_COLUMNS) + " |", "|---|---|---|---|---|---|"]
     lines += [f"| {' | '.join(r)} |" for r in demo_rows(report)]
     lines += [f"| forward (ms, batch 1) | 13.5 (GPU) | {m['forward_ms_per_image']['batch_1']:.1f} (CPU) | | | |",
               f"| transfer training time | 2 h (GPU) | {row['wall_s'] / 60:.1f} min (2-core CPU) | | | |", ""]
@@ -346,8 +354,9 @@ def report_lines(report: dict) -> list[str]:
                      f"{lt['mask_iou_mean']:.4f} | {lt['joint_error_max_mm']:.2f} |")
     lines += (["", "| stage | seconds |", "|---|---|"]
               + [f"| {k} | {v:.1f} |" for k, v in report["stage_seconds"].items()])
-    lines += ["", "Files: `reports/held_out/` (metrics.json, report.md, per_joint_error.png, error_cdf.png, "
-              "overlays/), "
+    lines += ["", "Files: `report.html` (this report for a browser: sortable tables, the plots and overlays "
+              "embedded), `reports/held_out/` (metrics.json, report.md, report.html, per_joint_error.png, "
+              "error_cdf.png, overlays/), "
               "`runs/transfer/` (checkpoint, log.csv, loss_curves.png), `recordings/` (simulation, truth, calibration),"
               " `datasets/`, `coco.json`, `dream/`."]
     return lines

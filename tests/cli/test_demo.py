@@ -23,8 +23,8 @@ def test_reduced_demo_end_to_end(tmp_path):
                                  "--test-recordings", "2", "--capture-frames", "10", "--epochs", "10"])
     assert result.exit_code == 0, result.output
     assert f"report: {out / 'report.md'}" in result.output
-    for path in ("report.md", "report.json", "coco.json", "dream", "runs/transfer/checkpoint.pt",
-                 "runs/transfer/loss_curves.png", "reports/held_out/metrics.json",
+    for path in ("report.md", "report.html", "report.json", "coco.json", "dream", "runs/transfer/checkpoint.pt",
+                 "runs/transfer/loss_curves.png", "reports/held_out/report.html", "reports/held_out/metrics.json",
                  "reports/held_out/per_joint_error.png", "reports/held_out/error_cdf.png",
                  "recordings/iiwa_train/calibration.json", "recordings/iiwa_test_0/calibration.json",
                  "recordings/iiwa_test_realsense_d455/calibration.json",

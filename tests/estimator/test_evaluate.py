@@ -46,9 +46,11 @@ def test_evaluate_writes_every_figure(evaluation):
     assert saved["add_mean_mm"] == pytest.approx(add.mean())
     assert 0 < saved["joint_error_median_cm"] < 30 and saved["base_error_median_cm"] >= 0
     assert saved["forward_ms_per_image"]["batch_1"] > 0 and saved["forward_ms_per_image"]["batch_32"] > 0
-    for name in ("report.md", "per_joint_error.png", "error_cdf.png"):
+    for name in ("report.md", "report.html", "per_joint_error.png", "error_cdf.png"):
         assert (report / name).stat().st_size > 0
     assert "mask pixel accuracy" in (report / "report.md").read_text()
+    page = (report / "report.html").read_text()     # the paper's figures beside ours, the overlays embedded
+    assert "paper: full training (UR)" in page and page.count('<img loading="lazy"') == 4
     assert len(list((report / "overlays").glob("*.png"))) == 4
     # evaluated on the recording it trained on: said plainly
     assert saved["protocol"] == "includes training recordings (NOT held-out)"

@@ -41,7 +41,17 @@ from ..networks.keypoint_model import KeypointEstimator
 from ..networks.losses import LossWeights
 from ..networks.m18 import MultiObjectiveNet
 from .joint_readings import lifted_scores
-from .metrics import DISTANCE_BINS, across_recordings, figures_of, grouped, summarise, true_T_camera_base
+from .metrics import (
+    DISTANCE_BINS,
+    FIGURES,
+    PAPER_TABLE_II,
+    PERCENT_FIGURES,
+    across_recordings,
+    figures_of,
+    grouped,
+    summarise,
+    true_T_camera_base,
+)
 from .report import markdown_report, plot_error_cdf, plot_per_joint_errors
 from .validation import Batches, model_outputs, validate
 
@@ -195,6 +205,9 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
         plot_error_cdf(acc.add_mm(), np.concatenate(acc.joint_errors_m) * 100.0,
                        np.array(acc.base_errors_m) * 100.0, tmp / "error_cdf.png")
         _write_overlays(model, dataset, overlay_idx, device, tmp / "overlays")
+        from .report_html import write_html_report
+
+        write_html_report(tmp / "report.html", labels=FIGURES, percent=PERCENT_FIGURES, paper=PAPER_TABLE_II)
     return metrics
 
 

@@ -64,6 +64,14 @@ FIGURES: dict[str, str] = {
 PERCENT_FIGURES = {"mask_pixel_accuracy", "empty_mask_pixel_accuracy", "type_accuracy", "pck_5px", "pck_10px",
                    "pck_20px"}
 
+PAPER_TABLE_II = {  # Miseikis et al., Table II: full training on UR, transfer to the iiwa
+    "full": {"mask_pixel_accuracy": 0.98, "type_accuracy": 0.983, "joint_error_median_cm": 2.46,
+             "base_error_median_cm": 2.13, "forward_ms": 13.5},
+    "transfer": {"mask_pixel_accuracy": 0.973, "type_accuracy": None, "joint_error_median_cm": 2.87,
+                 "base_error_median_cm": 2.02, "forward_ms": 13.5},
+}
+
+
 
 # ---------------------------------------------------------------- pure figures
 

@@ -31,15 +31,8 @@ import numpy as np
 from armsight.labeler.dataset import atomic_file
 from armsight.labeler.errors import InputError
 
-from .orchestration import (  # noqa: F401
-    GOALS,
-    PAPER_TABLE_II,
-    RecordingSpec,
-    build_recording,
-    fmt_figure,
-    subset_datasets,
-    write_json,
-)
+from ..evaluation.metrics import PAPER_TABLE_II
+from .orchestration import GOALS, RecordingSpec, build_recording, fmt_figure, subset_datasets, write_json
 from .shipped_model import SEEN_CAMERAS, UNSEEN_CAMERA, CorpusSpec, ShipConfig
 from .stages import base_key as weights_key
 from .stages import is_current, mark_stage, stage_key, stage_record

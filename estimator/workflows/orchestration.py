@@ -86,13 +86,6 @@ def build_recording(spec: RecordingSpec, root: Path, workers: int = 2, capture_f
 
 
 
-PAPER_TABLE_II = {  # Miseikis et al., Table II: full training on UR, transfer to the iiwa
-    "full": {"mask_pixel_accuracy": 0.98, "type_accuracy": 0.983, "joint_error_median_cm": 2.46,
-             "base_error_median_cm": 2.13, "forward_ms": 13.5},
-    "transfer": {"mask_pixel_accuracy": 0.973, "type_accuracy": None, "joint_error_median_cm": 2.87,
-                 "base_error_median_cm": 2.02, "forward_ms": 13.5},
-}
-
 # issue 12's goals (held-out protocol): the experiment's report and the demo say how far each is missed
 GOALS = (("UR joint median, held-out (cm)", 2.46), ("iiwa transfer joint median, held-out (cm)", 2.87),
          ("mask IoU, held-out", 0.90), ("robot type, held-out", 0.99), ("base median, held-out (cm)", 2.0),

@@ -527,5 +527,6 @@ def _write_overlays(model: MultiObjectiveNet, dataset: ArmDataset, indices: list
         over = draw_overlay(image, camera, torch.sigmoid(mask_logits[0]).cpu().numpy(),
                             joints[0, :dof].cpu().numpy(), base[0].cpu().numpy(),
                             np.asarray(item.sample.joints_camera_m), np.asarray(item.sample.base_camera_m),
-                            caption=f"{item.sample.id}  predicted {robot}")
+                            caption=f"{item.sample.id}  predicted {robot}",
+                            mask_true=item.dataset.load_mask(item.sample) > 0)
         write_png(folder / f"{i:05d}_{item.sample.id.replace('/', '_')}.png", over)

@@ -46,7 +46,8 @@ RECORDING_BLOCKS = (("kinematic fit", ("pipeline", "kinematic_fit")), ("with rea
 HEADLINE_FIGURES = ("mask_iou", "mask_pixel_accuracy", "type_accuracy", "joint_error_median_cm", "base_error_median_cm",
                     "add_auc_0_10cm", "keypoint_error_median_px")
 LEGEND = ("true joints green crosses, predicted red circles (linked), base magenta (true cross, predicted circle), "
-          "predicted mask tinted blue; the caption gives the image's mask IoU against the label")
+          "predicted mask tinted blue, the true mask outlined in green; the caption gives the image's mask IoU "
+          "against the label")
 
 CSS = """
 body{font:14px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:0 auto;max-width:1500px;

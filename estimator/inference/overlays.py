@@ -1,6 +1,6 @@
 """Overlays of predictions on the image, as the paper's figure: true joints as green crosses, predicted joints
 as red circles joined by lines, the base in magenta (true: cross, predicted: circle), the predicted mask
-tinted blue."""
+tinted blue and the true mask's outline in green."""
 
 from __future__ import annotations
 
@@ -36,9 +36,10 @@ def project_to_image(camera: CameraIntrinsics, points_camera_m: np.ndarray, imag
 
 def draw_overlay(image_rgb: np.ndarray, camera: CameraIntrinsics, mask_prob: np.ndarray | None,
                  joints_pred_m: np.ndarray, base_pred_m: np.ndarray, joints_true_m: np.ndarray | None = None,
-                 base_true_m: np.ndarray | None = None, caption: str = "", mask_threshold: float = 0.5) -> np.ndarray:
-    """BGR overlay: predicted mask (probability >= ``mask_threshold``) tinted, joints/base projected (true
-    crosses, predicted circles)."""
+                 base_true_m: np.ndarray | None = None, caption: str = "", mask_threshold: float = 0.5,
+                 mask_true: np.ndarray | None = None) -> np.ndarray:
+    """BGR overlay: predicted mask (probability >= ``mask_threshold``) tinted, the true mask's outline (where
+    given) in green, joints/base projected (true crosses, predicted circles)."""
     h, w = image_rgb.shape[:2]
     img = image_rgb.astype(np.float32)
     if mask_prob is not None:
@@ -46,6 +47,10 @@ def draw_overlay(image_rgb: np.ndarray, camera: CameraIntrinsics, mask_prob: np.
         m = m >= mask_threshold
         img = np.where(m, 0.55 * img + 0.45 * MASK_RGB, img)
     out = cv2.cvtColor(img.clip(0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
+    if mask_true is not None:
+        true = cv2.resize(np.asarray(mask_true, np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
+        contours, _ = cv2.findContours(true, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(out, contours, -1, TRUE_JOINT_BGR, 1, cv2.LINE_AA)
     if joints_true_m is not None:
         for uv in project_to_image(camera, joints_true_m, (w, h)):
             if _finite(uv):

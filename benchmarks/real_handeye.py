@@ -13,12 +13,18 @@ and the spread of the board's pose in the base frame over the frames (``inv(T_ca
 from each frame's PnP, against ``T_base_flange @ T_flange_marker``) beside what the corners' detection noise
 alone explains of it (the PnP covariance of the board's position at the estimated corner sigma). Writes
 benchmarks/results/real_handeye/NAME.json.
+
+A capture whose session.json says ``"mount": "eye_in_hand"`` (``test_set_10x10``: the camera on the robot, a
+circle grid on the table) is calibrated as the eye-to-hand capture with the same model (``eye_to_hand_capture``):
+X is then ``T_camera_flange``, Y ``T_base_target`` and the spread the target's in the flange frame, which is
+its spread in the base frame (both sides of each frame's comparison moved by the same ``T_base_flange``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +32,7 @@ import numpy as np
 from armsight.labeler.calibration.calibrate import CalibrateConfig, calibrate_capture, calibrate_observations
 from armsight.labeler.calibration.handeye import METHODS, closed_form_starts
 from armsight.labeler.calibration.refine import corner_model
+from armsight.labeler.flange_poses import POSES_CSV, read_flange_poses, write_flange_poses
 from armsight.labeler.transforms import invert, pose_error
 
 RESULTS = Path(__file__).resolve().parent / "results" / "real_handeye"
@@ -35,6 +42,19 @@ def frame_rms_px(X: np.ndarray, Y: np.ndarray, obs, points: np.ndarray, camera) 
     """RMS (px) of a frame's detected corners against their prediction through X, its flange pose and Y."""
     uv = corner_model(X, obs.T_base_flange, Y, points[obs.ids], camera, jacobians=False)["uv"]
     return float(np.sqrt(np.mean(np.sum((uv - obs.uv_px) ** 2, axis=1))))
+
+
+def eye_to_hand_capture(capture: Path, folder: Path) -> Path:
+    """An eye-in-hand poses capture as the eye-to-hand capture of the same model ``T_camera_target = X @ A_i @
+    Y``: poses.csv holds ``A_i = inv(T_base_flange_i)``, so the fit's "T_camera_base" is ``T_camera_flange`` and
+    its "T_flange_marker" ``T_base_target`` (the images linked, not copied)."""
+    meta = json.loads((capture / "session.json").read_text())
+    meta.pop("mount", None)
+    folder.mkdir(parents=True)
+    (folder / "session.json").write_text(json.dumps(meta))
+    (folder / "rgb").symlink_to((capture / "rgb").resolve(), target_is_directory=True)
+    write_flange_poses(folder / POSES_CSV, {k: invert(T) for k, T in read_flange_poses(capture / POSES_CSV).items()})
+    return folder
 
 
 def pnp_position_std_mm(obs, points: np.ndarray, camera, sigma_px: float) -> float:
@@ -58,7 +78,10 @@ def main() -> None:
     ap.add_argument("--name", default=None)
     args = ap.parse_args()
     name = args.name or args.capture.name
-    run = calibrate_capture(args.capture)
+    mount = json.loads((args.capture / "session.json").read_text()).get("mount", "eye_to_hand")
+    with tempfile.TemporaryDirectory() as tmp:
+        source = eye_to_hand_capture(args.capture, Path(tmp) / "c") if mount == "eye_in_hand" else args.capture
+        run = calibrate_capture(source)
     extra = run.calibration.extra
     points = run.spec.object_points()
     used = [o for o in run.observations if o.frame in set(run.refined.used)]
@@ -82,11 +105,13 @@ def main() -> None:
             for m, v in held_out.items()}
     best = min((m for m in METHODS if np.isfinite(rows[m]["rms_px"])), key=lambda m: rows[m]["rms_px"])
     frames = len(run.images) if run.images else len(run.session.frames)
-    result = {"capture": str(args.capture), "frames": frames,
+    unknowns = {"T_flange_camera": invert(X).tolist(), "T_base_target": Y.tolist()} if mount == "eye_in_hand" \
+        else {"T_camera_base": X.tolist()}
+    result = {"capture": str(args.capture), "mount": mount, "frames": frames,
               "frames_used": len(used), "frames_rejected": extra["frames_rejected"],
               "reprojection_rms_px": extra["reprojection_rms_px"], "corner_sigma_px": extra["corner_sigma_px"],
               "std_translation_mm": extra["std_translation_mm"], "std_rotation_deg": extra["std_rotation_deg"],
-              "verdict": extra["verdict"], "T_camera_base": X.tolist(),
+              "verdict": extra["verdict"], **unknowns,
               "held_out_frame_rms_px": rows, "best_opencv": best,
               "armsight_over_best_opencv": rows["armsight"]["rms_px"] / rows[best]["rms_px"],
               "board_spread_mm": {"median": float(np.median([1000 * t for t, _ in spread])),

@@ -2,11 +2,14 @@
 
     .venv/bin/python scripts/import_industrial_calibration.py REPO/examples/data/test_set_charuco OUT
 
-Their layout: ``cal_data.yaml`` (the images and pose files, a ``target_finder`` ChArUco or grid spec,
-``intrinsics`` fx, fy, cx, cy; no distortion given), ``poses/N.yaml`` (x, y, z, qx, qy, qz, qw: the robot's
-tool pose in its base frame, what armsight calls ``T_base_flange``), ``images/N.png``. Ours: ``session.json``
-(camera, marker), ``poses.csv``, ``rgb/NNNNNN.png`` (docs/formats.md). The data is Apache-2.0 (their
-LICENSE); it is not copied into this repository: import it from a clone of theirs.
+Their layout: ``cal_data.yaml`` (the images and pose files, a ``target_finder`` ChArUco or modified circle
+grid spec, ``intrinsics`` fx, fy, cx, cy; no distortion given; ``static_camera``), ``poses/N.yaml`` (x, y, z,
+qx, qy, qz, qw: the robot's tool pose in its base frame, what armsight calls ``T_base_flange``),
+``images/N.png``. Ours: ``session.json`` (camera, marker, and ``"mount": "eye_in_hand"`` where their camera is
+not static), ``poses.csv``, ``rgb/NNNNNN.png`` (docs/formats.md). Their circle grid spec has no circle sizes:
+the printed target's label gives small circles half the spacing across and the big one the spacing (they
+matter only to draw the target). The data is Apache-2.0 (their LICENSE); it is not copied into this
+repository: import it from a clone of theirs (``examples/data/test_set_charuco``, ``test_set_10x10``).
 """
 
 from __future__ import annotations
@@ -49,9 +52,14 @@ def block(text: str, name: str) -> dict[str, str]:
 
 
 def marker_of(finder: dict) -> dict:
-    """Their ChArUco target finder as our marker spec (session.json ``marker``)."""
+    """Their ChArUco or modified circle grid target finder as our marker spec (session.json ``marker``)."""
+    if finder.get("type") == "ModifiedCircleGridTargetFinder":
+        spacing = float(finder["spacing"])
+        return {"kind": "circle_grid", "rows": int(finder["rows"]), "cols": int(finder["cols"]),
+                "spacing_m": spacing, "circle_m": spacing / 2, "big_circle_m": spacing}
     if finder.get("type") != "CharucoGridTargetFinder":
-        raise SystemExit(f"only ChArUco targets are imported, this one is {finder.get('type')}")
+        raise SystemExit(f"only ChArUco and modified circle grid targets are imported, this one is "
+                         f"{finder.get('type')}")
     return {"kind": "charuco", "dictionary": DICTIONARIES[int(finder["dictionary"])],
             "squares_x": int(finder["cols"]), "squares_y": int(finder["rows"]),
             "square_m": float(finder["chessboard_dim"]), "marker_m": float(finder["aruco_marker_dim"])}
@@ -86,6 +94,7 @@ def main() -> int:
     meta = {"camera": {"width": size[0], "height": size[1], "fx": float(intr["fx"]), "fy": float(intr["fy"]),
                        "cx": float(intr["cx"]), "cy": float(intr["cy"]), "distortion": [0.0] * 5},
             "marker": marker_of(cal["target_finder"]),
+            **({} if cal["static_camera"] else {"mount": "eye_in_hand"}),
             "source": {"repository": "ros-industrial/industrial_calibration", "folder": str(args.source.name),
                        "licence": "Apache-2.0", "static_camera": bool(cal.get("static_camera", True))}}
     (args.out / "session.json").write_text(json.dumps(meta, indent=2) + "\n")

@@ -127,7 +127,7 @@ def _too_few_message(n_used: int, rejected: list[tuple[int, str]], spec: MarkerS
         key = why.split(" (saw")[0] if "not found" in why else why
         reasons[key] = reasons.get(key, 0) + 1
     summary = "; ".join(f"{k}: {v}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])[:3])
-    hint = ("check session.json's marker (dictionary, id) against the printed target"
+    hint = (f"check session.json's marker ({spec.identity_keys}) against the printed target"
             if any("not detected" in r or "not found" in r for r in reasons) else
             "record more poses with the whole marker in view")
     return (f"only {n_used} usable frames, need at least {min_frames} ({spec.describe()}; {summary}); {hint}")

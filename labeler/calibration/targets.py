@@ -175,9 +175,10 @@ def shipped_spec(kind: str) -> MarkerSpec:
     """The default target of each kind (calibration_data/markers)."""
     from importlib import resources
 
-    name = {"aruco": "aruco_5x5_100_id7.json", "charuco": "charuco_5x7.json"}.get(kind)
+    shipped = {"aruco": "aruco_5x5_100_id7.json", "charuco": "charuco_5x7.json"}
+    name = shipped.get(kind)
     if name is None:
-        raise ValueError(f"marker must be one of {KINDS}, got '{kind}'")
+        raise ValueError(f"marker must be one of {tuple(shipped)} (the shipped specs), got '{kind}'")
     folder = resources.files("armsight.calibration_data") / "markers"
     return MarkerSpec.from_json(json.loads((folder / name).read_text()))
 
@@ -210,6 +211,7 @@ class MarkerDetector:
     def __init__(self, spec: MarkerSpec):
         self.spec = spec
         if spec.kind == "circle_grid":
+            self._blobs: dict[tuple[int, int], object] = {}     # blob detector by image size
             return
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
@@ -227,7 +229,9 @@ class MarkerDetector:
             gray = cv2.cvtColor(gray, cv2.COLOR_RGB2GRAY)
         empty = (np.zeros(0, int), np.zeros((0, 2)))
         if self.spec.kind == "circle_grid":
-            return detect_circle_grid(gray, self.spec)
+            if gray.shape not in self._blobs:
+                self._blobs[gray.shape] = circle_blob_detector(gray.shape)
+            return detect_circle_grid(gray, self.spec, self._blobs[gray.shape])
         if self.spec.kind == "aruco":
             corners, ids, _ = self._aruco.detectMarkers(gray)
             ids = np.asarray(ids).reshape(-1)

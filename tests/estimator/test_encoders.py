@@ -327,8 +327,8 @@ def test_train_config_json_leaves_the_encoder_and_appearance_defaults_out():
 
 
 @pytest.mark.parametrize("options, words", [
-    (dict(encoder="resnet50"), "--encoder must be one of small, lite0, got 'resnet50'"),
-    (dict(appearance="cartoon"), "--appearance must be one of render, wide, got 'cartoon'"),
+    (dict(encoder="resnet50"), "encoder must be one of small, lite0, got 'resnet50'"),
+    (dict(appearance="cartoon"), "appearance must be one of render, wide, got 'cartoon'"),
     (dict(arch="m18", encoder="lite0"), "needs the keypoint arch"),
 ])
 def test_check_options_refuses_an_unknown_encoder_or_appearance(options, words):

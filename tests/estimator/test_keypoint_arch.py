@@ -387,7 +387,7 @@ def test_predict_with_readings_of_one_fixed_camera_fits_one_pose(ur5_keypoint_ru
     print(f"recording pose {err_fit * 100:.1f} cm (aligned: {pose_error(T, truth)[0] * 100:.1f} cm), "
           f"per image {err_each * 100:.1f} cm")
     assert err_fit < 0.10 and err_fit < err_each
-    with pytest.raises(InputError, match="needs --joints"):
+    with pytest.raises(InputError, match="needs joints"):
         predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "nope", readings="recording")
 
 
@@ -416,7 +416,7 @@ def test_predict_fixed_camera_without_readings_fits_one_base_and_one_type(ur5_ke
     with_readings = predict_images(ur5_keypoint_run.run_dir, images[:3], tmp_path / "with", fixed_camera=True,
                                    joints=session / "joints.csv")
     assert {r["mode"] for r in with_readings} == {"joint readings (recording pose)"}
-    with pytest.raises(InputError, match="--no-fit"):
+    with pytest.raises(InputError, match="no_fit"):
         predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "nope", fixed_camera=True, fit=False)
 
 
@@ -463,7 +463,7 @@ def test_predict_full_resolution_renders_the_recordings_silhouette_step_at_the_c
     predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "full", joints=session / "joints.csv",
                    readings="recording", full_resolution=True)
     assert scales == [0.5, 1.0]
-    with pytest.raises(InputError, match="--readings recording"):
+    with pytest.raises(InputError, match="readings recording"):
         predict_images(ur5_keypoint_run.run_dir, images, tmp_path / "nope", joints=session / "joints.csv",
                        full_resolution=True)
 

@@ -67,7 +67,7 @@ def test_transfer_training_leaves_frozen_parameters_unchanged(ur5_run, synthetic
 
 
 def test_transfer_needs_the_flag_when_joint_counts_differ(ur5_run, synthetic_iiwa, tmp_path):
-    with pytest.raises(InputError, match=r"iiwa.*7 joints.*use --transfer"):
+    with pytest.raises(InputError, match=r"iiwa.*7 joints.*use transfer"):
         train(small_config(synthetic_iiwa, tmp_path / "no_flag", base_run=str(ur5_run.run_dir)))
     assert not (tmp_path / "no_flag").exists()
 

@@ -335,7 +335,7 @@ def test_rational_polynomial_with_higher_terms_is_refused(tmp_path):
 def test_two_colour_topics_need_an_option(tmp_path):
     spec = BagSpec(kind="ros1", depth=None, n_images=2, second_color_topic=True)
     bag = write_bag(bag_path(tmp_path, spec), spec)
-    with pytest.raises(InputError, match="--color-topic"):
+    with pytest.raises(InputError, match="color_topic"):
         import_bag(bag, tmp_path / "s", "ur5")
     stats = import_bag(bag, tmp_path / "s", "ur5", color_topic="/camera/ir/image_raw")
     assert stats.topics.color == "/camera/ir/image_raw" and stats.frames == 2

@@ -134,7 +134,7 @@ def test_refine_intrinsics_recovers_focal_length_and_refuses_few_poses(charuco_s
     cam = run.camera
     assert abs(cam.fx - charuco_scene.camera.fx) < 0.05 and abs(cam.cy - charuco_scene.camera.cy) < 0.05
     assert pose_error(run.calibration.T_camera_base, charuco_scene.T_camera_base)[0] < 1e-4
-    with pytest.raises(InputError, match="--refine-intrinsics needs at least 8"):
+    with pytest.raises(InputError, match="refine_intrinsics needs at least 8"):
         calibrate_observations(obs[:5], charuco_scene.spec, wrong, CalibrateConfig(refine_intrinsics=True))
 
 

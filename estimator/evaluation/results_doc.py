@@ -627,21 +627,23 @@ def real_handeye_section(repo_root: Path) -> str:
         return "\n".join(lines + [NOT_MEASURED + ".", ""])
     lines += ["No truth: each frame's corners against their prediction by a calibration made without that frame "
               "(leave one out), armsight's whole refinement beside each OpenCV solver on the same frames; and the "
-              "spread of the board's pose in the base frame over the frames.", ""]
+              "spread of the target's pose in the world (the base frame) over the frames.", ""]
     rows = []
     for f in files:
         d = json.loads(f.read_text())
         ho = d["held_out_frame_rms_px"]
-        rows.append((f.stem, f"{d['frames_used']} of {d['frames']}", f"{d['reprojection_rms_px']:.2f} px",
+        solved = "T_flange_camera" if d.get("mount") == "eye_in_hand" else "T_camera_base"
+        rows.append((f.stem, d.get("mount", "eye_to_hand").replace("_", "-"), f"{d['frames_used']} of {d['frames']}",
+                     f"{d['reprojection_rms_px']:.2f} px",
                      f"{ho['armsight']['rms_px']:.2f} px",
                      f"{d['best_opencv']} {ho[d['best_opencv']]['rms_px']:.2f} px",
                      f"{d['armsight_over_best_opencv']:.2f}",
                      f"{d['board_spread_mm']['median']:.2f} mm / {d['board_spread_deg']['median']:.3f} deg"
                      + (f" ({d['board_spread_over_detection']:.2f}x what detection noise explains)"
                         if "board_spread_over_detection" in d else ""),
-                     " / ".join(f"{v:.2f}" for v in d["std_translation_mm"]) + " mm", d["verdict"]))
-    header = ("capture", "frames used", "RMS", "held-out RMS", "best OpenCV, held-out", "armsight / OpenCV",
-              "board spread (median)", "std T_camera_base", "verdict")
+                     f"{solved} " + " / ".join(f"{v:.2f}" for v in d["std_translation_mm"]) + " mm", d["verdict"]))
+    header = ("capture", "mount", "frames used", "RMS", "held-out RMS", "best OpenCV, held-out", "armsight / OpenCV",
+              "target spread (median)", "std of the pose solved", "verdict")
     return "\n".join(lines + [table(header, rows), ""])
 
 

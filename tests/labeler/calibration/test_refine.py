@@ -153,7 +153,7 @@ def test_joint_noise_option_absorbs_small_joint_errors(charuco_scene, ur5_model)
     e_noisy = pose_error(noisy.calibration.T_camera_base, charuco_scene.T_camera_base)[0]
     assert e_noisy < e_plain and noisy.calibration.extra["reprojection_rms_px"] < 0.3
     assert len(noisy.calibration.extra["joint_errors_deg"]) == 10
-    with pytest.raises(InputError, match="joint-noise-deg"):
+    with pytest.raises(InputError, match="joint_noise_deg"):
         calibrate_observations(obs[:4], charuco_scene.spec, charuco_scene.camera, cfg, ur5_model,
                                {i: q for i, q in enumerate(read)})
 

@@ -71,7 +71,7 @@ def run_trial(scene, n_poses: int, noise_px: float, seed: int, rendered: bool = 
         t0 = time.perf_counter()
         starts, _ = closed_form_starts(T_bf, T_cm, (m,))
         out["runtime_s"][m] = time.perf_counter() - t0
-        out["errors"][m] = _errors(starts[m].T_camera_base, scene.T_camera_base) if m in starts else (np.inf, np.inf)
+        out["errors"][m] = _errors(starts[m].X, scene.T_camera_base) if m in starts else (np.inf, np.inf)
     t0 = time.perf_counter()
     starts, _ = closed_form_starts(T_bf, T_cm)
     try:
@@ -80,7 +80,7 @@ def run_trial(scene, n_poses: int, noise_px: float, seed: int, rendered: bool = 
         out["errors"][ARMSIGHT] = (np.inf, np.inf)
         return out
     out["runtime_s"][ARMSIGHT] = time.perf_counter() - t0
-    out["errors"][ARMSIGHT] = _errors(res.T_camera_base, scene.T_camera_base)
+    out["errors"][ARMSIGHT] = _errors(res.X, scene.T_camera_base)
     points = scene.spec.object_points()
     used = [o for o in obs if o.frame in set(res.used)]
     if noise_px > 0 and not rendered:
@@ -91,7 +91,7 @@ def run_trial(scene, n_poses: int, noise_px: float, seed: int, rendered: bool = 
         out["crb_deg"] = float(np.degrees(np.sqrt(np.trace(crb[0:3, 0:3]))))
     if res.covariance is not None:
         # error in the same tangent as the covariance: X_true = X_est Exp(xi), xi body [rot, trans]
-        dX = invert(res.T_camera_base) @ scene.T_camera_base
+        dX = invert(res.X) @ scene.T_camera_base
         xi = np.concatenate([rotvec_from_matrix(dX[:3, :3]), dX[:3, 3]])
         C = res.covariance[:6, :6]
         out["nees"] = float(xi @ np.linalg.solve(C, xi))

@@ -56,7 +56,7 @@ def trial(scene, n_poses: int, sigma_deg: float, sigma_mm: float, seed: int, mod
         run = calibrate_observations(obs, scene.spec, scene.camera, config, pose_noise=modelled)
     except Exception as exc:  # noqa: BLE001 (a failed trial is counted, not fatal)
         return {"failed": str(exc)}
-    T = run.refined.T_camera_base
+    T = run.refined.X
     dt, dr = pose_error(T, scene.T_camera_base)
     out = {"error_mm": dt * 1000.0, "error_deg": float(np.degrees(dr))}
     C = run.refined.covariance

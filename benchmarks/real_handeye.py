@@ -69,13 +69,13 @@ def main() -> None:
     for k, o in enumerate(used):
         rest = used[:k] + used[k + 1:]
         fit = calibrate_observations(rest, run.spec, run.camera, config).refined
-        held_out["armsight"].append(frame_rms_px(fit.T_camera_base, fit.T_flange_marker, o, points, run.camera))
+        held_out["armsight"].append(frame_rms_px(fit.X, fit.Y, o, points, run.camera))
         starts, _ = closed_form_starts(np.array([r.T_base_flange for r in rest]),
                                        np.array([r.T_camera_marker for r in rest]))
         for m in METHODS:
-            held_out[m].append(frame_rms_px(starts[m].T_camera_base, starts[m].T_flange_marker, o, points,
+            held_out[m].append(frame_rms_px(starts[m].X, starts[m].Y, o, points,
                                             run.camera) if m in starts else np.inf)
-    X, Y = run.refined.T_camera_base, run.refined.T_flange_marker
+    X, Y = run.refined.X, run.refined.Y
     spread = [pose_error(invert(X) @ o.T_camera_marker, o.T_base_flange @ Y) for o in used]
     explained = [pnp_position_std_mm(o, points, run.camera, extra["corner_sigma_px"]) for o in used]
     rows = {m: {"median_px": float(np.median(v)), "rms_px": float(np.sqrt(np.mean(np.square(v))))}

@@ -28,6 +28,20 @@ class TransferLayers(str, Enum):
     all = "all"
 
 
+class Mount(str, Enum):
+    """labeler.calibration.mount.MOUNTS, as the command line spells them."""
+    eye_to_hand = "eye-to-hand"
+    eye_in_hand = "eye-in-hand"
+
+    @property
+    def library(self) -> str:
+        return self.value.replace("-", "_")
+
+
+MOUNT_HELP = ("eye-to-hand: a fixed camera, the target on the flange (solves T_camera_base and T_flange_marker); "
+              "eye-in-hand: the camera on the flange, the target fixed (solves T_flange_camera and T_base_target)")
+
+
 class Backend(str, Enum):
     """OpenGL platform of the renderer (labeler.render.BACKENDS)."""
     egl = "egl"

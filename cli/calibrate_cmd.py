@@ -11,7 +11,7 @@ from rich.table import Table
 
 from armsight.labeler.errors import InputError
 
-from .app import _progress, app, console, handles_input_errors, out_console  # noqa: F401
+from .app import MOUNT_HELP, Mount, _progress, app, console, handles_input_errors, out_console  # noqa: F401
 
 
 class CaptureInputs(str, Enum):
@@ -53,13 +53,22 @@ def calibrate(
     pose_noise_deg: float = typer.Option(0.0, help="with poses: treat them as measurements with this rotation "
                                                    "sigma (deg, about each axis; needs --pose-noise-mm)"),
     pose_noise_mm: float = typer.Option(0.0, help="with poses: and this translation sigma (mm, along each axis)"),
-    target_mm: float = typer.Option(1.0, help="'good' needs each T_camera_base translation std <= this (mm)"),
-    target_deg: float = typer.Option(0.1, help="'good' needs each T_camera_base rotation std <= this (deg)"),
+    mount: Optional[Mount] = typer.Option(None, help=MOUNT_HELP, show_default="session.json's 'mount', else "
+                                                                           "eye-to-hand"),
+    target_mm: float = typer.Option(1.0, help="'good' needs each camera pose (T_camera_base, T_flange_camera) "
+                                              "translation std <= this (mm)"),
+    target_deg: float = typer.Option(0.1, help="'good' needs each camera pose rotation std <= this (deg)"),
     max_rms_px: float = typer.Option(2.0, help="fail if the final reprojection RMS exceeds this (px)"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing calibration.json"),
 ) -> None:
-    """Hand-eye calibration (eye-to-hand): T_camera_base and T_flange_marker with their uncertainty."""
-    from armsight.labeler.calibration.calibrate import CalibrateConfig, calibrate_capture, write_overlays
+    """Hand-eye calibration: a fixed camera's T_camera_base and T_flange_marker, or a hand camera's
+    T_flange_camera and T_base_target (--mount eye-in-hand), with their uncertainty."""
+    from armsight.labeler.calibration.calibrate import (
+        CalibrateConfig,
+        calibrate_capture,
+        capture_mount,
+        write_overlays,
+    )
     from armsight.labeler.calibration.result import save_calibration
 
     if joint_noise_deg < 0:
@@ -70,7 +79,8 @@ def calibrate(
         raise InputError("output already exists (use --overwrite to replace it)", path=out)
     config = CalibrateConfig(refine_intrinsics=refine_intrinsics, joint_noise_deg=joint_noise_deg,
                              target_translation_mm=target_mm, target_rotation_deg=target_deg, max_rms_px=max_rms_px,
-                             inputs=inputs.value, pose_noise_deg=pose_noise_deg, pose_noise_mm=pose_noise_mm)
+                             inputs=inputs.value, pose_noise_deg=pose_noise_deg, pose_noise_mm=pose_noise_mm,
+                             mount=capture_mount(capture, mount.library if mount else None))
     with _progress() as bar:
         task = bar.add_task("detecting", total=None)
         run = calibrate_capture(capture, config, progress=lambda d, t: bar.update(task, completed=d, total=t))
@@ -84,18 +94,24 @@ def calibrate(
 def _print_summary(run) -> None:
     from armsight.labeler.transforms import rotvec_from_matrix
 
-    ex = run.calibration.extra
-    X, Y = run.calibration.T_camera_base, run.calibration.T_flange_marker
-    table = Table(title="armsight calibrate (eye-to-hand)")
+    c = run.calibration
+    ex = c.extra
+    if c.mount == "eye_in_hand":
+        name, X, axes = "T_flange_camera", c.T_flange_camera, "flange"
+        target, Y, target_axes, target_std = "T_base_target", c.T_base_target, "base", "std_base_target"
+    else:
+        name, X, axes = "T_camera_base", c.T_camera_base, "camera"
+        target, Y, target_axes, target_std = "T_flange_marker", c.T_flange_marker, "flange", "std_flange_marker"
+    table = Table(title=f"armsight calibrate ({c.mount.replace('_', '-')})")
     table.add_column("figure")
     table.add_column("value")
     table.add_row("verdict", f"[bold]{ex['verdict']}[/bold]: {ex['advice']}")
-    table.add_row("T_camera_base translation (m)", _fmt3(X[:3, 3], 4))
-    table.add_row("T_camera_base rotation vector (rad)", _fmt3(rotvec_from_matrix(X[:3, :3]), 4))
-    table.add_row("  std translation x y z (mm, camera)", _fmt3(ex["std_translation_mm"]))
-    table.add_row("  std rotation x y z (deg, camera)", _fmt3(ex["std_rotation_deg"], 4))
-    table.add_row("T_flange_marker translation (m)", _fmt3(Y[:3, 3], 4))
-    table.add_row("  std translation x y z (mm, flange)", _fmt3(ex["std_flange_marker_translation_mm"]))
+    table.add_row(f"{name} translation (m)", _fmt3(X[:3, 3], 4))
+    table.add_row(f"{name} rotation vector (rad)", _fmt3(rotvec_from_matrix(X[:3, :3]), 4))
+    table.add_row(f"  std translation x y z (mm, {axes})", _fmt3(ex["std_translation_mm"]))
+    table.add_row(f"  std rotation x y z (deg, {axes})", _fmt3(ex["std_rotation_deg"], 4))
+    table.add_row(f"{target} translation (m)", _fmt3(Y[:3, 3], 4))
+    table.add_row(f"  std translation x y z (mm, {target_axes})", _fmt3(ex[f"{target_std}_translation_mm"]))
     table.add_row("reprojection RMS (px)",
                   f"{ex['reprojection_rms_px']:.3f} (corner noise {ex['corner_sigma_px']:.3f})")
     worst = sorted(ex["frame_rms_px"].items(), key=lambda kv: -kv[1])[:3]
@@ -145,8 +161,12 @@ def make_target(
 def plan_poses(
     robot: str = typer.Option("ur5", help="registry robot"),
     camera: Path = typer.Option(..., exists=True, dir_okay=False, help="camera JSON (or a session.json)"),
-    calibration: Optional[Path] = typer.Option(None, help="rough calibration.json (T_camera_base, "
-                                                          "T_flange_marker); default: camera 1.5 m in front"),
+    calibration: Optional[Path] = typer.Option(None, help="rough calibration.json (T_camera_base and "
+                                                          "T_flange_marker, or T_flange_camera and T_base_target); "
+                                                          "default: a camera 1.5 m in front, or on the hand a "
+                                                          "target 0.5 m in front"),
+    mount: Optional[Mount] = typer.Option(None, help=MOUNT_HELP, show_default="the calibration's, else "
+                                                                           "eye-to-hand"),
     marker: str = typer.Option("aruco", metavar=MARKER_METAVAR,
                                help="aruco or charuco (the shipped specs), or a spec JSON file"),
     count: int = typer.Option(20, help="poses to plan"),
@@ -154,17 +174,20 @@ def plan_poses(
     seed: int = typer.Option(0, help="random seed"),
     out: Path = typer.Option(..., "--out", "-o", help="poses.csv to write (joints.csv format)"),
 ) -> None:
-    """Suggest joint configurations that keep the marker in view and most reduce the predicted uncertainty."""
+    """Suggest joint configurations that keep the target in view and most reduce the predicted uncertainty."""
     from armsight.labeler.calibration.planning import PlanConfig
     from armsight.labeler.calibration.planning import plan_poses as plan
+    from armsight.labeler.calibration.result import load_calibration
 
     if count < 3:
         raise InputError(f"--count must be >= 3, got {count}")
+    chosen = mount.library if mount else (load_calibration(calibration).mount if calibration else "eye_to_hand")
     with _progress() as bar:
         task = bar.add_task("planning", total=None)
-        result = plan(PlanConfig(robot, camera, calibration, marker, count, candidates, seed), out,
+        result = plan(PlanConfig(robot, camera, calibration, marker, count, candidates, seed, mount=chosen), out,
                       progress=lambda d, t: bar.update(task, completed=d, total=t))
-    typer.echo(f"wrote {len(result.qs)} poses to {out}; predicted std of T_camera_base at "
+    pose = "T_flange_camera" if chosen == "eye_in_hand" else "T_camera_base"
+    typer.echo(f"wrote {len(result.qs)} poses to {out}; predicted std of {pose} at "
                f"{result.sigma_px:g} px corner noise: translation {_fmt3(result.std_translation_mm)} mm, rotation "
                f"{_fmt3(result.std_rotation_deg, 4)} deg ({result.verdict})")
 
@@ -180,7 +203,7 @@ def calibrate_check(
 ) -> None:
     """Markerless check: ICP of the rendered robot surface against the measured depth."""
     from armsight.labeler.calibration.depth_check import check_calibration
-    from armsight.labeler.calibration.result import Calibration, load_calibration, save_calibration
+    from armsight.labeler.calibration.result import Calibration, fixed_camera, load_calibration, save_calibration
 
     if refine and out is None:
         raise InputError("--refine needs --out FILE to write the depth-corrected calibration to (the "
@@ -188,9 +211,10 @@ def calibrate_check(
     if frames < 1:
         raise InputError(f"--frames must be >= 1, got {frames}")
     calib = load_calibration(calibration)
+    T_camera_base = fixed_camera(calib, calibration, "calibrate-check")
     with _progress() as bar:
         task = bar.add_task("aligning", total=frames)
-        res = check_calibration(session, calib.T_camera_base, frames,
+        res = check_calibration(session, T_camera_base, frames,
                                 progress=lambda d, t: bar.update(task, completed=d, total=t))
     table = Table(title="armsight calibrate-check (depth ICP)")
     table.add_column("figure")

@@ -21,7 +21,9 @@ from armsight.estimator.workflows.demo import DEMO_TRANSFER_LAYERS
 from armsight.labeler.errors import InputError
 
 from .app import (  # noqa: F401
+    MOUNT_HELP,
     Backend,
+    Mount,
     TransferLayers,
     _fail,
     _progress,
@@ -94,7 +96,7 @@ def label(
         raise InputError(f"give --calibration once or once per session ({len(sessions)}), got {len(calibration)}")
     if occlusion_margin_m < 0:
         raise InputError("--occlusion-margin-m must be >= 0")
-    calibs = [load_calibration(c).T_camera_base for c in calibration]
+    calibs = [load_calibration(c).camera_placement() for c in calibration]   # fixed, or on the flange
     if len(calibs) == 1:
         calibs = calibs * len(sessions)
     config = LabelConfig(occlusion_margin_m=occlusion_margin_m, mesh_set=mesh_set.value,
@@ -141,7 +143,9 @@ def simulate(
     frames: int = typer.Option(200, help="frames per recording"),
     seed: int = typer.Option(0, help="random seed (same seed, same files)"),
     recordings: int = typer.Option(1, help="independent recordings (own camera, room, lights), in recording_NNN/"),
-    marker: SimMarker = typer.Option(SimMarker.aruco, help="calibration target on the flange"),
+    marker: SimMarker = typer.Option(SimMarker.aruco, help="calibration target (on the flange, or fixed with "
+                                                          "--mount eye-in-hand)"),
+    mount: Mount = typer.Option(Mount.eye_to_hand, help=MOUNT_HELP + "; eye-in-hand records from the hand camera"),
     capture_frames: Optional[int] = typer.Option(None, help="calibration capture poses (default: 15-40, drawn)"),
     capture: bool = typer.Option(True, help="write the calibration capture"),
     occluder_probability: float = typer.Option(0.5, help="chance of each of two people walking through"),
@@ -177,7 +181,7 @@ def simulate(
                             capture_frames=capture_frames, capture=capture,
                             occluder_probability=occluder_probability,
                             second_robot_probability=second_robot_probability, workers=workers,
-                            backend=choice_value(backend))
+                            backend=choice_value(backend), mount=mount.library)
     t0 = time.perf_counter()
     with _progress() as bar:
         task = bar.add_task(f"simulating {robot}", total=None)

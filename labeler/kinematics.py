@@ -99,6 +99,12 @@ class RobotModel:
         T_geoms = np.array([g.homogeneous for g in gdata.oMg])
         return FkResult(joints, self.data.oMf[self._flange_id].homogeneous.copy(), T_geoms)
 
+    def flange_pose(self, q: np.ndarray) -> np.ndarray:
+        """``T_base_flange`` at joint values ``q`` (rad), without the geometry placements ``fk`` computes."""
+        pin.forwardKinematics(self.model, self.data, self.q_full(q))
+        pin.updateFramePlacement(self.model, self.data, self._flange_id)
+        return self.data.oMf[self._flange_id].homogeneous.copy()
+
     def flange_jacobian(self, q: np.ndarray) -> np.ndarray:
         """(6, dof) Jacobian of the flange frame in Pinocchio's LOCAL frame: rows [v; omega] (linear then
         angular velocity, both in flange axes), columns in registry order, so that to first order
@@ -131,3 +137,19 @@ def robot_reach_m(model: RobotModel) -> float:
     fk = model.fk(np.clip(np.zeros(model.dof), model.lower_limits, model.upper_limits))
     pts = np.vstack([fk.joints_base_m, fk.T_base_flange[:3, 3]])
     return float(np.max(np.linalg.norm(pts, axis=1)))
+
+
+def solve_ik(model: RobotModel, T_base_flange: np.ndarray, q0: np.ndarray, iterations: int = 60,
+             tol: float = 1e-9, damping: float = 1e-4) -> np.ndarray | None:
+    """Joint values (rad) that put the flange at ``T_base_flange``, by damped least squares from ``q0`` on the
+    flange's body twist error; None unless it converges (twist error below ``tol``) within the joint limits."""
+    goal = pin.SE3(np.asarray(T_base_flange, float))
+    q = np.clip(np.asarray(q0, float), model.lower_limits, model.upper_limits)
+    for _ in range(iterations):
+        err = pin.log6(pin.SE3(model.flange_pose(q)).actInv(goal)).vector      # [v; omega], flange axes
+        if np.linalg.norm(err) < tol:
+            return q if np.all(model.within_limits(q)) else None
+        J = model.flange_jacobian(q)
+        q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err), model.lower_limits,
+                    model.upper_limits)
+    return None

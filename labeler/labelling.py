@@ -5,7 +5,8 @@ into a temporary folder and renamed into place only when every frame is done. Th
 Ctrl-C) stops the run: queued chunks are dropped and running ones stop before their next frame. A frame
 without a depth image (an RGB-only session, or a frame whose depth/ file is absent) is labelled without the
 occlusion check (``frame_labels``): whole rendered mask, in-frame points ``unknown``, ``occlusion_checked``
-False.
+False. A session's camera is fixed (one ``T_camera_base``) or on the flange (``CameraOnFlange``, an eye-in-hand
+calibration): then each frame's ``T_camera_base = inv(T_base_flange @ T_flange_camera)`` from its joints.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .calibration.result import CameraOnFlange
 from .camera import CameraIntrinsics
 from .dataset import Sample, atomic_folder, link_or_copy, write_dataset_files, write_image, write_mask
 from .errors import InputError
@@ -69,7 +71,7 @@ class _Job:
     robot: RobotSpec
     camera: CameraIntrinsics
     depth_unit_m: float
-    T_camera_base: np.ndarray
+    T_camera_base: np.ndarray | CameraOnFlange     # fixed camera, or on the flange (per frame: frame_camera_base)
     frames: tuple[Frame, ...]
     out: Path
     config: LabelConfig
@@ -146,10 +148,11 @@ def label_chunk(job: _Job, context: _Context, stop=None
             continue
         t1 = time.perf_counter()
         fk = model.fk(frame.q, cfg.mesh_set)
+        T_camera_base = frame_camera_base(job.T_camera_base, fk.T_base_flange)
         t2 = time.perf_counter()
-        depth_r, mask_r = renderer.render(job.T_camera_base, fk.T_base_geometries)
+        depth_r, mask_r = renderer.render(T_camera_base, fk.T_base_geometries)
         t3 = time.perf_counter()
-        label = label_frame(job.camera, job.T_camera_base, fk.joints_base_m, depth_r, mask_r, measured,
+        label = label_frame(job.camera, T_camera_base, fk.joints_base_m, depth_r, mask_r, measured,
                             cfg.occlusion_margin_m)
         base_vis = point_visibility(job.camera, label.base_camera_m[None], label.base_px[None], depth_r,
                                     measured, cfg.occlusion_margin_m)[0]
@@ -179,6 +182,19 @@ def label_chunk(job: _Job, context: _Context, stop=None
         times["render"] += t3 - t2
         times["occlusion"] += t4 - t3
     return samples, bad, times
+
+
+def frame_camera_base(placement: np.ndarray | CameraOnFlange, T_base_flange: np.ndarray) -> np.ndarray:
+    """One frame's ``T_camera_base``: the fixed camera's, or the hand camera's at this flange pose."""
+    if isinstance(placement, CameraOnFlange):
+        return placement.T_camera_base(T_base_flange)
+    return placement
+
+
+def _placement_json(placement: np.ndarray | CameraOnFlange) -> dict:
+    if isinstance(placement, CameraOnFlange):
+        return {"mount": "eye_in_hand", "T_flange_camera": np.asarray(placement.T_flange_camera).tolist()}
+    return {"T_camera_base": np.asarray(placement).tolist()}
 
 
 def _rows(a: np.ndarray) -> list[list[float | None]]:
@@ -229,10 +245,11 @@ def unique_session_names(paths: list[Path]) -> list[str]:
     return names
 
 
-def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], out: Path,
+def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray | CameraOnFlange], out: Path,
                    config: LabelConfig | None = None, overwrite: bool = False, robot: RobotSpec | None = None,
                    progress=None) -> LabelStats:
-    """Label every frame of the sessions (each with its ``T_camera_base``) into the dataset folder ``out``.
+    """Label every frame of the sessions (each with its ``T_camera_base``, or ``CameraOnFlange`` for a camera
+    on the hand) into the dataset folder ``out``.
 
     ``progress(n_done, n_total)`` is called as frames finish. Raises InputError for bad input (unless
     ``config.skip_bad_frames``, which skips bad frames and lists them in the stats).
@@ -273,7 +290,8 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], 
         for s, name, T in zip(sessions, names, T_camera_bases):
             frames = s.frames
             for i in range(0, len(frames), config.chunk_frames):
-                jobs.append(_Job(name, s.robot, s.camera, s.depth_unit_m, np.asarray(T, float),
+                T = T if isinstance(T, CameraOnFlange) else np.asarray(T, float)
+                jobs.append(_Job(name, s.robot, s.camera, s.depth_unit_m, T,
                                  tuple(frames[i:i + config.chunk_frames]), tmp, config))
         workers = config.workers or min(os.cpu_count() or 1, 2)
         workers = max(1, min(workers, len(jobs)))
@@ -298,8 +316,7 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray], 
             "robots": robots_meta,
             "camera": sessions[0].camera.to_json(),
             "cameras": {name: s.camera.to_json() for name, s in zip(names, sessions)} if len(cameras) > 1 else None,
-            "sessions": {name: {"source": str(s.path.resolve()), "frames": len(s.frames),
-                                "T_camera_base": np.asarray(T).tolist()}
+            "sessions": {name: {"source": str(s.path.resolve()), "frames": len(s.frames), **_placement_json(T)}
                          for name, s, T in zip(names, sessions, T_camera_bases)},
             "skipped": stats.skipped,
             "label_config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(config).items()},

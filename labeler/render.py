@@ -246,6 +246,10 @@ class Renderer:
         self._lights.append(node)
         return node
 
+    def set_light_pose(self, node, T_camera_light: np.ndarray) -> None:
+        """Move a directional light (a node ``add_directional_light`` returned) to ``T_camera_light``."""
+        self.scene.set_pose(node, T_camera_light @ _T_CV_GL)
+
     def add_point_light(self, position_camera_m: np.ndarray, color_rgb=(1.0, 1.0, 1.0), intensity: float = 10.0):
         """A point light (intensity in candela: radiance falls with the squared distance), no shadows."""
         light = self._pr.PointLight(color=np.asarray(color_rgb, float), intensity=float(intensity))

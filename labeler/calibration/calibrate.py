@@ -1,6 +1,9 @@
 """The calibrate job: capture folder -> detections -> closed-form starts -> refinement -> verdict -> Calibration.
 
-A capture is a session (docs/formats.md) with a ``marker`` in session.json and no depth needed.
+A capture is a session (docs/formats.md) with a ``marker`` in session.json and no depth needed. The mount
+(``CalibrateConfig.mount``, mount.py) says what moves: eye-to-hand, a fixed camera and the target on the flange
+(solving ``T_camera_base``, ``T_flange_marker``); eye-in-hand, the camera on the flange and the target fixed
+(``T_flange_camera``, ``T_base_target``). Both read joint readings (+ the robot model) or flange poses.
 Frames are ordered by their joint values (not their file names) before anything order-sensitive, so the
 result does not depend on the order the frames were recorded or named in.
 """
@@ -18,6 +21,7 @@ from ..errors import InputError
 from ..kinematics import RobotModel
 from ..session import Session, load_session, read_rgb
 from .handeye import HandEye, closed_form_starts, pnp_pose
+from .mount import EYE_IN_HAND, EYE_TO_HAND, MOUNTS, unknowns
 from .quality import Targets, Verdict, judge
 from .refine import FrameObservation, RefineError, RefineOptions, RefineResult, information_matrix, refine
 from .result import Calibration
@@ -42,10 +46,13 @@ class CalibrateConfig:
     inputs: str = "auto"             # joints (joints.csv + the robot model), poses (poses.csv), auto: joints if any
     pose_noise_deg: float = 0.0      # poses: treat the flange poses as measurements with these sigmas (rotation,
     pose_noise_mm: float = 0.0       # about each axis; translation, along each); 0: exact
+    mount: str = EYE_TO_HAND         # eye_to_hand (fixed camera, target on the flange) or eye_in_hand
 
     def __post_init__(self):
         if self.inputs not in INPUTS:
             raise InputError(f"inputs must be one of {', '.join(INPUTS)}, got '{self.inputs}'")
+        if self.mount not in MOUNTS:
+            raise InputError(f"mount must be one of {', '.join(MOUNTS)}, got '{self.mount}'")
         if self.joint_noise_deg < 0 or self.pose_noise_deg < 0 or self.pose_noise_mm < 0:
             raise InputError("the joint and pose noise sigmas must be >= 0")
         if (self.pose_noise_deg > 0) != (self.pose_noise_mm > 0):
@@ -137,16 +144,18 @@ def calibrate_observations(obs: list[FrameObservation], spec: MarkerSpec, camera
                            config: CalibrateConfig = CalibrateConfig(), model: RobotModel | None = None,
                            qs: dict[int, np.ndarray] | None = None, rejected: list[tuple[int, str]] | None = None,
                            pose_noise: bool = False, readings: str = "joints.csv") -> CalibrationRun:
-    """Closed-form starts, refinement, verdict and the Calibration record from detected frames.
+    """Closed-form starts, refinement, verdict and the Calibration record from detected frames (their mount is
+    ``config.mount``).
 
     ``model`` and ``qs`` (frame -> joint values) are needed only for ``joint_noise_deg``."""
     rejected = list(rejected or [])
     if len(obs) < max(config.min_frames, 3):
         raise InputError(_too_few_message(len(obs), rejected, spec, max(config.min_frames, 3)))
     # canonical order: by joint readings (flange pose), not by frame name
-    obs = sorted(obs, key=lambda o: tuple(np.round(o.T_base_flange[:3, :].ravel(), 9)))
+    obs = sorted((replace(o, mount=config.mount) for o in obs),
+                 key=lambda o: tuple(np.round(o.T_base_flange[:3, :].ravel(), 9)))
     points = spec.object_points()
-    starts, failed = closed_form_starts(np.array([o.T_base_flange for o in obs]),
+    starts, failed = closed_form_starts(np.array([o.T_chain for o in obs]),
                                         np.array([o.T_camera_marker for o in obs]))
     opts = RefineOptions(sigma_px=config.sigma_px, max_iterations=config.max_iterations,
                          reject_outliers=config.reject_outliers)
@@ -170,10 +179,10 @@ def calibrate_observations(obs: list[FrameObservation], spec: MarkerSpec, camera
                          f"refinement (limit {config.max_rms_px:g} px); check the marker size in session.json "
                          f"({spec.describe()}) and that {readings} rows match the images")
     used = [o for o in obs if o.frame in set(result.used)]
-    verdict = judge(result.covariance, result.T_camera_base, result.T_flange_marker,
-                    np.array([o.T_base_flange for o in used]), points, result.camera, result.sigma_px,
-                    config.targets(), result.covariance_error)
+    verdict = judge(result.covariance, result.X, result.Y, np.array([o.T_base_flange for o in used]), points,
+                    result.camera, result.sigma_px, config.targets(), result.covariance_error, config.mount)
     rejected = sorted(rejected + result.rejected)
+    target_key = "flange_marker" if config.mount == EYE_TO_HAND else "base_target"
     extra = {
         "reprojection_rms_px": round(result.rms_px, 4),
         "frames_used": len(result.used),
@@ -184,17 +193,16 @@ def calibrate_observations(obs: list[FrameObservation], spec: MarkerSpec, camera
         "advice": verdict.advice,
         "more_poses": verdict.more_poses,
         "weakest_direction": verdict.weakest,
-        "std_flange_marker_translation_mm": [round(v, 4) for v in verdict.std_flange_marker_translation_mm],
-        "std_flange_marker_rotation_deg": [round(v, 5) for v in verdict.std_flange_marker_rotation_deg],
-        "std_frames": "T_camera_base: camera axes (base origin in the camera frame); T_flange_marker: flange axes",
+        f"std_{target_key}_translation_mm": [round(v, 4) for v in verdict.std_target_translation_mm],
+        f"std_{target_key}_rotation_deg": [round(v, 5) for v in verdict.std_target_rotation_deg],
+        "std_frames": STD_FRAMES[config.mount],
         "frame_rms_px": {str(f): round(v, 4) for f, v in sorted(result.frame_rms_px.items())},
         "corner_sigma_px": round(result.sigma_px, 4),
         "start_method": result.start,
         "start_costs": {k: float(f"{v:.6g}") for k, v in result.start_costs.items()},
         "closed_form_failed": failed,
         "covariance": None if result.covariance is None else result.covariance.tolist(),
-        "covariance_tangent": "[rot, trans] body frame of T_camera_base (base axes) then T_flange_marker "
-                              "(marker axes), T' = T @ Exp(xi)",
+        "covariance_tangent": COVARIANCE_TANGENTS[config.mount],
         "marker": spec.to_json(),
         "calibrate_config": asdict(config),
     }
@@ -209,12 +217,32 @@ def calibrate_observations(obs: list[FrameObservation], spec: MarkerSpec, camera
     elif result.joint_errors_rad:
         extra["joint_errors_deg"] = {str(f): np.degrees(v).round(4).tolist()
                                      for f, v in sorted(result.joint_errors_rad.items())}
-    calib = Calibration(result.T_camera_base, result.T_flange_marker, extra)
+    calib = calibration_record(config.mount, result.X, result.Y, extra)
     return CalibrationRun(calib, result, verdict, spec, result.camera, obs, {}, rejected)
 
 
+STD_FRAMES = {
+    EYE_TO_HAND: "T_camera_base: camera axes (base origin in the camera frame); T_flange_marker: flange axes",
+    EYE_IN_HAND: "T_flange_camera: flange axes (camera origin in the flange frame); T_base_target: base axes",
+}
+COVARIANCE_TANGENTS = {
+    EYE_TO_HAND: "[rot, trans] body frame of T_camera_base (base axes) then T_flange_marker (marker axes), "
+                 "T' = T @ Exp(xi)",
+    EYE_IN_HAND: "[rot, trans] body frame of T_camera_flange = inv(T_flange_camera) (flange axes) then "
+                   "T_base_target (target axes), T' = T @ Exp(xi)",
+}
+
+
+def calibration_record(mount: str, X: np.ndarray, Y: np.ndarray, extra: dict) -> Calibration:
+    """The Calibration of a solved X, Y (mount.py): the mount's named transforms."""
+    named = unknowns(mount, X, Y)
+    if mount == EYE_TO_HAND:
+        return Calibration(named["T_camera_base"], named["T_flange_marker"], extra)
+    return Calibration(None, None, extra, mount, named["T_flange_camera"], named["T_base_target"])
+
+
 def _as_start(result: RefineResult) -> HandEye:
-    return HandEye(result.T_camera_base, result.T_flange_marker)
+    return HandEye(result.X, result.Y)
 
 
 def _check_intrinsics_constrained(result: RefineResult, obs, points, camera: CameraIntrinsics) -> None:
@@ -225,7 +253,7 @@ def _check_intrinsics_constrained(result: RefineResult, obs, points, camera: Cam
         raise InputError(f"--refine-intrinsics needs at least {need} usable poses with the marker at varied "
                          f"distances and tilts, got {len(used)}; record more or calibrate the intrinsics "
                          "separately (OpenCV calibrateCamera)")
-    info = information_matrix(result.T_camera_base, result.T_flange_marker, [o.T_base_flange for o in used],
+    info = information_matrix(result.X, result.Y, [o.T_chain for o in used],
                               [points[o.ids] for o in used], camera, max(result.sigma_px, 0.1), intrinsics=True)
     try:
         cov = np.linalg.inv(info)
@@ -264,6 +292,25 @@ def capture_inputs(capture: Path, asked: str = "auto") -> str:
 
     if asked == "auto":
         asked = "joints" if (capture / "joints.csv").is_file() or not (capture / POSES_CSV).is_file() else "poses"
+    return asked
+
+
+def capture_mount(capture: Path, asked: str | None = None) -> str:
+    """The capture's mount: ``asked``, else session.json's optional ``mount``, else eye-to-hand; InputError
+    naming session.json where it states another mount than ``asked``."""
+    from ..session import read_json
+
+    path = Path(capture) / "session.json"
+    if not path.is_file():          # reported where the capture is read
+        return asked or EYE_TO_HAND
+    stated = read_json(path, "session.json").get("mount")
+    if stated is not None and stated not in MOUNTS:
+        raise InputError(f"'mount' must be one of {', '.join(MOUNTS)}, got {stated!r}", path=path)
+    if asked is None:
+        return stated or EYE_TO_HAND
+    if stated is not None and stated != asked:
+        raise InputError(f"the capture is {stated.replace('_', '-')} ('mount'), the calibration was asked for "
+                         f"{asked.replace('_', '-')}", path=path)
     return asked
 
 
@@ -350,6 +397,7 @@ def calibrate_capture(capture: str | Path, config: CalibrateConfig = CalibrateCo
     """Calibrate from a capture folder (joint readings, or flange poses: ``capture_inputs``); InputError (one
     line) on bad input or a calibration that fails."""
     capture = Path(capture)
+    capture_mount(capture, config.mount)
     if capture_inputs(capture, config.inputs) == "poses":
         return calibrate_pose_capture(capture, config, progress)
     if config.pose_noise_deg > 0:
@@ -378,6 +426,7 @@ def write_overlays(run: CalibrationRun, out: str | Path, overwrite: bool = True)
     import cv2
 
     from ..dataset import atomic_folder
+    from .mount import chain_pose
     from .quality import draw_overlay
     from .refine import corner_model
 
@@ -387,7 +436,8 @@ def write_overlays(run: CalibrationRun, out: str | Path, overwrite: bool = True)
         frames = [(f.index, f.rgb, run.model.fk(f.q).T_base_flange) for f in run.session.frames]
     else:
         frames = [(i, path, run.flange_poses.get(i)) for i, path in sorted(run.images.items())]
-    X, Y, cam = run.refined.T_camera_base, run.refined.T_flange_marker, run.camera
+    X, Y, cam = run.refined.X, run.refined.Y, run.camera
+    mount = run.calibration.mount
     points = run.spec.object_points()
     reasons = dict(run.rejected)
     axis_m = 0.5 * min(run.spec.extent_m())
@@ -400,8 +450,9 @@ def write_overlays(run: CalibrationRun, out: str | Path, overwrite: bool = True)
                 rgb = read_rgb(rgb_path, run.camera, index)
             except InputError:
                 continue
-            T_cm = X @ T_bf @ Y
-            pred = corner_model(X, T_bf, Y, points, cam, jacobians=False)["uv"]
+            A = chain_pose(mount, T_bf)
+            T_cm = X @ A @ Y
+            pred = corner_model(X, A, Y, points, cam, jacobians=False)["uv"]
             det = run.detections.get(index)
             rms = run.refined.frame_rms_px.get(index)
             text = f"frame {index}: " + (f"RMS {rms:.2f} px" if rms is not None else

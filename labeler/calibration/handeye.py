@@ -1,15 +1,19 @@
-"""Closed-form eye-to-hand starts from OpenCV, with its argument conventions converted here, once.
+"""Closed-form hand-eye starts from OpenCV, with its argument conventions converted here, once.
 
-Eye-to-hand (camera fixed, marker on the flange): ``T_camera_marker_i = T_camera_base @ T_base_flange_i @
-T_flange_marker`` for every frame i.
+Both mounts in mount.py's form: ``T_camera_target_i = X @ A_i @ Y`` for every frame i (eye-to-hand: X =
+``T_camera_base``, A_i = ``T_base_flange_i``, Y = ``T_flange_marker``; eye-in-hand: X = ``T_camera_flange``,
+A_i = ``T_flange_base_i``, Y = ``T_base_target``). In those terms OpenCV's conventions read the same for both:
 
-- ``cv2.calibrateHandEye`` is written for eye-in-hand; for eye-to-hand pass the inverse FK pose
-  (``T_flange_base``, its "gripper2base" slot) and the PnP pose ``T_camera_marker`` ("target2cam"); its
-  "cam2gripper" result is then ``T_base_camera``. ``T_flange_marker`` follows per frame and is averaged.
+- ``cv2.calibrateHandEye(R_gripper2base, t_gripper2base, R_target2cam, t_target2cam)``: pass ``inv(A_i)``
+  as "gripper2base" and the PnP pose ``T_camera_target`` as "target2cam"; its "cam2gripper" result is
+  ``inv(X)``. Eye-in-hand, as OpenCV writes it, that is the FK pose ``T_base_flange`` in and ``T_flange_camera``
+  out; eye-to-hand the inverse FK pose ``T_flange_base`` in and ``T_base_camera`` out. Y follows per frame
+  and is averaged.
 - ``cv2.calibrateRobotWorldHandEye`` solves A X = Z B with A = "world2cam", B = "base2gripper": with
-  world2cam = ``T_camera_marker`` and base2gripper = ``T_base_flange`` (no inversion) its "base2world"
-  is ``T_marker_flange`` and its "gripper2cam" is ``T_camera_base``.
-Both are checked against synthetic truth in tests/labeler/calibration/test_handeye.py.
+  world2cam = ``T_camera_target`` and base2gripper = A_i (no inversion) its "base2world" is ``inv(Y)``
+  and its "gripper2cam" is X (eye-to-hand: ``T_marker_flange`` and ``T_camera_base``; eye-in-hand:
+  ``T_target_base`` and ``T_camera_flange``).
+Both are checked against synthetic truth for both mounts in tests/labeler/calibration/test_handeye.py.
 """
 
 from __future__ import annotations
@@ -32,10 +36,11 @@ METHODS = tuple(HAND_EYE_METHODS) + tuple(ROBOT_WORLD_METHODS)
 
 @dataclass(frozen=True)
 class HandEye:
-    """One estimate of both unknowns of eye-to-hand calibration."""
+    """One estimate of both unknowns, X and Y of mount.py (eye-to-hand: T_camera_base, T_flange_marker;
+    eye-in-hand: T_camera_flange, T_base_target)."""
 
-    T_camera_base: np.ndarray
-    T_flange_marker: np.ndarray
+    X: np.ndarray
+    Y: np.ndarray
 
 
 def pnp_pose(spec: MarkerSpec, ids: np.ndarray, uv_px: np.ndarray, camera: CameraIntrinsics) -> np.ndarray | None:
@@ -55,50 +60,51 @@ def pnp_pose(spec: MarkerSpec, ids: np.ndarray, uv_px: np.ndarray, camera: Camer
     return T if T[2, 3] > 0 else None
 
 
-def flange_marker_from(T_camera_base: np.ndarray, T_base_flanges: np.ndarray, T_camera_markers: np.ndarray
-                       ) -> np.ndarray:
-    """``T_flange_marker`` averaged over frames, given ``T_camera_base``."""
-    Ts = np.array([invert(Tbf) @ invert(T_camera_base) @ Tcm for Tbf, Tcm in zip(T_base_flanges, T_camera_markers)])
+def y_from(X: np.ndarray, T_chains: np.ndarray, T_camera_markers: np.ndarray) -> np.ndarray:
+    """Y (``T_flange_marker`` or ``T_base_target``) averaged over frames, given X."""
+    Ts = np.array([invert(A) @ invert(X) @ Tcm for A, Tcm in zip(T_chains, T_camera_markers)])
     # rotation: the chordal L2 mean (the summed matrices projected onto SO(3))
     return make_transform(nearest_rotation(np.sum(Ts[:, :3, :3], axis=0)), Ts[:, :3, 3].mean(axis=0))
 
 
-def solve_closed_form(method: str, T_base_flanges: np.ndarray, T_camera_markers: np.ndarray) -> HandEye:
-    """One OpenCV eye-to-hand solution; ValueError if the method is unknown or OpenCV fails."""
-    T_bf = np.asarray(T_base_flanges, dtype=float)
+def solve_closed_form(method: str, T_chains: np.ndarray, T_camera_markers: np.ndarray) -> HandEye:
+    """One OpenCV solution from the chain poses A_i (mount.chain_pose) and the PnP target poses; ValueError
+    if the method is unknown or OpenCV fails."""
+    A = np.asarray(T_chains, dtype=float)
     T_cm = np.asarray(T_camera_markers, dtype=float)
     try:
         if method in HAND_EYE_METHODS:
-            T_fb = np.array([invert(T) for T in T_bf])
-            R, t = cv2.calibrateHandEye([T[:3, :3] for T in T_fb], [T[:3, 3].reshape(3, 1) for T in T_fb],
+            A_inv = np.array([invert(T) for T in A])
+            R, t = cv2.calibrateHandEye([T[:3, :3] for T in A_inv], [T[:3, 3].reshape(3, 1) for T in A_inv],
                                         [T[:3, :3] for T in T_cm], [T[:3, 3].reshape(3, 1) for T in T_cm],
                                         method=HAND_EYE_METHODS[method])
-            T_camera_base = invert(make_transform(R, t.reshape(3)))
-            T_flange_marker = flange_marker_from(T_camera_base, T_bf, T_cm)
+            X = invert(make_transform(R, t.reshape(3)))
+            Y = y_from(X, A, T_cm)
         elif method in ROBOT_WORLD_METHODS:
-            R_mf, t_mf, R_cb, t_cb = cv2.calibrateRobotWorldHandEye(
+            R_yi, t_yi, R_x, t_x = cv2.calibrateRobotWorldHandEye(
                 [T[:3, :3] for T in T_cm], [T[:3, 3].reshape(3, 1) for T in T_cm],
-                [T[:3, :3] for T in T_bf], [T[:3, 3].reshape(3, 1) for T in T_bf],
+                [T[:3, :3] for T in A], [T[:3, 3].reshape(3, 1) for T in A],
                 method=ROBOT_WORLD_METHODS[method])
-            T_camera_base = make_transform(R_cb, t_cb.reshape(3))
-            T_flange_marker = invert(make_transform(R_mf, t_mf.reshape(3)))
+            X = make_transform(R_x, t_x.reshape(3))
+            Y = invert(make_transform(R_yi, t_yi.reshape(3)))
         else:
             raise ValueError(f"unknown hand-eye method '{method}'; valid: {', '.join(METHODS)}")
     except cv2.error as exc:
         raise ValueError(f"OpenCV {method} failed: {str(exc).strip().splitlines()[-1]}") from None
-    if not (np.all(np.isfinite(T_camera_base)) and np.all(np.isfinite(T_flange_marker))):
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Y))):
         raise ValueError(f"OpenCV {method} returned a non-finite result")
     # re-orthonormalise (some methods return slightly non-orthogonal rotations)
-    return HandEye(*(make_transform(nearest_rotation(T[:3, :3]), T[:3, 3]) for T in (T_camera_base, T_flange_marker)))
+    return HandEye(*(make_transform(nearest_rotation(T[:3, :3]), T[:3, 3]) for T in (X, Y)))
 
 
-def closed_form_starts(T_base_flanges: np.ndarray, T_camera_markers: np.ndarray,
+def closed_form_starts(T_chains: np.ndarray, T_camera_markers: np.ndarray,
                        methods: tuple[str, ...] = METHODS) -> tuple[dict[str, HandEye], dict[str, str]]:
-    """Every OpenCV method's result; second dict: methods that failed and why."""
+    """Every OpenCV method's result from the chain poses A_i and PnP poses; second dict: methods that failed
+    and why."""
     out, failed = {}, {}
     for m in methods:
         try:
-            out[m] = solve_closed_form(m, T_base_flanges, T_camera_markers)
+            out[m] = solve_closed_form(m, T_chains, T_camera_markers)
         except ValueError as exc:
             failed[m] = str(exc)
     return out, failed

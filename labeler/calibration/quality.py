@@ -1,11 +1,13 @@
 """Judging a calibration: standard deviations in readable frames, the verdict, pose advice, overlays.
 
-The covariance from refine.py is over the body tangents [rot, trans] of ``X = T_camera_base`` (body = base
-axes) and ``Y = T_flange_marker`` (body = marker axes). Here it is rotated into camera axes for ``X`` (rotation
-as a left perturbation, translation of the base origin in the camera frame) and flange axes for ``Y``.
-The verdict compares ``T_camera_base``'s standard deviations with targets (mm, deg); "needs more poses"
-comes with the number and kind of poses that would meet them, predicted from the information matrix
-(the same Fisher information the refinement's covariance is the inverse of).
+The covariance from refine.py is over the body tangents [rot, trans] of X and Y (mount.py). Here it is mapped
+into readable frames (mount.readable_jacobian): eye-to-hand ``T_camera_base`` in camera axes (rotation as a
+left perturbation, translation of the base origin in the camera frame) and ``T_flange_marker`` in flange
+axes; eye-in-hand ``T_flange_camera`` in flange axes (the camera origin on the flange) and ``T_base_target`` in
+base axes. The verdict compares the camera pose's standard deviations (``T_camera_base`` or
+``T_flange_camera``, what labelling needs) with targets (mm, deg); "needs more poses" comes with the number and
+kind of poses that would meet them, predicted from the information matrix (the same Fisher information the
+refinement's covariance is the inverse of).
 """
 
 from __future__ import annotations
@@ -24,25 +26,61 @@ from ..transforms import (
     rotvec_from_matrix,
     transform_points,
 )
+from .mount import EYE_IN_HAND, EYE_TO_HAND, chain_pose, check_mount, readable_jacobian
 from .refine import information_matrix
 
-DIRECTIONS = ([f"rotation of T_camera_base about the camera's {a} axis" for a in "xyz"]
-              + [f"translation of T_camera_base along the camera's {a} axis" for a in "xyz"])
 
-# virtual poses of each kind, made from every current pose (about the marker's centre, camera axes)
-POSE_KINDS = {
-    "more rotation of the marker about the camera's x axis (tilt it up/down)": ("rot", 0),
-    "more rotation of the marker about the camera's y axis (turn it left/right)": ("rot", 1),
-    "more rotation of the marker about the camera's z axis (roll it in the image)": ("rot", 2),
-    "the marker spread more across the image (camera x)": ("trans", 0),
-    "the marker spread more across the image (camera y)": ("trans", 1),
-    "the marker nearer to and farther from the camera": ("trans", 2),
+@dataclass(frozen=True)
+class MountWords:
+    """How the verdict names a mount's unknowns, directions and poses."""
+
+    camera_pose: str                      # the unknown the targets apply to
+    directions: tuple[str, ...]           # its readable tangent axes [rot x3, trans x3]
+    pose_kinds: dict                      # advice text -> virtual pose kind (about the target's centre, camera axes)
+    mix: str
+    barely_moves: str
+    one_axis: str
+    variety: str
+
+
+MOUNT_WORDS = {
+    EYE_TO_HAND: MountWords(
+        "T_camera_base",
+        tuple([f"rotation of T_camera_base about the camera's {a} axis" for a in "xyz"]
+              + [f"translation of T_camera_base along the camera's {a} axis" for a in "xyz"]),
+        {"more rotation of the marker about the camera's x axis (tilt it up/down)": ("rot", 0),
+         "more rotation of the marker about the camera's y axis (turn it left/right)": ("rot", 1),
+         "more rotation of the marker about the camera's z axis (roll it in the image)": ("rot", 2),
+         "the marker spread more across the image (camera x)": ("trans", 0),
+         "the marker spread more across the image (camera y)": ("trans", 1),
+         "the marker nearer to and farther from the camera": ("trans", 2)},
+        "a mix of marker tilts about the camera's x and y axes, rolls and positions",
+        "the marker barely moves",
+        "the flange rotates about one axis only: rotate it about at least two non-parallel axes "
+        "(e.g. tilt the marker +-30 deg about the camera's x and y axes) and move it across the view",
+        "move the marker across the view and tilt it +-30 deg about two or more axes between poses"),
+    EYE_IN_HAND: MountWords(
+        "T_flange_camera",
+        tuple([f"rotation of T_flange_camera about the flange's {a} axis" for a in "xyz"]
+              + [f"translation of T_flange_camera along the flange's {a} axis" for a in "xyz"]),
+        {"the camera tilted more about its x axis while it looks at the target (views from above and below "
+         "it)": ("rot", 0),
+         "the camera turned more about its y axis around the target (views from its left and right)": ("rot", 1),
+         "the camera rolled more about its viewing axis": ("rot", 2),
+         "the target seen more across the image (camera x)": ("trans", 0),
+         "the target seen more across the image (camera y)": ("trans", 1),
+         "the camera nearer to and farther from the target": ("trans", 2)},
+        "a mix of camera tilts and rolls around the target and of distances",
+        "the camera barely moves",
+        "the flange rotates about one axis only: rotate it about at least two non-parallel axes "
+        "(e.g. view the target from +-30 deg about the camera's x and y axes) and move the camera around it",
+        "move the camera around the target and tilt it +-30 deg about two or more axes between poses"),
 }
 
 
 @dataclass(frozen=True)
 class Targets:
-    """What 'good' means for T_camera_base: a standard deviation per axis at most these."""
+    """What 'good' means for the camera pose (T_camera_base, T_flange_camera): a std per axis at most these."""
 
     translation_mm: float = 1.0
     rotation_deg: float = 0.1
@@ -58,34 +96,35 @@ class Verdict:
     advice: str
     more_poses: int = 0
     weakest: str = ""
-    std_translation_mm: list[float] = field(default_factory=list)     # T_camera_base, camera axes
+    std_translation_mm: list[float] = field(default_factory=list)     # the camera pose (readable axes)
     std_rotation_deg: list[float] = field(default_factory=list)
-    std_flange_marker_translation_mm: list[float] = field(default_factory=list)   # flange axes
-    std_flange_marker_rotation_deg: list[float] = field(default_factory=list)
+    std_target_translation_mm: list[float] = field(default_factory=list)   # T_flange_marker / T_base_target
+    std_target_rotation_deg: list[float] = field(default_factory=list)
 
 
-def readable_covariance(cov: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """(12, 12) covariance in [X rot, X trans] camera axes and [Y rot, Y trans] flange axes."""
-    D = np.zeros((12, 12))
-    for i, R in enumerate((X[:3, :3], X[:3, :3], Y[:3, :3], Y[:3, :3])):
-        D[3 * i:3 * i + 3, 3 * i:3 * i + 3] = R
+def readable_covariance(cov: np.ndarray, X: np.ndarray, Y: np.ndarray, mount: str = EYE_TO_HAND) -> np.ndarray:
+    """(12, 12) covariance in the readable frames of mount.readable_jacobian (eye-to-hand: [X rot, X trans]
+    camera axes and [Y rot, Y trans] flange axes)."""
+    D = readable_jacobian(mount, X, Y)
     return D @ cov[:12, :12] @ D.T
 
 
-def standard_deviations(cov: np.ndarray, X: np.ndarray, Y: np.ndarray) -> dict[str, list[float]]:
-    s = np.sqrt(np.clip(np.diag(readable_covariance(cov, X, Y)), 0, None))
+def standard_deviations(cov: np.ndarray, X: np.ndarray, Y: np.ndarray, mount: str = EYE_TO_HAND
+                        ) -> dict[str, list[float]]:
+    s = np.sqrt(np.clip(np.diag(readable_covariance(cov, X, Y, mount)), 0, None))
     return {"std_translation_mm": (s[3:6] * 1000).tolist(), "std_rotation_deg": np.degrees(s[0:3]).tolist(),
-            "std_flange_marker_translation_mm": (s[9:12] * 1000).tolist(),
-            "std_flange_marker_rotation_deg": np.degrees(s[6:9]).tolist()}
+            "std_target_translation_mm": (s[9:12] * 1000).tolist(),
+            "std_target_rotation_deg": np.degrees(s[6:9]).tolist()}
 
 
-def normalized_camera_base_covariance(info: np.ndarray, X: np.ndarray, targets: Targets) -> np.ndarray:
-    """(6, 6) covariance of T_camera_base (camera axes) divided by the targets; eigenvalue 1 = on target.
+def normalized_camera_covariance(info: np.ndarray, X: np.ndarray, targets: Targets, mount: str = EYE_TO_HAND
+                                 ) -> np.ndarray:
+    """(6, 6) covariance of the camera pose (eye-to-hand: T_camera_base, camera axes; eye-in-hand:
+    T_flange_camera, flange axes) divided by the targets; eigenvalue 1 = on target.
 
     ``info`` is over [X, Y] (12) or [X, Y, intrinsics] (16); X comes first."""
     cov = np.linalg.inv(info)[:6, :6]
-    D = np.zeros((6, 6))
-    D[:3, :3] = D[3:, 3:] = X[:3, :3]
+    D = readable_jacobian(mount, X, X)[:6, :6]
     c = D @ cov @ D.T
     s = 1.0 / targets.scale()
     return c * np.outer(s, s)
@@ -100,15 +139,16 @@ def rotation_spread_deg(T_base_flanges: np.ndarray) -> np.ndarray:
     return np.degrees(np.linalg.svd(rv, compute_uv=False) / np.sqrt(len(rv)))
 
 
-def virtual_pose_information(X: np.ndarray, Y: np.ndarray, T_base_flanges: np.ndarray, points_m: np.ndarray,
+def virtual_pose_information(X: np.ndarray, Y: np.ndarray, T_chains: np.ndarray, points_m: np.ndarray,
                              camera: CameraIntrinsics, sigma_px: float, kind: tuple[str, int],
                              angle_deg: float = 30.0, shift_m: float = 0.15, intrinsics: bool = False
                              ) -> np.ndarray | None:
-    """Mean information one more pose of ``kind`` would add, made from each current pose by rotating the
-    marker about its centre (camera axes) by +-angle or shifting it by +-shift; None if none stays usable."""
+    """Mean information one more pose of ``kind`` would add, made from each current pose (chain poses A_i)
+    by rotating the target about its centre (camera axes) by +-angle or shifting it by +-shift relative to
+    the camera; None if none stays usable."""
     centre_m = points_m.mean(axis=0)
     infos = []
-    for A in T_base_flanges:
+    for A in T_chains:
         T_cm = X @ A @ Y
         c = transform_points(T_cm, centre_m)[0]
         for sign in (-1.0, 1.0):
@@ -126,11 +166,12 @@ def virtual_pose_information(X: np.ndarray, Y: np.ndarray, T_base_flanges: np.nd
     return np.mean(infos, axis=0) if infos else None
 
 
-def poses_needed(info: np.ndarray, gain: np.ndarray, X: np.ndarray, targets: Targets, limit: int = 1000) -> int:
-    """Fewest extra poses, each adding ``gain``, for every T_camera_base std to meet the targets
+def poses_needed(info: np.ndarray, gain: np.ndarray, X: np.ndarray, targets: Targets, limit: int = 1000,
+                 mount: str = EYE_TO_HAND) -> int:
+    """Fewest extra poses, each adding ``gain``, for every camera-pose std to meet the targets
     (``limit + 1`` if even ``limit`` would not)."""
     def ok(m):
-        return np.linalg.eigvalsh(normalized_camera_base_covariance(info + m * gain, X, targets)).max() <= 1.0
+        return np.linalg.eigvalsh(normalized_camera_covariance(info + m * gain, X, targets, mount)).max() <= 1.0
 
     if not ok(limit):
         return limit + 1
@@ -145,64 +186,64 @@ def poses_needed(info: np.ndarray, gain: np.ndarray, X: np.ndarray, targets: Tar
 
 def judge(cov: np.ndarray | None, X: np.ndarray, Y: np.ndarray, T_base_flanges: np.ndarray, points_m: np.ndarray,
           camera: CameraIntrinsics, sigma_px: float, targets: Targets = Targets(),
-          covariance_error: str = "") -> Verdict:
-    """The verdict for an estimate, its covariance (None: singular) and the poses it came from.
+          covariance_error: str = "", mount: str = EYE_TO_HAND) -> Verdict:
+    """The verdict for an estimate (X, Y of ``mount``), its covariance (None: singular) and the flange poses
+    it came from.
 
-    ``points_m``: the marker's corners (marker frame) used for the virtual poses of the advice."""
+    ``points_m``: the target's corners (target frame) used for the virtual poses of the advice."""
+    words = MOUNT_WORDS[check_mount(mount)]
     n = len(T_base_flanges)
+    chains = np.array([chain_pose(mount, T) for T in T_base_flanges])
     spread = rotation_spread_deg(T_base_flanges)
     positions = np.asarray(T_base_flanges)[:, :3, 3]
     moved_m = float(np.sqrt(np.mean(np.sum((positions - positions.mean(0)) ** 2, axis=1))))
     if cov is None:
         return Verdict("degenerate", "the poses do not determine the calibration (singular information"
                        + (f": {covariance_error}" if covariance_error else "") + "); "
-                       + _variety_advice(spread, moved_m))
-    stds = standard_deviations(cov, X, Y)
+                       + _variety_advice(spread, words))
+    stds = standard_deviations(cov, X, Y, mount)
     with_k = cov.shape[0] == 16          # intrinsics refined too: their uncertainty stays in the prediction
     info = np.linalg.inv(cov)
     info = 0.5 * (info + info.T)
-    C = normalized_camera_base_covariance(info, X, targets)
+    C = normalized_camera_covariance(info, X, targets, mount)
     w, V = np.linalg.eigh(C)
-    weakest = DIRECTIONS[int(np.argmax(np.abs(V[:, -1])))]
+    weakest = words.directions[int(np.argmax(np.abs(V[:, -1])))]
     worst = float(np.sqrt(max(w[-1], 0.0)))
     info_n = np.linalg.eigvalsh(np.linalg.inv(C))
     if spread[0] < 3.0 or moved_m < 0.01:
-        return Verdict("degenerate", f"the marker barely moves (flange rotation spread {spread[0]:.1f} deg RMS, "
-                       f"position spread {moved_m * 1000:.0f} mm RMS); " + _variety_advice(spread, moved_m),
+        return Verdict("degenerate", f"{words.barely_moves} (flange rotation spread {spread[0]:.1f} deg RMS, "
+                       f"position spread {moved_m * 1000:.0f} mm RMS); " + _variety_advice(spread, words),
                        0, weakest, **stds)
     if spread[1] < 1.0 or worst > 100.0 or info_n.min() / info_n.max() < 1e-10:
         return Verdict("degenerate", f"the poses barely constrain the {weakest} (std {worst:.0f}x the target); "
-                       + _variety_advice(spread, moved_m), 0, weakest, **stds)
+                       + _variety_advice(spread, words), 0, weakest, **stds)
     if worst <= 1.0:
-        return Verdict("good", f"all T_camera_base standard deviations within {targets.translation_mm:g} mm and "
-                       f"{targets.rotation_deg:g} deg", 0, weakest, **stds)
+        return Verdict("good", f"all {words.camera_pose} standard deviations within {targets.translation_mm:g} mm "
+                       f"and {targets.rotation_deg:g} deg", 0, weakest, **stds)
     best_kind, best_m = "", 10 ** 9
     gains = {}
-    for name, kind in POSE_KINDS.items():
-        gain = virtual_pose_information(X, Y, T_base_flanges, points_m, camera, sigma_px, kind, intrinsics=with_k)
+    for name, kind in words.pose_kinds.items():
+        gain = virtual_pose_information(X, Y, chains, points_m, camera, sigma_px, kind, intrinsics=with_k)
         if gain is not None:
             gains[name] = gain
-            m = poses_needed(info, gain, X, targets)
+            m = poses_needed(info, gain, X, targets, mount=mount)
             if m < best_m:
                 best_kind, best_m = name, m
     if gains:  # a mix of every kind is often better than any one
-        m_mix = poses_needed(info, np.mean(list(gains.values()), axis=0), X, targets)
+        m_mix = poses_needed(info, np.mean(list(gains.values()), axis=0), X, targets, mount=mount)
         if m_mix < best_m:
-            best_kind, best_m = "a mix of marker tilts about the camera's x and y axes, rolls and positions", m_mix
+            best_kind, best_m = words.mix, m_mix
     if best_m > 1000:
         return Verdict("degenerate", f"even 1000 more poses of any kind would not reach the targets for the "
-                       f"{weakest} (std {worst:.1f}x the target); " + _variety_advice(spread, moved_m),
+                       f"{weakest} (std {worst:.1f}x the target); " + _variety_advice(spread, words),
                        0, weakest, **stds)
     return Verdict("needs more poses", f"about {best_m} more pose{'s' if best_m != 1 else ''} with {best_kind} "
                    f"(now {n} poses; the weakest "
                    f"direction is the {weakest}, std {worst:.1f}x the target)", best_m, weakest, **stds)
 
 
-def _variety_advice(spread_deg: np.ndarray, moved_m: float) -> str:
-    if spread_deg[1] < 1.0:
-        return ("the flange rotates about one axis only: rotate it about at least two non-parallel axes "
-                "(e.g. tilt the marker +-30 deg about the camera's x and y axes) and move it across the view")
-    return "move the marker across the view and tilt it +-30 deg about two or more axes between poses"
+def _variety_advice(spread_deg: np.ndarray, words: MountWords) -> str:
+    return words.one_axis if spread_deg[1] < 1.0 else words.variety
 
 
 def draw_overlay(rgb: np.ndarray, detected_px: np.ndarray | None, predicted_px: np.ndarray | None,

@@ -1,10 +1,13 @@
-"""Reprojection refinement of eye-to-hand calibration with gtsam (gtsam lives behind this module).
+"""Reprojection refinement of hand-eye calibration with gtsam (gtsam lives behind this module).
 
-Unknowns: ``X = T_camera_base`` and ``Y = T_flange_marker`` (gtsam Pose3, tangent [rotation, translation] in
-the body frame: ``X' = X @ Exp(xi)``), optionally the pinhole intrinsics (fx, fy, cx, cy) and per-frame joint
-errors ``dq`` (rad, prior sigma = the joint noise; FK linearised at the reading: ``T_base_flange(q + dq) ~
-T_base_flange(q) @ Exp(J dq)``). One factor per detected corner per frame:
-``uv = project(X @ T_base_flange @ Y @ p_marker)`` against the detected corner, robust Huber noise.
+Both mounts are one model (mount.py): ``T_camera_target_i = X @ A_i @ Y`` with A_i known per frame (eye-to-hand:
+``X = T_camera_base``, ``A_i = T_base_flange_i``, ``Y = T_flange_marker``; eye-in-hand: ``X = T_camera_flange``,
+``A_i = T_flange_base_i``, ``Y = T_base_target``). Unknowns: X and Y (gtsam Pose3, tangent [rotation,
+translation] in the body frame: ``X' = X @ Exp(xi)``), optionally the pinhole intrinsics (fx, fy, cx, cy) and
+per-frame joint errors ``dq`` (rad, prior sigma = the joint noise; FK linearised at the reading:
+``T_base_flange(q + dq) ~ T_base_flange(q) @ Exp(J dq)``, carried over to A_i by mount.chain_jacobian). One
+factor per detected corner per frame: ``uv = project(X @ A_i @ Y @ p_target)`` against the detected corner,
+robust Huber noise.
 Every closed-form start is first polished by a few vectorised Levenberg-Marquardt steps (cheap), and gtsam's
 Levenberg-Marquardt refines the lowest-cost one(s) (``n_starts``; lowest final cost kept); frames whose residuals
 are improbable under the estimated corner noise are rejected worst-first and the solve repeated; the
@@ -22,9 +25,10 @@ from scipy.stats import chi2
 
 from ..camera import CameraIntrinsics
 from .handeye import HandEye
+from .mount import EYE_TO_HAND, chain_jacobian, chain_pose
 
-KEY_X = gtsam.symbol("x", 0)   # T_camera_base
-KEY_Y = gtsam.symbol("y", 0)   # T_flange_marker
+KEY_X = gtsam.symbol("x", 0)   # T_camera_base (eye-to-hand) or T_camera_flange (eye-in-hand)
+KEY_Y = gtsam.symbol("y", 0)   # T_flange_marker or T_base_target
 KEY_K = gtsam.symbol("k", 0)   # fx, fy, cx, cy
 
 
@@ -38,14 +42,27 @@ class RefineError(ValueError):
 
 @dataclass
 class FrameObservation:
-    """One usable frame: FK pose (base <- flange), detected corners, and what the options need."""
+    """One usable frame: flange pose (base <- flange), detected corners, the mount, and what the options need."""
 
     frame: int
     T_base_flange: np.ndarray            # (4, 4)
     ids: np.ndarray                      # (N,) corner ids (rows of the spec's object points)
     uv_px: np.ndarray                    # (N, 2)
-    T_camera_marker: np.ndarray | None = None   # PnP pose (closed-form starts only)
+    T_camera_marker: np.ndarray | None = None   # PnP pose of the target (closed-form starts only)
     flange_jacobian: np.ndarray | None = None   # (6, dof) body [rot, trans] dT_base_flange/dq (joint noise)
+    mount: str = EYE_TO_HAND
+
+    @property
+    def T_chain(self) -> np.ndarray:
+        """A_i of ``T_camera_target = X @ A_i @ Y`` (mount.py)."""
+        return chain_pose(self.mount, self.T_base_flange)
+
+    @property
+    def chain_jacobian(self) -> np.ndarray | None:
+        """Body-tangent derivative of A_i w.r.t. the frame's joint (or pose) errors."""
+        if self.flange_jacobian is None:
+            return None
+        return chain_jacobian(self.mount, self.T_base_flange, self.flange_jacobian)
 
 
 @dataclass(frozen=True)
@@ -64,10 +81,10 @@ class RefineOptions:
 
 @dataclass
 class RefineResult:
-    """The refined estimate, its covariance and the per-frame residuals."""
+    """The refined estimate (X, Y of mount.py), its covariance and the per-frame residuals."""
 
-    T_camera_base: np.ndarray
-    T_flange_marker: np.ndarray
+    X: np.ndarray
+    Y: np.ndarray
     camera: CameraIntrinsics
     covariance: np.ndarray | None       # (12, 12) [X rot, X trans, Y rot, Y trans] body; (16, 16) with intrinsics
     sigma_px: float                     # corner noise estimated from the residuals
@@ -97,18 +114,17 @@ def with_intrinsics(camera: CameraIntrinsics, k: np.ndarray) -> CameraIntrinsics
     return replace(camera, fx=float(k[0]), fy=float(k[1]), cx=float(k[2]), cy=float(k[3]))
 
 
-def corner_model(X: np.ndarray, T_base_flange: np.ndarray, Y: np.ndarray, points_marker_m: np.ndarray,
-                 camera: CameraIntrinsics, flange_jacobian: np.ndarray | None = None, jacobians: bool = True
+def corner_model(X: np.ndarray, A: np.ndarray, Y: np.ndarray, points_marker_m: np.ndarray,
+                 camera: CameraIntrinsics, A_jacobian: np.ndarray | None = None, jacobians: bool = True
                  ) -> dict:
-    """Projections of marker points and their Jacobians (per point, 2 x k).
+    """Projections of target points ``X @ A @ Y @ p`` and their Jacobians (per point, 2 x k).
 
     Returns ``uv`` (N, 2), ``valid`` (N,) (in front of the camera), ``J_X``, ``J_Y`` (N, 2, 6) w.r.t. the body
     tangents of ``X`` and ``Y``, ``J_K`` (N, 2, 4) w.r.t. (fx, fy, cx, cy), and ``J_dq`` (N, 2, dof) when
-    ``flange_jacobian`` is given."""
+    ``A_jacobian`` (A's body-tangent derivative w.r.t. dq) is given."""
     P = np.asarray(points_marker_m, dtype=float).reshape(-1, 3)
-    A = T_base_flange
-    y_f = P @ Y[:3, :3].T + Y[:3, 3]                  # flange frame
-    q_b = y_f @ A[:3, :3].T + A[:3, 3]               # base frame
+    y_f = P @ Y[:3, :3].T + Y[:3, 3]                  # Y's parent frame (flange / base)
+    q_b = y_f @ A[:3, :3].T + A[:3, 3]               # X's child frame (base / flange)
     p_c = q_b @ X[:3, :3].T + X[:3, 3]               # camera frame
     valid = p_c[:, 2] > 1e-6
     uv, jac = cv2.projectPoints(np.where(valid[:, None], p_c, [0.0, 0.0, 1.0]).reshape(-1, 1, 3),
@@ -123,19 +139,19 @@ def corner_model(X: np.ndarray, T_base_flange: np.ndarray, Y: np.ndarray, points
            "J_X": _pose_tangent_jacobian(Jp, R_X, q_b),
            "J_Y": _pose_tangent_jacobian(Jp, R_XA @ Y[:3, :3], P),
            "J_K": jac[:, :, 6:10]}
-    if flange_jacobian is not None:
-        out["J_dq"] = _pose_tangent_jacobian(Jp, R_XA, y_f) @ flange_jacobian
+    if A_jacobian is not None:
+        out["J_dq"] = _pose_tangent_jacobian(Jp, R_XA, y_f) @ A_jacobian
     return out
 
 
-def information_matrix(X: np.ndarray, Y: np.ndarray, T_base_flanges: list[np.ndarray], points: list[np.ndarray],
+def information_matrix(X: np.ndarray, Y: np.ndarray, T_chains: list[np.ndarray], points: list[np.ndarray],
                        camera: CameraIntrinsics, sigma_px: float, intrinsics: bool = False) -> np.ndarray:
-    """(12, 12) Fisher information of [X, Y] body tangents from the corners ``points[i]`` (marker frame) seen
-    at poses ``T_base_flanges[i]``, with isotropic corner noise ``sigma_px`` (Gauss-Newton Hessian);
+    """(12, 12) Fisher information of [X, Y] body tangents from the corners ``points[i]`` (target frame) seen
+    at chain poses ``T_chains[i]`` (A_i), with isotropic corner noise ``sigma_px`` (Gauss-Newton Hessian);
     (16, 16) with ``intrinsics`` (fx, fy, cx, cy last)."""
     n = 16 if intrinsics else 12
     info = np.zeros((n, n))
-    for T, P in zip(T_base_flanges, points):
+    for T, P in zip(T_chains, points):
         m = corner_model(X, T, Y, P, camera)
         blocks = [m["J_X"], m["J_Y"]] + ([m["J_K"]] if intrinsics else [])
         J = np.concatenate(blocks, axis=2)[m["valid"]].reshape(-1, n)
@@ -149,9 +165,9 @@ def frame_residuals(obs: list[FrameObservation], object_points: np.ndarray, X: n
     """Per frame: (N, 2) residuals (predicted - detected, px); a point behind the camera counts 1e3 px."""
     out = {}
     for o in obs:
-        A = o.T_base_flange
+        A = o.T_chain
         if joint_errors and o.frame in joint_errors and o.flange_jacobian is not None:
-            A = A @ gtsam.Pose3.Expmap(o.flange_jacobian @ joint_errors[o.frame]).matrix()
+            A = A @ gtsam.Pose3.Expmap(o.chain_jacobian @ joint_errors[o.frame]).matrix()
         m = corner_model(X, A, Y, object_points[o.ids], camera, jacobians=False)
         r = m["uv"] - o.uv_px
         r[~m["valid"]] = 1e3
@@ -160,21 +176,21 @@ def frame_residuals(obs: list[FrameObservation], object_points: np.ndarray, X: n
 
 
 def _corner_factor(noise, keys: list[int], A: np.ndarray, P: np.ndarray, uv_obs: np.ndarray,
-                   camera: CameraIntrinsics, refine_k: bool, J_flange: np.ndarray | None):
+                   camera: CameraIntrinsics, refine_k: bool, J_A: np.ndarray | None):
     def error(this, values, H):
         X = values.atPose3(KEY_X).matrix()
         Y = values.atPose3(KEY_Y).matrix()
         cam = with_intrinsics(camera, values.atVector(KEY_K)) if refine_k else camera
         A_eff = A
-        if J_flange is not None:
+        if J_A is not None:
             dq = values.atVector(keys[-1])
-            A_eff = A @ gtsam.Pose3.Expmap(J_flange @ dq).matrix()
-        m = corner_model(X, A_eff, Y, P, cam, J_flange, jacobians=H is not None)
+            A_eff = A @ gtsam.Pose3.Expmap(J_A @ dq).matrix()
+        m = corner_model(X, A_eff, Y, P, cam, J_A, jacobians=H is not None)
         if not m["valid"][0]:
             # behind the camera (gtsam would raise a cheirality error): a constant large residual
             if H is not None:
                 for i, k in enumerate(keys):
-                    H[i] = np.zeros((2, 6 if k in (KEY_X, KEY_Y) else (4 if k == KEY_K else J_flange.shape[1])),
+                    H[i] = np.zeros((2, 6 if k in (KEY_X, KEY_Y) else (4 if k == KEY_K else J_A.shape[1])),
                                     order="F")
             return np.array([1e3, 1e3])
         if H is not None:
@@ -184,7 +200,7 @@ def _corner_factor(noise, keys: list[int], A: np.ndarray, P: np.ndarray, uv_obs:
             if refine_k:
                 H[i] = np.asfortranarray(m["J_K"][0])
                 i += 1
-            if J_flange is not None:
+            if J_A is not None:
                 H[i] = np.asfortranarray(m["J_dq"][0])
         return m["uv"][0] - uv_obs
 
@@ -200,14 +216,15 @@ def build_graph(obs: list[FrameObservation], object_points: np.ndarray, camera: 
     use_dq = opts.joint_noise_rad > 0
     for i, o in enumerate(obs):
         keys = [KEY_X, KEY_Y] + ([KEY_K] if opts.refine_intrinsics else []) + ([_key_dq(i)] if use_dq else [])
-        J = o.flange_jacobian if use_dq else None
+        J = o.chain_jacobian if use_dq else None
         if use_dq:
             if J is None:
                 raise ValueError("joint noise needs each frame's flange Jacobian")
             graph.add(gtsam.PriorFactorVector(_key_dq(i), np.zeros(J.shape[1]),
                                               gtsam.noiseModel.Isotropic.Sigma(J.shape[1], opts.joint_noise_rad)))
+        A = o.T_chain
         for cid, uv in zip(o.ids, o.uv_px):
-            graph.add(_corner_factor(noise, keys, o.T_base_flange, object_points[cid:cid + 1], uv, camera,
+            graph.add(_corner_factor(noise, keys, A, object_points[cid:cid + 1], uv, camera,
                                      opts.refine_intrinsics, J))
     return graph
 
@@ -264,7 +281,7 @@ def _huber_weights(e: np.ndarray, k: float) -> np.ndarray:
 def _robust_cost(obs, object_points, X, Y, camera, sigma_px, k) -> float:
     cost = 0.0
     for o in obs:
-        m = corner_model(X, o.T_base_flange, Y, object_points[o.ids], camera, jacobians=False)
+        m = corner_model(X, o.T_chain, Y, object_points[o.ids], camera, jacobians=False)
         e = np.linalg.norm(np.where(m["valid"][:, None], m["uv"] - o.uv_px, 1e3), axis=1) / sigma_px
         cost += float(np.sum(np.where(e <= k, 0.5 * e ** 2, k * e - 0.5 * k ** 2)))
     return cost
@@ -279,13 +296,13 @@ def polish(obs, object_points, camera, start: HandEye, sigma_px: float, k: float
     instead sends gtsam into a wrong minimum (1.6-2.5 m off) on 4 of 56 few-pose captures where this finds the
     right one, and running gtsam from every start instead gives the same results at about 5.7x the time (1.59
     vs 0.28 s each)."""
-    X, Y = start.T_camera_base.copy(), start.T_flange_marker.copy()
+    X, Y = start.X.copy(), start.Y.copy()
     cost = _robust_cost(obs, object_points, X, Y, camera, sigma_px, k)
     lam = 1e-3
     for _ in range(iterations):
         H, g = np.zeros((12, 12)), np.zeros(12)
         for o in obs:
-            m = corner_model(X, o.T_base_flange, Y, object_points[o.ids], camera)
+            m = corner_model(X, o.T_chain, Y, object_points[o.ids], camera)
             v = m["valid"]
             r = (m["uv"] - o.uv_px)[v] / sigma_px
             J = np.concatenate([m["J_X"], m["J_Y"]], axis=2)[v] / sigma_px
@@ -323,7 +340,7 @@ def _solve(obs, object_points, camera, starts: dict[str, HandEye], sigma_px, opt
     best, best_name = None, ""
     for name in order:
         s = polished[name]
-        sol = _optimize(graph, _values(s.T_camera_base, s.T_flange_marker, camera, obs, opts), obs, camera, opts)
+        sol = _optimize(graph, _values(s.X, s.Y, camera, obs, opts), obs, camera, opts)
         if best is None or sol.cost < best.cost - 1e-9 * max(abs(best.cost), 1.0):
             best, best_name = sol, name
     return best, best_name, costs
@@ -353,6 +370,8 @@ def refine(obs: list[FrameObservation], object_points: np.ndarray, camera: Camer
     its canonical joint order, which sorting by frame number here would undo."""
     if not starts:
         raise RefineError("no closed-form start (every OpenCV method failed)")
+    if len({o.mount for o in obs}) > 1:
+        raise ValueError("the observations mix mounts (eye-to-hand and eye-in-hand)")
     obs = list(obs)
     n_params = 12 + (4 if opts.refine_intrinsics else 0)
     sol, start_name, start_costs = _solve(obs, object_points, camera, starts, opts.sigma_px, opts)

@@ -1,9 +1,12 @@
-"""Synthetic calibration captures with known truth (tests and benchmarks).
+"""Synthetic calibration captures with known truth (tests and benchmarks), for both mounts.
 
-A ``Scene`` is a fixed camera (``T_camera_base``), a marker on the flange (``T_flange_marker``) and a robot.
-It gives (a) analytic corner projections with optional pixel noise and (b) images: the marker texture warped
-through the plane's homography onto a grey background (2x supersampled, then area-averaged; lens distortion
-by remapping a pinhole rendering along each pixel's ray), written as a capture folder (contract session).
+A ``Scene`` is a fixed camera (``T_camera_base``), a marker on the flange (``T_flange_marker``) and a robot; an
+``EyeInHandScene`` a camera on the flange (``T_flange_camera``) and a target fixed in the base frame
+(``T_base_target``). Either gives (a) analytic corner projections with optional pixel noise and (b) images: the
+marker texture warped through the plane's homography onto a grey background (2x supersampled, then
+area-averaged; lens distortion by remapping a pinhole rendering along each pixel's ray), written as a capture
+folder (contract session). Eye-in-hand poses are drawn as camera views of the target and solved for the joints
+(``sample_configs``: inverse kinematics), since random joint values seldom point a wrist camera at it.
 """
 
 from __future__ import annotations
@@ -11,29 +14,81 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
 
 from ..camera import CameraIntrinsics, in_image, project_points, undistorted_rays
 from ..dataset import write_image
-from ..kinematics import RobotModel
-from ..transforms import look_at, make_transform, matrix_from_rotvec, transform_points
+from ..kinematics import RobotModel, solve_ik
+from ..transforms import invert, look_at, make_transform, matrix_from_rotvec, transform_points
+from .mount import EYE_IN_HAND, EYE_TO_HAND
 from .targets import MarkerSpec, marker_texture
 
 
 @dataclass
 class Scene:
-    """Known truth of a capture: robot, camera intrinsics, marker spec and the two transforms."""
+    """Known truth of an eye-to-hand capture: robot, camera intrinsics, marker spec and the two transforms."""
 
     robot: RobotModel
     camera: CameraIntrinsics
     spec: MarkerSpec
     T_camera_base: np.ndarray
     T_flange_marker: np.ndarray
+    mount: ClassVar[str] = EYE_TO_HAND
+
+    @property
+    def X(self) -> np.ndarray:
+        return self.T_camera_base
+
+    @property
+    def Y(self) -> np.ndarray:
+        return self.T_flange_marker
 
     def T_camera_marker(self, T_base_flange: np.ndarray) -> np.ndarray:
         return self.T_camera_base @ T_base_flange @ self.T_flange_marker
+
+    def truth(self) -> dict:
+        return {"T_camera_base": self.T_camera_base.tolist(), "T_flange_marker": self.T_flange_marker.tolist()}
+
+
+@dataclass
+class EyeInHandScene:
+    """Known truth of an eye-in-hand capture: robot, camera intrinsics, target spec, the camera's pose on the
+    flange and the target's in the base frame."""
+
+    robot: RobotModel
+    camera: CameraIntrinsics
+    spec: MarkerSpec
+    T_flange_camera: np.ndarray
+    T_base_target: np.ndarray
+    mount: ClassVar[str] = EYE_IN_HAND
+
+    @property
+    def X(self) -> np.ndarray:
+        return invert(self.T_flange_camera)
+
+    @property
+    def Y(self) -> np.ndarray:
+        return self.T_base_target
+
+    def T_camera_marker(self, T_base_flange: np.ndarray) -> np.ndarray:
+        """``T_camera_target = inv(T_flange_camera) @ inv(T_base_flange) @ T_base_target``."""
+        return invert(T_base_flange @ self.T_flange_camera) @ self.T_base_target
+
+    def truth(self) -> dict:
+        return {"mount": EYE_IN_HAND, "T_flange_camera": self.T_flange_camera.tolist(),
+                "T_base_target": self.T_base_target.tolist()}
+
+
+def face_normal(spec: MarkerSpec) -> np.ndarray:
+    """The printed face's normal in the target frame (ArUco +z; a ChArUco board's z points into it)."""
+    return np.array([0.0, 0.0, 1.0 if spec.kind == "aruco" else -1.0])
+
+
+def target_centre_m(spec: MarkerSpec) -> np.ndarray:
+    return np.mean(spec.object_points(), axis=0)
 
 
 def asymmetric_scene(robot: RobotModel, camera: CameraIntrinsics, spec: MarkerSpec,
@@ -54,6 +109,19 @@ def asymmetric_scene(robot: RobotModel, camera: CameraIntrinsics, spec: MarkerSp
     return Scene(robot, camera, spec, np.linalg.inv(T_base_camera), T_flange_marker)
 
 
+def asymmetric_hand_scene(robot: RobotModel, camera: CameraIntrinsics, spec: MarkerSpec) -> EyeInHandScene:
+    """A camera on a bracket off the flange's axis, tilted and rolled, and a target lying tilted and turned on
+    the table in front of the robot: no axis aligned, no component zero."""
+    R_fc = matrix_from_rotvec([0.13, -0.19, 0.83])
+    T_flange_camera = make_transform(R_fc, [0.043, -0.061, 0.052])
+    R_bt = matrix_from_rotvec([0.09, -0.12, 0.47])
+    if spec.kind == "charuco":  # the board's printed face looks along its -z: flip it to face up
+        R_bt = R_bt @ np.diag([1.0, -1.0, -1.0])
+    centre_b = np.array([0.47, -0.23, 0.061])
+    T_base_target = make_transform(R_bt, centre_b - R_bt @ target_centre_m(spec))
+    return EyeInHandScene(robot, camera, spec, T_flange_camera, T_base_target)
+
+
 def marker_view_ok(scene: Scene, T_base_flange: np.ndarray, max_angle_deg: float = 60.0,
                    margin_px: float = 8.0, min_height_m: float = 0.05) -> bool:
     """Whether the marker faces the camera (normal within ``max_angle_deg`` of the viewing ray), all its
@@ -61,11 +129,10 @@ def marker_view_ok(scene: Scene, T_base_flange: np.ndarray, max_angle_deg: float
     if T_base_flange[2, 3] < min_height_m:
         return False
     T_cm = scene.T_camera_marker(T_base_flange)
-    centre_m = np.mean(scene.spec.object_points(), axis=0)
-    centre_c = transform_points(T_cm, centre_m)[0]
+    centre_c = transform_points(T_cm, target_centre_m(scene.spec))[0]
     if centre_c[2] < 0.2:
         return False
-    normal = T_cm[:3, 2] * (1.0 if scene.spec.kind == "aruco" else -1.0)  # face normal towards the viewer
+    normal = T_cm[:3, :3] @ face_normal(scene.spec)                     # face normal towards the viewer
     cos = float(-normal @ centre_c / np.linalg.norm(centre_c))
     if cos < np.cos(np.radians(max_angle_deg)):
         return False
@@ -83,13 +150,19 @@ def _outline_m(spec: MarkerSpec) -> np.ndarray:
 def sample_configs(scene: Scene, count: int, rng: np.random.Generator, max_angle_deg: float = 60.0,
                    max_tries: int = 20000, q_range: tuple[np.ndarray, np.ndarray] | None = None
                    ) -> tuple[np.ndarray, np.ndarray]:
-    """``count`` random joint configurations (within limits, narrowed to +-pi) whose marker is in view.
+    """``count`` random joint configurations (within limits, narrowed to +-pi) whose marker is in view;
+    eye-in-hand: drawn as views of the target (``random_view_configuration``).
 
     Returns (count, dof) joint values (rad) and (count, 4, 4) ``T_base_flange``."""
     lo, hi = q_range or (np.maximum(scene.robot.lower_limits, -np.pi), np.minimum(scene.robot.upper_limits, np.pi))
     qs, Ts = [], []
     for _ in range(max_tries):
-        q = rng.uniform(lo, hi)
+        if scene.mount == EYE_IN_HAND:
+            q = random_view_configuration(scene, rng, max_angle_deg, q_range=(lo, hi))
+            if q is None:
+                continue
+        else:
+            q = rng.uniform(lo, hi)
         T = scene.robot.fk(q).T_base_flange
         if marker_view_ok(scene, T, max_angle_deg):
             qs.append(q)
@@ -99,7 +172,46 @@ def sample_configs(scene: Scene, count: int, rng: np.random.Generator, max_angle
     raise RuntimeError(f"found only {len(qs)} of {count} configurations with the marker in view")
 
 
-def project_corners(scene: Scene, T_base_flange: np.ndarray, noise_px: float = 0.0,
+def random_view_camera(rng: np.random.Generator, centre_base_m: np.ndarray, normal_base: np.ndarray,
+                       tilt_deg: tuple[float, float] = (0.0, 51.0), distance_m: tuple[float, float] = (0.3, 0.7),
+                       aim_spread_m: float = 0.025) -> np.ndarray:
+    """A random ``T_base_camera`` looking at a target centred at ``centre_base_m`` whose face looks along
+    ``normal_base``: from ``tilt_deg`` off the normal (uniform on the sphere's zone), ``distance_m`` away,
+    aimed ``aim_spread_m`` (1 sigma, per axis) off the centre, at any roll."""
+    normal = np.asarray(normal_base, float) / np.linalg.norm(normal_base)
+    cos_lo, cos_hi = np.cos(np.radians(tilt_deg[1])), np.cos(np.radians(tilt_deg[0]))
+    tilt = np.arccos(rng.uniform(cos_lo, cos_hi))
+    side = np.cross(normal, rng.normal(size=3))
+    side /= np.linalg.norm(side)
+    eye = centre_base_m + rng.uniform(*distance_m) * (np.cos(tilt) * normal + np.sin(tilt) * side)
+    aim = centre_base_m + rng.normal(0.0, aim_spread_m, 3)
+    up = rng.normal(size=3)                          # any roll about the viewing axis
+    while np.linalg.norm(np.cross(aim - eye, up)) < 1e-3 * np.linalg.norm(aim - eye) * np.linalg.norm(up):
+        up = rng.normal(size=3)
+    return look_at(eye, aim, up)
+
+
+def random_view_configuration(scene: EyeInHandScene, rng: np.random.Generator, max_angle_deg: float = 60.0,
+                              distance_m: tuple[float, float] = (0.3, 0.7),
+                              q_range: tuple[np.ndarray, np.ndarray] | None = None, seeds: int = 3
+                              ) -> np.ndarray | None:
+    """Joint values that put the hand camera at a random view of the target (``random_view_camera``: within
+    0.85 ``max_angle_deg`` of its normal, aimed a quarter of its size off its centre), by
+    inverse kinematics from a few random starts; None if no start reaches it within the limits."""
+    model = scene.robot
+    lo, hi = q_range or (np.maximum(model.lower_limits, -np.pi), np.minimum(model.upper_limits, np.pi))
+    centre = transform_points(scene.T_base_target, target_centre_m(scene.spec))[0]
+    T_base_camera = random_view_camera(rng, centre, scene.T_base_target[:3, :3] @ face_normal(scene.spec),
+                                       (0.0, 0.85 * max_angle_deg), distance_m, 0.25 * max(scene.spec.extent_m()))
+    goal = T_base_camera @ invert(scene.T_flange_camera)
+    for _ in range(seeds):
+        q = solve_ik(model, goal, rng.uniform(lo, hi))
+        if q is not None:
+            return q
+    return None
+
+
+def project_corners(scene: Scene | EyeInHandScene, T_base_flange: np.ndarray, noise_px: float = 0.0,
                     rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Analytic corner projections for one pose: (ids, uv_px) of every corner, with Gaussian pixel noise."""
     obj = scene.spec.object_points()
@@ -109,7 +221,7 @@ def project_corners(scene: Scene, T_base_flange: np.ndarray, noise_px: float = 0
     return np.arange(len(obj)), uv
 
 
-def render_marker_image(scene: Scene, T_base_flange: np.ndarray, background: int = 128,
+def render_marker_image(scene: Scene | EyeInHandScene, T_base_flange: np.ndarray, background: int = 128,
                         noise_grey: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
     """An 8-bit grey image of the marker at this pose on a flat grey background."""
     cam = scene.camera
@@ -143,10 +255,11 @@ def render_marker_image(scene: Scene, T_base_flange: np.ndarray, background: int
     return np.clip(np.round(image), 0, 255).astype(np.uint8)
 
 
-def write_capture(folder: str | Path, scene: Scene, qs: np.ndarray, images: list[np.ndarray] | None = None,
-                  robot_name: str | None = None, truth: bool = True) -> Path:
-    """Write a calibration capture (session.json with ``marker``, joints.csv, rgb/) and, with ``truth``,
-    ``truth.json`` beside it (``T_camera_base``, ``T_flange_marker``). Renders images if none are given."""
+def write_capture(folder: str | Path, scene: Scene | EyeInHandScene, qs: np.ndarray,
+                  images: list[np.ndarray] | None = None, robot_name: str | None = None, truth: bool = True) -> Path:
+    """Write a calibration capture (session.json with ``marker`` and ``mount``, joints.csv, rgb/) and, with
+    ``truth``, ``truth.json`` beside it (``Scene.truth``: the mount's two transforms). Renders images if none
+    are given."""
     folder = Path(folder)
     (folder / "rgb").mkdir(parents=True, exist_ok=True)
     rows = []
@@ -157,9 +270,8 @@ def write_capture(folder: str | Path, scene: Scene, qs: np.ndarray, images: list
     (folder / "joints.csv").write_text("frame," + ",".join(f"q{j}" for j in range(len(qs[0]))) + "\n"
                                        + "\n".join(rows) + "\n")
     meta = {"robot": robot_name or scene.robot.spec.name, "camera": scene.camera.to_json(),
-            "marker": scene.spec.to_json()}
+            "marker": scene.spec.to_json(), "mount": scene.mount}
     (folder / "session.json").write_text(json.dumps(meta, indent=2) + "\n")
     if truth:
-        (folder / "truth.json").write_text(json.dumps({"T_camera_base": scene.T_camera_base.tolist(),
-                                                       "T_flange_marker": scene.T_flange_marker.tolist()}) + "\n")
+        (folder / "truth.json").write_text(json.dumps(scene.truth()) + "\n")
     return folder

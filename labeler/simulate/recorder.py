@@ -10,6 +10,11 @@ One recording, in ``OUT/`` (or ``OUT/recording_NNN/`` for each of several)::
                            should find, per capture frame the marker pose and corner pixels
     calibration_true.json  the true calibration in calibration.json's format
 
+With ``mount`` eye_in_hand the camera rides on the flange (``T_flange_camera``, a bracket off its axis) and the
+calibration target lies fixed on the floor within reach (``T_base_target``): the capture is the hand camera's
+views of it (drawn as views and solved for the joints), truth.json holds ``T_flange_camera``, ``T_base_target``
+and per frame ``T_camera_base``, and calibration_true.json is an eye-in-hand calibration.
+
 Everything is drawn from ``seed`` (and the recording's index): the same seed gives the same files, whatever
 the number of worker processes, because each frame's noise comes from its own generator and the renderer
 draws and lights in a fixed order (labeler/render.py).
@@ -26,17 +31,18 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..calibration.mount import EYE_IN_HAND, EYE_TO_HAND, MOUNTS
 from ..camera import CameraIntrinsics, preset, project_points
 from ..collision import SelfCollision
 from ..dataset import atomic_folder, write_image
 from ..errors import InputError
 from ..kinematics import RobotModel
 from ..robots import robot_spec
-from ..transforms import invert, look_at, make_transform, matrix_from_rpy, transform_points
+from ..transforms import invert, look_at, make_transform, matrix_from_rotvec, matrix_from_rpy, transform_points
 from . import scene as sc
 from .kinect import KinectModel, kinect_color, kinect_depth
 from .marker_mesh import marker_geometry
-from .trajectory import capture_configurations, joint_trajectory
+from .trajectory import capture_configurations, first_proposal, hand_view_proposer, joint_trajectory
 
 MARKERS = {
     "aruco": {"kind": "aruco", "dictionary": "DICT_5X5_100", "id": 7, "side_m": 0.10},
@@ -66,6 +72,7 @@ class SimulateConfig:
     kinect: KinectModel | None = field(default_factory=KinectModel)  # None: perfect depth and colour
     workers: int = 1          # rendering processes; 0 renders in this process
     backend: str | None = None
+    mount: str = EYE_TO_HAND  # eye_in_hand: the camera on the flange, the calibration target fixed
 
 
 @dataclass
@@ -83,6 +90,9 @@ class RecordingPlan:
     kinect: KinectModel | None
     seed_key: tuple[int, ...]
     backend: str | None
+    mount: str = EYE_TO_HAND
+    T_flange_camera: np.ndarray | None = None    # eye-in-hand: the camera on the flange
+    T_base_target: np.ndarray | None = None      # eye-in-hand: the calibration target, fixed
 
 
 def _rng(*key: int) -> np.random.Generator:
@@ -158,6 +168,16 @@ class _Probe:
         return float(np.count_nonzero(self.renderer.render_depth(["robot"])[1])) / (
             self.renderer.camera.width * self.renderer.camera.height)
 
+    def target_visible(self, T_flange_camera: np.ndarray, T_base_target: np.ndarray, q: np.ndarray) -> float:
+        """Fraction of a fixed target's pixels the arm leaves in view of the hand camera at ``q``."""
+        fk = self.model.fk(q, "collision")
+        T_camera_base = invert(fk.T_base_flange @ T_flange_camera)
+        self.renderer.set_poses("robot", T_camera_base @ fk.T_base_geometries)
+        self.renderer.set_poses("marker", [T_camera_base @ T_base_target])
+        alone = np.count_nonzero(self.renderer.render_depth(["marker"])[1])
+        seen = np.count_nonzero(self.renderer.render_depth(["robot", "marker"])[1] == 2)
+        return seen / max(alone, 1)
+
     def marker_visible(self, T_camera_base: np.ndarray, T_flange_marker: np.ndarray, q: np.ndarray) -> float:
         """Fraction of the marker's pixels the arm leaves in view at ``q``."""
         fk = self.model.fk(q, "collision")
@@ -216,6 +236,8 @@ def plan_recording(config: SimulateConfig, index: int) -> RecordingPlan:
     model = RobotModel(spec)
     checker = SelfCollision(model)
     camera = config.camera or preset("kinect_v2")
+    if config.mount == EYE_IN_HAND:
+        return _plan_hand_recording(rng, config, model, checker, camera, index)
     q = joint_trajectory(rng, model, checker, config.frames)
     probe = _Probe(model, camera, None, config.backend)
     try:
@@ -260,8 +282,8 @@ def _plan_scene(rng, config, model, checker, camera, q, T_base_camera, cam_summa
         poor = max(1, int(round(0.12 * count))) if count >= 5 else 0
         dist = float(np.linalg.norm(T_base_camera[:3, 3]))
         capture_q, kinds = capture_configurations(
-            rng, model, checker, camera, invert(T_base_camera), T_flange_marker, geom.corners_marker,
-            geom.front_normal_marker, count, poor, max_distance_m=max(1.2, 0.8 * dist + 0.3),
+            rng, model, checker, camera, lambda qi: T_camera_base @ model.fk(qi).T_base_flange @ T_flange_marker,
+            geom.corners_marker, geom.front_normal_marker, count, poor, max_distance_m=max(1.2, 0.8 * dist + 0.3),
             visible_fraction=lambda qi: probe.marker_visible(T_camera_base, T_flange_marker, qi))
     summary = {**cam_summary, "ambient": ambient, "lights": len(lights),
                "backgrounds": [p.texture_name for p in planes], "people": len(people),
@@ -269,6 +291,87 @@ def _plan_scene(rng, config, model, checker, camera, q, T_base_camera, cam_summa
     scene = sc.SceneSpec(T_base_camera, ambient, lights, planes, people, second, summary)
     return RecordingPlan(config.robot, camera, scene, q, capture_q, kinds, marker, T_flange_marker, config.kinect,
                          (config.seed, index), config.backend)
+
+
+def hand_camera_transform(rng: np.random.Generator, clearance_m: float = 0.0) -> np.ndarray:
+    """``T_flange_camera``: the camera on a bracket 4-8 cm off the flange's axis, ``clearance_m`` plus 2-5 cm
+    out, its optical axis tilted 5-25 deg from the flange's z axis, at any roll about it."""
+    offset, azimuth = rng.uniform(0.04, 0.08), rng.uniform(-np.pi, np.pi)
+    t = np.array([offset * np.cos(azimuth), offset * np.sin(azimuth), clearance_m + rng.uniform(0.02, 0.05)])
+    axis_angle = rng.uniform(-np.pi, np.pi)
+    tilt = np.array([np.cos(axis_angle), np.sin(axis_angle), 0.0]) * np.radians(rng.uniform(5, 25))
+    return make_transform(matrix_from_rotvec(tilt) @ matrix_from_rpy([0.0, 0.0, rng.uniform(-np.pi, np.pi)]), t)
+
+
+def floor_target_transform(rng: np.random.Generator, marker: dict, reach_m: float) -> np.ndarray:
+    """``T_base_target``: the target lying face up on the floor, 35-55 % of the reach from the base, turned
+    at random (its centre there)."""
+    radius, azimuth = rng.uniform(0.35, 0.55) * reach_m, rng.uniform(-np.pi, np.pi)
+    R = matrix_from_rpy([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+    centre = np.zeros(3)
+    if marker["kind"] == "charuco":
+        R = R @ matrix_from_rpy([np.pi, 0.0, 0.0])  # the board's printed face looks along its -z
+        centre = np.array([marker["squares_x"] * marker["square_m"] / 2,
+                           marker["squares_y"] * marker["square_m"] / 2, 0.0])
+    position = np.array([radius * np.cos(azimuth), radius * np.sin(azimuth), 0.004])   # above the floor plane
+    return make_transform(R, position - R @ centre)
+
+
+def hand_view_distances_m(geom, camera: CameraIntrinsics) -> tuple[float, float]:
+    """Camera-to-target distances for a hand camera's capture: the target's diagonal fills at most 80 % of
+    the image's smaller side at the near end; 0.3 m and 0.3 m further at least."""
+    corners = geom.corners_marker
+    diagonal = float(np.linalg.norm(corners.max(0) - corners.min(0))) * 1.15      # with the quiet zone
+    near = max(0.3, diagonal * max(camera.fx, camera.fy) / (0.8 * min(camera.width, camera.height)))
+    return near, max(near + 0.3, 0.7)
+
+
+def _plan_hand_recording(rng, config: SimulateConfig, model: RobotModel, checker: SelfCollision,
+                         camera: CameraIntrinsics, index: int) -> RecordingPlan:
+    """An eye-in-hand recording: the camera on the flange, the calibration target fixed on the floor; the
+    recording moves between views of the work area between the robot's base and the target (where the hand
+    camera sees the arm's lower links now and then)."""
+    reach = sc.robot_reach_m(model)
+    T_flange_camera = hand_camera_transform(rng, flange_clearance_m(model))
+    marker = marker_for_camera(config.marker, camera, 0.8, reach)
+    geom = marker_geometry(marker)
+    T_base_target = floor_target_transform(rng, marker, reach)
+    work_centre = np.array([*(0.5 * T_base_target[:2, 3]), 0.05])
+    work = hand_view_proposer(rng, model, checker, T_flange_camera, work_centre, np.array([0.0, 0.0, 1.0]),
+                              (0.5, 1.2), 60.0, poor_share=0.0, aim_spread_m=0.15)
+    q = joint_trajectory(rng, model, checker, config.frames, waypoint=lambda: first_proposal(work))
+    eyes = np.array([(model.fk(qi).T_base_flange @ T_flange_camera)[:3, 3] for qi in q])
+    mean_xy = eyes[:, :2].mean(0)
+    heading = mean_xy / np.linalg.norm(mean_xy) if np.linalg.norm(mean_xy) > 1e-3 else np.array([1.0, 0.0])
+    # room, lights and people are placed as for a camera 1.5 m out where the hand camera mostly is
+    T_nominal = make_transform(np.eye(3), [*(1.5 * heading), 1.0])
+    ambient, lights = sc.random_lights(rng, T_nominal)
+    planes = sc.random_room(rng, T_nominal, reach + 0.6)
+    people = sc.random_people(rng, T_nominal, config.frames, config.occluder_probability, reach)
+    capture_q, kinds = np.zeros((0, model.dof)), []
+    if config.capture:
+        count = config.capture_frames or int(rng.integers(15, 41))
+        poor = max(1, int(round(0.12 * count))) if count >= 5 else 0
+        near, far = hand_view_distances_m(geom, camera)
+        centre = transform_points(T_base_target, geom.corners_marker.mean(0))[0]
+        normal = T_base_target[:3, :3] @ geom.front_normal_marker
+        probe = _Probe(model, camera, geom.meshes, config.backend)
+        try:
+            capture_q, kinds = capture_configurations(
+                rng, model, checker, camera,
+                lambda qi: invert(model.fk(qi).T_base_flange @ T_flange_camera) @ T_base_target,
+                geom.corners_marker, geom.front_normal_marker, count, poor,
+                max_distance_m=far * 1.05,
+                visible_fraction=lambda qi: probe.target_visible(T_flange_camera, T_base_target, qi),
+                propose=hand_view_proposer(rng, model, checker, T_flange_camera, centre, normal, (near, far), 50.0))
+        finally:
+            probe.close()
+    summary = {"mount": EYE_IN_HAND, "distance_m": float(np.linalg.norm(eyes, axis=1).mean()),
+               "height_m": float(eyes[:, 2].mean()), "ambient": ambient, "lights": len(lights),
+               "backgrounds": [p.texture_name for p in planes], "people": len(people), "second_robot": None}
+    scene = sc.SceneSpec(T_nominal, ambient, lights, planes, people, None, summary)
+    return RecordingPlan(config.robot, camera, scene, q, capture_q, kinds, marker, None, config.kinect,
+                         (config.seed, index), config.backend, EYE_IN_HAND, T_flange_camera, T_base_target)
 
 
 def r_supersample(renderer) -> float:
@@ -292,6 +395,12 @@ class _FrameRenderer:
         self.T_camera_base = invert(plan.scene.T_base_camera)
         self.color_scale = 1.0 / r_supersample(self.scene.renderer)
 
+    def _follow_flange(self, T_base_flange: np.ndarray) -> None:
+        """A hand camera moves with the flange (a fixed camera stays where it is)."""
+        if self.plan.mount == EYE_IN_HAND:
+            self.T_camera_base = invert(T_base_flange @ self.plan.T_flange_camera)
+            self.scene.move_camera(self.T_camera_base)
+
     def _sensor(self, color: np.ndarray, depth: np.ndarray, rng: np.random.Generator):
         k = self.plan.kinect
         if k is None:
@@ -304,6 +413,7 @@ class _FrameRenderer:
         plan, r = self.plan, self.scene.renderer
         rng = _rng(*plan.seed_key, 1, i)
         fk = self.model.fk(plan.q[i])
+        self._follow_flange(fk.T_base_flange)
         self.scene.pose(i, fk.T_base_geometries)
         self.scene.pose_marker(None)
         depth, index = r.render_depth([o for o in self.objects if o != "marker"])
@@ -320,7 +430,8 @@ class _FrameRenderer:
         write_image(self.root / "truth" / "full_mask" / name, full.astype(np.uint8) * 255)
         joints_cam = transform_points(self.T_camera_base, fk.joints_base_m)
         n_full = int(full.sum())
-        return {"frame": i, "mask": f"truth/mask/{name}", "full_mask": f"truth/full_mask/{name}",
+        moving = {"T_camera_base": self.T_camera_base.tolist()} if plan.mount == EYE_IN_HAND else {}
+        return {"frame": i, "mask": f"truth/mask/{name}", "full_mask": f"truth/full_mask/{name}", **moving,
                 "q": plan.q[i].tolist(), "joints_camera_m": joints_cam.tolist(),
                 "base_camera_m": self.T_camera_base[:3, 3].tolist(),
                 "joints_px": project_points(plan.camera, joints_cam).tolist(),
@@ -332,7 +443,8 @@ class _FrameRenderer:
         rng = _rng(*plan.seed_key, 2, j)
         q = plan.capture_q[j]
         fk = self.model.fk(q)
-        T_base_marker = fk.T_base_flange @ plan.T_flange_marker
+        self._follow_flange(fk.T_base_flange)
+        T_base_marker = plan.T_base_target if plan.mount == EYE_IN_HAND else fk.T_base_flange @ plan.T_flange_marker
         self.scene.pose(0, fk.T_base_geometries, people=False)
         self.scene.pose_marker(T_base_marker)
         marker_idx = self.objects.index("marker") + 1
@@ -451,22 +563,25 @@ def write_recording(plan: RecordingPlan, root: Path, pool=None, progress=None) -
                 {"robot": plan.robot, "camera": cam, "depth_unit_m": 0.001, "simulated": True})
     if len(plan.capture_q):
         (root / "calibration_capture" / "joints.csv").write_text(_joints_csv(plan.capture_q))
+        mount = {"mount": EYE_IN_HAND} if plan.mount == EYE_IN_HAND else {}
         _write_json(root / "calibration_capture" / "session.json",
-                    {"robot": plan.robot, "camera": cam, "marker": plan.marker, "simulated": True})
-    T_camera_base = invert(plan.scene.T_base_camera)
+                    {"robot": plan.robot, "camera": cam, "marker": plan.marker, **mount, "simulated": True})
     cover = np.array([f["coverage"] for f in frames])
     summary = {**plan.scene.summary, "coverage_mean": float(cover.mean()), "coverage_min": float(cover.min()),
                "coverage_max": float(cover.max()),
                "frames_occluded": int(sum(f["occluded_fraction"] > 0.01 for f in frames)),
                "capture_frames": len(captures)}
+    if plan.mount == EYE_IN_HAND:
+        true = {"mount": EYE_IN_HAND, "T_flange_camera": plan.T_flange_camera.tolist(),
+                "T_base_target": plan.T_base_target.tolist()}
+    else:
+        true = {"T_camera_base": invert(plan.scene.T_base_camera).tolist(),
+                "T_flange_marker": plan.T_flange_marker.tolist()}
     _write_json(root / "truth.json", {
-        "robot": plan.robot, "seed": list(plan.seed_key), "camera": cam, "T_camera_base": T_camera_base.tolist(),
-        "T_flange_marker": plan.T_flange_marker.tolist(), "marker": plan.marker,
+        "robot": plan.robot, "seed": list(plan.seed_key), "camera": cam, **true, "marker": plan.marker,
         "kinect_model": asdict(plan.kinect) if plan.kinect else None, "scene": summary,
         "frames": frames, "calibration_capture": captures})
-    _write_json(root / "calibration_true.json",
-                {"T_camera_base": T_camera_base.tolist(), "T_flange_marker": plan.T_flange_marker.tolist(),
-                 "verdict": "good", "source": "simulation truth"})
+    _write_json(root / "calibration_true.json", {**true, "verdict": "good", "source": "simulation truth"})
     return {**summary, "render_seconds": seconds}  # timing only in the return value: files stay seed-exact
 
 
@@ -478,6 +593,8 @@ def simulate(config: SimulateConfig, out: Path, overwrite: bool = False, progres
     """
     if config.marker not in MARKERS:
         raise InputError(f"--marker must be one of {', '.join(MARKERS)}, got '{config.marker}'")
+    if config.mount not in MOUNTS:
+        raise InputError(f"mount must be one of {', '.join(MOUNTS)}, got '{config.mount}'")
     robot_spec(config.robot)
     summaries = []
     with atomic_folder(Path(out), overwrite=overwrite) as tmp:

@@ -198,7 +198,8 @@ _PARKED_XY = np.array([50.0, 50.0])  # where hidden objects are put (base frame,
 
 class SceneRenderer:
     """The scene of a SceneSpec in a Renderer; objects ``robot``, ``room``, ``person0..``, ``robot2`` and
-    optionally ``marker``. ``pose(frame, T_base_geometries)`` poses everything for a frame."""
+    optionally ``marker``. ``pose(frame, T_base_geometries)`` poses everything for a frame; ``move_camera``
+    first, for a camera that moves (on the hand)."""
 
     def __init__(self, spec: SceneSpec, camera: CameraIntrinsics, robot: RobotModel,
                  robot2: RobotModel | None = None, marker_meshes: list | None = None, backend: str | None = None):
@@ -211,6 +212,7 @@ class SceneRenderer:
         r.add_object("robot", geometry_meshes(robot.visual, robot.spec.mesh_colors))
         r.add_object("room", [[_textured_plane(p.size_m, p.texture, p.tile_m)] for p in spec.planes])
         r.set_poses("room", [self.T_camera_base @ p.T_base_plane for p in spec.planes])
+        self._lights = []
         self.people = [f"person{i}" for i in range(len(spec.people))]
         for name, person in zip(self.people, spec.people):
             r.add_object(name, [person_meshes(person.height_m, person.color_rgb)])
@@ -219,11 +221,21 @@ class SceneRenderer:
         if marker_meshes is not None:
             r.add_object("marker", [marker_meshes])
         for light in spec.lights:
-            r.add_directional_light(self.T_camera_base @ light.T_base_light, light.color_rgb, light.intensity)
+            self._lights.append(r.add_directional_light(self.T_camera_base @ light.T_base_light, light.color_rgb,
+                                                        light.intensity))
 
     @property
     def objects(self) -> list[str]:
         return list(self.renderer._nodes)
+
+    def move_camera(self, T_camera_base: np.ndarray) -> None:
+        """Look from another pose: the room and the lights follow (the objects with ``pose`` and
+        ``pose_marker``, called after this)."""
+        self.T_camera_base = T_camera_base
+        r = self.renderer
+        r.set_poses("room", [T_camera_base @ p.T_base_plane for p in self.spec.planes])
+        for node, light in zip(self._lights, self.spec.lights):
+            r.set_light_pose(node, T_camera_base @ light.T_base_light)
 
     def pose(self, frame: int, T_base_geometries: np.ndarray, people: bool = True) -> None:
         """Pose the robot (its geometry placements in the base frame), people and the second robot."""

@@ -8,7 +8,7 @@ import numpy as np
 
 from armsight.labeler.calibration.depth_check import check_calibration
 from armsight.labeler.calibration.planning import PlanConfig, plan_poses, select_poses
-from armsight.labeler.calibration.quality import Targets, normalized_camera_base_covariance
+from armsight.labeler.calibration.quality import Targets, normalized_camera_covariance
 from armsight.labeler.calibration.refine import information_matrix
 from armsight.labeler.calibration.synthetic import marker_view_ok, sample_configs
 from armsight.labeler.collision import SelfCollision
@@ -24,7 +24,7 @@ def test_selected_poses_beat_random_ones(aruco_scene):
     def worst(idx):
         i = information_matrix(aruco_scene.T_camera_base, aruco_scene.T_flange_marker, [Ts[k] for k in idx],
                                [points] * len(idx), aruco_scene.camera, 0.5)
-        return np.trace(normalized_camera_base_covariance(i, aruco_scene.T_camera_base, targets))
+        return np.trace(normalized_camera_covariance(i, aruco_scene.T_camera_base, targets))
 
     rng = np.random.default_rng(1)
     random_scores = [worst(rng.choice(len(Ts), 8, replace=False)) for _ in range(10)]

@@ -139,10 +139,11 @@ def robot_reach_m(model: RobotModel) -> float:
     return float(np.max(np.linalg.norm(pts, axis=1)))
 
 
-def solve_ik(model: RobotModel, T_base_flange: np.ndarray, q0: np.ndarray, iterations: int = 60,
-             tol: float = 1e-9, damping: float = 1e-4) -> np.ndarray | None:
+def solve_ik(model: RobotModel, T_base_flange: np.ndarray, q0: np.ndarray, iterations: int = 100,
+             tol: float = 1e-9, damping: float = 1e-4, max_step_rad: float = 0.5) -> np.ndarray | None:
     """Joint values (rad) that put the flange at ``T_base_flange``, by damped least squares from ``q0`` on the
-    flange's body twist error; None unless it converges (twist error below ``tol``) within the joint limits."""
+    flange's body twist error, each step at most ``max_step_rad`` per joint; None unless it converges (twist
+    error below ``tol``) within the joint limits."""
     goal = pin.SE3(np.asarray(T_base_flange, float))
     q = np.clip(np.asarray(q0, float), model.lower_limits, model.upper_limits)
     for _ in range(iterations):
@@ -150,6 +151,7 @@ def solve_ik(model: RobotModel, T_base_flange: np.ndarray, q0: np.ndarray, itera
         if np.linalg.norm(err) < tol:
             return q if np.all(model.within_limits(q)) else None
         J = model.flange_jacobian(q)
-        q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err), model.lower_limits,
-                    model.upper_limits)
+        step = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err)
+        step *= min(1.0, max_step_rad / max(float(np.abs(step).max()), 1e-300))
+        q = np.clip(q + step, model.lower_limits, model.upper_limits)
     return None

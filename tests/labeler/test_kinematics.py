@@ -125,3 +125,22 @@ def test_flange_jacobian_matches_finite_differences_of_fk(name):
         J = flange_jacobian(model, q)
         assert J.shape == (6, model.dof)
         np.testing.assert_allclose(J, fd, rtol=0, atol=1e-6)
+
+
+def test_inverse_kinematics_reaches_a_reachable_pose_and_refuses_an_unreachable_one():
+    from armsight.labeler.kinematics import solve_ik
+
+    model = RobotModel(robot_spec("ur5"))
+    rng = np.random.default_rng(5)
+    reached = 0
+    for _ in range(6):
+        goal = model.flange_pose(rng.uniform(-np.pi, np.pi, model.dof))
+        q = next((q for q in (solve_ik(model, goal, rng.uniform(-np.pi, np.pi, model.dof)) for _ in range(8))
+                  if q is not None), None)
+        if q is not None:
+            reached += 1
+            np.testing.assert_allclose(model.flange_pose(q), goal, atol=1e-8)
+            assert model.within_limits(q).all()
+    assert reached >= 5
+    far = make_transform(np.eye(3), [2.5, 0.0, 0.5])                 # beyond the UR5's reach
+    assert solve_ik(model, far, np.zeros(model.dof)) is None

@@ -190,6 +190,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small grid, few trials (about a minute)")
     ap.add_argument("--trials", type=int, default=None, help="trials per cell (default 30, quick 6)")
+    ap.add_argument("--input-trials", type=int, default=30, help="trials per input in the joints-vs-poses table")
     ap.add_argument("--marker", default="aruco", help="aruco or charuco")
     ap.add_argument("--mount", default="eye-to-hand", choices=[m.replace("_", "-") for m in MOUNTS],
                     help="eye-to-hand: a fixed camera; eye-in-hand: the camera on the flange, the target fixed")
@@ -228,7 +229,7 @@ def main(argv=None) -> int:
         results = [run_trial(sc, 20, 0.0, seed=900 + k, rendered=True) for k in range(render_trials)]
         rendered[name] = summarise(results)
     # the calibrate path from either input, at the goal's 0.5 px and 20 poses
-    input_trials = args.trials or 30
+    input_trials = args.input_trials
     by_inputs = {}
     for inputs in ("joints", "poses"):
         results = [inputs_trial(scene, inputs, 20, 0.5, seed=5000 + k) for k in range(input_trials)]

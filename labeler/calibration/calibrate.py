@@ -229,7 +229,7 @@ COVARIANCE_TANGENTS = {
     EYE_TO_HAND: "[rot, trans] body frame of T_camera_base (base axes) then T_flange_marker (marker axes), "
                  "T' = T @ Exp(xi)",
     EYE_IN_HAND: "[rot, trans] body frame of T_camera_flange = inv(T_flange_camera) (flange axes) then "
-                   "T_base_target (target axes), T' = T @ Exp(xi)",
+                 "T_base_target (target axes), T' = T @ Exp(xi)",
 }
 
 

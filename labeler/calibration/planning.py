@@ -96,7 +96,7 @@ def _marker(value: str) -> MarkerSpec:
     raise InputError(f"--marker must be aruco, charuco or a spec JSON file, got '{value}'")
 
 
-def select_poses(scene: Scene, Ts: np.ndarray, count: int, sigma_px: float, targets: Targets,
+def select_poses(scene: Scene | EyeInHandScene, Ts: np.ndarray, count: int, sigma_px: float, targets: Targets,
                  acceptable=lambda k: True) -> tuple[list[int], np.ndarray]:
     """Greedy A-optimal choice of ``count`` candidate poses; ``acceptable(k)`` is asked (once) for each pick.
 

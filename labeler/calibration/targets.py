@@ -206,6 +206,9 @@ def marker_texture(spec: MarkerSpec, px_per_m: float, margin_m: float | None = N
         margin_m = 0.25 * min(w_m, h_m) if spec.kind == "aruco" else 0.5 * spec.square_m
     margin = int(round(margin_m * px_per_m))
     w, h = int(round(w_m * px_per_m)), int(round(h_m * px_per_m))
+    if spec.kind == "charuco":  # whole pixels per square: OpenCV's generateImage fails on some other sizes
+        per_square = max(int(round(spec.square_m * px_per_m)), 1)
+        w, h = spec.squares_x * per_square, spec.squares_y * per_square
     if spec.kind == "aruco":
         core = cv2.aruco.generateImageMarker(dictionary(spec.dictionary), spec.id, w, borderBits=1)
         # image column c covers x in [-s/2 + c/ppm, ...]; y is up in the marker frame, down in the image

@@ -62,3 +62,17 @@ def test_starts_report_failures_instead_of_raising(aruco_scene):
     T_cm = np.array([aruco_scene.T_camera_marker(T) for T in Ts])
     starts, failed = closed_form_starts(Ts, T_cm)
     assert set(starts) | set(failed) == set(METHODS)
+
+
+def test_charuco_texture_at_any_resolution_keeps_the_board_geometry():
+    """Close hand-camera views render the board at high resolution; OpenCV's generateImage refused some sizes
+    (e.g. 1482 px/m for 40 mm squares) until the texture got whole pixels per square."""
+    from armsight.labeler.calibration.targets import MarkerSpec, marker_texture
+
+    board = MarkerSpec("charuco", "DICT_5X5_100", squares_x=5, squares_y=7, square_m=0.04, marker_m=0.03)
+    for ppm in (1482.0, 2183.0, 3080.0):
+        image, to_px = marker_texture(board, ppm)
+        corner = to_px @ np.array([board.square_m, board.square_m, 1.0])     # the first chessboard corner
+        per_square = round(board.square_m * ppm)
+        assert image.shape[1] == 5 * per_square + 2 * round(0.5 * board.square_m * ppm)
+        assert abs(corner[0] - (round(0.02 * ppm) + per_square - 0.5)) < 1e-9

@@ -382,9 +382,9 @@ def _choose_topics(reader, bag: Path, spec: RobotSpec, color_topic, depth_topic,
         return sorted(name for name, info in topics.items() if info.msgtype in types and info.msgcount > 0)
 
     if color_topic:
-        named(color_topic, (IMAGE, COMPRESSED), "--color-topic")
+        named(color_topic, (IMAGE, COMPRESSED), "$color_topic")
     if depth_topic:
-        named(depth_topic, (IMAGE,), "--depth-topic")
+        named(depth_topic, (IMAGE,), "$depth_topic")
     images = [t for t in of_type(IMAGE, COMPRESSED) if t not in (color_topic, depth_topic)]
     kinds = {t: _topic_kind(reader, topics[t]) for t in images}
     if not color_topic:
@@ -407,7 +407,7 @@ def _choose_topics(reader, bag: Path, spec: RobotSpec, color_topic, depth_topic,
         depth_topic = candidates[0] if candidates else None
 
     if info_topic:
-        named(info_topic, (CAMERA_INFO,), "--info-topic")
+        named(info_topic, (CAMERA_INFO,), "$info_topic")
     else:
         candidates = of_type(CAMERA_INFO)
         if len(candidates) > 1:
@@ -423,7 +423,7 @@ def _choose_topics(reader, bag: Path, spec: RobotSpec, color_topic, depth_topic,
         info_topic = candidates[0]
 
     if joints_topic:
-        named(joints_topic, (JOINT_STATE,), "--joints-topic")
+        named(joints_topic, (JOINT_STATE,), "$joints_topic")
     else:
         candidates = of_type(JOINT_STATE)
         if len(candidates) > 1:

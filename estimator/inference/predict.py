@@ -121,7 +121,7 @@ def predict_images(run: str | Path, inputs: list[Path], out: str | Path, camera:
 
         return _predict_keypoint(model, meta, images, out, camera, overwrite, warn_once, progress, joints, refine,
                                  fit, readings, robot, render_scale(full_resolution), fixed_camera)
-    for given, flag in ((joints, "--joints"), (robot, "--robot"), (fixed_camera or None, "--fixed-camera")):
+    for given, flag in ((joints, "$joints"), (robot, "$robot"), (fixed_camera or None, "$fixed_camera")):
         if given is not None:
             raise InputError(f"{flag} needs a keypoint-arch run (this run is the paper's m18 network)", path=run)
     cfg = model.config

@@ -386,7 +386,7 @@ def train(config: TrainConfig, *, resume: bool = False, overwrite: bool = False,
                 model, td.plain_set, device, config, run / f".feature_cache-{dist.rank}", emit)
             notes.append(note)
         if rs.start_epoch >= config.epochs:
-            notes.append(f"the run had already finished {rs.start_epoch} epochs; pass a larger --epochs to go on")
+            notes.append(f"the run had already finished {rs.start_epoch} epochs; ask for more epochs to go on")
         loop = Loop(config, run, dist, device, model, module, optimizer, scheduler, baseline, td.train_set,
                     td.split, Batches(td.train_set, device, config.workers, cache),
                     Batches(td.plain_set, device, config.workers, cache), emit, on_step)

@@ -118,5 +118,5 @@ def test_demo_folder_check_accepts_its_own_output(tmp_path):
         check_demo_folder(tmp_path / "other")
         raise AssertionError("a foreign folder was accepted")
     except InputError as exc:
-        assert "--overwrite" in str(exc)
+        assert "overwrite" in str(exc) and "--overwrite" in exc.worded()
     check_demo_folder(tmp_path / "other", overwrite=True)

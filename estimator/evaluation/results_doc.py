@@ -35,9 +35,10 @@ HANDEYE = Path("benchmarks/results/handeye/handeye.json")            # benchmark
 LABEL_CHAIN = Path("benchmarks/results/experiment_m18/data.json")     # `armsight experiment data`: calibrate + label
 POSE_NOISE = Path("benchmarks/results/pose_noise/pose_noise.json")    # benchmarks/pose_noise.py
 REAL_HANDEYE = Path("benchmarks/results/real_handeye")                  # benchmarks/real_handeye.py
+HANDEYE_MOUNTS = Path("benchmarks/results/handeye_mounts")  # benchmarks/handeye.py --mount M --marker K, a folder each
 SOURCES = (BASE_CARD, PANDA_CARD, TRANSFER, EXPERIMENT, REAL_FINETUNE, *ABLATIONS, ERROR_BUDGET, PIPELINE_SPEED,
            FIXED_CAMERA, HANDEYE, LABEL_CHAIN, POSE_NOISE,
-           REAL_HANDEYE)     # every file or folder the documents are made from
+           REAL_HANDEYE, HANDEYE_MOUNTS)     # every file or folder the documents are made from
 
 NOT_MEASURED = "not measured"
 NOT_REPORTED = "-"
@@ -618,6 +619,36 @@ def speed_section(repo_root: Path) -> str:
     return "\n".join(lines)
 
 
+def mounts_section(repo_root: Path) -> str:
+    """Both mounts and both inputs through the whole calibrate path on analytic captures, against the bound."""
+    folder = Path(repo_root) / HANDEYE_MOUNTS
+    files = sorted(folder.glob("*/handeye.json")) if folder.is_dir() else []
+    lines = [f"### Both mounts, both inputs (`{HANDEYE_MOUNTS}/`, `python benchmarks/handeye.py --quick --trials 8 "
+             "--input-trials 30 --mount M --marker K --out DIR`)", ""]
+    if not files:
+        return "\n".join(lines + [NOT_MEASURED + ".", ""])
+    rows = []
+    for f in files:
+        d = json.loads(f.read_text())
+        solved = "T_flange_camera" if d["mount"] == "eye_in_hand" else "T_camera_base"
+        m = d["marker"]
+        target = (f"ChArUco {m['squares_x']}x{m['squares_y']}, {m['square_m'] * 1000:g} mm squares"
+                  if m["kind"] == "charuco" else f"ArUco {m['side_m'] * 1000:g} mm")
+        for inputs, r in d["inputs_0.5px_20poses"].items():
+            a, crb, honesty = r["armsight"], r["crb"], r["honesty"]
+            rows.append((d["mount"].replace("_", "-"), target, inputs, solved,
+                         f"{a['median_mm']:.2f} / {a['p95_mm']:.2f}", f"{a['median_deg']:.3f} / {a['p95_deg']:.3f}",
+                         f"{crb['armsight_over_crb_mm']:.2f}, {crb['armsight_over_crb_deg']:.2f}",
+                         f"{honesty['mean_nees']:.1f}", f"{r['good_fraction'] * 100:.0f} %"))
+    lines += ["The calibrate path (OpenCV starts, gtsam refinement, marginals, verdict) on analytic captures: UR5, "
+              "Kinect v2 intrinsics, 0.5 px corner noise, 20 poses, "
+              f"{json.loads(files[0].read_text())['input_trials']} trials; the error of the pose solved; the "
+              "Cramer-Rao bound of these views; NEES of its 6 dof (6 is ideal).", "",
+              table(("mount", "target", "inputs", "pose solved", "median / p95 mm", "median / p95 deg",
+                     "/ Cramer-Rao (mm, deg)", "mean NEES", "verdict good"), rows), ""]
+    return "\n".join(lines)
+
+
 def real_handeye_section(repo_root: Path) -> str:
     """Hand-eye calibration on real captures (no truth): held-out reprojection against OpenCV's solvers."""
     folder = Path(repo_root) / REAL_HANDEYE
@@ -773,6 +804,7 @@ def results_markdown(repo_root: Path) -> str:
         speed_section(repo_root),
         calibration_section(repo_root, ur, panda),
         pose_noise_section(repo_root),
+        mounts_section(repo_root),
         real_handeye_section(repo_root),
         sources_section(repo_root),
     ]

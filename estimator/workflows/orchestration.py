@@ -78,7 +78,7 @@ def build_recording(spec: RecordingSpec, root: Path, workers: int = 2, capture_f
     seconds["label"] = time.perf_counter() - t
     truth = json.loads((rec / "truth.json").read_text())
     t_err, r_err = pose_error(calib.T_camera_base, np.array(truth["T_camera_base"]))
-    return {**asdict(spec), "calibration_error_mm": t_err * 1000, "calibration_error_deg": r_err,
+    return {**asdict(spec), "calibration_error_mm": t_err * 1000, "calibration_error_deg": float(np.degrees(r_err)),
             "calibration_verdict": calib.extra.get("verdict"),
             "calibration_std_mm": calib.extra.get("std_translation_mm"),
             "labels_vs_truth": compare_to_truth(dataset, rec / "truth.json"), "seconds": seconds}

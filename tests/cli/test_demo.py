@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 from armsight.cli.main import app
 from armsight.estimator.networks.checkpoint import load_checkpoint
 from armsight.estimator.workflows.demo import BASE_MODEL
+from armsight.labeler.transforms import pose_error
 
 runner = CliRunner()
 
@@ -76,8 +77,12 @@ def test_reduced_demo_end_to_end(tmp_path):
     assert state["model_config"]["test_time_flip"] is choice["test_time_flip"]
     assert state["model_config"]["stage_mix"] == choice["stage_mix"]
     assert "chosen on the same frames (`armsight tune-inference`)" in text and ", fit depth weight " in text
-    for rec in report["calibration"].values():  # labels came through a calibration, close to the truth
+    for name, rec in report["calibration"].items():  # labels came through a calibration, close to the truth
         assert rec["error_mm"] < 10 and rec["labels_vs_truth"]["mask_iou_mean"] > 0.97
+        calib = json.loads((out / "recordings" / name / "calibration.json").read_text())
+        truth = json.loads((out / "recordings" / name / "truth.json").read_text())
+        _, angle_rad = pose_error(np.array(calib["T_camera_base"]), np.array(truth["T_camera_base"]))
+        assert abs(rec["error_deg"] - np.degrees(angle_rad)) < 1e-9          # degrees, as its name says
 
     def joints(name):
         rows = [json.loads(line) for line in (out / "datasets" / name / "samples.jsonl").read_text().splitlines()]

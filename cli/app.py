@@ -11,7 +11,8 @@ from typing import Optional
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn, TimeElapsedColumn
+from rich.text import Text
 
 from armsight.labeler.errors import InputError, default_flag
 
@@ -155,20 +156,49 @@ def _count(value: float) -> str:
     return f"{value:.0f}" if float(value).is_integer() else f"{value:.1f}"
 
 
-def progress_line(description: str, completed: float, total: float | None, elapsed_s: float) -> str:
-    """A plain progress line for a log, e.g. ``epoch 3/40: 1200/3840, 45 s`` (no total: ``labelling: 12, 3 s``)."""
+def progress_line(description: str, completed: float, total: float | None, elapsed_s: float,
+                  rate: float | None = None, rate_unit: str | None = None) -> str:
+    """A plain progress line for a log, e.g. ``epoch 3/40: 1200/3840, 45 s`` (no total: ``labelling: 12, 3 s``;
+    with a rate: ``labelling: 120/480, 4 s, 30.0 frames/s``)."""
     done = _count(completed) if total is None else f"{_count(completed)}/{_count(total)}"
-    return f"{description}: {done}, {elapsed_s:.0f} s"
+    line = f"{description}: {done}, {elapsed_s:.0f} s"
+    if rate_unit and rate is not None:
+        line += f", {rate:.1f} {rate_unit}/s"
+    return line
+
+
+def task_rate(task) -> float | None:
+    """Items per second lately (rich's estimate over its last 30 s of updates), else over the whole task."""
+    if task.finished and task.finished_time:
+        return task.completed / task.finished_time
+    if task.speed is not None:
+        return task.speed
+    elapsed = task.elapsed or 0.0
+    return task.completed / elapsed if elapsed > 0 and task.completed else None
+
+
+class RateColumn(ProgressColumn):
+    """``30.0 frames/s``: the live rate of a task, in ``unit`` per second."""
+
+    def __init__(self, unit: str):
+        super().__init__()
+        self.unit = unit
+
+    def render(self, task) -> Text:
+        rate = task_rate(task)
+        return Text("" if rate is None else f"{rate:.1f} {self.unit}/s", style="progress.data.speed")
 
 
 class LogProgress(Progress):
     """rich progress bars on a terminal; on anything else (a log file, a pipe) a plain line per task when it
     starts, at most every ``every_s`` seconds while it moves, when it finishes and, if it has not, at the end."""
 
-    def __init__(self, *columns, console: Console, every_s: float = LOG_EVERY_S, get_time=None):
+    def __init__(self, *columns, console: Console, every_s: float = LOG_EVERY_S, get_time=None,
+                 rate_unit: str | None = None):
         self.plain = not console.is_terminal
         super().__init__(*columns, console=console, get_time=get_time, disable=self.plain)
         self.every_s = every_s
+        self.rate_unit = rate_unit
         self._logged: dict = {}      # task id -> (time of its last line, that line's state, finished)
 
     def add_task(self, description: str, *args, **kwargs):
@@ -202,12 +232,18 @@ class LogProgress(Progress):
                or (not final and state != last[1] and now - last[0] >= self.every_s))
         if due:
             elapsed = task.finished_time if finished and task.finished_time is not None else task.elapsed or 0.0
-            self.console.print(progress_line(task.description, task.completed, task.total, elapsed),
+            rate = task_rate(task) if self.rate_unit else None
+            self.console.print(progress_line(task.description, task.completed, task.total, elapsed, rate,
+                                             self.rate_unit),
                                markup=False, highlight=False, soft_wrap=True)
             self._logged[task_id] = (now, state, finished)
 
 
-def progress_display(out: Console | None = None, every_s: float = LOG_EVERY_S, get_time=None) -> LogProgress:
-    """The commands' progress display on ``out`` (default: stderr): bars on a terminal, plain lines in a log."""
-    return LogProgress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                       console=out or console, every_s=every_s, get_time=get_time)
+def progress_display(out: Console | None = None, every_s: float = LOG_EVERY_S, get_time=None,
+                     rate_unit: str | None = None) -> LogProgress:
+    """The commands' progress display on ``out`` (default: stderr): bars on a terminal, plain lines in a log;
+    ``rate_unit`` (e.g. "frames") adds the live rate, ``12.5 frames/s``, to both."""
+    columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
+    if rate_unit:
+        columns.append(RateColumn(rate_unit))
+    return LogProgress(*columns, console=out or console, every_s=every_s, get_time=get_time, rate_unit=rate_unit)

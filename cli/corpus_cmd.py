@@ -85,7 +85,7 @@ def simulate_corpus(
                           max_side_px=max_side, shadows=shadows, workers=workers,
                           backend=choice_value(backend))
     t0 = time.perf_counter()
-    with engine_session(engine, address, workers) as engine_cfg, progress_display() as bar:
+    with engine_session(engine, address, workers) as engine_cfg, progress_display(rate_unit="frames") as bar:
         task = bar.add_task(f"simulating corpus ({', '.join(robots)})", total=placements * frames)
         summary = make_corpus(config, out, overwrite=overwrite, engine=engine_cfg,
                               progress=lambda d, t: bar.update(task, completed=d, total=t))

@@ -84,6 +84,9 @@ def label(
     occlusion_margin_m: float = typer.Option(0.03, help="measured depth this far in front of the rendered "
                                                         "robot counts as an occluder (m)"),
     mesh_set: MeshSet = typer.Option(MeshSet.visual, help="meshes to render: the URDF's visual or collision ones"),
+    mesh_fraction: float = typer.Option(0.5, help="fraction of each mesh's triangles rendered (quadric "
+                                                  "decimation; 1: the meshes as they are); 0.5 keeps mask IoU "
+                                                  ">= 0.999"),
     backend: Optional[Backend] = backend_option(),
     workers: int = typer.Option(0, help="worker processes (0: one per core, up to 2; ray: the CPUs of a Ray "
                                         "instance started here)"),
@@ -106,11 +109,11 @@ def label(
     calibs = [load_calibration(c).camera_placement() for c in calibration]   # fixed, or on the flange
     if len(calibs) == 1:
         calibs = calibs * len(sessions)
-    config = LabelConfig(occlusion_margin_m=occlusion_margin_m, mesh_set=mesh_set.value,
+    config = LabelConfig(occlusion_margin_m=occlusion_margin_m, mesh_set=mesh_set.value, mesh_fraction=mesh_fraction,
                          backend=choice_value(backend), workers=workers, skip_bad_frames=skip_bad_frames,
                          overlays=overlays)
     spec = _robot_override(robot, urdf, package_dir, flange)
-    with engine_session(engine, address, workers) as engine_cfg, progress_display() as bar:
+    with engine_session(engine, address, workers) as engine_cfg, progress_display(rate_unit="frames") as bar:
         task = bar.add_task("labelling", total=None)
         stats = label_sessions(sessions, calibs, out, config, overwrite=overwrite, robot=spec,
                                progress=lambda d, t: bar.update(task, completed=d, total=t), engine=engine_cfg)

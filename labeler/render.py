@@ -23,6 +23,7 @@ or by the first ``Renderer(backend=...)`` in the process.
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 
 import cv2
@@ -43,8 +44,6 @@ def _import_pyrender(backend: str):
     if current is None:
         os.environ["PYOPENGL_PLATFORM"] = backend
     elif current != backend:
-        import sys
-
         if "pyrender" in sys.modules:
             raise RuntimeError(f"this process already renders with '{current}'; start a new process for "
                                f"'{backend}'")
@@ -120,6 +119,37 @@ def _single_sample_framebuffers(renderer) -> None:
             prr.glRenderbufferStorageMultisample = allocate
 
     renderer._configure_main_framebuffer = configure_single_sample
+
+
+def _fast_seg_readback(renderer, seg_flag: int) -> None:
+    """Make a pyrender Renderer read a SEG pass back as one channel of the index image and the depth
+    linearised in one vectorised expression: the same values as pyrender's reader (same float32 operations),
+    without its boolean-indexed copies and the two colour channels the index does not use."""
+    import pyrender.renderer as prr
+    from OpenGL.GL import GL_DEPTH_COMPONENT, GL_FLOAT, GL_RED, GL_UNSIGNED_BYTE, glReadPixels
+
+    read = renderer._read_main_framebuffer
+
+    def read_seg(scene, flags):
+        if not flags & seg_flag or sys.platform == "darwin":
+            return read(scene, flags)
+        width, height = renderer._main_fb_dims[0], renderer._main_fb_dims[1]
+        prr.glBindFramebuffer(prr.GL_READ_FRAMEBUFFER, renderer._main_fb_ms)
+        prr.glBindFramebuffer(prr.GL_DRAW_FRAMEBUFFER, renderer._main_fb)
+        prr.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, prr.GL_COLOR_BUFFER_BIT, prr.GL_LINEAR)
+        prr.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, prr.GL_DEPTH_BUFFER_BIT, prr.GL_NEAREST)
+        prr.glBindFramebuffer(prr.GL_READ_FRAMEBUFFER, renderer._main_fb)
+        d = np.frombuffer(glReadPixels(0, 0, width, height, GL_DEPTH_COMPONENT, GL_FLOAT), np.float32)
+        d = d.reshape(height, width)[::-1]
+        cam = scene.main_camera_node.camera
+        n, f = cam.znear, cam.zfar
+        ndc = 2.0 * d - 1.0
+        z = 2 * n / (1.0 - ndc) if f is None else (2.0 * n * f) / (f + n - ndc * (f - n))
+        depth = np.where(d == 1.0, np.float32(0.0), z).astype(np.float32, copy=False)
+        seg = np.frombuffer(glReadPixels(0, 0, width, height, GL_RED, GL_UNSIGNED_BYTE), np.uint8)
+        return seg.reshape(height, width, 1)[::-1], depth
+
+    renderer._read_main_framebuffer = read_seg
 
 
 def _fast_shader_cache(pyrender):
@@ -199,6 +229,7 @@ class Renderer:
             self._renderer._renderer._program_cache = _fast_shader_cache(pr)
         if not multisample:
             _single_sample_framebuffers(self._renderer._renderer)
+        _fast_seg_readback(self._renderer._renderer, pr.RenderFlags.SEG)
         self._supersample = supersample
         self._lights: list = []
         self._nodes: dict[str, list] = {}
@@ -374,8 +405,10 @@ class Renderer:
     def _resample_depth(self, depth: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pinhole render -> distorted pixels. Bilinear coverage decides the silhouette (sub-pixel edges);
         depth is bilinear inside surfaces and nearest across depth edges, where blending would invent depth."""
-        near_d = self._to_real(depth, cv2.INTER_NEAREST)
-        near_i = self._to_real(index, cv2.INTER_NEAREST)
+        # one two-channel nearest lookup (same values); bilinear stays per channel, where OpenCV's
+        # multi-channel path quantizes the weights to 1/32
+        near = self._to_real(np.dstack([depth, index.astype(np.float32)]), cv2.INTER_NEAREST)
+        near_d, near_i = np.ascontiguousarray(near[..., 0]), near[..., 1].astype(index.dtype)
         cover = self._to_real((index > 0).astype(np.float32), cv2.INTER_LINEAR)
         lin_d = self._to_real(depth, cv2.INTER_LINEAR)
         inside = cover >= 0.5
@@ -444,15 +477,29 @@ class Renderer:
 
 
 class RobotRenderer:
-    """Renders one robot's mask and depth for joint values and ``T_camera_base`` (labelling's renderer)."""
+    """Renders one robot's mask and depth for joint values and ``T_camera_base`` (labelling's renderer).
 
-    def __init__(self, robot_model, camera: CameraIntrinsics, mesh_set: str = "visual", backend: str | None = None):
-        from .meshes import geometry_meshes
+    One draw per geometry (its parts merged, materials dropped: the pass writes only depth and an index) into
+    single-sample buffers: the same pixels as per-part draws into pyrender's 4x MSAA buffers (the SEG pass
+    rasterizes at pixel centres either way), at about half the cost on llvmpipe. ``keep_fraction`` < 1
+    decimates each geometry to that fraction of its triangles (``meshes.simplified_parts``).
+    """
+
+    def __init__(self, robot_model, camera: CameraIntrinsics, mesh_set: str = "visual", backend: str | None = None,
+                 keep_fraction: float = 1.0):
+        import trimesh
+
+        from .meshes import geometry_meshes, simplified_parts
 
         self.robot = robot_model
         self.mesh_set = mesh_set
-        self.renderer = Renderer(camera, backend=backend)
-        self.renderer.add_object("robot", geometry_meshes(robot_model.geometry_model(mesh_set)))
+        self.renderer = Renderer(camera, backend=backend, multisample=False)
+        parts = geometry_meshes(robot_model.geometry_model(mesh_set))
+        if keep_fraction < 1.0:
+            parts = [simplified_parts(p, keep_fraction) for p in parts]
+        parts = [[trimesh.util.concatenate([trimesh.Trimesh(m.vertices, m.faces, process=False) for m in p])]
+                 for p in parts]
+        self.renderer.add_object("robot", parts)
 
     def render(self, T_camera_base: np.ndarray, T_base_geometries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Robot depth (m, 0 = background) and mask (bool) at the camera's full resolution."""

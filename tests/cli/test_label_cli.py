@@ -37,7 +37,8 @@ def test_label_writes_dataset_and_overlays(case, tmp_path):
     result = run_label(session, calib, out, "--overlays", str(tmp_path / "over"))
     assert result.exit_code == 0, result.output
     assert "labelled 6 frames" in result.output
-    assert any(line.startswith("labelling: 6/6, ") for line in result.output.splitlines())   # no terminal: lines
+    done = [line for line in result.output.splitlines() if line.startswith("labelling: 6/6, ")]  # no terminal
+    assert done and done[-1].endswith(" frames/s")                                                 # with the rate
     lines = (out / "samples.jsonl").read_text().splitlines()
     assert len(lines) == 6 and json.loads(lines[0])["robot"] == "ur5"
     assert len(list((tmp_path / "over").rglob("*.png"))) == 6
@@ -112,3 +113,10 @@ def test_missing_session_folder(tmp_path, sim_ur5):
     out = tmp_path / "ds"
     result = run_label(tmp_path / "nope", sim_ur5 / "calibration_true.json", out)
     assert_clean_failure(result, out, "nope", "not found")
+
+
+@pytest.mark.parametrize("fraction", ["0", "1.5", "-0.2"])
+def test_mesh_fraction_outside_0_1_is_refused(case, fraction):
+    session, calib, out = case
+    result = run_label(session, calib, out, "--mesh-fraction", fraction)
+    assert_clean_failure(result, out, "--mesh-fraction must be in (0, 1]")

@@ -54,3 +54,24 @@ def test_a_terminal_console_keeps_the_bars_and_prints_no_log_lines():
     text = buffer.getvalue()
     assert "━" in text and "10/10" in text
     assert "epoch 1/2: 0/10, 0 s" not in text
+
+
+def test_a_rate_unit_adds_the_live_rate_to_log_lines_and_bars():
+    assert progress_line("labelling", 120, 480, 4.0, 30.0, "frames") == "labelling: 120/480, 4 s, 30.0 frames/s"
+    for terminal in (False, True):
+        buffer, clock = io.StringIO(), _Clock()
+        with progress_display(Console(file=buffer, force_terminal=terminal, width=120), every_s=2.0, get_time=clock,
+                              rate_unit="frames") as bar:
+            task = bar.add_task("labelling", total=120)
+            for done in range(1, 121):
+                clock.t += 0.25 if done <= 40 else 0.5      # 4 frames/s for 10 s, then 2 frames/s for 40 s
+                bar.update(task, completed=done)
+        text = buffer.getvalue()
+        if terminal:
+            assert "frames/s" in text and "━" in text
+        else:
+            lines = text.splitlines()
+            assert lines[0] == "labelling: 0/120, 0 s"
+            assert lines[1] == "labelling: 8/120, 2 s, 4.0 frames/s"
+            assert lines[-2] == "labelling: 116/120, 48 s, 2.0 frames/s"  # live: the last 30 s, not the mean
+            assert lines[-1] == "labelling: 120/120, 50 s, 2.4 frames/s"  # a finished task: its whole run

@@ -116,3 +116,32 @@ def test_distorted_camera_follows_opencv_distortion():
     perimeter = edge.sum() / 2
     assert expected.sum() > 5000
     assert np.all(edge[diff]) and diff.sum() < 0.15 * perimeter
+
+
+@pytest.mark.parametrize("name", ["ur5", "ur10", "panda"])
+def test_labelling_meshes_decimated_to_half_keep_the_silhouette(name):
+    """The labeller's default mesh fraction (0.5) against the full meshes, through the Kinect's distorted camera:
+    mask IoU >= 0.999 over the frames (each >= 0.997) and depth within 1 mm (p99) where both see the robot."""
+    from armsight.labeler.kinematics import RobotModel
+    from armsight.labeler.labelling import LabelConfig
+    from armsight.labeler.robots import robot_spec
+
+    model = RobotModel(robot_spec(name))
+    camera = preset("kinect_v2")
+    T_camera_base = invert(look_at([1.6, 1.0, 0.9], [0.0, 0.0, 0.45]))
+    rng = np.random.default_rng(3)
+    lo, hi = np.maximum(model.lower_limits, -2.5), np.minimum(model.upper_limits, 2.5)
+    fks = [model.fk(rng.uniform(lo, hi)) for _ in range(6)]
+    renders = {}
+    for fraction in (1.0, LabelConfig().mesh_fraction):   # one EGL context at a time
+        rr = RobotRenderer(model, camera, keep_fraction=fraction)
+        renders[fraction] = [rr.render(T_camera_base, fk.T_base_geometries) for fk in fks]
+        rr.close()
+    inter = union = 0
+    for (d_full, m_full), (d_half, m_half) in zip(*renders.values()):
+        assert m_full.sum() > 2000
+        assert (m_full & m_half).sum() / (m_full | m_half).sum() >= 0.997   # a far, small robot's few edge pixels
+        inter, union = inter + (m_full & m_half).sum(), union + (m_full | m_half).sum()
+        both = m_full & m_half
+        assert np.percentile(np.abs(d_full[both] - d_half[both]), 99) < 1e-3
+    assert inter / union >= 0.999

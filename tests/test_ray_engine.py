@@ -122,11 +122,21 @@ def test_a_killed_worker_is_rerun_and_the_corpus_is_complete_and_identical(clust
     """SIGKILL a busy worker once half the placements are in: Ray reruns its task on another worker, whose
     attempt finds nothing half-written; the dataset is the local engine's, byte for byte."""
     out = tmp_path / "corpus"
-    parts = partial_folder(out) / ".parts"
     killed = []
+    kill_one = _kill_a_busy_worker_once(partial_folder(out) / ".parts", killed, after=CORPUS.placements // 2)
+    summary = make_corpus(CORPUS, out, progress=kill_one, engine=RAY)
+    assert killed and not psutil.pid_exists(killed[0])
+    assert summary["retried"] >= 1 and summary["resumed"] == 0 and summary["engine"] == "ray"
+    assert summary["frames"] == CORPUS.placements
+    assert_same_dataset(local_corpus, out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["corpus"]      # no partial folder left
+
+
+def _kill_a_busy_worker_once(parts: Path, killed: list, after: int):
+    """A progress callback that SIGKILLs one Ray worker busy with an attempt, once ``after`` items are done."""
 
     def kill_one(done, total):
-        if killed or done < total // 2:
+        if killed or done < after:
             return
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
@@ -136,15 +146,10 @@ def test_a_killed_worker_is_rerun_and_the_corpus_is_complete_and_identical(clust
                 busy[0].send_signal(signal.SIGKILL)
                 killed.append(busy[0].pid)
                 return
-            time.sleep(0.05)
+            time.sleep(0.01)
         raise AssertionError("no busy worker to kill")
 
-    summary = make_corpus(CORPUS, out, progress=kill_one, engine=RAY)
-    assert killed and not psutil.pid_exists(killed[0])
-    assert summary["retried"] >= 1 and summary["resumed"] == 0 and summary["engine"] == "ray"
-    assert summary["frames"] == CORPUS.placements
-    assert_same_dataset(local_corpus, out)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["corpus"]      # no partial folder left
+    return kill_one
 
 
 def test_the_cli_runs_both_commands_on_ray(cluster, session, tmp_path, monkeypatch):
@@ -196,3 +201,23 @@ def test_an_interrupted_run_keeps_its_parts_and_the_next_one_skips_them(cluster,
     other = make_corpus(CorpusConfig(**{**CORPUS.__dict__, "seed": 5, "placements": 1}), out, overwrite=True,
                         engine=RAY)
     assert other["resumed"] == 0 and other["frames"] == 1
+
+
+def test_a_worker_killed_while_labelling_is_rerun_and_the_labels_are_the_local_engine_s(cluster, tmp_path):
+    """A recording of 24 frames in chunks of 2, one busy worker SIGKILLed once the first chunk is in: its chunk
+    is rerun, nothing half-written is read, and the dataset is the local engine's byte for byte."""
+    from armsight.labeler.camera import CameraIntrinsics
+    from armsight.labeler.simulate.recorder import SimulateConfig, simulate_session
+
+    sim = tmp_path / "sim"
+    simulate_session(SimulateConfig("ur5", frames=24, seed=5, capture=False, workers=0,
+                                    camera=CameraIntrinsics(320, 240, 260.0, 260.0, 159.5, 119.5)), sim)
+    config, T = LabelConfig(workers=1, chunk_frames=2), [truth_T_camera_base(sim)]
+    label_sessions([sim / "session"], T, tmp_path / "local", config)
+    out, killed = tmp_path / "ray", []
+    kill_one = _kill_a_busy_worker_once(partial_folder(out) / ".parts", killed, after=1)
+    stats = label_sessions([sim / "session"], T, out, config, engine=RAY, progress=kill_one)
+    assert killed and not psutil.pid_exists(killed[0])
+    assert stats.frames == 24 and stats.retried >= 1 and stats.resumed == 0
+    assert_same_dataset(tmp_path / "local", out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["local", "ray", "sim"]   # no partial folder left

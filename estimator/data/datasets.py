@@ -462,12 +462,21 @@ class WarnOnce:
             self.warn(message)
 
 
+def _sizes_text(sizes) -> str:
+    """``640x480`` / ``640x480 / 512x424``, or for many sizes ``150 sizes, 311x249 to 512x424`` (by area)."""
+    ordered = sorted(sizes, key=lambda s: (s[0] * s[1], s))
+    if len(ordered) <= 3:
+        return " / ".join(f"{a}x{b}" for a, b in ordered)
+    (a0, b0), (a1, b1) = ordered[0], ordered[-1]
+    return f"{len(ordered)} sizes, {a0}x{b0} to {a1}x{b1}"
+
+
 def warn_sizes(meta: dict, sizes: set, warn_once: WarnOnce) -> None:
-    """Warn (once per size) about images of another size than the run's training images."""
+    """Warn once about images of sizes the run's training images did not have (all of them in one line)."""
     trained = {tuple(s) for s in meta.get("source_sizes", [])}
     w, h = meta["input_size"]
-    for size in sorted(sizes):
-        if trained and size not in trained:
-            warn_once(f"size{size}", f"images are {size[0]}x{size[1]}, the model was trained on "
-                                     f"{' / '.join(f'{a}x{b}' for a, b in sorted(trained))} images: resizing to "
-                                     f"{w}x{h} (3D outputs assume the training camera's view)")
+    other = {tuple(s) for s in sizes} - trained if trained else set()
+    if other:
+        warn_once(f"sizes{sorted(other)}", f"images of {_sizes_text(other)}, the model was trained on images of "
+                                           f"{_sizes_text(trained)}: resizing to {w}x{h} (3D outputs assume the "
+                                           "training camera's view)")

@@ -30,6 +30,7 @@ ABLATIONS = (Path("benchmarks/results/encoder_ablation/ablation.json"),
              Path("benchmarks/results/encoder_ablation_20min/ablation.json"))
 ERROR_BUDGET = Path("benchmarks/results/error_budget")
 PIPELINE_SPEED = Path("benchmarks/results/pipeline_speed.json")
+LABEL_SPEED = Path("benchmarks/results/label_speed/label_speed.json")  # benchmarks/label_speed.py
 FIXED_CAMERA = Path("benchmarks/results/fixed_camera/base_ur.json")   # benchmarks/fixed_camera.py
 HANDEYE = Path("benchmarks/results/handeye/handeye.json")            # benchmarks/handeye.py --out <its folder>
 LABEL_CHAIN = Path("benchmarks/results/experiment_m18/data.json")     # `armsight experiment data`: calibrate + label
@@ -619,6 +620,28 @@ def speed_section(repo_root: Path) -> str:
     return "\n".join(lines)
 
 
+def label_speed_section(repo_root: Path) -> str:
+    """Labelling frames/s per robot, backend, mesh set and mesh fraction (benchmarks/label_speed.py)."""
+    data = load_json(repo_root, LABEL_SPEED)
+    command = data["command"] if data else "benchmarks/label_speed.py"
+    lines = ["## Labelling speed", "", f"`{LABEL_SPEED}` (`python {command}`):"
+             " Kinect v2 frames (512x424, with lens distortion) of a simulated recording, 2 worker processes; "
+             "steady = without the workers' start-up; the default is EGL, visual meshes, mesh fraction 0.5."]
+    if data is None:
+        return "\n".join(lines + ["", NOT_MEASURED + ".", ""])
+    rows = []
+    for r in data["rows"]:
+        ms = r["ms_per_frame"]
+        rows.append((r["robot"] + (" (default)" if r.get("default") else ""), r["backend"], r["mesh_set"],
+                     f"{r['mesh_fraction']:g}", f"{r['wall_fps']:.1f}", f"{r['steady_fps']:.1f}",
+                     f"{r['steady_over_goal']:.2f}", " / ".join(f"{ms[k]:.1f}" for k in ("kinematics", "render",
+                                                                                        "occlusion", "io"))))
+    lines += ["", f"Goal: {data['goal_fps']:.0f} frames/s steady ({data['frames']} frames a run).", "",
+              table(("robot", "backend", "meshes", "fraction", "wall frames/s", "steady frames/s", "steady / goal",
+                     "ms a frame: kinematics / render / occlusion / I/O"), rows), ""]
+    return "\n".join(lines)
+
+
 def mounts_section(repo_root: Path) -> str:
     """Both mounts and both inputs through the whole calibrate path on analytic captures, against the bound."""
     folder = Path(repo_root) / HANDEYE_MOUNTS
@@ -763,8 +786,8 @@ def handeye_lines(data: dict | None) -> list[str]:
 
 def sources_section(repo_root: Path) -> str:
     """Which committed files the figures come from, and which are missing."""
-    rels = [BASE_CARD, PANDA_CARD, TRANSFER, REAL_FINETUNE, *ABLATIONS, ERROR_BUDGET, PIPELINE_SPEED, HANDEYE,
-            LABEL_CHAIN]
+    rels = [BASE_CARD, PANDA_CARD, TRANSFER, REAL_FINETUNE, *ABLATIONS, ERROR_BUDGET, PIPELINE_SPEED, LABEL_SPEED,
+            HANDEYE, LABEL_CHAIN]
     rows = [(f"`{rel}`", "present" if (Path(repo_root) / rel).exists() else "missing: " + NOT_MEASURED)
             for rel in rels]
     return "\n".join(["## Sources", "", table(("file", "state"), rows), ""])
@@ -802,6 +825,7 @@ def results_markdown(repo_root: Path) -> str:
         fixed_camera_section(repo_root),
         error_budget_section(repo_root),
         speed_section(repo_root),
+        label_speed_section(repo_root),
         calibration_section(repo_root, ur, panda),
         pose_noise_section(repo_root),
         mounts_section(repo_root),

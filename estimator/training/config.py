@@ -76,6 +76,9 @@ class TrainConfig:
         data.setdefault("arch", "m18")          # configs written before the keypoint network are m18
         return cls(**data)
 
+    def __post_init__(self) -> None:
+        check_options(self)   # a TrainConfig that exists is one train accepts (InputError naming the setting)
+
     def input_size(self) -> tuple[int, int]:
         """(width, height) px: as given, else the arch's default."""
         default = (256, 212) if self.arch == "keypoint" else (128, 106)

@@ -331,9 +331,14 @@ def test_train_config_json_leaves_the_encoder_and_appearance_defaults_out():
     (dict(appearance="cartoon"), "appearance must be one of render, wide, got 'cartoon'"),
     (dict(arch="m18", encoder="lite0"), "needs the keypoint arch"),
 ])
-def test_check_options_refuses_an_unknown_encoder_or_appearance(options, words):
+def test_a_train_config_refuses_an_unknown_encoder_or_appearance(options, words):
     with pytest.raises(InputError, match=words):
-        check_options(TrainConfig(["d"], "o", **options))
+        TrainConfig(["d"], "o", **options)
+    mutated = TrainConfig(["d"], "o")     # fields set after construction: train checks again
+    for k, v in options.items():
+        setattr(mutated, k, v)
+    with pytest.raises(InputError, match=words):
+        check_options(mutated)
 
 
 def test_a_tiny_lite0_run_with_wide_appearance_trains_one_epoch_and_reloads(tmp_path, imagenet_state):

@@ -1,12 +1,13 @@
 """Labelling speed at 512x424 (Kinect v2): frames/s per robot, render backend, mesh set and mesh fraction
-(``label --mesh-fraction``: 1 = the files' meshes, 0.5 the default), and where the time goes (kinematics /
-render / occlusion / file I/O), using both cores (2 worker processes). Writes results/label_speed/label_speed.json.
+(``label --mesh-fraction``: 1 = the files' meshes, the default; 0.5 decimated to half), and where the time
+goes (kinematics / render / occlusion / file I/O), using both cores (2 worker processes). Writes
+results/label_speed/label_speed.json.
 
     .venv/bin/python benchmarks/label_speed.py [--frames 240] [--robots ur5,iiwa] [--backends egl,osmesa]
 
 Each configuration runs in a fresh process (the OpenGL platform is process-wide). "steady" excludes the
 worker start-up (process spawn, model and mesh loading, decimation), "wall" includes it. Goal: >= 60 frames/s
-steady (twice the Kinect's 30 Hz), the default configuration (EGL, visual meshes, fraction 0.5).
+steady (twice the Kinect's 30 Hz), the default configuration (EGL, visual meshes, fraction 1).
 """
 
 from __future__ import annotations
@@ -38,11 +39,24 @@ with tempfile.TemporaryDirectory() as d:
 print(json.dumps({{"frames": st.frames, "wall_s": st.wall_s, "seconds": st.seconds}}))
 """
     env = {"PYOPENGL_PLATFORM": backend, "PATH": "/usr/bin:/bin",
-           **({"LP_NUM_THREADS": os.environ["LP_NUM_THREADS"]} if "LP_NUM_THREADS" in os.environ else {})}
+           **{k: os.environ[k] for k in ("LP_NUM_THREADS", "PYTHONPATH") if k in os.environ}}
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env=env)
     if res.returncode != 0:
         raise SystemExit(f"{backend}/{mesh_set}/{fraction} failed:\n{res.stderr[-2000:]}")
     return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def _without_out(argv: list[str]) -> list[str]:
+    """The command line as it reproduces the figures: without where they were written."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--out":
+            skip = True
+        elif not a.startswith("--out="):
+            out.append(a)
+    return out
 
 
 def main() -> None:
@@ -88,7 +102,7 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp_out = args.out.with_suffix(".json.tmp")
     tmp_out.write_text(json.dumps({"goal_fps": GOAL_FPS, "frames": args.frames, "workers": args.workers,
-                                   "command": "benchmarks/label_speed.py " + " ".join(sys.argv[1:]),
+                                   "command": " ".join(["benchmarks/label_speed.py", *_without_out(sys.argv[1:])]),
                                    "rows": rows}, indent=1) + "\n")
     os.replace(tmp_out, args.out)
 

@@ -84,7 +84,7 @@ def label(
     occlusion_margin_m: float = typer.Option(0.03, help="measured depth this far in front of the rendered "
                                                         "robot counts as an occluder (m)"),
     mesh_set: MeshSet = typer.Option(MeshSet.visual, help="meshes to render: the URDF's visual or collision ones"),
-    mesh_fraction: float = typer.Option(0.5, help="fraction of each mesh's triangles rendered (quadric "
+    mesh_fraction: float = typer.Option(1.0, help="fraction of each mesh's triangles rendered (quadric "
                                                   "decimation; 1: the meshes as they are); 0.5 keeps mask IoU "
                                                   ">= 0.999"),
     backend: Optional[Backend] = backend_option(),

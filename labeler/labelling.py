@@ -45,10 +45,10 @@ class LabelConfig:
 
     occlusion_margin_m: float = DEFAULT_OCCLUSION_MARGIN_M
     mesh_set: str = "visual"
-    # fraction of each mesh's triangles kept (quadric decimation, render.RobotRenderer); 1: the files' meshes.
-    # 0.5 keeps the silhouette (mask IoU >= 0.999 against the full UR5/UR10/Panda meshes at 512x424 and
-    # 1920x1080, depth within 0.7 mm p99) at about half the render time
-    mesh_fraction: float = 0.5
+    # fraction of each mesh's triangles kept (quadric decimation, render.RobotRenderer); 1: the files' meshes,
+    # exact. 0.5 keeps the silhouette (mask IoU >= 0.999 against the full UR5/UR10/Panda meshes, depth within
+    # 1 mm p99) for a few per cent more frames/s where the meshes are heavy (benchmarks/label_speed.py)
+    mesh_fraction: float = 1.0
     backend: str | None = None
     workers: int = 0                  # 0: one per core, at most 2 per session's frames
     skip_bad_frames: bool = False

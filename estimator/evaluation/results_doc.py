@@ -626,7 +626,8 @@ def label_speed_section(repo_root: Path) -> str:
     command = data["command"] if data else "benchmarks/label_speed.py"
     lines = ["## Labelling speed", "", f"`{LABEL_SPEED}` (`python {command}`):"
              " Kinect v2 frames (512x424, with lens distortion) of a simulated recording, 2 worker processes; "
-             "steady = without the workers' start-up; the default is EGL, visual meshes, mesh fraction 0.5."]
+             "steady = without the workers' start-up; the default is EGL, visual meshes, mesh fraction 1 (the meshes "
+             "as they are)."]
     if data is None:
         return "\n".join(lines + ["", NOT_MEASURED + ".", ""])
     rows = []

@@ -120,10 +120,9 @@ def test_distorted_camera_follows_opencv_distortion():
 
 @pytest.mark.parametrize("name", ["ur5", "ur10", "panda"])
 def test_labelling_meshes_decimated_to_half_keep_the_silhouette(name):
-    """The labeller's default mesh fraction (0.5) against the full meshes, through the Kinect's distorted camera:
+    """``label --mesh-fraction 0.5`` against the full meshes, through the Kinect's distorted camera:
     mask IoU >= 0.999 over the frames (each >= 0.997) and depth within 1 mm (p99) where both see the robot."""
     from armsight.labeler.kinematics import RobotModel
-    from armsight.labeler.labelling import LabelConfig
     from armsight.labeler.robots import robot_spec
 
     model = RobotModel(robot_spec(name))
@@ -133,7 +132,7 @@ def test_labelling_meshes_decimated_to_half_keep_the_silhouette(name):
     lo, hi = np.maximum(model.lower_limits, -2.5), np.minimum(model.upper_limits, 2.5)
     fks = [model.fk(rng.uniform(lo, hi)) for _ in range(6)]
     renders = {}
-    for fraction in (1.0, LabelConfig().mesh_fraction):   # one EGL context at a time
+    for fraction in (1.0, 0.5):   # one EGL context at a time
         rr = RobotRenderer(model, camera, keep_fraction=fraction)
         renders[fraction] = [rr.render(T_camera_base, fk.T_base_geometries) for fk in fks]
         rr.close()

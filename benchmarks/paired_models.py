@@ -4,8 +4,9 @@
 
 Each REPORT is an ``armsight evaluate`` folder (its ``metrics.json``); the reports come in pairs (candidate,
 reference) evaluated on the same dataset, e.g. the held-out set of seen camera models and the D455 set. Per
-pipeline figure (image only: the kinematic fit's joints and base; the fixed camera's joints; with readings
-aligned to the masks where both have it; the pipeline's mask IoU and type) prints the median over recordings
+figure (the 2D keypoints of the network's first stage and of the pipeline; image only: the kinematic fit's
+joints and base; the fixed camera's joints; with readings aligned to the masks where both have it; the
+pipeline's mask IoU and type) prints the median over recordings
 of candidate minus reference with a 95 % bootstrap interval (recordings resampled), on how many recordings
 the candidate is better, and whether the interval excludes 0 (the rule for adopting a change).
 """
@@ -21,7 +22,9 @@ import numpy as np
 from armsight.estimator.evaluation.metrics import bootstrap_median_ci
 
 # (pipeline mode, per-recording figure, label, lower is better)
-FIGURES = (("kinematic_fit", "joint_error_median_cm", "joint median, image only (cm)", True),
+FIGURES = ((None, "keypoint_error_median_px", "2D keypoint median, the network's stage 1 (px)", True),
+           ("kinematic_fit", "keypoint_error_median_px", "2D keypoint median, the pipeline's (px)", True),
+           ("kinematic_fit", "joint_error_median_cm", "joint median, image only (cm)", True),
            ("kinematic_fit", "base_error_median_cm", "base median, image only (cm)", True),
            ("fixed_camera", "joint_error_median_cm", "joint median, image only, fixed camera (cm)", True),
            ("with_joint_readings_silhouette", "joint_error_median_cm", "joint median, readings aligned (cm)", True),
@@ -29,9 +32,10 @@ FIGURES = (("kinematic_fit", "joint_error_median_cm", "joint median, image only 
            ("kinematic_fit", "type_accuracy", "robot type, the pipeline's", False))
 
 
-def per_recording(metrics: dict, mode: str, key: str) -> dict[str, float]:
-    """``recording -> figure`` of one pipeline mode (an undefined figure, a miss in every image, as inf)."""
-    block = (metrics.get("pipeline") or {}).get(mode) or {}
+def per_recording(metrics: dict, mode: str | None, key: str) -> dict[str, float]:
+    """``recording -> figure`` of one pipeline mode, or (``mode`` None) of the network's stage-1 outputs (an
+    undefined figure, a miss in every image, as inf)."""
+    block = metrics if mode is None else (metrics.get("pipeline") or {}).get(mode) or {}
     return {r["recording"]: (np.inf if r["model"].get(key) is None else float(r["model"][key]))
             for r in block.get("per_recording", [])}
 

@@ -29,6 +29,7 @@ REAL_PANDA = REAL_FINETUNE / "real_finetune_panda.json"
 ABLATIONS = (Path("benchmarks/results/encoder_ablation/ablation.json"),
              Path("benchmarks/results/encoder_ablation_20min/ablation.json"))
 ERROR_BUDGET = Path("benchmarks/results/error_budget")
+LITE0_LONG = Path("benchmarks/results/lite0_long")    # the pretrained encoder's long run: log.csv, paired.json
 PIPELINE_SPEED = Path("benchmarks/results/pipeline_speed.json")
 LABEL_SPEED = Path("benchmarks/results/label_speed/label_speed.json")  # benchmarks/label_speed.py
 FIXED_CAMERA = Path("benchmarks/results/fixed_camera/base_ur.json")   # benchmarks/fixed_camera.py
@@ -508,6 +509,33 @@ def ablation_section(repo_root: Path) -> str:
     return "\n".join(lines + [""])
 
 
+def long_run_section(repo_root: Path) -> str:
+    """The pretrained encoder trained until its validation curve was flat, paired against the shipped model."""
+    lines = ["## The pretrained encoder, trained to a flat curve", "",
+             f"`{LITE0_LONG}/` (`armsight experiment base --root out/ship_lite0 --encoder lite0 --epochs 24`; "
+             "`python benchmarks/paired_models.py` on `armsight evaluate ... --no-silhouette` reports of it and of "
+             "the shipped model, same held-out corpora, same code): candidate minus the shipped small-encoder model, "
+             "median over recordings (seen camera models and the D455 pooled) [95 % bootstrap interval]."]
+    folder = Path(repo_root) / LITE0_LONG
+    paired = load_json(repo_root, LITE0_LONG / "paired.json")
+    if paired is None:
+        return "\n".join(lines + ["", NOT_MEASURED + ".", ""])
+    log = folder / "log.csv"
+    if log.is_file():
+        import csv
+
+        last = list(csv.DictReader(log.open()))[-1]
+        lines += ["", f"Training: {last['epoch']} epochs, {float(last['cpu_hours']):.2f} CPU-hours; validation joint "
+                  f"median at the end {float(last['val_joint_error_median_cm']):.2f} cm "
+                  f"([learning curve](../{LITE0_LONG}/learning_curve.png))."]
+    rows = [(r["figure"], str(r["recordings"]), f"{r['median_diff']:+.3f}",
+             f"[{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}]", str(r["candidate_better_on"]), r["verdict"])
+            for r in paired["rows"]]
+    lines += ["", table(("figure", "recordings", "lite0 - shipped (median)", "95 % interval", "lite0 better on",
+                         "verdict"), rows), ""]
+    return "\n".join(lines)
+
+
 def error_budget_section(repo_root: Path) -> str:
     """Stage 1's joint error with one term replaced by the truth (benchmarks/error_budget.py)."""
     lines = ["## Error budget (image only, stage 1)", "",
@@ -524,8 +552,13 @@ def error_budget_section(repo_root: Path) -> str:
                                      f"({d.get('images', '?')} images)" for d in data))
     rows = [(BUDGET_TERMS.get(t, f"with the {t}"),
              *(with_unit(d.get("joint_median_cm", {}).get(t), "cm") for d in data)) for t in terms]
-    rows += [("2D keypoints, median / p90", *(f"{number(d['keypoint_2d_median_px'], 'px')} / "
-                                              f"{number(d['keypoint_2d_p90_px'], 'px')} px" for d in data)),
+    rows += [("2D keypoints, median / p90, network input px", *(f"{number(d['keypoint_2d_median_px'], 'px')} / "
+                                                                f"{number(d['keypoint_2d_p90_px'], 'px')} px"
+                                                                for d in data)),
+             ("2D keypoints, median / p90, source-image px", *(
+                 f"{number(d['keypoint_2d_median_px_native'], 'px')} / "
+                 f"{number(d['keypoint_2d_p90_px_native'], 'px')} px"
+                 if "keypoint_2d_median_px_native" in d else "not measured" for d in data)),
              ("root depth error (ratio), relative depth error", *(
                  f"{d['root_depth_error_ratio_median']:.3f}, {number(d['relative_depth_error_median_cm'], 'cm')} cm"
                  for d in data)),
@@ -823,6 +856,7 @@ def results_markdown(repo_root: Path) -> str:
         sweep_section(transfer_sweep(repo_root)),
         real_section(repo_root),
         ablation_section(repo_root),
+        long_run_section(repo_root),
         fixed_camera_section(repo_root),
         error_budget_section(repo_root),
         speed_section(repo_root),

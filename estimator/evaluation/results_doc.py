@@ -40,7 +40,7 @@ REAL_HANDEYE = Path("benchmarks/results/real_handeye")                  # benchm
 HANDEYE_MOUNTS = Path("benchmarks/results/handeye_mounts")  # benchmarks/handeye.py --mount M --marker K, a folder each
 SOURCES = (BASE_CARD, PANDA_CARD, TRANSFER, EXPERIMENT, REAL_FINETUNE, *ABLATIONS, ERROR_BUDGET, PIPELINE_SPEED,
            FIXED_CAMERA, HANDEYE, LABEL_CHAIN, POSE_NOISE,
-           REAL_HANDEYE, HANDEYE_MOUNTS)     # every file or folder the documents are made from
+           REAL_HANDEYE, HANDEYE_MOUNTS, LITE0_LONG, LABEL_SPEED)   # every file or folder the documents are made from
 
 NOT_MEASURED = "not measured"
 NOT_REPORTED = "-"

@@ -9,7 +9,8 @@ z_base(log gamma, reach) + relative depth x reach. Rows: the network as it is (t
 the true type's reach; the true root depth; the true 2D keypoints; the true relative depths. Each is the
 median over images of the per-image median joint error (cm), so a row far below the first names the term
 that costs the most. Also: 2D error (input px, in-frame keypoints), root depth error (ratio), relative depth
-error (cm) and the type confusion. 2D errors are given in input px and in source-image px (scaled by the
+error (cm), the type confusion, and the network's joint median on the images whose type it gets right and
+wrong. 2D errors are given in input px and in source-image px (scaled by the
 source camera's focal length over the input's). Figures are per image, pooled over recordings (not evaluate's
 across-recordings medians).
 """
@@ -71,6 +72,12 @@ def error_budget(run: str | Path, dataset: str | Path, batch_size: int = 32) -> 
             types += b["type"].tolist()
             predicted += pred_type.tolist()
     n = len(cfg.robots)
+    right = np.array(types) == np.array(predicted)
+    network, ratio = np.array(rows["network"]), np.array(depth_ratio)
+    by_type = {"images_right": int(right.sum()), "images_wrong": int((~right).sum())}
+    for name, sel in (("right", right), ("wrong", ~right)):
+        by_type[f"joint_median_cm_type_{name}"] = 100 * float(np.median(network[sel])) if sel.any() else None
+        by_type[f"root_depth_error_ratio_median_type_{name}"] = float(np.median(ratio[sel])) if sel.any() else None
     confusion = np.zeros((n, n), int)
     np.add.at(confusion, (np.array(types), np.array(predicted)), 1)
     return {"run": str(run), "dataset": str(dataset), "images": len(ds),
@@ -80,7 +87,7 @@ def error_budget(run: str | Path, dataset: str | Path, batch_size: int = 32) -> 
             "keypoint_2d_p90_px_native": float(np.percentile(px_native, 90)),
             "root_depth_error_ratio_median": float(np.median(depth_ratio)),
             "relative_depth_error_median_cm": float(np.median(relative_cm)),
-            "type_accuracy": float(np.mean(np.array(types) == np.array(predicted))),
+            "type_accuracy": float(np.mean(right)), "by_type": by_type,
             "type_confusion": {"robots": cfg.robots, "rows_true_cols_predicted": confusion.tolist()}}
 
 
@@ -98,6 +105,12 @@ def main() -> None:
           f"{result['keypoint_2d_p90_px_native']:.1f} px (source image)")
     print(f"  root depth: median error ratio {result['root_depth_error_ratio_median']:.3f}")
     print(f"  relative depths: median error {result['relative_depth_error_median_cm']:.2f} cm")
+    bt = result["by_type"]
+    for name in ("right", "wrong"):
+        joints, ratio = bt[f"joint_median_cm_type_{name}"], bt[f"root_depth_error_ratio_median_type_{name}"]
+        if joints is not None:
+            print(f"  type {name} ({bt[f'images_{name}']} images): joint median {joints:.2f} cm, root depth error "
+                  f"ratio {ratio:.3f}")
     print(f"  type accuracy {100 * result['type_accuracy']:.1f} %; confusion (rows true, cols predicted, "
           f"{result['type_confusion']['robots']}): {result['type_confusion']['rows_true_cols_predicted']}")
     if args.json:

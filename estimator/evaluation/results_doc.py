@@ -562,7 +562,12 @@ def error_budget_section(repo_root: Path) -> str:
              ("root depth error (ratio), relative depth error", *(
                  f"{d['root_depth_error_ratio_median']:.3f}, {number(d['relative_depth_error_median_cm'], 'cm')} cm"
                  for d in data)),
-             ("robot type (per image)", *(with_unit(d.get("type_accuracy"), "pct") for d in data))]
+             ("robot type (per image)", *(with_unit(d.get("type_accuracy"), "pct") for d in data)),
+             *((f"the network, images whose type it gets {name}: joint median, root depth error (ratio)", *(
+                 f"{with_unit(bt.get(f'joint_median_cm_type_{name}'), 'cm')}, "
+                 f"{bt.get(f'root_depth_error_ratio_median_type_{name}') or float('nan'):.3f} "
+                 f"({bt.get(f'images_{name}')} images)" if (bt := d.get("by_type")) else "not measured"
+                 for d in data)) for name in ("right", "wrong"))]
     return "\n".join(lines + ["", table(header, rows), ""])
 
 

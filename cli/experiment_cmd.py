@@ -53,10 +53,11 @@ def training_progress(bar, label: str, phase: str):
 
 def print_held_out(card: dict) -> None:
     """A model card's held-out headline figures, one line per set."""
-    from armsight.estimator.workflows.shipped_model import HEADLINE
+    from armsight.estimator.workflows.shipped_model import HEADLINE, card_key
 
     for part, figures in card["held_out"].items():
-        text = ", ".join(f"{name} {figures[key]['median']:.3g}" for key, name in HEADLINE if key in figures)
+        text = ", ".join(f"{name} {figures[card_key(key)]['median']:.3g}" for key, name in HEADLINE
+                         if card_key(key) in figures)
         out_console.print(f"{part}: {text}")
 
 

@@ -37,7 +37,7 @@ def _figure(median: float, ci95: tuple[float, float], baseline: float | None = N
 
 def _card(joint_fit_cm: float) -> dict:
     seen = {"pipeline_mask_iou": _figure(0.5, (0.4, 0.6)), "mask_iou": _figure(0.4, (0.3, 0.5), 0.0),
-            "joint_error_median_cm": _figure(30.0, (25.0, 35.0), 60.0),
+            "joint_error_median_cm_stage1": _figure(30.0, (25.0, 35.0), 60.0),
             "joint_error_median_cm_kinematic_fit": _figure(joint_fit_cm, (joint_fit_cm - 1, joint_fit_cm + 1)),
             "protocol": "held-out recordings", "recordings": 3, "images": 30}
     return {"command": "armsight experiment base --ship", "held_out": {"seen": seen}}
@@ -121,7 +121,7 @@ def test_the_sweep_gives_the_median_and_range_over_seeds(tmp_path):
     repo = _repo(tmp_path)
     runs = [{"mode": "transfer", "samples": 312, "seed": seed,
              "test": {"seen": {"joint_error_median_cm_kinematic_fit": {"median": v},
-                               "joint_error_median_cm": {"median": 30.0, "baseline": b}}}}
+                               "joint_error_median_cm_stage1": {"median": 30.0, "baseline": b}}}}
             for seed, v, b in ((0, 21.0, 50.0), (1, 19.0, 52.0), (2, 20.0, 51.0))]
     sweep = tmp_path / doc.TRANSFER
     sweep.parent.mkdir(parents=True)

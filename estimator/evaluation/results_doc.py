@@ -74,23 +74,24 @@ CARD_ROWS = (
     ("pipeline_type_accuracy", "robot type, the pipeline's", "pct", "type_accuracy"),
     ("type_accuracy", "robot type, stage 1", "pct", "type_accuracy"),
     ("joint_error_median_cm_kinematic_fit", "joint median, image only: kinematic fit (what `predict` writes)", "cm",
-     "joint_error_median_cm"),
+     "joint_error_median_cm_stage1"),
     ("joint_error_median_cm_network", "joint median, image only: network keypoints (`predict --no-fit`)", "cm",
-     "joint_error_median_cm"),
-    ("joint_error_median_cm", "joint median, image only: stage 1", "cm", "joint_error_median_cm"),
+     "joint_error_median_cm_stage1"),
+    ("joint_error_median_cm_stage1", "joint median, image only: stage 1", "cm", "joint_error_median_cm_stage1"),
     ("pipeline_base_error_median_cm_kinematic_fit", "base median, image only: kinematic fit", "cm",
-     "base_error_median_cm"),
-    ("pipeline_base_error_median_cm", "base median, image only: network keypoints", "cm", "base_error_median_cm"),
-    ("base_error_median_cm", "base median, image only: stage 1", "cm", "base_error_median_cm"),
+     "base_error_median_cm_stage1"),
+    ("pipeline_base_error_median_cm", "base median, image only: network keypoints", "cm",
+     "base_error_median_cm_stage1"),
+    ("base_error_median_cm_stage1", "base median, image only: stage 1", "cm", "base_error_median_cm_stage1"),
     ("joint_error_median_cm_with_joint_readings", "joint median, joint readings: rigid fit per image", "cm",
-     "joint_error_median_cm"),
+     "joint_error_median_cm_stage1"),
     ("joint_error_median_cm_with_joint_readings_pnp", "joint median, joint readings: PnP per image", "cm",
-     "joint_error_median_cm"),
+     "joint_error_median_cm_stage1"),
     ("joint_error_median_cm_with_joint_readings_recording",
-     "joint median, joint readings, fixed camera: one pose per recording", "cm", "joint_error_median_cm"),
+     "joint median, joint readings, fixed camera: one pose per recording", "cm", "joint_error_median_cm_stage1"),
     ("joint_error_median_cm_with_joint_readings_silhouette",
      "joint median, joint readings, fixed camera: one pose per recording aligned to the masks", "cm",
-     "joint_error_median_cm"),
+     "joint_error_median_cm_stage1"),
     ("keypoint_error_median_px", "2D keypoint median, stage 1", "px", "keypoint_error_median_px"),
 )
 # {"median", "p75", "max"} figures of a card's set: T_camera_base of a recording against the truth
@@ -103,11 +104,11 @@ SWEEP_MODES = {"transfer": "transfer, trunk frozen (the paper's recipe)",
 PAPER_COUNT = 312
 # the sweep's columns for every sample count: (set, card key, label)
 SWEEP_COLUMNS = (
-    ("seen", "joint_error_median_cm", "joint median, stage 1, held-out"),
+    ("seen", "joint_error_median_cm_stage1", "joint median, stage 1, held-out"),
     ("seen", "joint_error_median_cm_kinematic_fit", "joint median, kinematic fit, held-out"),
-    ("unseen", "joint_error_median_cm", "joint median, stage 1, unseen camera"),
+    ("unseen", "joint_error_median_cm_stage1", "joint median, stage 1, unseen camera"),
     ("seen", "joint_error_median_cm_with_joint_readings_recording", "joint readings, one pose per recording, held-out"),
-    ("seen", "base_error_median_cm", "base median, stage 1, held-out"),
+    ("seen", "base_error_median_cm_stage1", "base median, stage 1, held-out"),
 )
 BUDGET_TERMS = {"network": "the network", "true type": "with the true type's reach",
                 "true 2D": "with the true 2D keypoints"}
@@ -220,7 +221,7 @@ def _card_row(label: str, card: dict | None, split: str, key: str, unit: str, pa
 def _sweep_row(label: str, sweep: dict | None, key: str, paper: float | None) -> tuple:
     runs = sweep_runs(sweep, "transfer", paper_count(sweep))
     fig = seed_figure(runs, "seen", key)
-    base = seed_figure(runs, "seen", "joint_error_median_cm")
+    base = seed_figure(runs, "seen", "joint_error_median_cm_stage1")   # the baseline (stage 1's: always there)
     return (label, figure_text(fig, "cm", interval=False), with_unit((base or {}).get("baseline"), "cm"),
             paper_text(paper, "cm"), f"held-out, median of {(fig or {}).get('seeds', 3)} seeds")
 
@@ -406,8 +407,9 @@ def sweep_section(sweep: dict | None) -> str:
     count = paper_count(sweep)
     keys = [r for r in CARD_ROWS if r[0] in {"pipeline_mask_iou", "mask_pixel_accuracy", "pipeline_type_accuracy",
                                              "joint_error_median_cm_kinematic_fit", "joint_error_median_cm_network",
-                                             "joint_error_median_cm", "pipeline_base_error_median_cm_kinematic_fit",
-                                             "base_error_median_cm", "joint_error_median_cm_with_joint_readings",
+                                             "joint_error_median_cm_stage1",
+                                             "pipeline_base_error_median_cm_kinematic_fit",
+                                             "base_error_median_cm_stage1", "joint_error_median_cm_with_joint_readings",
                                              "joint_error_median_cm_with_joint_readings_recording",
                                              "joint_error_median_cm_with_joint_readings_silhouette"}]
     paper = {"mask_pixel_accuracy": PAPER["iiwa_mask_accuracy"],

@@ -320,7 +320,8 @@ def report_lines(report: dict) -> list[str]:
     card = report.get("shipped_model")
     if card:
         seen = card.get("held_out", {}).get("seen", {})
-        j, stage1 = seen.get("joint_error_median_cm_kinematic_fit") or {}, seen.get("joint_error_median_cm") or {}
+        j = seen.get("joint_error_median_cm_kinematic_fit") or {}
+        stage1 = seen.get("joint_error_median_cm_stage1") or {}
         if j or stage1:
             what = ("the kinematic fit `predict` writes" if j else "stage 1's")
             lines += ["", f"The shipped model itself (Table II's \"full\" column; its card "

@@ -250,7 +250,7 @@ def transfer_sweep(root: Path, base: Path | None = None, sweep: SweepConfig | No
                                  "silhouette_min_iou": run_gate(Path(row["run"])), "test": tests,
                                  **({"measured": time.strftime("%Y-%m-%d")} if partial else {})}
         log(f"{mode} {n} samples, seed {seed}: held-out joint median "
-            f"{tests['seen'].get('joint_error_median_cm', {}).get('median', float('nan')):.2f} cm")
+            f"{tests['seen'].get('joint_error_median_cm_stage1', {}).get('median', float('nan')):.2f} cm (stage 1)")
         ordered = [rows[c[:3]] for c in cells if c[:3] in rows]
         write_json(root / "transfer.json", {"sweep": asdict(sweep), "base": str(base), "base_key": base_key,
                                             "runs": ordered, **({"reruns": reruns} if reruns else {})})
@@ -304,12 +304,12 @@ def _cell(entry: dict | None, pct: bool = False, baseline=None) -> str:
 ROWS = (("mask_iou", "mask IoU", True), ("pipeline_mask_iou", "mask IoU, the pipeline's (crop stage)", True),
         ("mask_pixel_accuracy", "mask accuracy", True),
         ("type_accuracy", "robot type", True), ("pipeline_type_accuracy", "robot type, the pipeline's", True),
-        ("joint_error_median_cm", "joint median (cm)", False),
+        ("joint_error_median_cm_stage1", "joint median, stage 1 (cm)", False),
         ("joint_error_median_cm_kinematic_fit", "joint median, the pipeline's kinematic fit (what predict writes; "
                                                 "cm)", False),
         ("joint_error_median_cm_network", "joint median, the pipeline's network keypoints (predict --no-fit; cm)",
          False),
-        ("base_error_median_cm", "base median (cm)", False),
+        ("base_error_median_cm_stage1", "base median, stage 1 (cm)", False),
         ("pipeline_base_error_median_cm_kinematic_fit", "base median, the pipeline's kinematic fit (cm)", False),
         ("pipeline_base_error_median_cm", "base median, the pipeline's network keypoints (cm)", False),
         ("joint_error_median_cm_with_joint_readings", "joint median with joint readings, per image (cm)", False),
@@ -372,9 +372,10 @@ def recipes_table(rows: list[dict], n: int) -> list[str]:
 # the image-only joint and base figures the goals take, the first a card or sweep row has: what predict writes by
 # default (the kinematic fit), then the pipeline's network keypoints (predict --no-fit), then stage 1's
 IMAGE_ONLY_JOINTS = (("joint_error_median_cm_kinematic_fit", "kinematic fit"),
-                     ("joint_error_median_cm_network", "network keypoints"), ("joint_error_median_cm", "stage 1"))
+                     ("joint_error_median_cm_network", "network keypoints"),
+                     ("joint_error_median_cm_stage1", "stage 1"))
 IMAGE_ONLY_BASE = (("pipeline_base_error_median_cm_kinematic_fit", "kinematic fit"),
-                   ("pipeline_base_error_median_cm", "network keypoints"), ("base_error_median_cm", "stage 1"))
+                   ("pipeline_base_error_median_cm", "network keypoints"), ("base_error_median_cm_stage1", "stage 1"))
 
 
 def first_figure(test: dict | None, keys: tuple[tuple[str, str], ...]) -> tuple[float | None, str | None]:
@@ -461,11 +462,11 @@ def sweep_table(rows: list[dict]) -> list[str]:
                 continue
             cells = [_cell(over_seeds(rs, f)) for f in (
                 lambda r: (r["test"].get("seen") or {}).get("loss"),
-                lambda r: held(r["test"].get("seen"), "joint_error_median_cm"),
-                lambda r: held(r["test"].get("unseen"), "joint_error_median_cm"),
+                lambda r: held(r["test"].get("seen"), "joint_error_median_cm_stage1"),
+                lambda r: held(r["test"].get("unseen"), "joint_error_median_cm_stage1"),
                 lambda r: held(r["test"].get("seen"), "joint_error_median_cm_with_joint_readings"),
                 lambda r: held(r["test"].get("seen"), "joint_error_median_cm_with_joint_readings_recording"),
-                lambda r: held(r["test"].get("seen"), "base_error_median_cm"),
+                lambda r: held(r["test"].get("seen"), "base_error_median_cm_stage1"),
                 lambda r: r["train"].get("val_joint_error_median_cm"),
                 lambda r: r["train"]["wall_s"] / 60)]
             lines.append(f"| {n} | {mode} | {len(rs)} | {rs[0]['train']['epochs']} | " + " | ".join(cells) + " |")
@@ -506,7 +507,7 @@ def plot_fig5c(rows: list[dict], path: Path) -> None:
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     picks = (("loss on the fixed held-out set", lambda r: (r["test"].get("seen") or {}).get("loss")),
-             ("held-out joint median (cm)", lambda r: held(r["test"].get("seen"), "joint_error_median_cm")),
+             ("held-out joint median (cm)", lambda r: held(r["test"].get("seen"), "joint_error_median_cm_stage1")),
              ("training time (min)", lambda r: r["train"]["wall_s"] / 60))
     for ax, (title, pick) in zip(axes, picks):
         for mode, style in (("transfer", "o-"), ("fine-tune", "^-"), ("scratch", "s--")):

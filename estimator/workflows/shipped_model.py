@@ -227,9 +227,18 @@ def evaluate_stage(run: Path, run_key: str, dataset: Path, corpus_key: str, repo
 
 
 HEADLINE = (("mask_iou", "mask IoU"), ("mask_pixel_accuracy", "mask accuracy"), ("type_accuracy", "robot type"),
-            ("joint_error_median_cm", "joint median, stage 1 (cm)"),
+            ("joint_error_median_cm", "joint median, stage 1 (cm)"),     # on cards: joint_error_median_cm_stage1
             ("base_error_median_cm", "base median, stage 1 (cm)"),
             ("keypoint_error_median_px", "2D keypoint median (px)"))
+
+
+# the card keys of stage 1's joint and base figures: ``<key>_stage1``; the plain keys are the kinematic fit's
+STAGE1_ONLY = ("joint_error_median_cm", "base_error_median_cm")
+
+
+def card_key(key: str) -> str:
+    """The card key of a HEADLINE (stage-1) figure of metrics.json."""
+    return f"{key}_stage1" if key in STAGE1_ONLY else key
 
 
 def headline(metrics: dict) -> dict:
@@ -241,7 +250,8 @@ def headline(metrics: dict) -> dict:
     for key, _ in HEADLINE:
         m, b = across.get("model", {}).get(key), across.get("baseline", {}).get(key)
         if m:
-            out[key] = {"median": m["median"], "ci95": m["ci95"], "baseline": b["median"] if b else None}
+            # stage 1's 3D figures are named so; the plain joint and base keys hold what predict writes (below)
+            out[card_key(key)] = {"median": m["median"], "ci95": m["ci95"], "baseline": b["median"] if b else None}
     # the baseline's type is one class for a whole recording (right or wrong on every frame): the median over
     # recordings of its 0/1 scores says 0 % or 100 %, so the type's baseline is their mean
     scores = [r["baseline"]["type_accuracy"] for r in metrics.get("per_recording", [])
@@ -263,6 +273,12 @@ def headline(metrics: dict) -> dict:
     if fitted.get("base_error_median_cm"):
         block = fitted["base_error_median_cm"]
         out["pipeline_base_error_median_cm_kinematic_fit"] = {"median": block["median"], "ci95": block["ci95"]}
+    # the plain joint and base figures are what predict writes by default: the kinematic fit's, beside the
+    # training-mean baseline (the same for every mode: it ignores the image)
+    for plain, fitted_key in (("joint_error_median_cm", "joint_error_median_cm_kinematic_fit"),
+                              ("base_error_median_cm", "pipeline_base_error_median_cm_kinematic_fit")):
+        if fitted_key in out:
+            out[plain] = {**out[fitted_key], "baseline": (out.get(f"{plain}_stage1") or {}).get("baseline")}
     for name in ("recording", "silhouette"):
         errors = (pipeline.get(f"with_joint_readings_{name}") or {}).get("recording_pose_errors") or {}
         if "translation_error_cm" in errors:

@@ -47,20 +47,21 @@ def _sources(text: str) -> list[str]:
 
 
 def test_goals_prefer_the_kinematic_fit_then_the_network_keypoints_then_stage_1():
-    card = _card(joint_error_median_cm=20.0, joint_error_median_cm_network=21.0,
-                 joint_error_median_cm_kinematic_fit=18.0, base_error_median_cm=10.0,
+    card = _card(joint_error_median_cm_stage1=20.0, joint_error_median_cm_network=21.0,
+                 joint_error_median_cm_kinematic_fit=18.0, base_error_median_cm_stage1=10.0,
                  pipeline_base_error_median_cm=11.0, pipeline_base_error_median_cm_kinematic_fit=9.5)
-    rows = [_row(joint_error_median_cm=30.0, joint_error_median_cm_network=25.0) for _ in range(3)]
+    rows = [_row(joint_error_median_cm_stage1=30.0, joint_error_median_cm_network=25.0) for _ in range(3)]
     lines = experiment.goals_lines(card, rows)
     assert set(_table(lines)) >= {name for name, _ in GOALS}        # a row per goal
     assert _ours(lines, UR_JOINTS) == 18.0
     assert _ours(lines, UR_BASE) == 9.5
     assert _ours(lines, IIWA_JOINTS) == 25.0                         # no fit in these rows
     fit, network, stage_1 = (SOURCES[k] for k in ("joint_error_median_cm_kinematic_fit",
-                                                   "joint_error_median_cm_network", "joint_error_median_cm"))
+                                                   "joint_error_median_cm_network",
+                                                   "joint_error_median_cm_stage1"))
     assert _sources(experiment.goals_sources(card, rows)) == [fit, fit, network]     # no fine-tuned rows given
     # an older card without the fit: stage 1's joints, the network keypoints' base, and the sources say so
-    older = _card(joint_error_median_cm=20.0, pipeline_base_error_median_cm=11.0)
+    older = _card(joint_error_median_cm_stage1=20.0, pipeline_base_error_median_cm=11.0)
     assert _ours(experiment.goals_lines(older, rows), UR_BASE) == 11.0
     assert _sources(experiment.goals_sources(older, rows, rows)) == [stage_1, network, network, network]
 

@@ -23,6 +23,8 @@ def test_panda_model_end_to_end(tmp_path):
         figures = card["held_out"][part]
         assert 0.0 <= figures["mask_iou"]["median"] <= 1.0
         assert figures["joint_error_median_cm"]["median"] > 0 and figures["joint_error_median_cm"]["baseline"] > 0
+        assert figures["joint_error_median_cm"]["median"] == figures["joint_error_median_cm_kinematic_fit"]["median"]
+        assert figures["joint_error_median_cm_stage1"]["median"] > 0
     assert card["train_images"] > 0 and card["training_seconds"] > 0
     shipped = json.loads(dest.with_suffix(".json").read_text())
     assert shipped["size_bytes"] == dest.stat().st_size and shipped["base_key"] == card["base_key"]

@@ -163,7 +163,9 @@ def evaluate_run(config: EvaluateConfig, overwrite: bool = False, warn=None, pro
     contexts = image_contexts(data)
     acc = validate(model, counted(), cfg.robots, LossWeights(), contexts=contexts, baseline=baseline,
                    keep_predictions=True)
-    metrics = acc.summary()
+    metrics = {"figures": "the top level: the network's stage 1 (whole image, no crop, no fit); pipeline.<mode>: "
+                          "each mode of the whole pipeline, pipeline.kinematic_fit what predict writes by default",
+               **acc.summary()}
     metrics.update(recording_figures(acc, baseline))
     if config.own_mean_baseline:
         own = baseline_from_items(data.items, cfg.robots, cfg.n_joints, size, TEST_SET_MEAN)

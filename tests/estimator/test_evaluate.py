@@ -37,6 +37,7 @@ def test_evaluate_writes_every_figure(evaluation):
     metrics, report = evaluation
     saved = json.loads((report / "metrics.json").read_text())
     assert saved["images"] == metrics["images"] == 30
+    assert "stage 1" in saved["figures"] and "pipeline.kinematic_fit" in saved["figures"]   # says what it holds
     assert 0.8 < saved["mask_pixel_accuracy"] <= 1.0 and 0.0 < saved["mask_iou"] <= 1.0
     assert saved["type_accuracy"] == 1.0                     # one robot type
     per_joint = saved["joint_error_per_joint"]["ur5"]

@@ -334,11 +334,13 @@ def table_ii(base: dict, transfer_rows: list[dict]) -> list[str]:
         tr = [_cell(over_seeds(transfer_rows, lambda r: held(r["test"].get(part), key)), pct,
                     _median(held(r["test"].get(part), key, "baseline") for r in transfer_rows))
               for part in ("seen", "unseen")]
-        val_key = VAL_KEYS.get(key)
+        metric = key.removesuffix("_stage1")      # the paper's and validation's names of a stage-1 figure
+        val_key = VAL_KEYS.get(metric)
         val = _cell(over_seeds(transfer_rows, lambda r: r["train"].get(val_key)), pct,
-                    _median((r["train"].get("val_baseline") or {}).get(key) for r in transfer_rows)) if val_key else "-"
-        lines.append(f"| {name} | {fmt_figure(P['full'].get(key), pct)} | {' | '.join(full)} | "
-                     f"{fmt_figure(P['transfer'].get(key), pct)} | {' | '.join(tr)} | {val} |")
+                    _median((r["train"].get("val_baseline") or {}).get(metric) for r in transfer_rows)) \
+            if val_key else "-"
+        lines.append(f"| {name} | {fmt_figure(P['full'].get(metric), pct)} | {' | '.join(full)} | "
+                     f"{fmt_figure(P['transfer'].get(metric), pct)} | {' | '.join(tr)} | {val} |")
     fwd = held_out.get("seen", {}).get("forward_ms_batch_1")
     tr_time = over_seeds(transfer_rows, lambda r: r["train"]["wall_s"] / 60)
     lines.append(f"| forward pass (ms, batch 1) | 13.5 (GTX 1080 Ti) | {fmt_figure(fwd)} (2-core CPU) | | | 13.5 | "

@@ -126,7 +126,7 @@ def test_one_recording_warns_that_validation_is_not_held_out(data, tmp_path):
 
 
 def _figures(joint: float, baseline: float, **extra) -> dict:
-    fig = {"joint_error_median_cm": {"median": joint, "ci95": [joint - 1, joint + 1], "baseline": baseline},
+    fig = {"joint_error_median_cm_stage1": {"median": joint, "ci95": [joint - 1, joint + 1], "baseline": baseline},
            "mask_iou": {"median": 0.5, "ci95": [0.4, 0.6], "baseline": 0.1},
            "joint_error_median_cm_with_joint_readings": {"median": joint / 2, "ci95": [0, joint]},
            "loss": 1.0, "forward_ms_batch_1": 5.0}
@@ -158,7 +158,7 @@ def test_experiment_report_names_each_protocol_and_each_goal(tmp_path):
                    "ours transfer, held-out", "ours transfer, paper's protocol"):
         assert column in header
     # full: median [interval over recordings] (baseline); transfer at 300 samples: median over 3 seeds [range]
-    assert "| joint median (cm) | 2.46 | 20.00 [19.00, 21.00] (mean 31.00) |" in text
+    assert "| joint median, stage 1 (cm) | 2.46 | 20.00 [19.00, 21.00] (mean 31.00) |" in text
     assert "| 2.87 | 11.00 [10.00, 12.00] (mean 50.00) |" in text and "5.00 [4.00, 6.00] (mean 30.00)" in text
     assert "| iiwa transfer joint median, held-out (cm) | 2.87 | 11.00 | **missed**: 3.8x the target |" in text
     assert "| mask IoU, held-out | 90.0 % | 50.0 % | **missed** by 40.0 points |" in text
@@ -192,7 +192,7 @@ def test_experiment_report_puts_the_fine_tuned_transfer_beside_the_papers(tmp_pa
     header = recipes.split("\n\n")[2].splitlines()[0]
     assert header.count("held-out, unseen camera") == 3 and "transfer, every layer fine-tuned, held-out |" in header
     # per recipe: seen then unseen, medians over the 3 seeds [range] (baseline)
-    assert ("| joint median (cm) | 13.00 [12.00, 14.00] (mean 50.00) | 9.00 [8.00, 10.00] (mean 50.00) | "
+    assert ("| joint median, stage 1 (cm) | 13.00 [12.00, 14.00] (mean 50.00) | 9.00 [8.00, 10.00] (mean 50.00) | "
             "31.00 [30.00, 32.00] (mean 50.00) | 17.00 [17.00, 17.00] (mean 50.00) |") in recipes
     assert "| training time | 2.00 [1.00, 3.00] min | 2.00 [1.00, 3.00] min | 2.00 [1.00, 3.00] min |" in recipes
     assert "| iiwa transfer joint median, held-out (cm) | 2.87 | 13.00 | **missed**: 4.5x" in text

@@ -104,8 +104,6 @@ def label(
 
     if len(calibration) not in (1, len(sessions)):
         raise InputError(f"give --calibration once or once per session ({len(sessions)}), got {len(calibration)}")
-    if occlusion_margin_m < 0:
-        raise InputError("--occlusion-margin-m must be >= 0")
     calibs = [load_calibration(c).camera_placement() for c in calibration]   # fixed, or on the flange
     if len(calibs) == 1:
         calibs = calibs * len(sessions)

@@ -56,6 +56,19 @@ class LabelConfig:
     overlays: Path | None = None
     chunk_frames: int = 16
 
+    def __post_init__(self) -> None:
+        check_label_config(self)
+
+
+def check_label_config(config: LabelConfig) -> None:
+    """InputError (naming the setting) for options ``label`` cannot run with."""
+    if not 0.0 < config.mesh_fraction <= 1.0:
+        raise InputError(f"$mesh_fraction must be in (0, 1], got {config.mesh_fraction}")
+    if config.occlusion_margin_m < 0:
+        raise InputError(f"$occlusion_margin_m must be >= 0, got {config.occlusion_margin_m}")
+    if config.chunk_frames < 1 or config.workers < 0:
+        raise InputError("$chunk_frames must be >= 1 and $workers >= 0")
+
 
 @dataclass
 class LabelStats:
@@ -316,8 +329,7 @@ def label_sessions(session_paths: list[Path], T_camera_bases: list[np.ndarray | 
     engine.validate()
     if len(T_camera_bases) != len(session_paths):
         raise ValueError("one T_camera_base per session is needed")
-    if not 0.0 < config.mesh_fraction <= 1.0:
-        raise InputError(f"$mesh_fraction must be in (0, 1], got {config.mesh_fraction}")
+    check_label_config(config)          # again: fields may have been set after construction
     out = Path(out)
     if out.exists() and not overwrite:
         raise InputError("output already exists (use $overwrite to replace it)", path=out)

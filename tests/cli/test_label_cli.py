@@ -120,3 +120,14 @@ def test_mesh_fraction_outside_0_1_is_refused(case, fraction):
     session, calib, out = case
     result = run_label(session, calib, out, "--mesh-fraction", fraction)
     assert_clean_failure(result, out, "--mesh-fraction must be in (0, 1]")
+
+
+def test_a_negative_occlusion_margin_is_refused_by_the_library_and_named_as_the_option(case):
+    from armsight.labeler.errors import InputError
+    from armsight.labeler.labelling import LabelConfig
+
+    with pytest.raises(InputError, match="occlusion_margin_m must be >= 0"):
+        LabelConfig(occlusion_margin_m=-0.01)
+    session, calib, out = case
+    assert_clean_failure(run_label(session, calib, out, "--occlusion-margin-m", "-0.01"), out,
+                         "--occlusion-margin-m must be >= 0")

@@ -123,7 +123,7 @@ def _single_sample_framebuffers(renderer) -> None:
 
 def _fast_seg_readback(renderer, seg_flag: int) -> None:
     """Make a pyrender Renderer read a SEG pass back as one channel of the index image and the depth
-    linearised in one vectorised expression: the same values as pyrender's reader (same float32 operations),
+    linearised in one vectorised expression: the same operations as pyrender's reader,
     without its boolean-indexed copies and the two colour channels the index does not use."""
     import pyrender.renderer as prr
     from OpenGL.GL import GL_DEPTH_COMPONENT, GL_FLOAT, GL_RED, GL_UNSIGNED_BYTE, glReadPixels
@@ -405,10 +405,8 @@ class Renderer:
     def _resample_depth(self, depth: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pinhole render -> distorted pixels. Bilinear coverage decides the silhouette (sub-pixel edges);
         depth is bilinear inside surfaces and nearest across depth edges, where blending would invent depth."""
-        # one two-channel nearest lookup (same values); bilinear stays per channel, where OpenCV's
-        # multi-channel path quantizes the weights to 1/32
-        near = self._to_real(np.dstack([depth, index.astype(np.float32)]), cv2.INTER_NEAREST)
-        near_d, near_i = np.ascontiguousarray(near[..., 0]), near[..., 1].astype(index.dtype)
+        near_d = self._to_real(depth, cv2.INTER_NEAREST)
+        near_i = self._to_real(index, cv2.INTER_NEAREST)
         cover = self._to_real((index > 0).astype(np.float32), cv2.INTER_LINEAR)
         lin_d = self._to_real(depth, cv2.INTER_LINEAR)
         inside = cover >= 0.5
@@ -481,7 +479,8 @@ class RobotRenderer:
 
     One draw per geometry (its parts merged, materials dropped: the pass writes only depth and an index) into
     single-sample buffers: the same pixels as per-part draws into pyrender's 4x MSAA buffers (the SEG pass
-    rasterizes at pixel centres either way), at about half the cost on llvmpipe. ``keep_fraction`` < 1
+    rasterizes at pixel centres; depth within 5 um), at a sixth less render time with two labelling workers on
+    llvmpipe (benchmarks/label_speed.py). ``keep_fraction`` < 1
     decimates each geometry to that fraction of its triangles (``meshes.simplified_parts``).
     """
 

@@ -22,14 +22,14 @@ import numpy as np
 from armsight.estimator.evaluation.metrics import bootstrap_median_ci
 
 # (pipeline mode, per-recording figure, label, lower is better)
-FIGURES = ((None, "keypoint_error_median_px", "2D keypoint median, the network's stage 1 (px)", True),
-           ("kinematic_fit", "keypoint_error_median_px", "2D keypoint median, the pipeline's (px)", True),
+FIGURES = (("kinematic_fit", "mask_iou", "mask IoU, the pipeline's", False),
+           ("kinematic_fit", "type_accuracy", "robot type, the pipeline's", False),
            ("kinematic_fit", "joint_error_median_cm", "joint median, image only (cm)", True),
            ("kinematic_fit", "base_error_median_cm", "base median, image only (cm)", True),
            ("fixed_camera", "joint_error_median_cm", "joint median, image only, fixed camera (cm)", True),
            ("with_joint_readings_silhouette", "joint_error_median_cm", "joint median, readings aligned (cm)", True),
-           ("kinematic_fit", "mask_iou", "mask IoU, the pipeline's", False),
-           ("kinematic_fit", "type_accuracy", "robot type, the pipeline's", False))
+           ("kinematic_fit", "keypoint_error_median_px", "2D keypoint median, the pipeline's (px)", True),
+           (None, "keypoint_error_median_px", "2D keypoint median, the network's stage 1 (px)", True))
 
 
 def per_recording(metrics: dict, mode: str | None, key: str) -> dict[str, float]:
@@ -40,21 +40,40 @@ def per_recording(metrics: dict, mode: str | None, key: str) -> dict[str, float]
             for r in block.get("per_recording", [])}
 
 
+def baseline_per_recording(metrics: dict, key: str) -> dict[str, float]:
+    """``recording -> figure`` of the predict-the-training-mean baseline (one for every mode: it ignores the image)."""
+    return {r["recording"]: float(r["baseline"][key]) for r in metrics.get("per_recording", [])
+            if (r.get("baseline") or {}).get(key) is not None}
+
+
 def compare(pairs: list[tuple[dict, dict]]) -> list[dict]:
-    """One row per figure: candidate minus reference paired by recording over all pairs."""
+    """One row per figure: candidate minus reference paired by recording over all pairs, with both models' and
+    the reference's training-mean baseline's medians over the same recordings."""
     rows = []
     for mode, key, label, lower in FIGURES:
-        diffs = []
+        diffs, cands, refs, bases = [], [], [], []
         for cand, ref in pairs:
             a, b = per_recording(cand, mode, key), per_recording(ref, mode, key)
-            diffs += [a[n] - b[n] for n in sorted(set(a) & set(b)) if np.isfinite(a[n]) and np.isfinite(b[n])]
+            base = baseline_per_recording(ref, key)
+            for n in sorted(set(a) & set(b)):
+                if np.isfinite(a[n]) and np.isfinite(b[n]):
+                    diffs.append(a[n] - b[n])
+                    cands.append(a[n])
+                    refs.append(b[n])
+                    if n in base:
+                        bases.append(base[n])
         if not diffs:
             continue
         med, lo, hi = bootstrap_median_ci(diffs)
         better = int(sum((d < 0) if lower else (d > 0) for d in diffs))
         beyond = (hi < 0) if lower else (lo > 0)
         worse = (lo > 0) if lower else (hi < 0)
-        rows.append({"figure": label, "recordings": len(diffs), "median_diff": med, "ci95": [lo, hi],
+        rows.append({"figure": label, "recordings": len(diffs), "candidate_median": float(np.median(cands)),
+                     "reference_median": float(np.median(refs)),
+                     # the type's baseline is one class a recording (0 or 1): its mean, as the cards give it
+                     "baseline_median": (float(np.mean(bases)) if key == "type_accuracy" else float(np.median(bases)))
+                     if bases else None,
+                     "median_diff": med, "ci95": [lo, hi],
                      "candidate_better_on": better,
                      "verdict": "better beyond the interval" if beyond else
                      ("worse beyond the interval" if worse else "inside the interval")})
@@ -71,11 +90,14 @@ def main() -> None:
     load = lambda p: json.loads((p / "metrics.json").read_text())   # noqa: E731
     pairs = [(load(a), load(b)) for a, b in zip(args.reports[::2], args.reports[1::2])]
     rows = compare(pairs)
-    print("| figure | recordings | candidate - reference (median) | 95 % interval | candidate better on | verdict |")
-    print("|---|---|---|---|---|---|")
+    print("| figure | recordings | candidate | reference | training mean | candidate - reference (median) | "
+          "95 % interval | candidate better on | verdict |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['figure']} | {r['recordings']} | {r['median_diff']:+.3f} | [{r['ci95'][0]:+.3f}, "
-              f"{r['ci95'][1]:+.3f}] | {r['candidate_better_on']} | {r['verdict']} |")
+        base = "-" if r["baseline_median"] is None else f"{r['baseline_median']:.3f}"
+        print(f"| {r['figure']} | {r['recordings']} | {r['candidate_median']:.3f} | {r['reference_median']:.3f} | "
+              f"{base} | {r['median_diff']:+.3f} | [{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}] | "
+              f"{r['candidate_better_on']} | {r['verdict']} |")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"reports": [str(p) for p in args.reports], "rows": rows}, indent=1) + "\n")

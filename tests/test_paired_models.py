@@ -31,6 +31,16 @@ def test_a_candidate_better_on_every_recording_is_better_beyond_the_interval_and
     rows = {r["figure"]: r for r in pm.compare([(_metrics([v - 3 for v in ref]), _metrics(ref))])}
     joints = rows["joint median, image only (cm)"]
     assert joints["median_diff"] == -3.0 and joints["candidate_better_on"] == 20
+    assert joints["reference_median"] == float(np.median(ref))
+    assert joints["candidate_median"] == float(np.median(ref)) - 3
+    assert joints["baseline_median"] is None                                  # no baseline in these metrics
+    with_baseline = _metrics(ref)
+    with_baseline["per_recording"] = [{"recording": f"r{k}", "model": {}, "baseline": {"joint_error_median_cm": 60.0,
+                                                                           "type_accuracy": float(k % 2)}}
+                                      for k in range(20)]
+    rows_b = {r["figure"]: r for r in pm.compare([(_metrics(ref), with_baseline)])}
+    assert rows_b["joint median, image only (cm)"]["baseline_median"] == 60.0
+    assert rows_b["robot type, the pipeline's"]["baseline_median"] == 0.5      # the mean of 0/1 recordings
     assert joints["verdict"] == "better beyond the interval"
     noisy = list(np.asarray(ref) + rng.normal(0, 2, 20))
     rows = {r["figure"]: r for r in pm.compare([(_metrics(noisy), _metrics(ref))])}

@@ -530,11 +530,17 @@ def long_run_section(repo_root: Path) -> str:
         lines += ["", f"Training: {last['epoch']} epochs, {float(last['cpu_hours']):.2f} CPU-hours; validation joint "
                   f"median at the end {float(last['val_joint_error_median_cm']):.2f} cm "
                   f"([learning curve](../{LITE0_LONG}/learning_curve.png))."]
-    rows = [(r["figure"], str(r["recordings"]), f"{r['median_diff']:+.3f}",
+    def median(v):
+        return "-" if v is None else f"{v:.3f}"
+
+    rows = [(r["figure"], str(r["recordings"]), median(r.get("candidate_median")), median(r.get("reference_median")),
+             median(r.get("baseline_median")), f"{r['median_diff']:+.3f}",
              f"[{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}]", str(r["candidate_better_on"]), r["verdict"])
             for r in paired["rows"]]
-    lines += ["", table(("figure", "recordings", "lite0 - shipped (median)", "95 % interval", "lite0 better on",
-                         "verdict"), rows), ""]
+    lines += ["", "Medians over the paired recordings (IoU and type as fractions); the training mean is the "
+              "predict-the-training-mean baseline's.", "",
+              table(("figure", "recordings", "lite0", "shipped", "training mean", "lite0 - shipped (median)",
+                     "95 % interval", "lite0 better on", "verdict"), rows), ""]
     return "\n".join(lines)
 
 

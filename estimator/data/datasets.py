@@ -462,7 +462,7 @@ class WarnOnce:
             self.warn(message)
 
 
-def _sizes_text(sizes) -> str:
+def sizes_text(sizes) -> str:
     """``640x480`` / ``640x480 / 512x424``, or for many sizes ``150 sizes, 311x249 to 512x424`` (by area)."""
     ordered = sorted(sizes, key=lambda s: (s[0] * s[1], s))
     if len(ordered) <= 3:
@@ -477,6 +477,6 @@ def warn_sizes(meta: dict, sizes: set, warn_once: WarnOnce) -> None:
     w, h = meta["input_size"]
     other = {tuple(s) for s in sizes} - trained if trained else set()
     if other:
-        warn_once(f"sizes{sorted(other)}", f"images of {_sizes_text(other)}, the model was trained on images of "
-                                           f"{_sizes_text(trained)}: resizing to {w}x{h} (3D outputs assume the "
+        warn_once(f"sizes{sorted(other)}", f"images of {sizes_text(other)}, the model was trained on images of "
+                                           f"{sizes_text(trained)}: resizing to {w}x{h} (3D outputs assume the "
                                            "training camera's view)")

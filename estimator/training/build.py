@@ -25,6 +25,7 @@ from ..data.datasets import (
     image_tensor,
     make_split,
     same_recording,
+    sizes_text,
     warn_sizes,
 )
 from ..networks.checkpoint import CHECKPOINT, load_checkpoint, model_from_checkpoint
@@ -132,7 +133,7 @@ def size_notes(config: TrainConfig, data: LoadedData, built: BuiltModel, warn_on
         if (config.input_width or size[0], config.input_height or size[1]) != size:
             notes.append(f"input size is the base model's {size[0]}x{size[1]}")
     if len(data.image_sizes) > 1:
-        warn_once("sizes", f"datasets have images of sizes {sorted(data.image_sizes)}; all are resized to "
+        warn_once("sizes", f"datasets have images of {sizes_text(data.image_sizes)}; all are resized to "
                            f"{size[0]}x{size[1]}")
     return notes
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import difflib
 import json
 import statistics
+from dataclasses import dataclass
 from pathlib import Path
 
 from armsight.labeler.errors import InputError
@@ -30,6 +31,26 @@ ABLATIONS = (Path("benchmarks/results/encoder_ablation/ablation.json"),
              Path("benchmarks/results/encoder_ablation_20min/ablation.json"))
 ERROR_BUDGET = Path("benchmarks/results/error_budget")
 LITE0_LONG = Path("benchmarks/results/lite0_long")    # the pretrained encoder's long run: log.csv, paired.json
+SMALL_LONG = Path("benchmarks/results/small_long")    # the shipped model trained on: log.csv, paired.json
+
+
+@dataclass(frozen=True)
+class LongRun:
+    """A candidate trained longer, paired against the shipped model (its folder: log.csv, paired.json)."""
+
+    folder: Path
+    title: str
+    command: str
+    name: str          # the candidate's column name
+
+
+LONG_RUNS = (
+    LongRun(LITE0_LONG, "The pretrained encoder, trained to a flat curve",
+            "armsight experiment base --root out/ship_lite0 --encoder lite0 --epochs 24", "lite0"),
+    LongRun(SMALL_LONG, "The shipped model, trained on for a second schedule",
+            "armsight train CORPUS/ur_train --from calibration_data/models/base_ur.pt --epochs 30 --lr 0.0005 "
+            "--no-tune", "continued"),
+)
 PIPELINE_SPEED = Path("benchmarks/results/pipeline_speed.json")
 LABEL_SPEED = Path("benchmarks/results/label_speed/label_speed.json")  # benchmarks/label_speed.py
 FIXED_CAMERA = Path("benchmarks/results/fixed_camera/base_ur.json")   # benchmarks/fixed_camera.py
@@ -39,8 +60,8 @@ POSE_NOISE = Path("benchmarks/results/pose_noise/pose_noise.json")    # benchmar
 REAL_HANDEYE = Path("benchmarks/results/real_handeye")                  # benchmarks/real_handeye.py
 HANDEYE_MOUNTS = Path("benchmarks/results/handeye_mounts")  # benchmarks/handeye.py --mount M --marker K, a folder each
 SOURCES = (BASE_CARD, PANDA_CARD, TRANSFER, EXPERIMENT, REAL_FINETUNE, *ABLATIONS, ERROR_BUDGET, PIPELINE_SPEED,
-           FIXED_CAMERA, HANDEYE, LABEL_CHAIN, POSE_NOISE,
-           REAL_HANDEYE, HANDEYE_MOUNTS, LITE0_LONG, LABEL_SPEED)   # every file or folder the documents are made from
+           FIXED_CAMERA, HANDEYE, LABEL_CHAIN, POSE_NOISE, REAL_HANDEYE, HANDEYE_MOUNTS, LITE0_LONG, SMALL_LONG,
+           LABEL_SPEED)   # every file or folder the documents are made from
 
 NOT_MEASURED = "not measured"
 NOT_REPORTED = "-"
@@ -512,14 +533,18 @@ def ablation_section(repo_root: Path) -> str:
 
 
 def long_run_section(repo_root: Path) -> str:
-    """The pretrained encoder trained until its validation curve was flat, paired against the shipped model."""
-    lines = ["## The pretrained encoder, trained to a flat curve", "",
-             f"`{LITE0_LONG}/` (`armsight experiment base --root out/ship_lite0 --encoder lite0 --epochs 24`; "
+    """Every candidate trained longer (LONG_RUNS), each paired against the shipped model."""
+    return "\n".join(_long_run(repo_root, run) for run in LONG_RUNS)
+
+
+def _long_run(repo_root: Path, run: LongRun) -> str:
+    lines = [f"## {run.title}", "",
+             f"`{run.folder}/` (`{run.command}`; "
              "`python benchmarks/paired_models.py` on `armsight evaluate ... --no-silhouette` reports of it and of "
              "the shipped model, same held-out corpora, same code): candidate minus the shipped small-encoder model, "
              "median over recordings (seen camera models and the D455 pooled) [95 % bootstrap interval]."]
-    folder = Path(repo_root) / LITE0_LONG
-    paired = load_json(repo_root, LITE0_LONG / "paired.json")
+    folder = Path(repo_root) / run.folder
+    paired = load_json(repo_root, run.folder / "paired.json")
     if paired is None:
         return "\n".join(lines + ["", NOT_MEASURED + ".", ""])
     log = folder / "log.csv"
@@ -527,9 +552,11 @@ def long_run_section(repo_root: Path) -> str:
         import csv
 
         last = list(csv.DictReader(log.open()))[-1]
-        lines += ["", f"Training: {last['epoch']} epochs, {float(last['cpu_hours']):.2f} CPU-hours; validation joint "
-                  f"median at the end {float(last['val_joint_error_median_cm']):.2f} cm "
-                  f"([learning curve](../{LITE0_LONG}/learning_curve.png))."]
+        cpu = f", {float(last['cpu_hours']):.2f} CPU-hours" if last.get("cpu_hours") else ""
+        lines += ["", f"Training: {last['epoch']} epochs{cpu}; validation joint median (stage 1) at the end "
+                  f"{float(last['val_joint_error_median_cm']):.2f} cm "
+                  f"([learning curve](../{run.folder}/learning_curve.png))."]
+
     def median(v):
         return "-" if v is None else f"{v:.3f}"
 
@@ -539,8 +566,8 @@ def long_run_section(repo_root: Path) -> str:
             for r in paired["rows"]]
     lines += ["", "Medians over the paired recordings (IoU and type as fractions); the training mean is the "
               "predict-the-training-mean baseline's.", "",
-              table(("figure", "recordings", "lite0", "shipped", "training mean", "lite0 - shipped (median)",
-                     "95 % interval", "lite0 better on", "verdict"), rows), ""]
+              table(("figure", "recordings", run.name, "shipped", "training mean", f"{run.name} - shipped (median)",
+                     "95 % interval", f"{run.name} better on", "verdict"), rows), ""]
     return "\n".join(lines)
 
 

@@ -80,13 +80,18 @@ def base_cmd(root: Path = ROOT, scale: Scale = SCALE, workers: int = WORKERS,
              ship: bool = typer.Option(False, "--ship", help="also write the model and its card to "
                                                              "calibration_data/models/base_ur.{pt,json}"),
              encoder: Encoder = typer.Option(Encoder.small, help="the keypoint network's encoder"),
-             epochs: Optional[int] = typer.Option(None, min=1, help="training epochs (default: the scale's)")) -> None:
+             epochs: Optional[int] = typer.Option(None, min=1, help="training epochs (default: the scale's)"),
+             continue_epochs: int = typer.Option(0, min=0, help="then train the model on for a second cosine "
+                                                 "schedule this long (0: none)"),
+             continue_lr: float = typer.Option(5e-4, min=0.0, help="the second schedule's first learning "
+                                               "rate")) -> None:
     """The UR base model: simulate its corpora, train the keypoint arch, evaluate on held-out corpora."""
     from dataclasses import replace
 
     from armsight.estimator.workflows.shipped_model import BASE_MODEL, SCALES, make_shipped_model
 
-    recipe = replace(SCALES[scale.value], encoder=encoder.value, **({"epochs": epochs} if epochs else {}))
+    recipe = replace(SCALES[scale.value], encoder=encoder.value, continue_epochs=continue_epochs,
+                     continue_lr=continue_lr, **({"epochs": epochs} if epochs else {}))
     with progress_display() as bar:
         card = make_shipped_model(root, recipe, dest=BASE_MODEL if ship else None, workers=workers,
                                   progress=training_progress(bar, "base model", "train"),

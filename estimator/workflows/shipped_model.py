@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
@@ -56,6 +56,8 @@ class ShipConfig:
     width: int = 16
     seed: int = 0
     encoder: str = "small"      # train --encoder: small (width ``width``) or lite0 (ImageNet-pretrained)
+    continue_epochs: int = 0    # a second cosine schedule this long from the trained model (0: none)
+    continue_lr: float = 5e-4   # its first learning rate (that of twice the plan halfway through)
 
 
 SCALES = {"paper": ShipConfig(),
@@ -103,11 +105,25 @@ def train_config(ship: ShipConfig, dataset: Path, run: Path, input_size: tuple[i
 def train_stage(ship: ShipConfig, dataset: Path, corpus_key: str, run: Path, progress=None,
                 input_size: tuple[int, int] | None = None) -> str:
     """Train (or resume an interrupted run with the same key) into ``run``; returns the run's key."""
+    config = train_config(ship, dataset, run, input_size)
+    return _train_into(config, {"stage": "train", "corpus": corpus_key}, run, progress)
+
+
+def continue_stage(ship: ShipConfig, dataset: Path, first: Path, first_key: str, run: Path, progress=None) -> str:
+    """The trained model of ``first`` trained on into ``run`` for ``ship.continue_epochs`` more epochs, a new
+    cosine schedule from ``ship.continue_lr`` (same data, split and losses); returns the run's key."""
+    config = replace(train_config(ship, dataset, run), epochs=ship.continue_epochs, lr=ship.continue_lr,
+                     base_run=str(Path(first) / "checkpoint.pt"))
+    return _train_into(config, {"stage": "continue", "from": first_key}, run, progress)
+
+
+def _train_into(config, key_fields: dict, run: Path, progress=None) -> str:
     from ..training.loop import train
 
-    config = train_config(ship, dataset, run, input_size)
     cfg = {k: v for k, v in config.to_json().items() if k not in ("out", "datasets", "device", "workers")}
-    key = stage_key({"stage": "train", "corpus": corpus_key, **cfg})
+    if "from" in key_fields:        # the base run is in the key as its stage key, not as a path
+        cfg.pop("base_run", None)
+    key = stage_key({**key_fields, **cfg})
     if is_current(run, key):
         return key
     record = stage_record(run) or {}
@@ -335,6 +351,14 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
     run_key = train_stage(ship, root / "corpus" / "ur_train", keys["ur_train"], run, progress, input_size)
     seconds["train"] = time.perf_counter() - t
     log(f"train: {seconds['train']:.0f} s")
+    runs = [run]
+    if ship.continue_epochs:
+        t = time.perf_counter()
+        run = root / "runs" / "base_ur_continued"
+        run_key = continue_stage(ship, root / "corpus" / "ur_train", runs[0], run_key, run, progress)
+        runs.append(run)
+        seconds["train on"] = time.perf_counter() - t
+        log(f"train on ({ship.continue_epochs} epochs): {seconds['train on']:.0f} s")
     t = time.perf_counter()
     eval_key, gate = gate_stage(run, run_key, root / "corpus" / "ur_train")
     seconds["silhouette gate"] = time.perf_counter() - t
@@ -352,9 +376,11 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
         tests[label] = headline(m)
         log(f"evaluate {label}: {seconds[f'evaluate {label}']:.0f} s")
     config = json.loads((run / "config.json").read_text())
-    train_record = stage_record(run) or {}
+    records = [stage_record(r) or {} for r in runs]
+    cpu = [_cpu_hours(r) for r in runs]
     flags = (f" --encoder {ship.encoder}" if ship.encoder != "small" else "") + \
-        (f" --epochs {ship.epochs}" if ship.epochs != SCALES["paper"].epochs else "")
+        (f" --epochs {ship.epochs}" if ship.epochs != SCALES["paper"].epochs else "") + \
+        (f" --continue-epochs {ship.continue_epochs}" if ship.continue_epochs else "")
     card = {"command": f"armsight experiment base --ship --root {root}{flags}", "ship_config": asdict(ship),
             "stage_keys": {**keys, "run": run_key, "silhouette_gate": eval_key}, "train_config": config["train"],
             "silhouette_gate": gate, "mask_threshold": gate.get("mask_threshold"),
@@ -363,8 +389,10 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
                                               .get("test_time_flip")),
             "train_images": len(config["meta"]["train_ids"]),
             "train_recordings": len(config["meta"]["train_sessions"]),
-            "training_seconds": train_record.get("seconds"),
-            "training_cpu_hours": _cpu_hours(run),
+            "training_seconds": (sum(r["seconds"] for r in records)
+                                 if all(r.get("seconds") is not None for r in records) else None),
+            "training_cpu_hours": sum(cpu) if all(c is not None for c in cpu) else None,
+            "training_epochs": ship.epochs + ship.continue_epochs,
             "held_out": tests, "held_out_sets": {"seen": "ur_test: unseen placements and rooms, camera models "
                                                  "seen in training", "unseen": f"ur_test_d455: unseen placements, "
                                                  f"rooms and camera model ({UNSEEN_CAMERA})",

@@ -172,3 +172,34 @@ def test_the_inference_choice_is_reused_until_the_run_changes_and_keys_the_thres
     monkeypatch.setattr(tune_inference, "CANDIDATES", ((False, 0.0),))
     shipped_model.inference_stage(run, "other-run", tmp_path / "data")
     assert len(made) == 3                                   # other candidates: chosen again
+
+
+def test_a_trained_model_trained_on_for_a_second_schedule_is_its_own_stage(tmp_path):
+    """`experiment base --continue-epochs N`: the first run's weights, a new schedule of N epochs, keyed by the
+    first run's key; reused when nothing changed, remade when the second schedule changes."""
+    import csv
+    from dataclasses import replace
+
+    import torch
+
+    from armsight.estimator.workflows.shipped_model import SCALES, continue_stage, make_corpus_stage, train_stage
+
+    ship = replace(SCALES["tiny"], epochs=1, continue_epochs=2, continue_lr=2e-4)
+    corpus = tmp_path / "corpus" / "ur_train"
+    corpus_key = make_corpus_stage(ship.train, corpus, workers=1)
+    first, second = tmp_path / "runs" / "base_ur", tmp_path / "runs" / "base_ur_continued"
+    first_key = train_stage(ship, corpus, corpus_key, first)
+    key = continue_stage(ship, corpus, first, first_key, second)
+    config = json.loads((second / "config.json").read_text())["train"]
+    assert config["base_run"] == str(first / "checkpoint.pt") and config["epochs"] == 2 and config["lr"] == 2e-4
+    log = list(csv.DictReader((second / "log.csv").open()))
+    assert [int(r["epoch"]) for r in log] == [1, 2]
+    assert float(log[0]["lr"]) <= 2e-4       # the second schedule, not the first's learning rate again
+    a = torch.load(first / "checkpoint.pt", weights_only=True)["model"]
+    b = torch.load(second / "checkpoint.pt", weights_only=True)["model"]
+    assert a.keys() == b.keys() and any(not torch.equal(a[k], b[k]) for k in a)    # trained on, same network
+    stamp = (second / "checkpoint.pt").stat().st_mtime_ns
+    assert continue_stage(ship, corpus, first, first_key, second) == key
+    assert (second / "checkpoint.pt").stat().st_mtime_ns == stamp       # unchanged: reused
+    assert continue_stage(replace(ship, continue_lr=1e-4), corpus, first, first_key, second) != key
+    assert (second / "checkpoint.pt").stat().st_mtime_ns != stamp       # a changed schedule is trained again

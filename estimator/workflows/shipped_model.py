@@ -393,6 +393,8 @@ def make_shipped_model(root: Path, ship: ShipConfig | None = None, dest: Path | 
                                  if all(r.get("seconds") is not None for r in records) else None),
             "training_cpu_hours": sum(cpu) if all(c is not None for c in cpu) else None,
             "training_epochs": ship.epochs + ship.continue_epochs,
+            "training_runs": [{"run": str(r), "seconds": rec.get("seconds"), "cpu_hours": c}
+                              for r, rec, c in zip(runs, records, cpu)],
             "held_out": tests, "held_out_sets": {"seen": "ur_test: unseen placements and rooms, camera models "
                                                  "seen in training", "unseen": f"ur_test_d455: unseen placements, "
                                                  f"rooms and camera model ({UNSEEN_CAMERA})",

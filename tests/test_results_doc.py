@@ -163,3 +163,13 @@ def test_the_goals_table_says_met_or_missed_from_the_figures(tmp_path):
 
 def _cells(line: str) -> list[str]:
     return [c.strip() for c in line.strip("|").split("|")]
+
+
+def test_a_transfer_from_an_earlier_base_is_said_to_be_so():
+    from armsight.estimator.evaluation.results_doc import base_note, sweep_section
+
+    ur = {"weights_key": "new"}
+    assert base_note("new", ur, "x was") == "The base is the shipped UR model."
+    stale = base_note("old", ur, "the sweep was")
+    assert "shipped before" in stale and "old" in stale and "new" in stale and "the sweep was not re-run" in stale
+    assert "shipped before" in sweep_section({"base_key": "old"}, ur)

@@ -386,9 +386,10 @@ def goals_table(repo_root: Path) -> str:
 
 # --- docs/results.md sections ----------------------------------------------------------------------------------
 
-def card_section(title: str, card: dict | None, source: Path, splits: tuple[str, ...]) -> str:
+def card_section(title: str, card: dict | None, source: Path, splits: tuple[str, ...], note: str = "") -> str:
     """A model card's held-out figures: median [95 % interval] per set, the baseline in its own column."""
-    lines = [f"## {title}", "", f"`{source}`: median over recordings [95 % bootstrap interval over recordings]."]
+    lines = [f"## {title}", "", f"`{source}`: median over recordings [95 % bootstrap interval over recordings]."
+             + (f" {note}" if note else "")]
     if card is None:
         return "\n".join(lines + ["", NOT_MEASURED + ".", ""])
     present = [s for s in splits if s in (card.get("held_out") or {})]
@@ -419,10 +420,21 @@ def card_section(title: str, card: dict | None, source: Path, splits: tuple[str,
                               ""])
 
 
-def sweep_section(sweep: dict | None) -> str:
+def base_note(transfer_base_key: str | None, ur_card: dict | None, what: str) -> str:
+    """Which UR model a transfer started from: the shipped one, or (its key differs from the base card's
+    ``weights_key``) the one shipped before it."""
+    shipped = (ur_card or {}).get("weights_key")
+    if transfer_base_key is None or shipped is None or transfer_base_key == shipped:
+        return "The base is the shipped UR model."
+    return (f"The base is the UR model shipped before the current one (base key {transfer_base_key}; the shipped "
+            f"UR model is {shipped}): {what} not re-run from it yet.")
+
+
+def sweep_section(sweep: dict | None, ur_card: dict | None = None) -> str:
     """The iiwa transfer (`armsight experiment transfer`): Table II's count per mode, then the sweep."""
     lines = ["## The iiwa transfer (the paper's experiment)", "",
-             f"`{TRANSFER}`: median over seeds [range of the seeds]. The base is the shipped UR model."]
+             f"`{TRANSFER}`: median over seeds [range of the seeds]. "
+             + base_note((sweep or {}).get("base_key"), ur_card, "the sweep (`armsight experiment transfer`) was")]
     if sweep is None:
         return "\n".join(lines + ["", NOT_MEASURED + ".", ""])
     count = paper_count(sweep)
@@ -892,8 +904,10 @@ def results_markdown(repo_root: Path) -> str:
         "",
         card_section("The shipped UR3/UR5/UR10 model", ur, BASE_CARD, ("seen", "unseen", "trained")),
         card_section("The shipped Franka Panda model (transferred from the UR model)", panda, PANDA_CARD,
-                     ("seen", "unseen")),
-        sweep_section(transfer_sweep(repo_root)),
+                     ("seen", "unseen"), note=base_note((panda or {}).get("base_key"), ur,
+                                                        "the transfer (`armsight experiment panda --ship`) was")
+                     if panda else ""),
+        sweep_section(transfer_sweep(repo_root), ur),
         real_section(repo_root),
         ablation_section(repo_root),
         long_run_section(repo_root),

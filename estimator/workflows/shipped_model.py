@@ -329,9 +329,12 @@ def ship_base_model(run: Path, dest: Path | None = None, card: dict | None = Non
     save_checkpoint(dest, {**keep, "epoch": state.get("epoch"), "shipped_from": str(run),
                            "torch": str(torch.__version__)})
     if card is not None:
+        from .stages import base_key
+
+        # weights_key: what a transfer from this file records as its base_key (docs tell a stale transfer by it)
         with atomic_file(dest.with_suffix(".json")) as tmp:
-            tmp.write_text(json.dumps({**card, "weights": dest.name, "size_bytes": dest.stat().st_size},
-                                      indent=1, default=str) + "\n")
+            tmp.write_text(json.dumps({**card, "weights": dest.name, "size_bytes": dest.stat().st_size,
+                                       "weights_key": base_key(dest)}, indent=1, default=str) + "\n")
     return dest
 
 

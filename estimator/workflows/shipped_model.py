@@ -106,7 +106,7 @@ def train_stage(ship: ShipConfig, dataset: Path, corpus_key: str, run: Path, pro
                 input_size: tuple[int, int] | None = None) -> str:
     """Train (or resume an interrupted run with the same key) into ``run``; returns the run's key."""
     config = train_config(ship, dataset, run, input_size)
-    return _train_into(config, {"stage": "train", "corpus": corpus_key}, run, progress)
+    return train_into(config, {"stage": "train", "corpus": corpus_key}, run, progress)
 
 
 def continue_stage(ship: ShipConfig, dataset: Path, first: Path, first_key: str, run: Path, progress=None) -> str:
@@ -114,20 +114,21 @@ def continue_stage(ship: ShipConfig, dataset: Path, first: Path, first_key: str,
     cosine schedule from ``ship.continue_lr`` (same data, split and losses); returns the run's key."""
     config = replace(train_config(ship, dataset, run), epochs=ship.continue_epochs, lr=ship.continue_lr,
                      base_run=str(Path(first) / "checkpoint.pt"))
-    return _train_into(config, {"stage": "continue", "from": first_key}, run, progress)
+    return train_into(config, {"stage": "continue", "from": first_key}, run, progress, exclude=("base_run",))
 
 
-def _train_into(config, key_fields: dict, run: Path, progress=None) -> str:
+def train_into(config, key_fields: dict, run: Path, progress=None, exclude: tuple[str, ...] = ()) -> str:
+    """Train ``config`` into ``run`` as a stage keyed by ``key_fields`` and the config (less where it runs and
+    the ``exclude`` fields, e.g. a base run's path where its key is in ``key_fields``); an interrupted run of the
+    same key resumes from its last epoch's checkpoint. Returns the key."""
     from ..training.loop import train
 
-    cfg = {k: v for k, v in config.to_json().items() if k not in ("out", "datasets", "device", "workers")}
-    if "from" in key_fields:        # the base run is in the key as its stage key, not as a path
-        cfg.pop("base_run", None)
+    cfg = {k: v for k, v in config.to_json().items()
+           if k not in ("out", "datasets", "device", "workers", *exclude)}
     key = stage_key({**key_fields, **cfg})
     if is_current(run, key):
         return key
     record = stage_record(run) or {}
-    # an interrupted run of the same config resumes from its last epoch's checkpoint
     resume = record.get("key") == key and (run / "checkpoint.pt").is_file()
     before = record.get("seconds", 0.0) if resume else 0.0
     mark_stage(run, key, cfg, complete=False, seconds=before)

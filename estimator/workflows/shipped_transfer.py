@@ -32,8 +32,9 @@ from .shipped_model import (
     make_corpus_stage,
     ship_base_model,
     train_config,
+    train_into,
 )
-from .stages import base_key, is_current, mark_stage, stage_key, stage_record
+from .stages import base_key, stage_record
 
 PANDA_MODEL = MODELS / "panda.pt"
 
@@ -65,19 +66,11 @@ TRANSFER_SCALES = {
 def transfer_stage(config: TransferShipConfig, dataset: Path, corpus_key: str, base: Path, run: Path,
                    progress=None) -> str:
     """Transfer ``base`` to the corpus in ``dataset`` into ``run`` (reused while its key holds); the run's key."""
-    from ..training.loop import train
-
     train_cfg = train_config(ShipConfig(epochs=config.epochs, seed=config.seed), dataset, run)
     train_cfg.base_run, train_cfg.transfer, train_cfg.feature_cache = str(base), True, False
-    cfg = {k: v for k, v in train_cfg.to_json().items() if k not in ("out", "datasets", "device", "workers",
-                                                                     "base_run")}
-    key = stage_key({"stage": "transfer", "corpus": corpus_key, "base": base_key(base), **cfg})
-    if not is_current(run, key):
-        mark_stage(run, key, cfg, complete=False)
-        t = time.perf_counter()
-        train(train_cfg, overwrite=True, progress=progress)
-        mark_stage(run, key, cfg, seconds=time.perf_counter() - t)
-    return key
+    # an interrupted transfer of the same key resumes from its last epoch's checkpoint
+    return train_into(train_cfg, {"stage": "transfer", "corpus": corpus_key, "base": base_key(base)}, run, progress,
+                      exclude=("base_run",))
 
 
 def make_transferred_model(root: Path, config: TransferShipConfig | None = None, base: Path | None = None,

@@ -309,10 +309,11 @@ def fixed_camera_pose(model: RobotModel, frames: list[FrameObservation], camera:
     q0 = [_yaw_matched_q(model, frames[k].q_start, frames[k].T_start, T0) for k in shared]
     fitted: dict[int, tuple[np.ndarray, float]] = {}
     for _ in range(2):
-        T, qs, dropped = fit_shared_pose(model, [frames[k] for k in shared], camera, T0, q0,
+        fit_on = shared     # the frames this fit ran on (``shared`` moves on to the inliers below)
+        T, qs, dropped = fit_shared_pose(model, [frames[k] for k in fit_on], camera, T0, q0,
                                          depth_weight=depth_weight)
-        kept = [k for j, k in enumerate(shared) if j not in dropped]
-        fitted = {k: _joints_at(model, frames[k], camera, T, [qs[shared.index(k)]], depth_weight) for k in kept}
+        kept = [k for j, k in enumerate(fit_on) if j not in dropped]
+        fitted = {k: _joints_at(model, frames[k], camera, T, [qs[fit_on.index(k)]], depth_weight) for k in kept}
         for k in range(len(frames)):
             if k not in fitted:
                 fitted[k] = _joints_at(model, frames[k], camera, T, other_starts(frames[k], T), depth_weight)
@@ -324,8 +325,8 @@ def fixed_camera_pose(model: RobotModel, frames: list[FrameObservation], camera:
             break
         shared = _spread(inliers, max_shared_frames)
         T0, q0 = T, [fitted[k][0] for k in shared]
-    result = FixedCameraPose(True, T_camera_base=T, shared_frames=[frames[k].frame for k in shared],
-                             outlier_frames=[frames[shared[j]].frame for j in dropped], support=len(support))
+    result = FixedCameraPose(True, T_camera_base=T, shared_frames=[frames[k].frame for k in fit_on],
+                             outlier_frames=[frames[fit_on[j]].frame for j in dropped], support=len(support))
     for k, (q, err) in fitted.items():
         result.q[frames[k].frame], result.reprojection_median_px[frames[k].frame] = q, err
     return result
